@@ -1,0 +1,382 @@
+"""Frozen, documented configuration of every galsurvey stage, and its YAML form.
+
+Each stage has one frozen dataclass whose fields carry their unit in the name and are
+checked on construction (:class:`~galsurvey.errors.ConfigError` names the field and the
+allowed range). The files in ``pipelines/`` are these dataclasses serialized:
+``load_config(path)`` reads one, ``dump_config(config)`` writes one back, and the two
+round-trip. Defaults are HST WFC3/IR F160W in CANDELS-Wide mosaics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from .errors import ConfigError, InputError
+
+__all__ = [
+    "DEPTH_PRESETS",
+    "BulgeDiskPriors",
+    "Instrument",
+    "MosaicConfig",
+    "NoiseModel",
+    "SersicPriors",
+    "SimulationConfig",
+    "dump_config",
+    "load_config",
+]
+
+#: GalSim's supported range of the Sérsic index.
+GALSIM_N_RANGE = (0.3, 6.2)
+
+#: Named CANDELS depths: 5-sigma point-source AB limit and a representative exposure time (s).
+DEPTH_PRESETS = {
+    "wide": {"depth_5sigma_ab": 27.0, "exposure_time_s": 2100.0},
+    "deep": {"depth_5sigma_ab": 27.7, "exposure_time_s": 9000.0},
+}
+
+
+def _check_range(name, value, lo=-math.inf, hi=math.inf, *, strict_lo=False):
+    """Check that ``value`` is a (min, max) pair with lo <= min < max <= hi."""
+    try:
+        a, b = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ConfigError(name, value, "expected a pair [min, max] of numbers") from None
+    low_ok = a > lo if strict_lo else a >= lo
+    if not (low_ok and b <= hi and a < b):
+        raise ConfigError(name, value, f"expected {lo} {'<' if strict_lo else '<='} min < max <= {hi}")
+
+
+def _check_positive(name, value):
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ConfigError(name, value, "expected a positive number")
+
+
+@dataclass(frozen=True)
+class Instrument:
+    """Telescope, filter and mosaic: what turns a model into pixels.
+
+    The default PSF is a GalSim optical model of HST at ``wavelength_nm`` (aperture
+    ``diameter_m``, central obscuration, struts) convolved with a Gaussian of
+    ``broadening_fwhm_arcsec`` that stands for detector diffusion and drizzling; with the
+    0.06″ pixel its FWHM is 0.180″ (see docs/simulation.md). A ``psf_file`` replaces it.
+    """
+
+    name: str = "HST WFC3/IR F160W, CANDELS mosaic"
+    pixel_scale_arcsec: float = 0.06
+    """Mosaic pixel scale, arcsec/pixel."""
+    zero_point_ab: float = 25.9463
+    """AB magnitude of 1 e-/s."""
+    wavelength_nm: float = 1545.0
+    """Effective wavelength of the optical PSF model, nm."""
+    diameter_m: float = 2.4
+    """Telescope aperture diameter, m."""
+    obscuration: float = 0.33
+    """Linear central obscuration, fraction of the diameter."""
+    n_struts: int = 4
+    """Number of secondary-mirror support struts."""
+    strut_thickness: float = 0.05
+    """Strut thickness, fraction of the diameter."""
+    strut_angle_deg: float = 45.0
+    """Angle of the first strut from the +y axis, degrees."""
+    broadening_fwhm_arcsec: float = 0.1268
+    """FWHM of the Gaussian convolved with the optics (diffusion, drizzle), arcsec."""
+    psf_size_px: int = 41
+    """Side of the pixel-sampled PSF image stored with stamps and used by fitters, pixels (odd)."""
+    psf_file: str | None = None
+    """A FITS image of the PSF at ``pixel_scale_arcsec`` (odd-sized, finite); replaces the model."""
+
+    def __post_init__(self):
+        for name in ("pixel_scale_arcsec", "wavelength_nm", "diameter_m", "broadening_fwhm_arcsec"):
+            _check_positive(f"instrument.{name}", getattr(self, name))
+        if not 0 <= self.obscuration < 1:
+            raise ConfigError("instrument.obscuration", self.obscuration, "expected 0 <= obscuration < 1")
+        if not (isinstance(self.psf_size_px, int) and self.psf_size_px >= 9 and self.psf_size_px % 2 == 1):
+            raise ConfigError("instrument.psf_size_px", self.psf_size_px, "expected an odd integer >= 9")
+        if not (isinstance(self.n_struts, int) and self.n_struts >= 0):
+            raise ConfigError("instrument.n_struts", self.n_struts, "expected a non-negative integer")
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """CANDELS-like noise: drizzle-correlated background plus source Poisson noise.
+
+    The background rms per pixel is set so that a point source of ``depth_5sigma_ab`` has
+    S/N = 5 inside a circular aperture of radius ``depth_aperture_radius_arcsec``
+    (aperture flux of the PSF, pixel correlations included). Pixel correlations follow
+    GalSim's measured HST (COSMOS ACS) correlation function, read in pixel lags out to
+    ``correlation_radius_px``.
+    """
+
+    depth_5sigma_ab: float = 27.0
+    """5-sigma point-source depth, AB (CANDELS Wide H = 27.0, Deep = 27.7)."""
+    depth_aperture_radius_arcsec: float = 0.2
+    """Radius of the aperture the depth refers to, arcsec."""
+    exposure_time_s: float = 2100.0
+    """Effective exposure time for the source Poisson noise, s (representative)."""
+    correlated: bool = True
+    """Correlate the background noise like a drizzled mosaic; False gives white noise."""
+    correlation_radius_px: int = 3
+    """Largest pixel lag kept from the measured correlation function."""
+
+    def __post_init__(self):
+        for name in ("depth_aperture_radius_arcsec", "exposure_time_s"):
+            _check_positive(f"noise.{name}", getattr(self, name))
+        if not 15 <= self.depth_5sigma_ab <= 35:
+            raise ConfigError("noise.depth_5sigma_ab", self.depth_5sigma_ab, "expected an AB mag in [15, 35]")
+        if not (isinstance(self.correlation_radius_px, int) and 1 <= self.correlation_radius_px <= 10):
+            raise ConfigError("noise.correlation_radius_px", self.correlation_radius_px, "expected 1..10")
+
+
+def _check_n_range(name, value):
+    _check_range(name, value, *GALSIM_N_RANGE)
+
+
+@dataclass(frozen=True)
+class SersicPriors:
+    """Priors of single-Sérsic galaxies (Tuccillo et al. 2017, with GalSim's n limit).
+
+    Magnitude, axis ratio, Sérsic index and PA are uniform, the semi-major half-light radius
+    log-uniform. ``n`` is drawn uniformly from ``n_grid_size`` evenly spaced values over
+    ``n_range`` (GalSim caches its Sérsic tables for at most 100 values of n, which makes
+    rendering ~5x faster than continuous n); 0 draws it continuously. The truth table
+    always holds the value that was rendered.
+    """
+
+    mag_range: tuple[float, float] = (18.0, 23.0)
+    """Total AB magnitude range."""
+    re_range_arcsec: tuple[float, float] = (0.03, 1.9)
+    """Semi-major half-light radius range, arcsec (lower bound = half a 0.06″ pixel)."""
+    q_range: tuple[float, float] = (0.2, 0.8)
+    """Axis ratio b/a range."""
+    n_range: tuple[float, float] = (0.3, 6.2)
+    """Sérsic index range, within GalSim's [0.3, 6.2]."""
+    n_grid_size: int = 99
+    """Number of distinct n values (0 = continuous)."""
+    pa_range_deg: tuple[float, float] = (0.0, 180.0)
+    """Position angle range, degrees counter-clockwise from +y."""
+    center_jitter_px: float = 0.5
+    """Centre offset from the stamp's nominal centre, uniform in [-jitter, +jitter] px per axis."""
+
+    def __post_init__(self):
+        _check_range("sersic.mag_range", self.mag_range, 10, 35)
+        _check_range("sersic.re_range_arcsec", self.re_range_arcsec, 0, 30, strict_lo=True)
+        _check_range("sersic.q_range", self.q_range, 0.05, 1.0)
+        _check_n_range("sersic.n_range", self.n_range)
+        _check_range("sersic.pa_range_deg", self.pa_range_deg, 0, 180)
+        _check_n_grid(self.n_grid_size, "sersic.n_grid_size")
+        if not 0 <= self.center_jitter_px <= 8:
+            raise ConfigError("sersic.center_jitter_px", self.center_jitter_px, "expected 0..8 pixels")
+
+
+def _check_n_grid(value, name):
+    if not (isinstance(value, int) and (value == 0 or 2 <= value <= 100)):
+        raise ConfigError(name, value, "expected 0 (continuous) or 2..100 (GalSim caches at most 100 n values)")
+
+
+@dataclass(frozen=True)
+class BulgeDiskPriors:
+    """Priors of bulge + disk galaxies: two Sérsic components sharing one centre.
+
+    The *bulge* is by definition the component with the larger Sérsic index: its n is drawn
+    in ``bulge_n_range`` (>= 2) while the disk's is fixed at ``disk_n`` = 1, so the labels
+    are never ambiguous. The total magnitude and B/T are uniform; the disk radius is
+    log-uniform and the bulge radius is the disk's times a log-uniform ratio <= 1. The
+    bulge PA follows the disk's with a Gaussian scatter.
+    """
+
+    total_mag_range: tuple[float, float] = (18.0, 23.0)
+    """Total (bulge + disk) AB magnitude range."""
+    bt_range: tuple[float, float] = (0.0, 1.0)
+    """Bulge-to-total flux ratio range."""
+    bulge_n_range: tuple[float, float] = (2.0, 6.2)
+    """Bulge Sérsic index range."""
+    bulge_n_grid_size: int = 43
+    """Distinct bulge n values (0 = continuous)."""
+    disk_n: float = 1.0
+    """Disk Sérsic index (exponential)."""
+    disk_re_range_arcsec: tuple[float, float] = (0.15, 1.9)
+    """Disk semi-major half-light radius range, arcsec (log-uniform)."""
+    bulge_to_disk_re_range: tuple[float, float] = (0.1, 1.0)
+    """Bulge-to-disk radius ratio range (log-uniform); the bulge Re is at least 0.03″."""
+    disk_q_range: tuple[float, float] = (0.2, 0.8)
+    """Disk axis ratio range."""
+    bulge_q_range: tuple[float, float] = (0.5, 0.95)
+    """Bulge axis ratio range."""
+    bulge_pa_scatter_deg: float = 5.0
+    """Gaussian sigma of the bulge PA about the disk PA, degrees."""
+    center_jitter_px: float = 0.5
+    """Centre offset from the stamp's nominal centre, as for single Sérsic."""
+
+    def __post_init__(self):
+        _check_range("bulge_disk.total_mag_range", self.total_mag_range, 10, 35)
+        _check_range("bulge_disk.bt_range", self.bt_range, 0, 1)
+        _check_n_range("bulge_disk.bulge_n_range", self.bulge_n_range)
+        _check_n_grid(self.bulge_n_grid_size, "bulge_disk.bulge_n_grid_size")
+        if not GALSIM_N_RANGE[0] <= self.disk_n < self.bulge_n_range[0]:
+            raise ConfigError(
+                "bulge_disk.disk_n", self.disk_n, "expected 0.3 <= disk_n < the smallest bulge n"
+            )
+        _check_range("bulge_disk.disk_re_range_arcsec", self.disk_re_range_arcsec, 0, 30, strict_lo=True)
+        _check_range("bulge_disk.bulge_to_disk_re_range", self.bulge_to_disk_re_range, 0, 1, strict_lo=True)
+        _check_range("bulge_disk.disk_q_range", self.disk_q_range, 0.05, 1.0)
+        _check_range("bulge_disk.bulge_q_range", self.bulge_q_range, 0.05, 1.0)
+        if not 0 <= self.bulge_pa_scatter_deg <= 90:
+            raise ConfigError("bulge_disk.bulge_pa_scatter_deg", self.bulge_pa_scatter_deg, "expected 0..90")
+        if not 0 <= self.center_jitter_px <= 8:
+            raise ConfigError("bulge_disk.center_jitter_px", self.center_jitter_px, "expected 0..8 pixels")
+
+
+@dataclass(frozen=True)
+class MosaicConfig:
+    """What a simulated mosaic holds besides the instrument and noise.
+
+    Three populations are drawn at uniform random positions (so overlaps happen as often as
+    on the sky at that density): galaxies in the measurement range (the Sérsic priors, a
+    ``bulge_disk_fraction`` of them bulge + disk), fainter galaxies below it, and stars.
+    """
+
+    galaxy_density_per_arcmin2: float = 12.0
+    """Galaxies within the measurement-range priors, per arcmin²."""
+    faint_density_per_arcmin2: float = 60.0
+    """Fainter galaxies (``faint_mag_range``), per arcmin²."""
+    faint_mag_range: tuple[float, float] = (23.0, 26.5)
+    """AB magnitude range of the faint population."""
+    faint_re_range_arcsec: tuple[float, float] = (0.03, 0.6)
+    """Semi-major half-light radius range of the faint population, arcsec (log-uniform)."""
+    star_density_per_arcmin2: float = 0.5
+    """Stars per arcmin²."""
+    star_mag_range: tuple[float, float] = (18.0, 25.0)
+    """AB magnitude range of stars."""
+    bulge_disk_fraction: float = 0.0
+    """Fraction of the measurement-range galaxies drawn as bulge + disk."""
+    ra_center_deg: float = 53.1625
+    """Right ascension of the mosaic centre, deg (default: GOODS-S)."""
+    dec_center_deg: float = -27.7914
+    """Declination of the mosaic centre, deg."""
+    block_size_px: int = 2048
+    """Side of the square blocks the mosaic is rendered and written in, pixels."""
+    max_render_radius_px: int = 256
+    """Largest half-size of the box an object is rendered in, pixels."""
+
+    def __post_init__(self):
+        for name in ("galaxy_density_per_arcmin2", "faint_density_per_arcmin2", "star_density_per_arcmin2"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and 0 <= value <= 1e4):
+                raise ConfigError(f"mosaic.{name}", value, "expected a density in [0, 10000] per arcmin²")
+        _check_range("mosaic.faint_mag_range", self.faint_mag_range, 10, 35)
+        _check_range("mosaic.faint_re_range_arcsec", self.faint_re_range_arcsec, 0, 30, strict_lo=True)
+        _check_range("mosaic.star_mag_range", self.star_mag_range, 5, 35)
+        if not 0 <= self.bulge_disk_fraction <= 1:
+            raise ConfigError("mosaic.bulge_disk_fraction", self.bulge_disk_fraction, "expected 0..1")
+        if not -90 <= self.dec_center_deg <= 90:
+            raise ConfigError("mosaic.dec_center_deg", self.dec_center_deg, "expected -90..90")
+        if not (isinstance(self.block_size_px, int) and 256 <= self.block_size_px <= 16384):
+            raise ConfigError("mosaic.block_size_px", self.block_size_px, "expected an integer 256..16384")
+        if not (isinstance(self.max_render_radius_px, int) and 16 <= self.max_render_radius_px <= 2048):
+            raise ConfigError("mosaic.max_render_radius_px", self.max_render_radius_px, "expected 16..2048")
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Everything a simulation needs; one section per stage, as in ``pipelines/*.yaml``."""
+
+    instrument: Instrument = field(default_factory=Instrument)
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    sersic: SersicPriors = field(default_factory=SersicPriors)
+    bulge_disk: BulgeDiskPriors = field(default_factory=BulgeDiskPriors)
+    mosaic: MosaicConfig = field(default_factory=MosaicConfig)
+
+    def replace(self, **sections) -> SimulationConfig:
+        """A copy with some sections replaced."""
+        return dataclasses.replace(self, **sections)
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (tuples as lists), as written in YAML."""
+        return _plain(dataclasses.asdict(self))
+
+
+def _plain(obj):
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple | list):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def _build_section(cls, section: str, values) -> object:
+    if values is None:
+        return cls()
+    if not isinstance(values, dict):
+        raise ConfigError(section, values, "expected a mapping of field: value")
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for key, value in values.items():
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; known fields: {', '.join(names)}"
+            raise ConfigError(f"{section}.{key}", value, f"unknown field{hint}")
+        if isinstance(value, list):
+            value = tuple(value)
+        # YAML writes 2.0 as 2.0 but users write 2; accept ints for float fields.
+        default = names[key].default
+        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        kwargs[key] = value
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise ConfigError(section, values, str(exc)) from None
+
+
+def config_from_dict(data: dict) -> SimulationConfig:
+    """Build a :class:`SimulationConfig` from a nested dict; unknown sections are refused."""
+    sections = {f.name: f for f in dataclasses.fields(SimulationConfig)}
+    data = data or {}
+    if not isinstance(data, dict):
+        raise ConfigError("<top level>", data, "expected a mapping of section: fields")
+    kwargs = {}
+    for key, values in data.items():
+        if key not in sections:
+            close = difflib.get_close_matches(str(key), sections, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"known sections: {', '.join(sections)}"
+            raise ConfigError(key, "...", f"unknown section; {hint}")
+        kwargs[key] = _build_section(sections[key].default_factory, key, values)
+    return SimulationConfig(**kwargs)
+
+
+def load_config(path: str | Path | None = None) -> SimulationConfig:
+    """Read a pipeline YAML file; ``None`` gives the built-in defaults (CANDELS-Wide F160W).
+
+    Raises
+    ------
+    InputError
+        If the file cannot be read or is not YAML.
+    ConfigError
+        If a field is unknown or out of range.
+    """
+    if path is None:
+        return SimulationConfig()
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"cannot read config {path}: {exc.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise InputError(f"config {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc.field}", exc.value, str(exc).split(": ", 1)[1]) from None
+
+
+def dump_config(config: SimulationConfig) -> str:
+    """YAML text of a configuration; ``load_config`` of it gives the same object back."""
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)

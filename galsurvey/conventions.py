@@ -1,0 +1,133 @@
+"""Conventions of galsurvey, written once, and the only conversions between them.
+
+Every table, store and function of galsurvey uses these conventions:
+
+* **Magnitude** ``mag``: AB magnitude of the *total* (untruncated) model flux,
+  ``mag = zero_point - 2.5 log10(flux)`` with ``flux`` in e-/s.
+* **Radius** ``re``: half-light radius along the **semi-major axis**, in arcsec. GalSim's
+  ``half_light_radius`` of a sheared profile is the *circularized* radius
+  ``re * sqrt(q)`` (``shear`` preserves area).
+* **Axis ratio** ``q = b/a`` in (0, 1]. Imfit and GALFIT-style tools use the ellipticity
+  ``ell = 1 - q``.
+* **Position angle** ``pa`` in degrees, in [0, 180), counter-clockwise from the +y image
+  axis (GALFIT/Imfit convention). On a north-up, east-left image this is east of north.
+  GalSim's ``beta`` and photutils' ``orientation`` are counter-clockwise from +x, so
+  ``beta = pa + 90``.
+* **Pixels**: 0-based NumPy coordinates, ``x`` = column, ``y`` = row; the centre of pixel
+  ``[j, i]`` is at ``(x, y) = (i, j)``. GalSim images here are 1-based (``x_galsim = x + 1``)
+  and so is Imfit.
+* **Stamps** are ``STAMP_SIZE`` square; their nominal centre is pixel
+  ``(STAMP_CENTER, STAMP_CENTER) = (64, 64)``, the pixel a cutout is centred on.
+"""
+
+import numpy as np
+
+__all__ = [
+    "STAMP_CENTER",
+    "STAMP_SIZE",
+    "flux_to_mag",
+    "galsim_beta_deg_to_pa",
+    "imfit_to_sersic",
+    "mag_to_flux",
+    "pa_to_galsim_beta_deg",
+    "photutils_orientation_to_pa",
+    "re_circularized",
+    "re_semimajor",
+    "sersic_to_imfit",
+    "wrap_pa",
+    "wrap_pa_difference",
+]
+
+STAMP_SIZE = 128
+STAMP_CENTER = STAMP_SIZE // 2
+
+
+def mag_to_flux(mag, zero_point: float):
+    """Total flux in e-/s of an AB magnitude ``mag`` for the given zero point."""
+    return 10.0 ** (-0.4 * (np.asarray(mag, dtype=float) - zero_point))
+
+
+def flux_to_mag(flux, zero_point: float):
+    """AB magnitude of a flux in e-/s; NaN where the flux is not positive."""
+    flux = np.asarray(flux, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(flux > 0, zero_point - 2.5 * np.log10(flux), np.nan)
+
+
+def wrap_pa(pa_deg):
+    """Position angle(s) wrapped into [0, 180) degrees."""
+    return np.mod(np.asarray(pa_deg, dtype=float), 180.0)
+
+
+def wrap_pa_difference(dpa_deg):
+    """A difference of position angles wrapped into [-90, 90) degrees."""
+    return np.mod(np.asarray(dpa_deg, dtype=float) + 90.0, 180.0) - 90.0
+
+
+def pa_to_galsim_beta_deg(pa_deg):
+    """GalSim ``beta`` (degrees, counter-clockwise from +x) of our ``pa`` (from +y)."""
+    return wrap_pa(np.asarray(pa_deg, dtype=float) + 90.0)
+
+
+def galsim_beta_deg_to_pa(beta_deg):
+    """Our ``pa`` of a GalSim ``beta`` or photutils-style angle from +x, in degrees."""
+    return wrap_pa(np.asarray(beta_deg, dtype=float) - 90.0)
+
+
+photutils_orientation_to_pa = galsim_beta_deg_to_pa
+"""photutils ``orientation`` (degrees from +x, counter-clockwise) to our ``pa``."""
+
+
+def re_circularized(re_semimajor_arcsec, q):
+    """Circularized half-light radius ``re * sqrt(q)`` (GalSim's ``half_light_radius``)."""
+    return np.asarray(re_semimajor_arcsec, dtype=float) * np.sqrt(q)
+
+
+def re_semimajor(re_circularized_arcsec, q):
+    """Semi-major-axis half-light radius from the circularized one."""
+    return np.asarray(re_circularized_arcsec, dtype=float) / np.sqrt(q)
+
+
+def sersic_to_imfit(*, x, y, mag, re_arcsec, n, q, pa_deg, zero_point, pixel_scale_arcsec):
+    """Imfit ``Sersic`` parameters of a Sérsic in our conventions.
+
+    Returns a dict with Imfit's names: ``X0, Y0`` (1-based pixels), ``PA`` (degrees from +y,
+    the same as ours), ``ell = 1 - q``, ``n``, ``r_e`` (semi-major, pixels) and ``I_e``
+    (surface brightness at ``r_e`` in e-/s/pixel, so the total flux gives ``mag``).
+    """
+    from scipy.special import gamma, gammaincinv
+
+    r_e_px = re_arcsec / pixel_scale_arcsec
+    b_n = gammaincinv(2.0 * n, 0.5)
+    total = mag_to_flux(mag, zero_point)
+    # Total flux of an elliptical Sérsic: 2 pi q r_e^2 I_e n e^b b^-2n Gamma(2n).
+    norm = 2.0 * np.pi * q * r_e_px**2 * n * np.exp(b_n) * b_n ** (-2.0 * n) * gamma(2.0 * n)
+    return {
+        "X0": x + 1.0,
+        "Y0": y + 1.0,
+        "PA": float(wrap_pa(pa_deg)),
+        "ell": 1.0 - q,
+        "n": n,
+        "I_e": float(total / norm),
+        "r_e": r_e_px,
+    }
+
+
+def imfit_to_sersic(params: dict, *, zero_point, pixel_scale_arcsec):
+    """Inverse of :func:`sersic_to_imfit`: our ``x, y, mag, re_arcsec, n, q, pa_deg``."""
+    from scipy.special import gamma, gammaincinv
+
+    q = 1.0 - params["ell"]
+    n = params["n"]
+    r_e_px = params["r_e"]
+    b_n = gammaincinv(2.0 * n, 0.5)
+    total = params["I_e"] * 2.0 * np.pi * q * r_e_px**2 * n * np.exp(b_n) * b_n ** (-2.0 * n) * gamma(2.0 * n)
+    return {
+        "x": params["X0"] - 1.0,
+        "y": params["Y0"] - 1.0,
+        "mag": float(flux_to_mag(total, zero_point)),
+        "re_arcsec": r_e_px * pixel_scale_arcsec,
+        "n": n,
+        "q": q,
+        "pa_deg": float(wrap_pa(params["PA"])),
+    }

@@ -1,0 +1,39 @@
+"""The galsurvey error taxonomy.
+
+Every error a user can cause by what they give us (a file, an option, a config) is a
+:class:`GalSurveyError`. The command line turns these into one line on stderr and exit
+status 2, without a traceback; anything else is a bug and keeps its traceback.
+"""
+
+__all__ = ["ConfigError", "GalSurveyError", "InputError", "OutputExistsError"]
+
+
+class GalSurveyError(Exception):
+    """Base class of the errors that are the user's to fix, not ours."""
+
+
+class InputError(GalSurveyError, ValueError):
+    """A file or argument given to galsurvey is unusable; the message says why and what to do."""
+
+
+class ConfigError(InputError):
+    """A configuration value (YAML or keyword) is out of range or of the wrong type.
+
+    Parameters
+    ----------
+    field : str
+        Dotted name of the offending field, e.g. ``"sersic.n_range"``.
+    value : object
+        The value that was given.
+    message : str
+        What is wrong and what is allowed.
+    """
+
+    def __init__(self, field: str, value, message: str):
+        self.field = field
+        self.value = value
+        super().__init__(f"{field} = {value!r}: {message}")
+
+
+class OutputExistsError(GalSurveyError, FileExistsError):
+    """An output path already exists and we were not asked to replace it."""

@@ -1,0 +1,1 @@
+"""Reading and writing: FITS images and PSFs, the Zarr stamp store, Parquet tables."""

@@ -1,0 +1,124 @@
+"""FITS at the edges: PSF images in, mosaics out (written block by block, never whole).
+
+Not for: reading mosaic sections for the survey pipeline (that is the pipeline's reader).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import numpy as np
+from astropy.io import fits
+from astropy.utils.exceptions import AstropyUserWarning
+from astropy.wcs import WCS
+
+from ..errors import InputError
+
+__all__ = ["MosaicWriter", "mosaic_wcs", "read_psf_image"]
+
+_FITS_BLOCK = 2880
+
+
+def read_psf_image(path: str | os.PathLike) -> np.ndarray:
+    """Read a PSF image from the first HDU of a FITS file that holds a 2-D image.
+
+    The image must be 2-D, odd-sized on both axes, finite, with a positive sum; it is
+    returned as float64 normalized to sum 1. The file is only read.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it.
+    """
+    path = Path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AstropyUserWarning)
+            with fits.open(path, memmap=False) as hdul:
+                data = next((h.data for h in hdul if h.data is not None and h.data.ndim >= 1), None)
+                data = None if data is None else np.array(data, dtype=float)
+    except FileNotFoundError:
+        raise InputError(f"PSF file {path} does not exist") from None
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"PSF file {path} is not a readable FITS file ({exc})") from None
+    if data is None:
+        raise InputError(f"PSF file {path} has no image data; give a FITS file with a 2-D PSF image")
+    if data.ndim != 2:
+        raise InputError(f"PSF file {path} holds a {data.ndim}-D array; a PSF must be a 2-D image")
+    ny, nx = data.shape
+    if nx % 2 == 0 or ny % 2 == 0:
+        raise InputError(f"PSF file {path} is {ny}x{nx} pixels; the PSF must have odd sizes so it has a centre pixel")
+    if not np.all(np.isfinite(data)):
+        raise InputError(f"PSF file {path} contains NaN or infinite pixels; replace them before use")
+    total = data.sum()
+    if not total > 0:
+        raise InputError(f"PSF file {path} has a pixel sum of {total:g}; a PSF must have a positive sum")
+    return data / total
+
+
+def mosaic_wcs(nx: int, ny: int, *, ra_deg: float, dec_deg: float, pixel_scale_arcsec: float) -> WCS:
+    """A north-up, east-left TAN WCS with its reference point at the mosaic centre.
+
+    The CD matrix is ``[[-s, 0], [0, s]]`` with ``s`` the pixel scale in degrees, so RA grows
+    towards -x (east left) and Dec towards +y (north up).
+    """
+    wcs = WCS(naxis=2)
+    wcs.wcs.ctype = ["RA---TAN", "DEC--TAN"]
+    wcs.wcs.crval = [ra_deg, dec_deg]
+    wcs.wcs.crpix = [(nx + 1) / 2.0, (ny + 1) / 2.0]  # 1-based FITS pixels
+    s = pixel_scale_arcsec / 3600.0
+    wcs.wcs.cd = [[-s, 0.0], [0.0, s]]
+    wcs.wcs.radesys = "ICRS"
+    wcs.wcs.equinox = 2000.0
+    return wcs
+
+
+class MosaicWriter:
+    """Writes a float32 FITS image of (ny, nx) region by region, never holding it whole.
+
+    The file is created with its header and its data area allocated (sparse, zero-filled);
+    :meth:`write` puts a 2-D block at (x0, y0) with plain positioned writes, so several
+    processes may write disjoint regions of one file at once.
+
+    Parameters
+    ----------
+    path : path
+        The file to create (it must not exist).
+    header : astropy.io.fits.Header
+        Extra cards (WCS, BUNIT, PHOTZP, ...) for the primary header.
+    """
+
+    def __init__(self, path, nx: int, ny: int, header: fits.Header | None = None):
+        self.path = Path(path)
+        self.nx, self.ny = int(nx), int(ny)
+        hdr = fits.Header()
+        hdr["SIMPLE"] = True
+        hdr["BITPIX"] = -32
+        hdr["NAXIS"] = 2
+        hdr["NAXIS1"] = self.nx
+        hdr["NAXIS2"] = self.ny
+        if header is not None:
+            hdr.extend(header, unique=True)
+        text = hdr.tostring(endcard=True, padding=True).encode("ascii")
+        self.data_offset = len(text)
+        data_bytes = 4 * self.nx * self.ny
+        total = self.data_offset + -(-data_bytes // _FITS_BLOCK) * _FITS_BLOCK
+        with open(self.path, "xb") as fh:
+            fh.write(text)
+            fh.truncate(total)
+
+    def write(self, block: np.ndarray, x0: int, y0: int) -> None:
+        """Write ``block`` (2-D) with its [0, 0] pixel at mosaic pixel (x0, y0), 0-based."""
+        block = np.asarray(block, dtype=">f4")
+        h, w = block.shape
+        if x0 < 0 or y0 < 0 or x0 + w > self.nx or y0 + h > self.ny:
+            raise ValueError(f"block {w}x{h} at ({x0}, {y0}) falls outside the {self.nx}x{self.ny} mosaic")
+        fd = os.open(self.path, os.O_WRONLY)
+        try:
+            for j in range(h):
+                offset = self.data_offset + 4 * ((y0 + j) * self.nx + x0)
+                os.pwrite(fd, block[j].tobytes(), offset)
+        finally:
+            os.close(fd)

@@ -1,0 +1,68 @@
+"""Outputs that appear whole or not at all.
+
+A product is built under a hidden partial name beside its final path and renamed into place
+when complete; a failed or killed run leaves no half-written product under the final name
+(only the hidden partial, which the next run removes).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+from pathlib import Path
+
+from ..errors import InputError, OutputExistsError
+
+__all__ = ["atomic_output"]
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory: bool = False):
+    """Yield a partial path to build ``path`` in; rename it to ``path`` on success.
+
+    Parameters
+    ----------
+    path : path
+        The final product (a file, or a directory if ``directory``).
+    overwrite : bool
+        Replace an existing ``path`` (only once the new product is complete).
+    directory : bool
+        Create the partial path as an empty directory.
+
+    Raises
+    ------
+    OutputExistsError
+        If ``path`` exists and ``overwrite`` is False.
+    InputError
+        If the parent directory does not exist.
+    """
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OutputExistsError(f"{path} already exists; choose another output or pass --overwrite")
+    if not path.parent.is_dir():
+        raise InputError(f"cannot write {path}: directory {path.parent} does not exist")
+    partial = path.with_name(f".{path.name}.partial")
+    _remove(partial)
+    if directory:
+        partial.mkdir()
+    try:
+        yield partial
+    except BaseException:
+        _remove(partial)
+        raise
+    if path.exists():
+        old = path.with_name(f".{path.name}.old")
+        _remove(old)
+        os.replace(path, old)
+        os.replace(partial, path)
+        _remove(old)
+    else:
+        os.replace(partial, path)

@@ -1,0 +1,118 @@
+"""The stamp store: a directory holding a Zarr v3 group of stamps and a Parquet truth table.
+
+Layout (documented for users in docs/stamp-store.md)::
+
+    OUT/
+      stamps.zarr/        Zarr v3 group, attributes = instrument, noise, provenance
+        images            (N, 128, 128) float32, e-/s, chunks of (chunk, 128, 128)
+        psf               (P, P) float64, effective PSF at the pixel scale, sum 1
+      truth.parquet       one row per stamp, ``stamp_index`` = index along ``images``
+      psf.fits            the same PSF as a FITS image (for other tools)
+
+Not for: mosaic cutouts of the survey pipeline (they have masks and noise maps).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from ..errors import InputError
+
+__all__ = ["FORMAT", "FORMAT_VERSION", "StampSet", "create_stamp_store", "open_stamps", "write_stamps"]
+
+FORMAT = "galsurvey.stamps"
+FORMAT_VERSION = 1
+ZARR_NAME = "stamps.zarr"
+TRUTH_NAME = "truth.parquet"
+PSF_NAME = "psf.fits"
+
+
+def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_size: int, chunk: int,
+                       psf: np.ndarray, attrs: dict) -> None:
+    """Create the Zarr group with its ``images`` array (all NaN until written) and ``psf``."""
+    group = zarr.open_group(Path(directory) / ZARR_NAME, mode="w-", zarr_format=3)
+    group.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, **attrs})
+    images = group.create_array(
+        "images", shape=(n_stamps, stamp_size, stamp_size), chunks=(chunk, stamp_size, stamp_size),
+        dtype="float32", fill_value=np.nan, dimension_names=("stamp", "y", "x"),
+    )
+    images.attrs.update({"unit": "electron/s", "description": "background-subtracted stamps"})
+    p = group.create_array("psf", shape=psf.shape, dtype="float64", dimension_names=("y", "x"))
+    p[...] = psf
+    p.attrs.update({"description": "effective (pixel-convolved) PSF at the stamp pixel scale, sum 1"})
+
+
+def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray) -> None:
+    """Write ``images`` at ``start`` along the stamp axis; ``start`` must be chunk-aligned."""
+    array = zarr.open_array(Path(directory) / ZARR_NAME / "images", mode="r+")
+    chunk = array.chunks[0]
+    if start % chunk or (len(images) % chunk and start + len(images) != array.shape[0]):
+        raise ValueError(f"region [{start}, {start + len(images)}) is not aligned to chunks of {chunk}")
+    array[start:start + len(images)] = images
+
+
+@dataclass(frozen=True)
+class StampSet:
+    """An opened stamp store.
+
+    Attributes
+    ----------
+    images : zarr.Array
+        (N, S, S) float32, e-/s; index it to read (``images[i]``, ``images[a:b]``).
+    psf : (P, P) float64 array
+    attrs : dict
+        Instrument, noise and provenance (see docs/stamp-store.md).
+    truth_path : pathlib.Path or None
+        The truth table, when the store has one.
+    """
+
+    images: zarr.Array
+    psf: np.ndarray
+    attrs: dict
+    truth_path: Path | None
+
+    def __len__(self) -> int:
+        return self.images.shape[0]
+
+    @property
+    def pixel_scale_arcsec(self) -> float:
+        return float(self.attrs["instrument"]["pixel_scale_arcsec"])
+
+    @property
+    def zero_point_ab(self) -> float:
+        return float(self.attrs["instrument"]["zero_point_ab"])
+
+    def truth(self):
+        """The truth table as a pandas DataFrame, in ``stamp_index`` order."""
+        import pandas as pd
+
+        if self.truth_path is None:
+            raise InputError(f"stamp store {self.images.store} has no {TRUTH_NAME}")
+        return pd.read_parquet(self.truth_path).sort_values("stamp_index", ignore_index=True)
+
+
+def open_stamps(path: str | os.PathLike) -> StampSet:
+    """Open a stamp store: its directory, or its ``stamps.zarr`` inside it.
+
+    Raises
+    ------
+    InputError
+        If the path is not a galsurvey stamp store.
+    """
+    path = Path(path)
+    if path.name != ZARR_NAME and (path / ZARR_NAME).exists():
+        path = path / ZARR_NAME
+    try:
+        group = zarr.open_group(path, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError):
+        raise InputError(f"{path} is not a Zarr stamp store; make one with 'galsurvey simulate stamps'") from None
+    attrs = dict(group.attrs)
+    if attrs.get("format") != FORMAT:
+        raise InputError(f"{path} is a Zarr group but not a galsurvey stamp store (no format={FORMAT!r})")
+    truth = path.parent / TRUTH_NAME
+    return StampSet(group["images"], np.asarray(group["psf"][...]), attrs, truth if truth.exists() else None)

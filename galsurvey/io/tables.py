@@ -1,0 +1,75 @@
+"""Parquet tables with units and descriptions in the field metadata.
+
+Every column written by galsurvey carries ``unit`` and ``description`` in its Parquet
+field metadata; file-level metadata (provenance) goes in the schema's metadata as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+__all__ = ["Column", "read_table_metadata", "write_table"]
+
+
+class Column:
+    """Name, unit and description of a table column (unit ``""`` for dimensionless)."""
+
+    __slots__ = ("name", "unit", "description")
+
+    def __init__(self, name: str, unit: str, description: str):
+        self.name, self.unit, self.description = name, unit, description
+
+    def __repr__(self):
+        return f"Column({self.name!r}, {self.unit!r}, {self.description!r})"
+
+
+def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, schema: list[Column],
+                metadata: Mapping[str, object] | None = None) -> None:
+    """Write a Parquet file whose columns follow ``schema`` (order, units, descriptions).
+
+    The file is written under a temporary name beside ``path`` and renamed into place, so a
+    reader never sees a partial file.
+
+    Raises
+    ------
+    KeyError
+        If a schema column is missing from ``columns`` or ``columns`` has one the schema lacks.
+    """
+    names = [c.name for c in schema]
+    extra = set(columns) - set(names)
+    if extra:
+        raise KeyError(f"columns not in the schema: {sorted(extra)}")
+    fields, arrays = [], []
+    for col in schema:
+        array = pa.array(np.asarray(columns[col.name]))
+        meta = {"unit": col.unit, "description": col.description}
+        fields.append(pa.field(col.name, array.type, metadata=meta))
+        arrays.append(array)
+    file_meta = {k: json.dumps(v) for k, v in (metadata or {}).items()}
+    table = pa.Table.from_arrays(arrays, schema=pa.schema(fields, metadata=file_meta))
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.partial")
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
+
+
+def read_table_metadata(path: str | os.PathLike) -> dict[str, object]:
+    """The file-level metadata written by :func:`write_table`, decoded from JSON."""
+    meta = pq.read_schema(path).metadata or {}
+    out = {}
+    for key, value in meta.items():
+        key = key.decode()
+        if key == "pandas":
+            continue
+        try:
+            out[key] = json.loads(value)
+        except ValueError:
+            out[key] = value.decode(errors="replace")
+    return out

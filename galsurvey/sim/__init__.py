@@ -1,0 +1,1 @@
+"""Simulated HST/CANDELS skies: priors, PSF, noise, stamp sets and mosaics."""

@@ -1,0 +1,152 @@
+"""CANDELS-like noise: drizzle-correlated background and source Poisson noise.
+
+The background is white Gaussian noise convolved with a small kernel ``k`` whose
+autocorrelation is the pixel-lag correlation function of GalSim's measured HST (COSMOS ACS)
+drizzled noise, cut at ``correlation_radius_px``. Because it is a convolution of white
+noise, a large mosaic made block by block is seamless: each block convolves the white
+noise of its own pixels plus a margin of ``correlation_radius_px``.
+The per-pixel rms is set from the point-source depth (:func:`background_rms`).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import galsim
+import numpy as np
+from scipy.signal import fftconvolve
+
+from ..config import Instrument, NoiseModel
+from ..conventions import mag_to_flux
+
+__all__ = [
+    "NoiseField",
+    "add_source_poisson",
+    "background_rms",
+    "correlation_function",
+    "correlation_kernel",
+    "noise_field",
+    "realized_correlation",
+]
+
+
+@functools.lru_cache(maxsize=8)
+def correlation_function(noise: NoiseModel) -> np.ndarray:
+    """Correlation coefficients rho(dy, dx) of neighbouring pixels, shape (2R+1, 2R+1).
+
+    The centre is 1. With ``noise.correlated`` False it is a lone 1 (white noise).
+    """
+    r = noise.correlation_radius_px
+    rho = np.zeros((2 * r + 1, 2 * r + 1))
+    if not noise.correlated:
+        rho[r, r] = 1.0
+        return rho
+    # The COSMOS correlation function is read in pixel lags: cosmos_scale = pixel scale.
+    cn = galsim.getCOSMOSNoise(cosmos_scale=1.0)
+    xi = galsim.ImageD(2 * r + 1, 2 * r + 1, scale=1.0)
+    cn.drawImage(xi)
+    rho = xi.array / xi.array[r, r]
+    return 0.5 * (rho + rho[::-1, ::-1])  # exact point symmetry
+
+
+@functools.lru_cache(maxsize=8)
+def correlation_kernel(noise: NoiseModel) -> np.ndarray:
+    """Kernel k (2R+1 square, sum of squares 1) with k ⋆ k ≈ :func:`correlation_function`.
+
+    k is the inverse FFT of the square root of the power spectrum of rho, so white noise of
+    unit variance convolved with k has unit variance and correlations rho.
+    """
+    rho = correlation_function(noise)
+    r = noise.correlation_radius_px
+    if not noise.correlated:
+        return rho.copy()
+    size = 64
+    padded = np.zeros((size, size))
+    padded[:2 * r + 1, :2 * r + 1] = rho
+    padded = np.roll(padded, (-r, -r), axis=(0, 1))
+    power = np.clip(np.fft.fft2(padded).real, 0.0, None)
+    kernel = np.fft.fftshift(np.fft.ifft2(np.sqrt(power)).real)
+    c = size // 2
+    kernel = kernel[c - r:c + r + 1, c - r:c + r + 1]
+    return kernel / np.sqrt(np.sum(kernel**2))
+
+
+def realized_correlation(noise: NoiseModel) -> np.ndarray:
+    """The correlation coefficients that :func:`correlation_kernel` actually produces."""
+    k = correlation_kernel(noise)
+    acf = fftconvolve(k, k[::-1, ::-1], mode="full")
+    r = noise.correlation_radius_px
+    c = acf.shape[0] // 2
+    return acf[c - r:c + r + 1, c - r:c + r + 1] / acf[c, c]
+
+
+@functools.lru_cache(maxsize=8)
+def background_rms(noise: NoiseModel, instrument: Instrument) -> float:
+    """Per-pixel background rms (e-/s) that gives the model's point-source depth.
+
+    A point source of ``depth_5sigma_ab`` centred on a pixel has S/N = 5 in a circular
+    aperture of radius ``depth_aperture_radius_arcsec``: its aperture flux (total flux times
+    the aperture fraction of the effective PSF) is 5 times the rms of the noise summed over
+    the aperture pixels, correlations included.
+    """
+    from .psf import build_psf
+
+    psf = build_psf(instrument).image
+    size = psf.shape[0]
+    c = size // 2
+    yy, xx = np.mgrid[:size, :size] - c
+    radius_px = noise.depth_aperture_radius_arcsec / instrument.pixel_scale_arcsec
+    aperture = (xx**2 + yy**2 <= radius_px**2).astype(float)
+    aperture_fraction = float(np.sum(psf * aperture))
+    # Var(sum over A) = sigma^2 * sum_d rho(d) * (number of pixel pairs in A at lag d).
+    pairs = fftconvolve(aperture, aperture[::-1, ::-1], mode="full").round()
+    rho = realized_correlation(noise)
+    r = noise.correlation_radius_px
+    cp = pairs.shape[0] // 2
+    variance_factor = float(np.sum(pairs[cp - r:cp + r + 1, cp - r:cp + r + 1] * rho))
+    sigma_aperture = mag_to_flux(noise.depth_5sigma_ab, instrument.zero_point_ab) * aperture_fraction / 5.0
+    return float(sigma_aperture / np.sqrt(variance_factor))
+
+
+class NoiseField:
+    """Correlated background noise of one noise model at a fixed rms.
+
+    Parameters
+    ----------
+    noise : NoiseModel
+    sigma : float
+        Per-pixel background rms, e-/s.
+    """
+
+    def __init__(self, noise: NoiseModel, sigma: float):
+        self.noise = noise
+        self.sigma = float(sigma)
+        self.kernel = correlation_kernel(noise)
+        self.margin = noise.correlation_radius_px
+
+    def from_white(self, white: np.ndarray) -> np.ndarray:
+        """Correlated noise (e-/s) from unit white noise with a ``margin`` on every side.
+
+        ``white`` has shape (ny + 2m, nx + 2m); the result has shape (ny, nx).
+        """
+        return self.sigma * fftconvolve(white, self.kernel, mode="valid")
+
+    def draw(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+        """A fresh (ny, nx) float64 realization."""
+        m = self.margin
+        white = rng.standard_normal((shape[0] + 2 * m, shape[1] + 2 * m))
+        return self.from_white(white)
+
+
+def noise_field(noise: NoiseModel, instrument: Instrument) -> NoiseField:
+    """The background noise field of a noise model, at the rms its depth implies."""
+    return NoiseField(noise, background_rms(noise, instrument))
+
+
+def add_source_poisson(model: np.ndarray, exposure_time_s: float, rng: np.random.Generator) -> np.ndarray:
+    """Poisson noise of the source electrons: returns ``Poisson(model * t) / t`` (e-/s).
+
+    Negative model values (none for galaxies) are treated as zero.
+    """
+    counts = np.clip(model, 0.0, None) * exposure_time_s
+    return rng.poisson(counts).astype(np.float64) / exposure_time_s

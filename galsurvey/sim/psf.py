@@ -1,0 +1,108 @@
+"""The point-spread function: the default HST F160W model, and user PSFs from FITS.
+
+Not for: PSF fitting or PSF variation across a mosaic (one PSF per run).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+
+import galsim
+import numpy as np
+
+from ..config import Instrument
+from ..io.fits import read_psf_image
+
+__all__ = ["Psf", "build_psf", "measure_fwhm_arcsec"]
+
+#: Oversampling of the default PSF's internal image relative to the mosaic pixel.
+_OVERSAMPLE = 2
+
+
+@dataclass(frozen=True, eq=False)
+class Psf:
+    """A PSF ready for rendering and for fitters.
+
+    Attributes
+    ----------
+    profile : galsim.GSObject
+        What galaxies are convolved with before sampling.
+    includes_pixel : bool
+        True when ``profile`` already contains the pixel response (a user PSF image):
+        render with ``method="no_pixel"``. False for the default model: ``method="auto"``.
+    image : (P, P) float64 array
+        The effective (pixel-convolved) PSF at the mosaic pixel scale, sum 1, centred on the
+        middle pixel. This is what fitters and the CNN's renderer convolve with.
+    pixel_scale_arcsec : float
+    source : str
+        ``"model"`` or the path of the FITS file it came from.
+    """
+
+    profile: galsim.GSObject
+    includes_pixel: bool
+    image: np.ndarray
+    pixel_scale_arcsec: float
+    source: str
+
+    @property
+    def draw_method(self) -> str:
+        """The ``method`` for ``drawImage`` of a galaxy convolved with ``profile``."""
+        return "no_pixel" if self.includes_pixel else "auto"
+
+    @property
+    def fwhm_arcsec(self) -> float:
+        """FWHM of the effective PSF, arcsec (see :func:`measure_fwhm_arcsec`)."""
+        return measure_fwhm_arcsec(self.image, self.pixel_scale_arcsec)
+
+
+def measure_fwhm_arcsec(image: np.ndarray, pixel_scale_arcsec: float) -> float:
+    """FWHM of a pixel-sampled PSF image, arcsec.
+
+    The image is interpolated (GalSim's Quintic) onto a grid 10 times finer and the FWHM is
+    read off the radial profile at half the peak (``galsim.Image.calculateFWHM``).
+    """
+    ii = galsim.InterpolatedImage(galsim.ImageD(np.asarray(image, dtype=float), scale=pixel_scale_arcsec))
+    fine = ii.drawImage(nx=10 * image.shape[1] + 1, ny=10 * image.shape[0] + 1,
+                        scale=pixel_scale_arcsec / 10, method="no_pixel")
+    return float(fine.calculateFWHM())
+
+
+@functools.lru_cache(maxsize=8)
+def build_psf(instrument: Instrument) -> Psf:
+    """The PSF of an instrument: its ``psf_file`` if set, else the optical model.
+
+    The optical model is ``galsim.OpticalPSF`` (HST aperture, obscuration, struts) at
+    ``wavelength_nm`` convolved with a Gaussian of ``broadening_fwhm_arcsec``; it is then
+    held as an interpolated image sampled at half the pixel scale over
+    ``psf_size_px`` pixels, which makes FFT rendering ~5x faster than the analytic
+    profile while matching it to better than 1e-3 of the peak.
+
+    Raises
+    ------
+    InputError
+        If ``psf_file`` is unreadable or not a valid PSF image.
+    """
+    scale = instrument.pixel_scale_arcsec
+    if instrument.psf_file is not None:
+        image = read_psf_image(instrument.psf_file)
+        profile = galsim.InterpolatedImage(galsim.ImageD(image, scale=scale), normalization="flux")
+        return Psf(profile, True, image, scale, str(instrument.psf_file))
+
+    optics = galsim.OpticalPSF(
+        lam=instrument.wavelength_nm,
+        diam=instrument.diameter_m,
+        obscuration=instrument.obscuration,
+        nstruts=instrument.n_struts,
+        strut_thick=instrument.strut_thickness,
+        strut_angle=instrument.strut_angle_deg * galsim.degrees,
+        scale_unit=galsim.arcsec,
+    )
+    continuous = galsim.Convolve(optics, galsim.Gaussian(fwhm=instrument.broadening_fwhm_arcsec))
+    n_fine = _OVERSAMPLE * instrument.psf_size_px + 1
+    fine = continuous.drawImage(nx=n_fine, ny=n_fine, scale=scale / _OVERSAMPLE, method="no_pixel")
+    profile = galsim.InterpolatedImage(fine, normalization="flux")
+    size = instrument.psf_size_px
+    effective = profile.drawImage(nx=size, ny=size, scale=scale, method="auto").array.astype(float)
+    effective /= effective.sum()
+    return Psf(profile, False, effective, scale, "model")
