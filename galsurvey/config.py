@@ -84,7 +84,7 @@ class Instrument:
     """Strut thickness, fraction of the diameter."""
     strut_angle_deg: float = 45.0
     """Angle of the first strut from the +y axis, degrees."""
-    broadening_fwhm_arcsec: float = 0.1268
+    broadening_fwhm_arcsec: float = 0.1252
     """FWHM of the Gaussian convolved with the optics (diffusion, drizzle), arcsec."""
     psf_size_px: int = 41
     """Side of the pixel-sampled PSF image stored with stamps and used by fitters, pixels (odd)."""
@@ -134,7 +134,11 @@ class NoiseModel:
 
 
 def _check_n_range(name, value):
-    _check_range(name, value, *GALSIM_N_RANGE)
+    try:
+        _check_range(name, value, *GALSIM_N_RANGE)
+    except ConfigError as exc:
+        raise ConfigError(name, value, f"{str(exc).split(': ', 1)[1]} (GalSim renders Sérsic n only in "
+                                       f"[{GALSIM_N_RANGE[0]}, {GALSIM_N_RANGE[1]}])") from None
 
 
 @dataclass(frozen=True)
@@ -377,6 +381,14 @@ def load_config(path: str | Path | None = None) -> SimulationConfig:
         raise ConfigError(f"{path}: {exc.field}", exc.value, str(exc).split(": ", 1)[1]) from None
 
 
+class _Dumper(yaml.SafeDumper):
+    """Block-style mappings, flow-style ``[min, max]`` lists."""
+
+
+_Dumper.add_representer(list, lambda d, v: d.represent_sequence("tag:yaml.org,2002:seq", v, flow_style=True))
+
+
 def dump_config(config: SimulationConfig) -> str:
     """YAML text of a configuration; ``load_config`` of it gives the same object back."""
-    return yaml.safe_dump(config.to_dict(), sort_keys=False)
+    return yaml.dump(config.to_dict(), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
+                     allow_unicode=True)

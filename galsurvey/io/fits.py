@@ -16,7 +16,7 @@ from astropy.wcs import WCS
 
 from ..errors import InputError
 
-__all__ = ["MosaicWriter", "mosaic_wcs", "read_psf_image"]
+__all__ = ["MosaicWriter", "mosaic_wcs", "read_psf_image", "wcs_header"]
 
 _FITS_BLOCK = 2880
 
@@ -71,8 +71,23 @@ def mosaic_wcs(nx: int, ny: int, *, ra_deg: float, dec_deg: float, pixel_scale_a
     s = pixel_scale_arcsec / 3600.0
     wcs.wcs.cd = [[-s, 0.0], [0.0, s]]
     wcs.wcs.radesys = "ICRS"
-    wcs.wcs.equinox = 2000.0
     return wcs
+
+
+def wcs_header(wcs: WCS) -> fits.Header:
+    """FITS cards of a celestial WCS with the CD matrix written as CDi_j (astropy writes PC + CDELT)."""
+    header = fits.Header()
+    for i, key in enumerate(("1", "2")):
+        header[f"CTYPE{key}"] = wcs.wcs.ctype[i]
+        header[f"CRVAL{key}"] = (wcs.wcs.crval[i], "[deg] sky coordinate of the reference pixel")
+        header[f"CRPIX{key}"] = (wcs.wcs.crpix[i], "reference pixel, 1-based FITS")
+        header[f"CUNIT{key}"] = "deg"
+    cd = wcs.wcs.cd
+    for i in range(2):
+        for j in range(2):
+            header[f"CD{i + 1}_{j + 1}"] = (cd[i][j], "[deg/pixel] linear transformation matrix")
+    header["RADESYS"] = wcs.wcs.radesys
+    return header
 
 
 class MosaicWriter:

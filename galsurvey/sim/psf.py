@@ -68,6 +68,18 @@ def measure_fwhm_arcsec(image: np.ndarray, pixel_scale_arcsec: float) -> float:
     return float(fine.calculateFWHM())
 
 
+def _circular_taper(size: int, start: float = 0.6) -> np.ndarray:
+    """1 inside ``start`` of the half-size, falling as cos² to 0 at the half-size, 0 beyond.
+
+    Keeps the square edge of a truncated PSF image from printing boxes around bright sources.
+    """
+    c = (size - 1) / 2
+    yy, xx = np.mgrid[:size, :size]
+    r = np.hypot(xx - c, yy - c) / c
+    ramp = np.clip((r - start) / (1 - start), 0, 1)
+    return np.cos(0.5 * np.pi * ramp) ** 2
+
+
 @functools.lru_cache(maxsize=8)
 def build_psf(instrument: Instrument) -> Psf:
     """The PSF of an instrument: its ``psf_file`` if set, else the optical model.
@@ -86,7 +98,7 @@ def build_psf(instrument: Instrument) -> Psf:
     scale = instrument.pixel_scale_arcsec
     if instrument.psf_file is not None:
         image = read_psf_image(instrument.psf_file)
-        profile = galsim.InterpolatedImage(galsim.ImageD(image, scale=scale), normalization="flux")
+        profile = galsim.InterpolatedImage(galsim.ImageD(image, scale=scale), flux=1.0)
         return Psf(profile, True, image, scale, str(instrument.psf_file))
 
     optics = galsim.OpticalPSF(
@@ -101,7 +113,8 @@ def build_psf(instrument: Instrument) -> Psf:
     continuous = galsim.Convolve(optics, galsim.Gaussian(fwhm=instrument.broadening_fwhm_arcsec))
     n_fine = _OVERSAMPLE * instrument.psf_size_px + 1
     fine = continuous.drawImage(nx=n_fine, ny=n_fine, scale=scale / _OVERSAMPLE, method="no_pixel")
-    profile = galsim.InterpolatedImage(fine, normalization="flux")
+    fine.array[...] *= _circular_taper(n_fine)
+    profile = galsim.InterpolatedImage(fine, flux=1.0)
     size = instrument.psf_size_px
     effective = profile.drawImage(nx=size, ny=size, scale=scale, method="auto").array.astype(float)
     effective /= effective.sum()

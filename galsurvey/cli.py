@@ -1,0 +1,149 @@
+"""The ``galsurvey`` command: parse, call one library function, report.
+
+Nothing scientific lives here. A :class:`~galsurvey.errors.GalSurveyError` or a usage error
+becomes one line on stderr and exit status 2; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import click
+
+from . import __version__
+from .config import DEPTH_PRESETS, SimulationConfig, dump_config, load_config
+from .errors import GalSurveyError
+
+__all__ = ["cli", "main", "run_main"]
+
+_CONFIG = click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+                       help="Pipeline YAML (default: built-in CANDELS-Wide F160W, as pipelines/candels_f160w.yaml).")
+_DEPTH = click.option("--depth", type=click.Choice(sorted(DEPTH_PRESETS)),
+                      help="CANDELS depth preset for the noise (overrides the config's noise depth).")
+_WORKERS = click.option("--workers", type=int, default=None, help="Processes to use (default: all cores).")
+_OVERWRITE = click.option("--overwrite", is_flag=True, help="Replace existing outputs (once the new ones are complete).")
+_QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
+
+
+def _resolve_config(config_path: Path | None, depth: str | None) -> SimulationConfig:
+    config = load_config(config_path)
+    if depth is not None:
+        config = config.replace(noise=dataclasses.replace(config.noise, **DEPTH_PRESETS[depth]))
+    return config
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="galsurvey")
+def cli():
+    """galsurvey: galaxy morphology for surveys, from simulated or real mosaics to catalogs."""
+
+
+@cli.group()
+def simulate():
+    """Simulate HST/CANDELS-like stamps and mosaics with known truth."""
+
+
+@simulate.command("stamps")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--n", "n", type=int, required=True, help="Number of 128x128 stamps.")
+@click.option("--seed", type=int, required=True, help="Seed; the same seed gives the same stamps.")
+@click.option("--model", type=click.Choice(["sersic", "bulge-disk"]), default="sersic", show_default=True,
+              help="One Sérsic component, or bulge + disk.")
+@click.option("--chunk", type=int, default=64, show_default=True, help="Stamps per Zarr chunk and per task.")
+@_CONFIG
+@_DEPTH
+@_WORKERS
+@_OVERWRITE
+@_QUIET
+def simulate_stamps_cmd(out, n, seed, model, chunk, config_path, depth, workers, overwrite, quiet):
+    """Simulate N stamps into the stamp-store directory OUT (stamps.zarr + truth.parquet)."""
+    from .sim.stamps import simulate_stamps
+
+    config = _resolve_config(config_path, depth)
+    result = simulate_stamps(out, n, seed, model=model, config=config, workers=workers, chunk=chunk,
+                             overwrite=overwrite, progress=not quiet)
+    click.echo(f"wrote {result.n_stamps} {model} stamps to {result.path} "
+               f"(background rms {result.background_rms:.5f} e-/s per pixel)")
+
+
+@simulate.command("mosaic")
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--size", nargs=2, type=int, required=True, metavar="NX NY", help="Mosaic size in pixels.")
+@click.option("--seed", type=int, required=True, help="Seed; the same seed gives the same mosaic.")
+@click.option("--noise-map", type=click.Choice(["rms", "weight"]), default=None,
+              help="Also write an rms map (<stem>_rms.fits) or a weight map (<stem>_wht.fits).")
+@_CONFIG
+@_DEPTH
+@_WORKERS
+@_OVERWRITE
+@_QUIET
+def simulate_mosaic_cmd(out, size, seed, noise_map, config_path, depth, workers, overwrite, quiet):
+    """Simulate a CANDELS-like mosaic OUT.fits and its truth catalog <stem>_truth.parquet."""
+    from .sim.mosaic import simulate_mosaic
+
+    config = _resolve_config(config_path, depth)
+    result = simulate_mosaic(out, size[0], size[1], seed, config=config, noise_map=noise_map, workers=workers,
+                             overwrite=overwrite, progress=not quiet)
+    click.echo(f"wrote {result.nx}x{result.ny} mosaic {result.path} with {result.n_objects} objects; "
+               f"truth in {result.truth_path}" + (f"; noise map {result.noise_map_path}" if result.noise_map_path else ""))
+
+
+@cli.command("config")
+@_CONFIG
+@_DEPTH
+def config_cmd(config_path, depth):
+    """Print the resolved configuration as YAML (the defaults, or a pipeline file's)."""
+    click.echo(dump_config(_resolve_config(config_path, depth)), nl=False)
+
+
+_DEMO_MARKER = "galsurvey-demo.json"
+
+
+@cli.command("demo")
+@click.option("-o", "--outdir", type=click.Path(file_okay=False, path_type=Path), default=Path("galsurvey-demo"),
+              show_default=True, help="Directory for the demo's outputs (a previous demo there is replaced).")
+@click.option("--size", type=int, default=1024, show_default=True, help="Side of the demo mosaic, pixels.")
+@_QUIET
+def demo_cmd(outdir, size, quiet):
+    """Simulate a small CANDELS-like mosaic with its truth catalog and say where it is."""
+    from .errors import OutputExistsError
+    from .sim.mosaic import simulate_mosaic
+
+    if outdir.exists() and not (outdir / _DEMO_MARKER).exists():
+        raise OutputExistsError(f"{outdir} exists and is not a galsurvey demo directory; choose another --outdir")
+    outdir.mkdir(parents=True, exist_ok=True)
+    result = simulate_mosaic(outdir / "mosaic.fits", size, size, seed=2017, noise_map="rms",
+                             overwrite=True, progress=not quiet)
+    (outdir / _DEMO_MARKER).write_text(json.dumps({"galsurvey_version": __version__, "mosaic": "mosaic.fits"}))
+    click.echo(f"demo mosaic: {result.path} ({result.nx}x{result.ny} px, {result.n_objects} objects)\n"
+               f"truth catalog: {result.truth_path}\nrms map: {result.noise_map_path}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``galsurvey`` console script; returns the exit status."""
+    try:
+        cli.main(args=argv, prog_name="galsurvey", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.Abort:
+        click.echo("galsurvey: aborted", err=True)
+        return 130
+    except click.ClickException as exc:
+        click.echo(f"galsurvey: error: {exc.format_message()}", err=True)
+        return 2
+    except GalSurveyError as exc:
+        click.echo(f"galsurvey: error: {exc}", err=True)
+        return 2
+    return 0
+
+
+def run_main() -> None:
+    """Console-script wrapper: exit with :func:`main`'s status."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    run_main()

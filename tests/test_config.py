@@ -1,0 +1,60 @@
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from galsurvey.config import (SersicPriors, SimulationConfig, config_from_dict, dump_config, load_config)
+from galsurvey.errors import ConfigError, InputError
+
+PIPELINES = Path(__file__).parents[1] / "pipelines"
+
+
+def test_default_pipeline_file_is_the_builtin_default():
+    assert load_config(PIPELINES / "candels_f160w.yaml") == SimulationConfig()
+
+
+def test_deep_pipeline_changes_only_the_depth():
+    deep = load_config(PIPELINES / "candels_f160w_deep.yaml")
+    assert deep.noise.depth_5sigma_ab == 27.7
+    assert deep.replace(noise=SimulationConfig().noise) == SimulationConfig()
+
+
+def test_dump_load_round_trip(tmp_path):
+    config = SimulationConfig(sersic=dataclasses.replace(SersicPriors(), n_range=(0.5, 4.0), n_grid_size=0))
+    path = tmp_path / "c.yaml"
+    path.write_text(dump_config(config))
+    assert load_config(path) == config
+
+
+@pytest.mark.parametrize("n_range", [(0.2, 6.0), (0.5, 6.3), (3.0, 2.0)])
+def test_sersic_n_outside_galsim_range_is_refused(n_range):
+    with pytest.raises(ConfigError, match=r"sersic\.n_range.*GalSim renders Sérsic n only in \[0.3, 6.2\]"):
+        SersicPriors(n_range=n_range)
+
+
+def test_bad_yaml_value_names_file_and_field(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("sersic:\n  n_range: [0.1, 6.0]\n")
+    with pytest.raises(ConfigError, match=r"bad\.yaml: sersic\.n_range"):
+        load_config(path)
+
+
+def test_unknown_field_suggests_the_right_one():
+    with pytest.raises(ConfigError, match=r"noise\.depth_5sigma.*did you mean 'depth_5sigma_ab'"):
+        config_from_dict({"noise": {"depth_5sigma": 27.0}})
+    with pytest.raises(ConfigError, match=r"did you mean 'sersic'"):
+        config_from_dict({"sersik": {}})
+
+
+def test_unreadable_or_invalid_yaml(tmp_path):
+    with pytest.raises(InputError, match="cannot read config"):
+        load_config(tmp_path / "missing.yaml")
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("sersic: [unclosed\n")
+    with pytest.raises(InputError, match="is not valid YAML"):
+        load_config(bad)
+
+
+def test_configs_are_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        SimulationConfig().noise.depth_5sigma_ab = 20.0
