@@ -99,6 +99,77 @@ def config_cmd(config_path, depth):
     click.echo(dump_config(_resolve_config(config_path, depth)), nl=False)
 
 
+@cli.command("train")
+@click.argument("config_path", metavar="CONFIG.yaml", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Directory for checkpoints and the final model.pt + model_card.json.")
+@click.option("--resume", is_flag=True, help="Continue from OUT/checkpoint.pt.")
+@click.option("--epochs", type=int, default=None, help="Override the config's number of epochs.")
+@click.option("--n-train", type=int, default=None, help="Override: use only the first N training stamps.")
+@click.option("--epochs-this-run", type=int, default=None,
+              help="Stop after this many epochs (continue later with --resume), e.g. within a job's wall time.")
+@_QUIET
+def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, quiet):
+    """Train the single-Sérsic CNN described by CONFIG.yaml (see pipelines/train_sersic.yaml)."""
+    from .config import load_training_config
+    from .nets.train import train
+
+    config, base = load_training_config(config_path)
+    overrides = {k: v for k, v in (("epochs", epochs), ("n_train", n_train)) if v is not None}
+    config = dataclasses.replace(config, **overrides)
+    result = train(config, out_dir, base_dir=base, resume=resume, progress=not quiet, epochs_this_run=epochs_this_run)
+    if result is None:
+        click.echo(f"stopped after {epochs_this_run} epochs; continue with --resume (checkpoint in {out_dir})")
+        return
+    click.echo(f"trained {config.architecture} in {result.seconds:.0f} s; validation NLL {result.val_loss:.3f}; "
+               f"model in {result.weights}, card {result.card}")
+
+
+@cli.command("measure")
+@click.argument("stamps", type=click.Path(path_type=Path))
+@click.option("-o", "--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Output Parquet table, one row per stamp.")
+@click.option("--baseline", is_flag=True, help="Also run the classical Sérsic fit (pyimfit): the fit_* columns.")
+@click.option("--fit-init", type=click.Choice(["moments", "cnn"]), default="moments", show_default=True,
+              help="Starting values of the classical fit.")
+@click.option("--psf", "psf_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="PSF FITS image (default: the store's PSF, or the F160W model for FITS input).")
+@click.option("--pixel-scale", type=float, default=None, help="Pixel scale, arcsec (default: from the input).")
+@click.option("--zeropoint", type=float, default=None, help="AB zero point (default: from the input).")
+@click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Model directory (default: the shipped single-Sérsic model).")
+@_WORKERS
+@_OVERWRITE
+@_QUIET
+def measure_cmd(stamps, out_path, baseline, fit_init, psf_path, pixel_scale, zeropoint, model_dir, workers,
+                overwrite, quiet):
+    """Measure the stamps in STAMPS (a stamp store, a FITS cube or a 2-D FITS stamp)."""
+    from .measure import measure
+
+    result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale,
+                     zero_point=zeropoint, model_dir=model_dir, fit_init=fit_init, workers=workers,
+                     overwrite=overwrite, progress=not quiet)
+    line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
+            f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
+    if result.fit_seconds is not None:
+        line += f", classical fit {result.fit_seconds:.1f} s ({result.fit_seconds / result.cnn_seconds:.0f}x slower)"
+    click.echo(line)
+
+
+@cli.command("evaluate")
+@click.argument("pred", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--truth", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Truth table of the same stamps (truth.parquet of the stamp store).")
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Directory for metrics.md, metrics.json and the figures.")
+def evaluate_cmd(pred, truth, out_dir):
+    """Bias, dispersion, outliers and coverage per magnitude bin, CNN beside the classical fit."""
+    from .evaluate import evaluate
+
+    evaluate(pred, truth, out_dir)
+    click.echo(f"wrote {out_dir / 'metrics.md'}, {out_dir / 'metrics.json'} and {out_dir / 'error_vs_mag.png'}")
+
+
 _DEMO_MARKER = "galsurvey-demo.json"
 
 

@@ -27,8 +27,10 @@ __all__ = [
     "NoiseModel",
     "SersicPriors",
     "SimulationConfig",
+    "TrainingConfig",
     "dump_config",
     "load_config",
+    "load_training_config",
 ]
 
 #: GalSim's supported range of the Sérsic index.
@@ -392,3 +394,85 @@ def dump_config(config: SimulationConfig) -> str:
     """YAML text of a configuration; ``load_config`` of it gives the same object back."""
     return yaml.dump(config.to_dict(), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
                      allow_unicode=True)
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """Training of the single-Sérsic CNN (``galsurvey train``; ``pipelines/train_sersic.yaml``).
+
+    Stores are stamp-store directories made by ``galsurvey simulate stamps``; relative
+    paths are taken from the directory of the YAML file.
+    """
+
+    train_store: str = "data/train"
+    """Training stamp store (24,000 stamps in the paper's split)."""
+    val_store: str = "data/val"
+    """Validation stamp store (6,000)."""
+    n_train: int = 0
+    """Use only the first n_train training stamps (0 = all)."""
+    n_val: int = 0
+    """Use only the first n_val validation stamps (0 = all)."""
+    architecture: str = "galnet"
+    """``galnet`` (default) or ``paper`` (Tuccillo et al. 2017)."""
+    width: int = 32
+    """Channel width of galnet's first stage."""
+    stem_stride: int = 4
+    """Downsampling of galnet's stem convolution (2 or 4)."""
+    optimizer: str = "adamw"
+    """``adamw`` or ``sgd`` (with Nesterov momentum 0.9; the paper's choice)."""
+    learning_rate: float = 2e-3
+    """Peak learning rate of the one-cycle schedule."""
+    weight_decay: float = 1e-4
+    """Decoupled weight decay."""
+    epochs: int = 30
+    """Passes over the training set."""
+    batch_size: int = 128
+    """Stamps per optimizer step."""
+    augment: bool = True
+    """Random flips and transposes (with the PA transformed to match)."""
+    bf16: str = "auto"
+    """``auto`` (bf16 autocast where the CPU has AMX/AVX512-BF16), ``on`` or ``off``."""
+    threads: int = 0
+    """Torch threads (0 = all cores)."""
+    seed: int = 0
+    """Seed of initialization, shuffling and augmentation."""
+
+    def __post_init__(self):
+        if self.architecture not in ("galnet", "paper"):
+            raise ConfigError("training.architecture", self.architecture, "expected galnet or paper")
+        if self.optimizer not in ("adamw", "sgd"):
+            raise ConfigError("training.optimizer", self.optimizer, "expected adamw or sgd")
+        if self.bf16 not in ("auto", "on", "off"):
+            raise ConfigError("training.bf16", self.bf16, "expected auto, on or off")
+        if self.stem_stride not in (2, 4):
+            raise ConfigError("training.stem_stride", self.stem_stride, "expected 2 or 4")
+        for name in ("epochs", "batch_size", "width"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ConfigError(f"training.{name}", value, "expected a positive integer")
+        for name in ("n_train", "n_val", "threads", "seed"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 0):
+                raise ConfigError(f"training.{name}", value, "expected a non-negative integer")
+        _check_positive("training.learning_rate", self.learning_rate)
+
+
+def load_training_config(path: str | Path) -> tuple[TrainingConfig, Path]:
+    """Read the ``training:`` section of a YAML file; returns it and the file's directory.
+
+    Raises
+    ------
+    InputError, ConfigError
+        As :func:`load_config`.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except OSError as exc:
+        raise InputError(f"cannot read training config {path}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"training config {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+    if not isinstance(data, dict) or set(data) - {"training"}:
+        raise ConfigError(f"{path}", sorted(data) if isinstance(data, dict) else data,
+                          "expected a single 'training:' section")
+    return _build_section(TrainingConfig, "training", data.get("training")), path.parent

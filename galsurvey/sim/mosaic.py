@@ -31,7 +31,7 @@ from .noise import NoiseField, add_source_poisson, noise_field
 from .priors import draw_bulge_disk, log_uniform, n_values
 from .profiles import bulge_disk_profile, bulge_disk_total_re, sersic_profile
 from .psf import build_psf
-from .stamps import _compute, _component
+from .stamps import _component, compute
 
 __all__ = ["MosaicSimulation", "draw_objects", "mosaic_truth_schema", "simulate_mosaic"]
 
@@ -266,7 +266,7 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
             inside = (x + r >= x0 - 0.5) & (x - r < x1 + 0.5) & (y + r >= y0 - 0.5) & (y - r < y1 + 0.5)
             subset = {k: v[inside] for k, v in objects.items()}
             tasks.append(dask.delayed(_render_block)(writer, x0, y0, x1, y1, subset, config, noise, seed, block_id))
-        _compute(tasks, workers, progress)
+        compute(tasks, workers, progress)
         meta = {"galsurvey_version": __version__, "seed": seed, "nx": nx, "ny": ny, "mosaic": out.name,
                 "background_rms": noise.sigma, "config": config.to_dict()}
         write_table(objects, tmp_truth, schema=mosaic_truth_schema(), metadata=meta)

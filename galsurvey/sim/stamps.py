@@ -207,7 +207,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
                                         {k: v[start:start + chunk] for k, v in params.items()}, config, seed)
             for start in range(0, n, chunk)
         ]
-        _compute(tasks, workers, progress)
+        compute(tasks, workers, progress)
         truth = {"stamp_index": np.arange(n), "model": np.full(n, model),
                  **{k: v for k, v in params.items() if k not in ("dx", "dy")},
                  "flux": mag_to_flux(params["mag"], inst.zero_point_ab),
@@ -218,8 +218,8 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
     return StampSimulation(Path(out), n, model, seed, rms)
 
 
-def _compute(tasks, workers: int, progress: bool) -> None:
-    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar."""
+def compute(tasks, workers: int, progress: bool) -> tuple:
+    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar; their results."""
     from dask.diagnostics import ProgressBar
 
     scheduler = "threads" if workers == 1 else "processes"
@@ -227,7 +227,7 @@ def _compute(tasks, workers: int, progress: bool) -> None:
     if bar:
         bar.register()
     try:
-        dask.compute(*tasks, scheduler=scheduler, num_workers=workers)
+        return dask.compute(*tasks, scheduler=scheduler, num_workers=workers)
     finally:
         if bar:
             bar.unregister()

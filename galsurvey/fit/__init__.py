@@ -1,0 +1,1 @@
+"""Classical profile fits with pyimfit (Imfit): the baseline beside the CNN."""

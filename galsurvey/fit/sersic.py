@@ -1,0 +1,198 @@
+"""Single-Sérsic fits with pyimfit (Imfit's Levenberg–Marquardt), PSF-convolved.
+
+One stamp at a time (``fit_sersic``) or many in parallel Dask processes with one thread
+each (``fit_stamps``). Starting values come from image moments (the default, independent
+of the CNN) or from given parameters (e.g. the CNN's). Parameters go in and out in our
+conventions (``galsurvey.conventions``); the conversions to Imfit's happen there.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..conventions import STAMP_CENTER, flux_to_mag, imfit_to_sersic, sersic_to_imfit, wrap_pa
+from ..moments import image_moments
+
+__all__ = ["FIT_STATUSES", "FitSettings", "fit_sersic", "fit_stamps", "moment_guess"]
+
+FIT_STATUSES = ("converged", "hit_bound", "failed")
+PARAMETERS = ("mag", "re", "n", "q", "pa")
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """Bounds and options of the single-Sérsic fit."""
+
+    n_range: tuple[float, float] = (0.2, 8.0)
+    """Bounds of the Sérsic index."""
+    q_min: float = 0.05
+    """Smallest axis ratio (largest ellipticity 1 - q_min)."""
+    re_range_px: tuple[float, float] = (0.2, 400.0)
+    """Bounds of the semi-major half-light radius, pixels."""
+    center_box_px: float = 4.0
+    """The centre may move this far from its start, pixels per axis."""
+    ftol: float = 1e-8
+    """Imfit's relative tolerance on chi² for convergence."""
+
+
+def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
+                 pixel_scale_arcsec: float, mask: np.ndarray | None = None) -> dict:
+    """Starting parameters from image moments around the stamp centre (our conventions)."""
+    c = float(STAMP_CENTER)
+    m = image_moments(image, mask=mask, radius_px=40, center=(c, c), threshold=2.0 * background_rms, psf=psf)
+    ny, nx = image.shape
+    yy, xx = np.mgrid[:ny, :nx]
+    window = (xx - c) ** 2 + (yy - c) ** 2 <= 40**2
+    if mask is not None:
+        window &= ~mask
+    flux = float(np.nansum(image[window]))
+    if not np.isfinite(m.x) or not flux > 0:
+        return {"x": c, "y": c, "mag": zero_point - 2.5 * np.log10(max(flux, 1e-3)), "re": 3 * pixel_scale_arcsec,
+                "n": 1.5, "q": 0.7, "pa": 0.0}
+    q = float(np.clip(m.q, 0.1, 0.95))
+    # A Gaussian has semi-major Re = 1.177 sigma_major; sigma_px is the geometric mean.
+    re_px = max(1.177 * m.sigma_px / np.sqrt(q), 0.6)
+    return {"x": float(np.clip(m.x, c - 3, c + 3)), "y": float(np.clip(m.y, c - 3, c + 3)),
+            "mag": float(flux_to_mag(flux, zero_point)), "re": re_px * pixel_scale_arcsec, "n": 1.5, "q": q,
+            "pa": float(m.pa_deg)}
+
+
+def _model(start: dict, settings: FitSettings, zero_point: float, scale: float):
+    import pyimfit
+
+    p = sersic_to_imfit(x=start["x"], y=start["y"], mag=start["mag"], re_arcsec=start["re"], n=start["n"],
+                        q=start["q"], pa_deg=start["pa"], zero_point=zero_point, pixel_scale_arcsec=scale)
+    lo_n, hi_n = settings.n_range
+    lo_r, hi_r = settings.re_range_px
+    model = pyimfit.SimpleModelDescription()
+    box = settings.center_box_px
+    model.x0.setValue(p["X0"], [p["X0"] - box, p["X0"] + box])
+    model.y0.setValue(p["Y0"], [p["Y0"] - box, p["Y0"] + box])
+    sersic = pyimfit.make_imfit_function("Sersic")
+    sersic.PA.setValue(p["PA"], [p["PA"] - 90.0, p["PA"] + 90.0])  # every orientation, no wrap
+    sersic.ell.setValue(float(np.clip(p["ell"], 0.0, 1 - settings.q_min - 1e-3)), [0.0, 1.0 - settings.q_min])
+    sersic.n.setValue(float(np.clip(p["n"], lo_n + 1e-3, hi_n - 1e-3)), [lo_n, hi_n])
+    sersic.I_e.setValue(p["I_e"], [p["I_e"] * 1e-5, p["I_e"] * 1e5])
+    sersic.r_e.setValue(float(np.clip(p["r_e"], lo_r + 1e-3, hi_r - 1e-3)), [lo_r, hi_r])
+    model.addFunction(sersic)
+    return model
+
+
+def _errors(values: dict, errs: dict, zero_point: float, scale: float) -> dict:
+    """1-sigma errors in our parameters from Imfit's, propagated to first order (no covariances)."""
+    out = {"re": errs["r_e"] * scale, "n": errs["n"], "q": errs["ell"], "pa": errs["PA"]}
+    # d mag from I_e, r_e, n, ell by finite differences of the total-flux formula.
+    base = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=scale)["mag"]
+    var = 0.0
+    for key in ("I_e", "r_e", "n", "ell"):
+        step = max(abs(values[key]) * 1e-4, 1e-8)
+        shifted = dict(values, **{key: values[key] + step})
+        dmag = (imfit_to_sersic(shifted, zero_point=zero_point, pixel_scale_arcsec=scale)["mag"] - base) / step
+        var += (dmag * errs[key]) ** 2
+    out["mag"] = float(np.sqrt(var))
+    return out
+
+
+def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
+               pixel_scale_arcsec: float, exposure_time_s: float | None = None, mask: np.ndarray | None = None,
+               start: dict | None = None, settings: FitSettings = FitSettings()) -> dict:
+    """Fit one stamp with a PSF-convolved Sérsic; returns our parameters, errors and status.
+
+    Parameters
+    ----------
+    image : (S, S) array, e-/s
+    psf : (P, P) array
+        Effective PSF at the image's pixel scale (normalized by Imfit).
+    background_rms : float
+        Per-pixel background rms, e-/s. The per-pixel sigma is
+        ``sqrt(background_rms² + max(image, 0) / exposure_time_s)`` (the source term only
+        when ``exposure_time_s`` is given).
+    mask : (S, S) bool array, optional
+        True for pixels to ignore (neighbours, bad pixels). Non-finite pixels are always ignored.
+    start : dict, optional
+        Starting ``x, y, mag, re, n, q, pa`` (our conventions); default from moments.
+
+    Returns
+    -------
+    dict
+        ``mag, re, n, q, pa, x, y``, their ``*_err`` (Imfit's formal errors), ``chi2nu``,
+        ``status`` (converged / hit_bound / failed), ``time_s`` and ``start`` (the guess used).
+    """
+    import pyimfit
+
+    t0 = time.perf_counter()
+    image = np.asarray(image, dtype=np.float64)
+    bad = ~np.isfinite(image)
+    if mask is not None:
+        bad |= np.asarray(mask, dtype=bool)
+    clean = np.where(bad, 0.0, image)
+    var = np.full(image.shape, float(background_rms) ** 2)
+    if exposure_time_s:
+        var = var + np.clip(clean, 0.0, None) / exposure_time_s
+    if start is None:
+        start = moment_guess(clean, psf=psf, background_rms=background_rms, zero_point=zero_point,
+                             pixel_scale_arcsec=pixel_scale_arcsec, mask=bad)
+    result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
+    result.update({"chi2nu": np.nan, "status": "failed", "start": start})
+    try:
+        fitter = pyimfit.Imfit(_model(start, settings, zero_point, pixel_scale_arcsec), psf=np.asarray(psf, float),
+                               maxThreads=1)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            fit = fitter.fit(clean, error=np.sqrt(var), mask=bad.astype(np.int32), solver="LM", ftol=settings.ftol)
+    except Exception as exc:  # noqa: BLE001 - a failed fit is a result, not a crash
+        result["time_s"] = time.perf_counter() - t0
+        result["error"] = f"{type(exc).__name__}: {exc}"
+        return result
+    names = ["X0", "Y0", "PA", "ell", "n", "I_e", "r_e"]
+    values = dict(zip(names, fit.params, strict=True))
+    errs = dict(zip(names, fit.paramErrs, strict=True))
+    ours = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=pixel_scale_arcsec)
+    our_errs = _errors(values, errs, zero_point, pixel_scale_arcsec)
+    result.update({"mag": ours["mag"], "re": ours["re_arcsec"], "n": ours["n"], "q": ours["q"],
+                   "pa": float(wrap_pa(ours["pa_deg"])), "x": ours["x"], "y": ours["y"],
+                   "x_err": errs["X0"], "y_err": errs["Y0"], "chi2nu": float(fit.fitStatReduced)})
+    result.update({f"{k}_err": v for k, v in our_errs.items()})
+    if not fit.fitConverged:
+        result["status"] = "failed"
+    elif fitter.nPegged > 0:
+        result["status"] = "hit_bound"
+    else:
+        result["status"] = "converged"
+    result["time_s"] = time.perf_counter() - t0
+    return result
+
+
+def _fit_chunk(images, masks, starts, rms, kwargs):
+    return [fit_sersic(img, mask=m, start=s, background_rms=float(r), **kwargs)
+            for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
+
+
+def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,
+               starts=None, workers: int | None = None, chunk: int = 8, progress: bool = False) -> list[dict]:
+    """Fit many stamps in parallel Dask processes (one Imfit thread each); results in input order.
+
+    ``background_rms`` is a scalar or one value per stamp, ``masks`` None or one (S, S) bool
+    array per stamp, ``starts`` None or one start dict (or None, for moments) per stamp.
+    """
+    import os
+
+    import dask
+
+    from ..sim.stamps import compute
+
+    n = len(images)
+    rms = np.broadcast_to(np.asarray(background_rms, dtype=float), (n,))
+    masks = [None] * n if masks is None else masks
+    starts = [None] * n if starts is None else list(starts)
+    kwargs = {"psf": np.asarray(psf, dtype=float), "zero_point": zero_point, "pixel_scale_arcsec": pixel_scale_arcsec,
+              "exposure_time_s": exposure_time_s}
+    tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
+                                      starts[i:i + chunk], rms[i:i + chunk], kwargs)
+             for i in range(0, n, chunk)]
+    parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress)
+    return [r for part in parts for r in part]

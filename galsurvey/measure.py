@@ -1,0 +1,255 @@
+"""``galsurvey measure``: CNN parameters (and optionally the classical fit) of a set of stamps.
+
+Inputs: a Zarr stamp store, a FITS cube (N, S, S) or a single 2-D FITS stamp. Output: one
+Parquet row per stamp with the ``cnn_*`` columns, their errors and ``cnn_chi2nu`` (the
+model-consistency check), and with ``baseline`` the ``fit_*`` twins. Units are in the
+Parquet field metadata; timings and provenance in the file metadata.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .conventions import mag_to_flux
+from .errors import InputError
+from .io.outputs import atomic_output
+from .io.tables import Column, write_table
+
+__all__ = ["CNN_FLAGS", "MeasureResult", "StampInput", "measure", "measure_schema", "read_stamp_input"]
+
+#: Bits of ``cnn_flags``.
+CNN_FLAGS = {
+    1: "stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu)",
+    2: "stamp has no finite pixel: no CNN parameters",
+}
+
+_UNITS = {"mag": "mag(AB)", "re": "arcsec", "n": "", "q": "", "pa": "deg"}
+_WHAT = {"mag": "total magnitude", "re": "semi-major half-light radius", "n": "Sérsic index",
+         "q": "axis ratio b/a", "pa": "position angle from +y, counter-clockwise"}
+
+
+def measure_schema(baseline: bool) -> list[Column]:
+    """Columns of a ``measure`` table."""
+    cols = [Column("stamp_index", "", "index of the stamp in the input")]
+    for prefix, who in (("cnn", "CNN"), ("fit", "classical Sérsic fit (pyimfit)")):
+        if prefix == "fit" and not baseline:
+            break
+        for p in _UNITS:
+            cols.append(Column(f"{prefix}_{p}", _UNITS[p], f"{who}: {_WHAT[p]}"))
+            cols.append(Column(f"{prefix}_{p}_err", _UNITS[p], f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
+        cols.append(Column(f"{prefix}_chi2nu", "", f"{who}: reduced chi² of the PSF-convolved model against the stamp"))
+    cols.insert(len(_UNITS) * 2 + 2, Column("cnn_flags", "", "bit flags: " + "; ".join(
+        f"{bit} = {text}" for bit, text in CNN_FLAGS.items())))
+    if baseline:
+        cols += [Column("fit_status", "", "converged, hit_bound or failed"),
+                 Column("fit_time_s", "s", "wall time of this fit on one core")]
+    return cols
+
+
+@dataclass(frozen=True)
+class StampInput:
+    """Stamps to measure and what is known about them."""
+
+    images: object  # (N, S, S) array-like (a zarr array reads lazily)
+    pixel_scale_arcsec: float
+    zero_point: float
+    psf: np.ndarray
+    background_rms: np.ndarray  # (N,)
+    exposure_time_s: float | None
+    source: str
+
+
+def _estimate_rms(images: np.ndarray) -> np.ndarray:
+    """Background rms per stamp from its outer pixels (beyond 48 px of the centre), 3-sigma clipped MAD."""
+    from astropy.stats import sigma_clipped_stats
+
+    n, s, _ = images.shape
+    yy, xx = np.mgrid[:s, :s] - s // 2
+    outer = xx**2 + yy**2 > (0.375 * s) ** 2
+    rms = np.empty(n)
+    for i in range(n):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rms[i] = sigma_clipped_stats(images[i][outer], sigma=3.0, stdfunc="mad_std")[2]
+    return rms
+
+
+def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point=None) -> StampInput:
+    """Open the input of ``measure``: a stamp store, a FITS cube or a 2-D FITS stamp.
+
+    Raises
+    ------
+    InputError
+        For unreadable files, wrong dimensions, missing pixel scale or zero point, bad PSF.
+    """
+    from .io.fits import read_psf_image
+
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path} does not exist")
+    psf = read_psf_image(psf_path) if psf_path is not None else None
+    if path.is_dir():
+        from .io.stamps import open_stamps
+
+        stamps = open_stamps(path)
+        noise = stamps.attrs.get("noise", {})
+        n = len(stamps)
+        rms = np.full(n, float(noise["background_rms"])) if "background_rms" in noise else None
+        return StampInput(stamps.images, pixel_scale_arcsec or stamps.pixel_scale_arcsec,
+                          zero_point if zero_point is not None else stamps.zero_point_ab,
+                          psf if psf is not None else stamps.psf,
+                          rms if rms is not None else _estimate_rms(np.asarray(stamps.images[:])),
+                          noise.get("exposure_time_s"), str(path))
+    return _read_fits_stamps(path, psf, pixel_scale_arcsec, zero_point)
+
+
+def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point) -> StampInput:
+    from astropy.io import fits
+    from astropy.wcs import WCS
+    from astropy.wcs.utils import proj_plane_pixel_scales
+
+    try:
+        with fits.open(path, memmap=False) as hdul:
+            hdu = next((h for h in hdul if h.data is not None), None)
+            if hdu is None:
+                raise InputError(f"{path} has no image data; give a FITS cube (N, 128, 128) or a 2-D stamp")
+            data = np.asarray(hdu.data, dtype=np.float32)
+            header = hdu.header
+    except InputError:
+        raise
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"{path} is not a readable FITS file ({exc})") from None
+    if data.ndim == 2:
+        data = data[None]
+    if data.ndim != 3:
+        raise InputError(f"{path} holds a {data.ndim}-D array; give a 2-D stamp or an (N, S, S) cube")
+    if pixel_scale_arcsec is None:
+        if "PIXSCALE" in header:
+            pixel_scale_arcsec = float(header["PIXSCALE"])
+        else:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                wcs = WCS(header, naxis=2)
+            if wcs.has_celestial:
+                pixel_scale_arcsec = float(np.mean(proj_plane_pixel_scales(wcs.celestial)) * 3600.0)
+    if pixel_scale_arcsec is None:
+        raise InputError(f"{path} has neither PIXSCALE nor a celestial WCS; give --pixel-scale")
+    if zero_point is None:
+        for key in ("PHOTZP", "MAGZERO", "MAGZPT"):
+            if key in header:
+                zero_point = float(header[key])
+                break
+    if zero_point is None:
+        raise InputError(f"{path} has no PHOTZP or MAGZERO in its header; give --zeropoint")
+    if psf is None:
+        from .config import Instrument
+        from .sim.psf import build_psf
+
+        inst = Instrument()
+        if not np.isclose(pixel_scale_arcsec, inst.pixel_scale_arcsec, rtol=1e-3):
+            raise InputError(f"{path} has {pixel_scale_arcsec}″ pixels and no --psf was given; the default "
+                             f"F160W PSF is for {inst.pixel_scale_arcsec}″ pixels")
+        psf = build_psf(inst).image
+    exptime = float(header["EXPTIME"]) if "EXPTIME" in header else None
+    return StampInput(data, pixel_scale_arcsec, zero_point, psf, _estimate_rms(data), exptime, str(path))
+
+
+@dataclass(frozen=True)
+class MeasureResult:
+    """What ``measure`` wrote and how long each method took (wall, seconds)."""
+
+    path: Path
+    n_stamps: int
+    cnn_seconds: float
+    fit_seconds: float | None
+
+
+def cnn_measure(predictor, stamps: StampInput, *, batch_size: int = 1024) -> tuple[dict, float]:
+    """CNN parameters, errors, flags and cnn_chi2nu of every stamp, in batches; and the wall time."""
+    from .nets.render import chi2nu, render_sersic
+
+    n = stamps.images.shape[0]
+    columns: dict[str, list] = {}
+    t0 = time.perf_counter()
+    for i in range(0, n, batch_size):
+        images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
+        pred = predictor.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
+        s = images.shape[-1]
+        models = render_sersic(x=np.full(len(images), s // 2, float), y=np.full(len(images), s // 2, float),
+                               flux=mag_to_flux(pred["mag"], stamps.zero_point),
+                               re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
+                               pa_deg=pred["pa"], psf=stamps.psf, size=s)
+        chi2 = chi2nu(images, models, background_rms=stamps.background_rms[i:i + batch_size],
+                      exposure_time_s=stamps.exposure_time_s)
+        flags = np.where(pred["nan_fraction"] > 0, 1, 0) | np.where(pred["nan_fraction"] >= 1, 2, 0)
+        for key in ("mag", "re", "n", "q", "pa"):
+            for suffix in ("", "_err"):
+                values = np.where(flags & 2, np.nan, pred[key + suffix])
+                columns.setdefault(f"cnn_{key}{suffix}", []).append(values)
+        columns.setdefault("cnn_chi2nu", []).append(np.where(flags & 2, np.nan, chi2))
+        columns.setdefault("cnn_flags", []).append(flags.astype(np.int32))
+    seconds = time.perf_counter() - t0
+    return {k: np.concatenate(v) for k, v in columns.items()}, seconds
+
+
+def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
+            zero_point=None, model_dir=None, fit_init: str = "moments", workers: int | None = None,
+            overwrite: bool = False, progress: bool = True) -> MeasureResult:
+    """Measure every stamp of ``stamps_path`` with the CNN (and the classical fit) into ``out_path``.
+
+    Raises
+    ------
+    InputError
+        For bad inputs, or stamps the model was not trained for (size, pixel scale).
+    """
+    from .nets.device import set_threads
+    from .nets.predict import Predictor
+
+    if fit_init not in ("moments", "cnn"):
+        raise InputError(f"--fit-init must be moments or cnn, got {fit_init!r}")
+    out_path = Path(out_path)
+    if out_path.exists() and not overwrite:
+        from .errors import OutputExistsError
+
+        raise OutputExistsError(f"{out_path} already exists; choose another output or pass --overwrite")
+    stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
+                              zero_point=zero_point)
+    predictor = Predictor.load(model_dir)
+    predictor.check_stamps(tuple(stamps.images.shape), stamps.pixel_scale_arcsec)
+    set_threads(workers or 0)
+    columns, cnn_seconds = cnn_measure(predictor, stamps)
+    n = stamps.images.shape[0]
+    columns["stamp_index"] = np.arange(n)
+    fit_seconds = None
+    if baseline:
+        from .fit.sersic import fit_stamps
+
+        starts = None
+        if fit_init == "cnn":
+            starts = [None if not np.isfinite(columns["cnn_mag"][i]) else
+                      {"x": 64.0, "y": 64.0, **{p: float(columns[f"cnn_{p}"][i]) for p in _UNITS}} for i in range(n)]
+        t0 = time.perf_counter()
+        fits = fit_stamps(np.asarray(stamps.images[:]), psf=stamps.psf, background_rms=stamps.background_rms,
+                          zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                          exposure_time_s=stamps.exposure_time_s, starts=starts, workers=workers,
+                          progress=progress)
+        fit_seconds = time.perf_counter() - t0
+        for key in (*[f"{p}{s}" for p in _UNITS for s in ("", "_err")], "chi2nu", "status"):
+            columns[f"fit_{key}"] = np.array([f[key] for f in fits])
+        columns["fit_time_s"] = np.array([f["time_s"] for f in fits])
+    meta = {"galsurvey_version": __version__, "input": stamps.source, "n_stamps": n,
+            "model": predictor.card["name"], "model_sha256": predictor.card["sha256"],
+            "cnn_seconds": cnn_seconds, "cnn_seconds_per_stamp": cnn_seconds / max(n, 1),
+            "fit_seconds": fit_seconds, "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / n,
+            "fit_init": fit_init if baseline else None, "workers": workers or len(os.sched_getaffinity(0)),
+            "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
+    with atomic_output(out_path, overwrite=overwrite) as tmp:
+        write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)
+    return MeasureResult(out_path, n, cnn_seconds, fit_seconds)

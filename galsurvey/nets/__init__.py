@@ -1,0 +1,1 @@
+"""The CNN: architectures, parameter transforms, training and batched prediction."""

@@ -1,0 +1,38 @@
+"""CPU facts for the networks: bf16 support and thread counts."""
+
+from __future__ import annotations
+
+import functools
+import os
+
+import torch
+
+__all__ = ["autocast", "bf16_available", "set_threads"]
+
+
+@functools.lru_cache(maxsize=1)
+def bf16_available() -> bool:
+    """True where the CPU has bf16 matrix units (Intel AMX or AVX512-BF16)."""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = fh.read()
+    except OSError:
+        return False
+    return "amx_bf16" in flags or "avx512_bf16" in flags
+
+
+def use_bf16(setting: str) -> bool:
+    """Resolve a ``bf16`` setting (``auto``, ``on``, ``off``)."""
+    return setting == "on" or (setting == "auto" and bf16_available())
+
+
+def autocast(enabled: bool):
+    """bf16 autocast on the CPU, or a no-op context."""
+    return torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled)
+
+
+def set_threads(threads: int = 0) -> int:
+    """Set torch's intra-op threads (0 = the cores this process may use); returns the count."""
+    n = threads or len(os.sched_getaffinity(0))
+    torch.set_num_threads(n)
+    return n
