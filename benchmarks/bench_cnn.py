@@ -61,8 +61,9 @@ def main():
         pred = Predictor.load(bf16=bf16)
         out[f"cnn_{'bf16' if bf16 else 'fp32'}_stamps_per_s"] = round(_rate(lambda: pred.predict(images, batch_size=1024), args.n), 1)
         paper = Predictor(build_network("paper").eval().to(memory_format=torch.channels_last), pred.card, bf16)
+        few = images[:1024]
         out[f"paper_{'bf16' if bf16 else 'fp32'}_stamps_per_s"] = round(
-            _rate(lambda: paper.predict(images, batch_size=256), args.n, repeat=1), 1)
+            _rate(lambda: paper.predict(few, batch_size=256), len(few), repeat=1), 1)
     pred = Predictor.load()
     p = pred.predict(images)
     psf = stamps.psf

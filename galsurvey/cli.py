@@ -23,7 +23,8 @@ _CONFIG = click.option("--config", "config_path", type=click.Path(dir_okay=False
                        help="Pipeline YAML (default: built-in CANDELS-Wide F160W, as pipelines/candels_f160w.yaml).")
 _DEPTH = click.option("--depth", type=click.Choice(sorted(DEPTH_PRESETS)),
                       help="CANDELS depth preset for the noise (overrides the config's noise depth).")
-_WORKERS = click.option("--workers", type=int, default=None, help="Processes to use (default: all cores).")
+_WORKERS = click.option("--workers", type=click.IntRange(min=1), default=None,
+                        help="Processes to use (default: all cores).")
 _OVERWRITE = click.option("--overwrite", is_flag=True, help="Replace existing outputs (once the new ones are complete).")
 _QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
 

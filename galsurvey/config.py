@@ -96,6 +96,14 @@ class Instrument:
     def __post_init__(self):
         for name in ("pixel_scale_arcsec", "wavelength_nm", "diameter_m", "broadening_fwhm_arcsec"):
             _check_positive(f"instrument.{name}", getattr(self, name))
+        if not (isinstance(self.zero_point_ab, int | float) and 10 <= self.zero_point_ab <= 40):
+            raise ConfigError("instrument.zero_point_ab", self.zero_point_ab, "expected an AB zero point in [10, 40]")
+        if not 0 <= self.strut_thickness < 0.5:
+            raise ConfigError("instrument.strut_thickness", self.strut_thickness, "expected 0 <= thickness < 0.5")
+        if not (isinstance(self.strut_angle_deg, int | float) and math.isfinite(self.strut_angle_deg)):
+            raise ConfigError("instrument.strut_angle_deg", self.strut_angle_deg, "expected an angle in degrees")
+        if self.psf_file is not None and not isinstance(self.psf_file, str):
+            raise ConfigError("instrument.psf_file", self.psf_file, "expected a path to a FITS file")
         if not 0 <= self.obscuration < 1:
             raise ConfigError("instrument.obscuration", self.obscuration, "expected 0 <= obscuration < 1")
         if not (isinstance(self.psf_size_px, int) and self.psf_size_px >= 9 and self.psf_size_px % 2 == 1):
@@ -280,10 +288,14 @@ class MosaicConfig:
         _check_range("mosaic.star_mag_range", self.star_mag_range, 5, 35)
         if not 0 <= self.bulge_disk_fraction <= 1:
             raise ConfigError("mosaic.bulge_disk_fraction", self.bulge_disk_fraction, "expected 0..1")
+        if not 0 <= self.ra_center_deg < 360:
+            raise ConfigError("mosaic.ra_center_deg", self.ra_center_deg, "expected 0 <= RA < 360")
         if not -90 <= self.dec_center_deg <= 90:
             raise ConfigError("mosaic.dec_center_deg", self.dec_center_deg, "expected -90..90")
-        if not (isinstance(self.block_size_px, int) and 256 <= self.block_size_px <= 16384):
-            raise ConfigError("mosaic.block_size_px", self.block_size_px, "expected an integer 256..16384")
+        if not (isinstance(self.block_size_px, int) and 256 <= self.block_size_px <= 16384
+                and self.block_size_px % 128 == 0):
+            raise ConfigError("mosaic.block_size_px", self.block_size_px,
+                              "expected a multiple of 128 (the noise cell) in 256..16384")
         if not (isinstance(self.max_render_radius_px, int) and 16 <= self.max_render_radius_px <= 2048):
             raise ConfigError("mosaic.max_render_radius_px", self.max_render_radius_px, "expected 16..2048")
 
@@ -455,6 +467,11 @@ class TrainingConfig:
             if not (isinstance(value, int) and value >= 0):
                 raise ConfigError(f"training.{name}", value, "expected a non-negative integer")
         _check_positive("training.learning_rate", self.learning_rate)
+        if not (isinstance(self.weight_decay, int | float) and 0 <= self.weight_decay < 1):
+            raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
+        for name in ("train_store", "val_store"):
+            if not isinstance(getattr(self, name), str):
+                raise ConfigError(f"training.{name}", getattr(self, name), "expected a path to a stamp store")
 
 
 def load_training_config(path: str | Path) -> tuple[TrainingConfig, Path]:

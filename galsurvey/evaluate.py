@@ -70,7 +70,13 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict
         raise InputError(f"cannot read {pred_path} or {truth_path} as Parquet: {exc}") from None
     if "stamp_index" not in pred or "stamp_index" not in truth:
         raise InputError("both tables need a stamp_index column; give a 'galsurvey measure' table and a truth table")
-    data = pred.merge(truth, on="stamp_index", how="inner", validate="one_to_one")
+    missing = [p for p in PARAMETERS if p not in truth]
+    if missing:
+        raise InputError(f"{truth_path} has no {', '.join(missing)} columns; evaluate compares single-Sérsic "
+                         f"measurements with a single-Sérsic truth table")
+    if pred.stamp_index.duplicated().any() or truth.stamp_index.duplicated().any():
+        raise InputError("stamp_index repeats in a table; give one row per stamp")
+    data = pred.merge(truth, on="stamp_index", how="inner")
     if len(data) != len(pred):
         raise InputError(f"{len(pred) - len(data)} rows of {pred_path} have no truth in {truth_path}")
     meta = read_table_metadata(pred_path)

@@ -130,6 +130,9 @@ def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point) -> StampI
         data = data[None]
     if data.ndim != 3:
         raise InputError(f"{path} holds a {data.ndim}-D array; give a 2-D stamp or an (N, S, S) cube")
+    if data.shape[1] != data.shape[2]:
+        raise InputError(f"{path} holds {data.shape[2]}x{data.shape[1]}-pixel images; stamps must be square "
+                         f"(cut 128x128 stamps centred on the sources)")
     if pixel_scale_arcsec is None:
         if "PIXSCALE" in header:
             pixel_scale_arcsec = float(header["PIXSCALE"])
@@ -173,6 +176,7 @@ class MeasureResult:
 
 def cnn_measure(predictor, stamps: StampInput, *, batch_size: int = 1024) -> tuple[dict, float]:
     """CNN parameters, errors, flags and cnn_chi2nu of every stamp, in batches; and the wall time."""
+    from .moments import weighted_centroids
     from .nets.render import chi2nu, render_sersic
 
     n = stamps.images.shape[0]
@@ -182,7 +186,9 @@ def cnn_measure(predictor, stamps: StampInput, *, batch_size: int = 1024) -> tup
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
         pred = predictor.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
         s = images.shape[-1]
-        models = render_sersic(x=np.full(len(images), s // 2, float), y=np.full(len(images), s // 2, float),
+        # The CNN does not predict the centre: the model sits at the light's weighted centroid.
+        x, y = weighted_centroids(images)
+        models = render_sersic(x=x, y=y,
                                flux=mag_to_flux(pred["mag"], stamps.zero_point),
                                re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
                                pa_deg=pred["pa"], psf=stamps.psf, size=s)

@@ -12,7 +12,7 @@ import numpy as np
 
 from .conventions import galsim_beta_deg_to_pa
 
-__all__ = ["Moments", "image_moments"]
+__all__ = ["Moments", "image_moments", "weighted_centroids"]
 
 
 @dataclass(frozen=True)
@@ -98,3 +98,35 @@ def _second_moments(image: np.ndarray) -> tuple[float, float, float]:
     x, y = np.sum(image * xx) / total, np.sum(image * yy) / total
     return (float(np.sum(image * (xx - x) ** 2) / total), float(np.sum(image * (yy - y) ** 2) / total),
             float(np.sum(image * (xx - x) * (yy - y)) / total))
+
+
+def weighted_centroids(images: np.ndarray, *, sigma_px: float = 3.0, iterations: int = 4,
+                       max_shift_px: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian-weighted centroids (x, y) of (N, S, S) stamps near their centre pixel, 0-based.
+
+    Iterates a Gaussian window of ``sigma_px`` on the positive pixels, starting at the
+    stamp's centre pixel, and keeps the result within ``max_shift_px`` of it. Only the
+    pixels within ``max_shift_px + 3 sigma_px`` of the centre are read. NaN pixels count as
+    0; a stamp with no positive light gives the centre pixel.
+    """
+    images = np.asarray(images)
+    n, ny, nx = images.shape
+    cx, cy = nx // 2, ny // 2
+    h = int(np.ceil(max_shift_px + 3 * sigma_px))
+    crop = np.clip(np.nan_to_num(images[:, max(cy - h, 0):cy + h + 1, max(cx - h, 0):cx + h + 1]
+                                 .astype(np.float64)), 0.0, None)
+    gx = np.arange(max(cx - h, 0), min(cx + h + 1, nx), dtype=float)
+    gy = np.arange(max(cy - h, 0), min(cy + h + 1, ny), dtype=float)
+    x, y = np.full(n, float(cx)), np.full(n, float(cy))
+    for _ in range(iterations):
+        wx = np.exp(-0.5 * ((gx[None, :] - x[:, None]) / sigma_px) ** 2)
+        wy = np.exp(-0.5 * ((gy[None, :] - y[:, None]) / sigma_px) ** 2)
+        weight = crop * wy[:, :, None] * wx[:, None, :]
+        total = weight.sum(axis=(1, 2))
+        ok = total > 0
+        safe = np.where(ok, total, 1.0)
+        x = np.where(ok, np.einsum("nyx,x->n", weight, gx) / safe, cx)
+        y = np.where(ok, np.einsum("nyx,y->n", weight, gy) / safe, cy)
+        x = np.clip(x, cx - max_shift_px, cx + max_shift_px)
+        y = np.clip(y, cy - max_shift_px, cy + max_shift_px)
+    return x, y

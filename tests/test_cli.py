@@ -21,7 +21,7 @@ def test_version():
 
 
 @pytest.mark.parametrize("command", [[], ["simulate"], ["simulate", "stamps"], ["simulate", "mosaic"], ["config"],
-                                     ["demo"]])
+                                     ["demo"], ["train"], ["measure"], ["evaluate"]])
 def test_help_on_every_command(command):
     result = galsurvey(*command, "--help")
     assert result.returncode == 0 and "Usage: galsurvey" in result.stdout
@@ -92,3 +92,19 @@ def test_simulate_stamps_and_demo_end_to_end(tmp_path):
     assert galsurvey("demo", "--size", "256", "--quiet", cwd=tmp_path).returncode == 0
     (tmp_path / "elsewhere").mkdir()
     _assert_one_line_error(galsurvey("demo", "-o", "elsewhere", "--quiet", cwd=tmp_path), "is not a galsurvey demo")
+
+
+def test_measure_and_evaluate_commands(tmp_path):
+    assert galsurvey("simulate", "stamps", str(tmp_path / "s"), "--n", "2", "--seed", "3", "--workers", "1",
+                     "--quiet").returncode == 0
+    result = galsurvey("measure", str(tmp_path / "s"), "-o", str(tmp_path / "p.parquet"), "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert "measured 2 stamps" in result.stdout
+    _assert_one_line_error(galsurvey("measure", str(tmp_path / "s"), "-o", str(tmp_path / "p.parquet")),
+                           "already exists")
+    result = galsurvey("evaluate", str(tmp_path / "p.parquet"), "--truth", str(tmp_path / "s" / "truth.parquet"),
+                       "-o", str(tmp_path / "ev"))
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "ev" / "metrics.md").exists()
+    _assert_one_line_error(galsurvey("measure", str(tmp_path / "nothing"), "-o", str(tmp_path / "q.parquet")),
+                           "does not exist")

@@ -6,7 +6,7 @@ from astropy.wcs import WCS
 
 from galsurvey.config import Instrument
 from galsurvey.conventions import flux_to_mag
-from galsurvey.errors import InputError
+from galsurvey.errors import InputError, OutputExistsError
 from galsurvey.io.tables import read_table_metadata
 from galsurvey.sim.mosaic import simulate_mosaic
 from galsurvey.sim.psf import build_psf
@@ -96,3 +96,32 @@ def test_bad_mosaic_arguments_leave_nothing_behind(tmp_path):
     with pytest.raises(InputError, match="--noise-map must be rms or weight"):
         simulate_mosaic(tmp_path / "m.fits", 512, 512, seed=1, noise_map="variance")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_empty_mosaic_has_a_full_truth_schema(tmp_path, small_mosaic_config):
+    import dataclasses
+
+    import pyarrow.parquet as pq
+
+    empty = small_mosaic_config.replace(mosaic=dataclasses.replace(
+        small_mosaic_config.mosaic, galaxy_density_per_arcmin2=0, faint_density_per_arcmin2=0,
+        star_density_per_arcmin2=0))
+    sim = simulate_mosaic(tmp_path / "empty.fits", 256, 256, seed=1, config=empty, workers=1, progress=False)
+    schema = pq.read_schema(sim.truth_path)
+    assert sim.n_objects == 0 and str(schema.field("type").type) == "string"
+
+
+def test_block_size_does_not_change_the_mosaic(tmp_path, small_mosaic_config):
+    import dataclasses
+
+    big = small_mosaic_config.replace(mosaic=dataclasses.replace(small_mosaic_config.mosaic, block_size_px=512))
+    a = simulate_mosaic(tmp_path / "a.fits", 512, 384, seed=3, config=small_mosaic_config, workers=1, progress=False)
+    b = simulate_mosaic(tmp_path / "b.fits", 512, 384, seed=3, config=big, workers=1, progress=False)
+    np.testing.assert_array_equal(fits.getdata(a.path), fits.getdata(b.path))
+
+
+def test_existing_noise_map_is_refused_before_any_work(tmp_path):
+    (tmp_path / "m_rms.fits").write_bytes(b"mine")
+    with pytest.raises(OutputExistsError, match="m_rms.fits already exists"):
+        simulate_mosaic(tmp_path / "m.fits", 256, 256, seed=1, noise_map="rms", progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m_rms.fits"]

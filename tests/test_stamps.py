@@ -115,3 +115,16 @@ def test_bad_arguments(tmp_path, sersic_set):
     with pytest.raises(OutputExistsError, match="already exists"):
         simulate_stamps(sersic_set, 1, seed=1)
     assert not (tmp_path / "x").exists()
+
+
+def test_overwrite_replaces_a_stamp_store_but_never_a_foreign_directory(tmp_path):
+    out = tmp_path / "set"
+    simulate_stamps(out, 2, seed=1, workers=1, progress=False)
+    simulate_stamps(out, 3, seed=2, workers=1, progress=False, overwrite=True)
+    assert len(open_stamps(out)) == 3
+    mine = tmp_path / "my-data"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("precious")
+    with pytest.raises(OutputExistsError, match="not a galsurvey product of this kind"):
+        simulate_stamps(mine, 2, seed=1, workers=1, progress=False, overwrite=True)
+    assert (mine / "notes.txt").read_text() == "precious"

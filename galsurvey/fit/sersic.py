@@ -16,6 +16,7 @@ import numpy as np
 
 from ..conventions import STAMP_CENTER, flux_to_mag, imfit_to_sersic, sersic_to_imfit, wrap_pa
 from ..moments import image_moments
+from ..sim.psf import remove_pixel_response
 
 __all__ = ["FIT_STATUSES", "FitSettings", "fit_sersic", "fit_stamps", "moment_guess"]
 
@@ -37,6 +38,8 @@ class FitSettings:
     """The centre may move this far from its start, pixels per axis."""
     ftol: float = 1e-8
     """Imfit's relative tolerance on chi² for convergence."""
+    restart_chi2nu: float = 1.5
+    """A fit with a larger reduced chi² is retried from two other starts (n = 4 and n = 1)."""
 
 
 def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
@@ -106,7 +109,8 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     ----------
     image : (S, S) array, e-/s
     psf : (P, P) array
-        Effective PSF at the image's pixel scale (normalized by Imfit).
+        Effective (pixel-convolved) PSF at the image's pixel scale; its pixel response is
+        removed before Imfit, which integrates the model over pixels itself.
     background_rms : float
         Per-pixel background rms, e-/s. The per-pixel sigma is
         ``sqrt(background_rms² + max(image, 0) / exposure_time_s)`` (the source term only
@@ -120,10 +124,9 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     -------
     dict
         ``mag, re, n, q, pa, x, y``, their ``*_err`` (Imfit's formal errors), ``chi2nu``,
-        ``status`` (converged / hit_bound / failed), ``time_s`` and ``start`` (the guess used).
+        ``status`` (converged / hit_bound / failed) of the best of the tries, ``time_s`` (all
+        tries) and ``start`` (the first guess).
     """
-    import pyimfit
-
     t0 = time.perf_counter()
     image = np.asarray(image, dtype=np.float64)
     bad = ~np.isfinite(image)
@@ -136,34 +139,49 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     if start is None:
         start = moment_guess(clean, psf=psf, background_rms=background_rms, zero_point=zero_point,
                              pixel_scale_arcsec=pixel_scale_arcsec, mask=bad)
+    psf_fit = remove_pixel_response(psf)  # Imfit integrates over pixels itself
+    best = _run_imfit(clean, np.sqrt(var), bad, psf_fit, start, settings, zero_point, pixel_scale_arcsec)
+    # Levenberg–Marquardt can settle in a wrong minimum (seen for compact galaxies started
+    # from moments); if the fit is poor, try two other starts and keep the best chi².
+    if not best["chi2nu"] <= settings.restart_chi2nu:
+        for n_start, re_factor in ((4.0, 0.5), (1.0, 2.0)):
+            alternative = dict(start, n=n_start, re=start["re"] * re_factor)
+            trial = _run_imfit(clean, np.sqrt(var), bad, psf_fit, alternative, settings, zero_point,
+                               pixel_scale_arcsec)
+            if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
+                best = trial
+    best["start"] = start
+    best["time_s"] = time.perf_counter() - t0
+    return best
+
+
+def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
+    import pyimfit
+
     result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
-    result.update({"chi2nu": np.nan, "status": "failed", "start": start})
+    result.update({"chi2nu": np.inf, "status": "failed"})
     try:
-        fitter = pyimfit.Imfit(_model(start, settings, zero_point, pixel_scale_arcsec), psf=np.asarray(psf, float),
-                               maxThreads=1)
+        fitter = pyimfit.Imfit(_model(start, settings, zero_point, scale), psf=psf, maxThreads=1)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            fit = fitter.fit(clean, error=np.sqrt(var), mask=bad.astype(np.int32), solver="LM", ftol=settings.ftol)
+            fit = fitter.fit(image, error=sigma, mask=bad.astype(np.int32), solver="LM", ftol=settings.ftol)
     except Exception as exc:  # noqa: BLE001 - a failed fit is a result, not a crash
-        result["time_s"] = time.perf_counter() - t0
         result["error"] = f"{type(exc).__name__}: {exc}"
         return result
     names = ["X0", "Y0", "PA", "ell", "n", "I_e", "r_e"]
     values = dict(zip(names, fit.params, strict=True))
     errs = dict(zip(names, fit.paramErrs, strict=True))
-    ours = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=pixel_scale_arcsec)
-    our_errs = _errors(values, errs, zero_point, pixel_scale_arcsec)
+    ours = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=scale)
     result.update({"mag": ours["mag"], "re": ours["re_arcsec"], "n": ours["n"], "q": ours["q"],
                    "pa": float(wrap_pa(ours["pa_deg"])), "x": ours["x"], "y": ours["y"],
                    "x_err": errs["X0"], "y_err": errs["Y0"], "chi2nu": float(fit.fitStatReduced)})
-    result.update({f"{k}_err": v for k, v in our_errs.items()})
+    result.update({f"{k}_err": v for k, v in _errors(values, errs, zero_point, scale).items()})
     if not fit.fitConverged:
         result["status"] = "failed"
     elif fitter.nPegged > 0:
         result["status"] = "hit_bound"
     else:
         result["status"] = "converged"
-    result["time_s"] = time.perf_counter() - t0
     return result
 
 

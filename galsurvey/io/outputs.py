@@ -25,7 +25,8 @@ def _remove(path: Path) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory: bool = False):
+def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory: bool = False,
+                  replaceable=None):
     """Yield a partial path to build ``path`` in; rename it to ``path`` on success.
 
     Parameters
@@ -36,6 +37,10 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
         Replace an existing ``path`` (only once the new product is complete).
     directory : bool
         Create the partial path as an empty directory.
+    replaceable : callable, optional
+        For ``overwrite``: ``replaceable(path)`` must be true for an existing ``path`` to be
+        replaced (e.g. "is a galsurvey stamp store"), so that ``--overwrite`` never deletes
+        something that is not ours. By default a file may replace a file only.
 
     Raises
     ------
@@ -47,6 +52,11 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
     path = Path(path)
     if path.exists() and not overwrite:
         raise OutputExistsError(f"{path} already exists; choose another output or pass --overwrite")
+    if path.exists():
+        allowed = replaceable(path) if replaceable is not None else (path.is_file() and not directory)
+        if not allowed:
+            raise OutputExistsError(f"{path} exists and is not a galsurvey product of this kind; "
+                                    f"--overwrite will not replace it: choose another output")
     if not path.parent.is_dir():
         raise InputError(f"cannot write {path}: directory {path.parent} does not exist")
     partial = path.with_name(f".{path.name}.partial")
@@ -62,7 +72,11 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
         old = path.with_name(f".{path.name}.old")
         _remove(old)
         os.replace(path, old)
-        os.replace(partial, path)
+        try:
+            os.replace(partial, path)
+        except BaseException:
+            os.replace(old, path)
+            raise
         _remove(old)
     else:
         os.replace(partial, path)

@@ -23,7 +23,8 @@ import zarr
 
 from ..errors import InputError
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "StampSet", "create_stamp_store", "open_stamps", "write_stamps"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "StampSet", "create_stamp_store", "is_stamp_store", "open_stamps",
+           "write_stamps"]
 
 FORMAT = "galsurvey.stamps"
 FORMAT_VERSION = 1
@@ -94,6 +95,15 @@ class StampSet:
         if self.truth_path is None:
             raise InputError(f"stamp store {self.images.store} has no {TRUTH_NAME}")
         return pd.read_parquet(self.truth_path).sort_values("stamp_index", ignore_index=True)
+
+
+def is_stamp_store(path: str | os.PathLike) -> bool:
+    """True if ``path`` is a stamp-store directory written by galsurvey."""
+    try:
+        open_stamps(path)
+    except InputError:
+        return False
+    return Path(path).is_dir() and (Path(path) / ZARR_NAME).is_dir()
 
 
 def open_stamps(path: str | os.PathLike) -> StampSet:

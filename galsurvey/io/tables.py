@@ -48,7 +48,9 @@ def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, s
         raise KeyError(f"columns not in the schema: {sorted(extra)}")
     fields, arrays = [], []
     for col in schema:
-        array = pa.array(np.asarray(columns[col.name]))
+        values = np.asarray(columns[col.name])
+        # An empty object column (e.g. a mosaic without objects) is still a string column.
+        array = pa.array(values, type=pa.string() if values.dtype == object and values.size == 0 else None)
         meta = {"unit": col.unit, "description": col.description}
         fields.append(pa.field(col.name, array.type, metadata=meta))
         arrays.append(array)

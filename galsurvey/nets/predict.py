@@ -113,6 +113,7 @@ class Predictor:
             with autocast(self.bf16):
                 outs.append(self.net(x).float())
         out = torch.cat(outs).numpy() if outs else np.zeros((0, 2 * N_TARGETS), np.float32)
-        result = decode(out[:, :N_TARGETS], np.clip(out[:, N_TARGETS:], -12.0, 6.0))
+        result = decode(out[:, :N_TARGETS], np.clip(out[:, N_TARGETS:], -12.0, 6.0),
+                        sigma_scale=self.card.get("sigma_scale"))
         result["nan_fraction"] = (~np.isfinite(images)).mean(axis=(1, 2))
         return result

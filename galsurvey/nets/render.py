@@ -2,8 +2,8 @@
 
 ``render_sersic`` draws PSF-convolved Sérsic models of many stamps at once: the profile is
 sampled at pixel centres and integrated on finer sub-pixel grids in nested boxes around the
-centre, where it curves fastest (4×4 sub-samples in 15×15 pixels, 16×16 in 5×5 pixels,
-64×64 in the central pixel; even counts, so no sample sits on the cusp), about the nearest
+centre, where it curves fastest (4×4 sub-samples in 9×9 pixels, 12×12 in 3×3 pixels,
+32×32 in the central pixel; even counts, so no sample sits on the cusp), about the nearest
 pixel centre; the FFT that convolves with the PSF also moves it by the sub-pixel remainder
 (phase ramp), and the PSF's own pixel response is taken out to second order. Its
 agreement with GalSim is measured in ``benchmarks/bench_cnn.py`` and quoted in
@@ -16,12 +16,12 @@ import numpy as np
 import torch
 from scipy.special import gamma, gammaincinv
 
+from ..sim.psf import remove_pixel_response
+
 __all__ = ["chi2nu", "render_sersic"]
 
-PIXEL_CORRECTION = True
-
 #: (box side in pixels, sub-samples per pixel side) of the nested refinements around the centre.
-_REFINEMENTS = ((15, 4), (5, 16), (1, 64))
+_REFINEMENTS = ((9, 4), (3, 12), (1, 32))
 
 
 def _grid(size: int, sub: int, start: float = 0.0) -> torch.Tensor:
@@ -51,9 +51,9 @@ def _refine(model: torch.Tensor, params: dict, box: int, sub: int, size: int) ->
     cx = x0[:, None, None].float() + fine[None, None, :]
     cy = y0[:, None, None].float() + fine[None, :, None]
     values = torch.nn.functional.avg_pool2d(_surface_brightness(cx, cy, params)[:, None], sub)[:, 0]
-    rows = (y0[:, None] + torch.arange(box)[None, :])[:, :, None].expand(batch, box, box)
-    cols = (x0[:, None] + torch.arange(box)[None, :])[:, None, :].expand(batch, box, box)
-    model[torch.arange(batch)[:, None, None].expand(batch, box, box), rows, cols] = values
+    offsets = (torch.arange(box)[:, None] * size + torch.arange(box)[None, :]).flatten()
+    index = (torch.arange(batch) * size * size + y0 * size + x0)[:, None] + offsets[None, :]
+    model.view(-1)[index.flatten()] = values.flatten()
 
 
 def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int = 128) -> torch.Tensor:
@@ -81,35 +81,35 @@ def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int
     # Where the profile curves fastest, integrate over each pixel on finer sub-grids.
     for box, sub in _REFINEMENTS:
         _refine(model, params, box, sub, size)
-    psf_t = torch.as_tensor(_without_pixel(psf) if PIXEL_CORRECTION else np.asarray(psf, dtype=np.float32))
+    psf_t = torch.as_tensor(remove_pixel_response(psf).astype(np.float32))
     return _convolve(model, psf_t, shift=(as_t(x - x_int), as_t(y - y_int)))
 
 
-def _without_pixel(psf) -> np.ndarray:
-    """The effective PSF with the leading term of its pixel response removed.
-
-    A pixel-integrated model convolved with an effective (pixel-convolved) PSF would have
-    the pixel twice. A box pixel multiplies the spectrum by sinc ≈ 1 − k²/24 per axis, so
-    convolving with δ − ∇²/24 (a 3×3 stencil) takes it out to second order.
-    """
-    stencil = np.array([[0.0, -1.0, 0.0], [-1.0, 28.0, -1.0], [0.0, -1.0, 0.0]]) / 24.0
-    from scipy.signal import convolve2d
-
-    out = convolve2d(np.asarray(psf, dtype=np.float64), stencil, mode="same")
-    return (out / out.sum()).astype(np.float32)
+def _fft_length(n: int) -> int:
+    """The smallest 2^a 3^b 5^c >= n (a fast FFT size)."""
+    best = 1 << int(np.ceil(np.log2(n)))
+    for a in range(int(np.log2(best)) + 1):
+        for b in range(8):
+            for c in range(6):
+                m = 2**a * 3**b * 5**c
+                if n <= m < best:
+                    best = m
+    return best
 
 
 def _convolve(images: torch.Tensor, psf: torch.Tensor, shift=None) -> torch.Tensor:
     """'same' convolution of (B, S, S) images with a (P, P) odd kernel by FFT (zero padding),
     optionally shifted by (dx, dy) pixels per image (each a (B,) tensor)."""
     size, p = images.shape[-1], psf.shape[-1]
-    length = 1 << int(np.ceil(np.log2(size + p - 1)))
+    length = _fft_length(size + p - 1)
     spectrum = torch.fft.rfft2(images, s=(length, length)) * torch.fft.rfft2(psf, s=(length, length))
     if shift is not None:
         ky = torch.fft.fftfreq(length)[None, :, None]
         kx = torch.fft.rfftfreq(length)[None, None, :]
         dx, dy = shift
-        spectrum = spectrum * torch.exp(-2j * np.pi * (kx * dx[:, None, None] + ky * dy[:, None, None]))
+        # exp(-2πi (kx dx + ky dy)) as the product of two 1-D ramps: cheap to build.
+        spectrum = (spectrum * torch.exp(-2j * np.pi * kx * dx[:, None, None])
+                    * torch.exp(-2j * np.pi * ky * dy[:, None, None]))
     full = torch.fft.irfft2(spectrum, s=(length, length))
     c = p // 2
     return full[:, c:c + size, c:c + size]

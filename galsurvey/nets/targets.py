@@ -54,11 +54,12 @@ def encode(mag, re, n, q, pa) -> np.ndarray:
     ], axis=1).astype(np.float32)
 
 
-def decode(mean: np.ndarray, log_var: np.ndarray) -> dict[str, np.ndarray]:
+def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = None) -> dict[str, np.ndarray]:
     """Parameters and 1-sigma errors from the network's (N, 6) means and log-variances.
 
     Errors propagate the predicted sigmas to first order; ``pa_err`` is the sigma of the
-    double-angle vector divided by twice its length.
+    double-angle vector divided by twice its length. ``sigma_scale`` (per parameter, from
+    the model card) multiplies the errors: the calibration made on the validation set.
     """
     mean = np.asarray(mean, dtype=np.float64)
     sigma = np.exp(0.5 * np.asarray(log_var, dtype=np.float64))
@@ -77,4 +78,6 @@ def decode(mean: np.ndarray, log_var: np.ndarray) -> dict[str, np.ndarray]:
     out["pa"] = np.mod(np.degrees(0.5 * np.arctan2(mean[:, 5], mean[:, 4])), 180.0)
     pa_sigma = 0.5 * np.sqrt(0.5 * (sigma[:, 4] ** 2 + sigma[:, 5] ** 2)) / np.maximum(length, 0.05)
     out["pa_err"] = np.minimum(np.degrees(pa_sigma), 90.0)
+    for p, factor in (sigma_scale or {}).items():
+        out[f"{p}_err"] = out[f"{p}_err"] * factor
     return out

@@ -119,11 +119,10 @@ def evaluate_outputs(net, images: torch.Tensor, bf16: bool, batch: int = 512) ->
     return torch.cat(outs)
 
 
-def validation_metrics(outputs: torch.Tensor, data: TrainingSet) -> dict:
-    """NLL, and per parameter the dispersion (68th percentile of |err - median|) and ±1σ coverage."""
-    pred = decode(outputs[:, :N_TARGETS].numpy(), outputs[:, N_TARGETS:].clamp(*_LOG_VAR_RANGE).numpy())
+def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, sigma_scale: dict | None = None):
+    pred = decode(outputs[:, :N_TARGETS].numpy(), outputs[:, N_TARGETS:].clamp(*_LOG_VAR_RANGE).numpy(),
+                  sigma_scale=sigma_scale)
     truth = decode(data.targets.numpy(), np.zeros_like(data.targets.numpy()))
-    metrics = {"nll": float(gaussian_nll(outputs, data.targets))}
     for p in PARAMETERS:
         if p == "pa":
             err = np.mod(pred[p] - truth[p] + 90.0, 180.0) - 90.0
@@ -131,10 +130,21 @@ def validation_metrics(outputs: torch.Tensor, data: TrainingSet) -> dict:
             err = pred[p] / truth[p] - 1.0
         else:
             err = pred[p] - truth[p]
+        yield p, err, pred[f"{p}_err"] / (truth[p] if p in ("re", "n") else 1.0)
+
+
+def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet) -> dict:
+    """Per-parameter factors that make the ±1σ intervals hold 68.27% of the (validation) truths."""
+    return {p: float(np.quantile(np.abs(err) / sigma, 0.6827)) for p, err, sigma in _errors_and_sigmas(outputs, data)}
+
+
+def validation_metrics(outputs: torch.Tensor, data: TrainingSet, sigma_scale: dict | None = None) -> dict:
+    """NLL, and per parameter the dispersion (68th percentile of |err - median|) and ±1σ coverage."""
+    metrics = {"nll": float(gaussian_nll(outputs, data.targets))}
+    for p, err, sigma in _errors_and_sigmas(outputs, data, sigma_scale):
         med = np.median(err)
         metrics[f"{p}_bias"] = float(med)
         metrics[f"{p}_dispersion"] = float(np.percentile(np.abs(err - med), 68))
-        sigma = pred[f"{p}_err"] / (truth[p] if p in ("re", "n") else 1.0)
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
     return metrics
 
@@ -191,7 +201,8 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         start_epoch, history, elapsed = state["epoch"], state["history"], state["seconds"]
-        torch.set_rng_state(state["torch_rng"])
+        if "torch_rng" in state:  # checkpoints of galsurvey 0.1.0 before dropout RNG was saved lack it
+            torch.set_rng_state(state["torch_rng"])
     out_dir.mkdir(parents=True, exist_ok=True)
 
     last_epoch = config.epochs if epochs_this_run is None else min(config.epochs, start_epoch + epochs_this_run)
@@ -233,7 +244,7 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     if last_epoch < config.epochs:
         return None
 
-    return _export(net, config, history, train_set, val_set, out_dir, elapsed)
+    return _export(net, config, history, train_set, val_set, out_dir, elapsed, bf16)
 
 
 def _check_compatible(a: dict, b: dict) -> None:
@@ -242,10 +253,16 @@ def _check_compatible(a: dict, b: dict) -> None:
             raise InputError(f"training and validation stores differ in {key}")
 
 
-def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: float) -> TrainResult:
+def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: float, bf16: bool) -> TrainResult:
     weights = out_dir / WEIGHTS
     state = {k: v.to(torch.bfloat16) if v.is_floating_point() else v for k, v in net.state_dict().items()}
     _save_atomic(state, weights)
+    # The card's validation metrics are those of the shipped (bf16-rounded) weights, with
+    # the predicted sigmas scaled so that ±1σ holds 68.27% of the validation truths.
+    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    outputs = evaluate_outputs(net, val_set.images, bf16)
+    sigma_scale = calibrate_sigmas(outputs, val_set)
+    shipped_metrics = validation_metrics(outputs, val_set, sigma_scale)
     inst = train_set.attrs["instrument"]
     card = {
         "name": f"sersic-{config.architecture}",
@@ -266,7 +283,8 @@ def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: fl
         "data": {"train": {"seed": train_set.attrs["seed"], "n": len(train_set.images)},
                  "val": {"seed": val_set.attrs["seed"], "n": len(val_set.images)}},
         "training_seconds": round(elapsed, 1),
-        "validation": history[-1],
+        "sigma_scale": sigma_scale,
+        "validation": shipped_metrics,
         "history": history,
         "torch_version": torch.__version__,
     }
@@ -274,4 +292,4 @@ def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: fl
     tmp = card_path.with_name(f".{CARD}.partial")
     tmp.write_text(json.dumps(card, indent=2) + "\n")
     os.replace(tmp, card_path)
-    return TrainResult(out_dir, weights, card_path, history[-1]["nll"], elapsed)
+    return TrainResult(out_dir, weights, card_path, shipped_metrics["nll"], elapsed)

@@ -12,6 +12,7 @@ kernel, and each block convolves its own pixels plus a margin.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -172,7 +173,7 @@ def _white_noise(seed: int, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
 
 
 def _render_block(writer: MosaicWriter, x0: int, y0: int, x1: int, y1: int, objects: dict,
-                  config: SimulationConfig, noise: NoiseField, seed: int, block_id: int) -> None:
+                  config: SimulationConfig, noise: NoiseField, seed: int) -> None:
     import galsim
 
     inst = config.instrument
@@ -191,8 +192,14 @@ def _render_block(writer: MosaicWriter, x0: int, y0: int, x1: int, y1: int, obje
         if overlap.isDefined():
             block[overlap] += stamp[overlap]
     model = block.array
-    rng = np.random.default_rng([seed, 3, block_id])
-    image = add_source_poisson(model, config.noise.exposure_time_s, rng)
+    # Source Poisson noise, seeded per noise cell (blocks are whole cells): independent of the block size.
+    image = np.empty_like(model)
+    for cy in range(y0 // NOISE_CELL, -(-y1 // NOISE_CELL)):
+        for cx in range(x0 // NOISE_CELL, -(-x1 // NOISE_CELL)):
+            ys = slice(cy * NOISE_CELL - y0, min((cy + 1) * NOISE_CELL, y1) - y0)
+            xs = slice(cx * NOISE_CELL - x0, min((cx + 1) * NOISE_CELL, x1) - x0)
+            rng = np.random.default_rng([seed, 3, cy, cx])
+            image[ys, xs] = add_source_poisson(model[ys, xs], config.noise.exposure_time_s, rng)
     m = noise.margin
     image += noise.from_white(_white_noise(seed, x0 - m, y0 - m, x1 + m, y1 + m))
     writer.write(image.astype(np.float32), x0, y0)
@@ -257,33 +264,34 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
     truth_path = _sibling(out, "_truth.parquet")
     map_path = None if noise_map is None else _sibling(out, "_rms.fits" if noise_map == "rms" else "_wht.fits")
 
-    with atomic_output(out, overwrite=overwrite) as tmp, \
-            atomic_output(truth_path, overwrite=overwrite) as tmp_truth:
+    with contextlib.ExitStack() as stack:
+        # Every output is claimed before any work, so a clash fails at once.
+        tmp = stack.enter_context(atomic_output(out, overwrite=overwrite))
+        tmp_truth = stack.enter_context(atomic_output(truth_path, overwrite=overwrite))
+        tmp_map = None if map_path is None else stack.enter_context(atomic_output(map_path, overwrite=overwrite))
         writer = MosaicWriter(tmp, nx, ny, header)
         tasks = []
         x, y, r = objects["x"], objects["y"], objects["render_radius"]
-        for block_id, (x0, y0, x1, y1) in enumerate(_blocks(nx, ny, config.mosaic.block_size_px)):
+        for x0, y0, x1, y1 in _blocks(nx, ny, config.mosaic.block_size_px):
             inside = (x + r >= x0 - 0.5) & (x - r < x1 + 0.5) & (y + r >= y0 - 0.5) & (y - r < y1 + 0.5)
             subset = {k: v[inside] for k, v in objects.items()}
-            tasks.append(dask.delayed(_render_block)(writer, x0, y0, x1, y1, subset, config, noise, seed, block_id))
+            tasks.append(dask.delayed(_render_block)(writer, x0, y0, x1, y1, subset, config, noise, seed))
         compute(tasks, workers, progress)
         meta = {"galsurvey_version": __version__, "seed": seed, "nx": nx, "ny": ny, "mosaic": out.name,
                 "background_rms": noise.sigma, "config": config.to_dict()}
         write_table(objects, tmp_truth, schema=mosaic_truth_schema(), metadata=meta)
-        if map_path is not None:
-            _write_noise_map(map_path, noise_map, nx, ny, noise.sigma, header, overwrite)
+        if tmp_map is not None:
+            _write_noise_map(tmp_map, noise_map, nx, ny, noise.sigma, header)
     return MosaicSimulation(out, truth_path, map_path, nx, ny, len(objects["x"]), noise.sigma)
 
 
-def _write_noise_map(path: Path, kind: str, nx: int, ny: int, sigma: float, header: fits.Header,
-                     overwrite: bool) -> None:
+def _write_noise_map(path: Path, kind: str, nx: int, ny: int, sigma: float, header: fits.Header) -> None:
     """A constant rms (e-/s) or weight (1/rms², s²/e²) map with the mosaic's WCS."""
     value = sigma if kind == "rms" else 1.0 / sigma**2
     header = header.copy()
     header["BUNIT"] = "ELECTRONS/S" if kind == "rms" else "(ELECTRONS/S)^-2"
     header["MAPTYPE"] = (kind.upper(), "noise map of the mosaic")
-    with atomic_output(path, overwrite=overwrite) as tmp:
-        writer = MosaicWriter(tmp, nx, ny, header)
-        rows = max(1, (8 << 20) // (4 * nx))
-        for y0 in range(0, ny, rows):
-            writer.write(np.full((min(rows, ny - y0), nx), value, np.float32), 0, y0)
+    writer = MosaicWriter(path, nx, ny, header)
+    rows = max(1, (8 << 20) // (4 * nx))
+    for y0 in range(0, ny, rows):
+        writer.write(np.full((min(rows, ny - y0), nx), value, np.float32), 0, y0)

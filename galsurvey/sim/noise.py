@@ -96,6 +96,11 @@ def background_rms(noise: NoiseModel, instrument: Instrument) -> float:
     c = size // 2
     yy, xx = np.mgrid[:size, :size] - c
     radius_px = noise.depth_aperture_radius_arcsec / instrument.pixel_scale_arcsec
+    if radius_px > c:
+        from ..errors import ConfigError
+
+        raise ConfigError("noise.depth_aperture_radius_arcsec", noise.depth_aperture_radius_arcsec,
+                          f"the depth aperture must fit inside the {size}-pixel PSF image")
     aperture = (xx**2 + yy**2 <= radius_px**2).astype(float)
     aperture_fraction = float(np.sum(psf * aperture))
     # Var(sum over A) = sigma^2 * sum_d rho(d) * (number of pixel pairs in A at lag d).

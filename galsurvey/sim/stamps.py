@@ -20,7 +20,7 @@ from ..config import SimulationConfig
 from ..conventions import STAMP_CENTER, STAMP_SIZE, mag_to_flux
 from ..errors import InputError
 from ..io.outputs import atomic_output
-from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, write_stamps
+from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, is_stamp_store, write_stamps
 from ..io.tables import Column, write_table
 from .noise import add_source_poisson, noise_field
 from .priors import draw_bulge_disk, draw_sersic
@@ -182,7 +182,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
     rms = noise_field(config.noise, config.instrument).sigma
     params = draw_parameters(model, n, seed, config)
 
-    with atomic_output(out, overwrite=overwrite, directory=True) as tmp:
+    with atomic_output(out, overwrite=overwrite, directory=True, replaceable=is_stamp_store) as tmp:
         inst = config.instrument
         attrs = {
             "galsurvey_version": __version__,
