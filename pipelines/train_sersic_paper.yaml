@@ -9,7 +9,7 @@ training:
   optimizer: sgd
   learning_rate: 0.01
   weight_decay: 0.0001
-  epochs: 3
+  epochs: 2
   batch_size: 128
   augment: true
   bf16: auto

@@ -1,5 +1,8 @@
+import dataclasses
+
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 from astropy.io import fits
 from astropy.wcs import WCS
@@ -64,13 +67,16 @@ def test_objects_are_where_the_truth_says(mosaic):
         assert flux_to_mag(box.sum(), 25.9463) == pytest.approx(s.mag - 2.5 * np.log10(in_box), abs=0.05)
 
 
-def test_noise_is_seamless_across_blocks(tmp_path, small_mosaic_config):
-    import dataclasses
-
-    empty = small_mosaic_config.replace(mosaic=dataclasses.replace(
+@pytest.fixture(scope="module")
+def empty_config(small_mosaic_config):
+    """Small blocks and no objects at all."""
+    return small_mosaic_config.replace(mosaic=dataclasses.replace(
         small_mosaic_config.mosaic, galaxy_density_per_arcmin2=0, faint_density_per_arcmin2=0,
         star_density_per_arcmin2=0))
-    sim = simulate_mosaic(tmp_path / "blank.fits", 512, 512, seed=2, config=empty, workers=1, progress=False)
+
+
+def test_noise_is_seamless_across_blocks(tmp_path, empty_config):
+    sim = simulate_mosaic(tmp_path / "blank.fits", 512, 512, seed=2, config=empty_config, workers=1, progress=False)
     data = fits.getdata(sim.path).astype(float)
     var = data.var()
     # Neighbouring columns straddling the block edge at x = 256 vs inside a block.
@@ -98,22 +104,13 @@ def test_bad_mosaic_arguments_leave_nothing_behind(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_empty_mosaic_has_a_full_truth_schema(tmp_path, small_mosaic_config):
-    import dataclasses
-
-    import pyarrow.parquet as pq
-
-    empty = small_mosaic_config.replace(mosaic=dataclasses.replace(
-        small_mosaic_config.mosaic, galaxy_density_per_arcmin2=0, faint_density_per_arcmin2=0,
-        star_density_per_arcmin2=0))
-    sim = simulate_mosaic(tmp_path / "empty.fits", 256, 256, seed=1, config=empty, workers=1, progress=False)
+def test_empty_mosaic_has_a_full_truth_schema(tmp_path, empty_config):
+    sim = simulate_mosaic(tmp_path / "empty.fits", 256, 256, seed=1, config=empty_config, workers=1, progress=False)
     schema = pq.read_schema(sim.truth_path)
     assert sim.n_objects == 0 and str(schema.field("type").type) == "string"
 
 
 def test_block_size_does_not_change_the_mosaic(tmp_path, small_mosaic_config):
-    import dataclasses
-
     big = small_mosaic_config.replace(mosaic=dataclasses.replace(small_mosaic_config.mosaic, block_size_px=512))
     a = simulate_mosaic(tmp_path / "a.fits", 512, 384, seed=3, config=small_mosaic_config, workers=1, progress=False)
     b = simulate_mosaic(tmp_path / "b.fits", 512, 384, seed=3, config=big, workers=1, progress=False)

@@ -38,6 +38,8 @@ class FitSettings:
     """The centre may move this far from its start, pixels per axis."""
     ftol: float = 1e-8
     """Imfit's relative tolerance on chi² for convergence."""
+    min_region_px: int = 48
+    """Smallest side of the square region around the centre that is fitted, pixels."""
     restart_chi2nu: float = 1.5
     """A fit with a larger reduced chi² is retried from two other starts (n = 4 and n = 1)."""
 
@@ -140,19 +142,37 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
         start = moment_guess(clean, psf=psf, background_rms=background_rms, zero_point=zero_point,
                              pixel_scale_arcsec=pixel_scale_arcsec, mask=bad)
     psf_fit = remove_pixel_response(psf)  # Imfit integrates over pixels itself
-    best = _run_imfit(clean, np.sqrt(var), bad, psf_fit, start, settings, zero_point, pixel_scale_arcsec)
+    # Fit the square region that holds the galaxy (~8 Re across, at least min_region_px):
+    # the cost of each model evaluation grows with the area.
+    half = _region_half_size(start["re"] / pixel_scale_arcsec, image.shape[0], settings.min_region_px)
+    c = image.shape[0] // 2
+    region = (slice(c - half, c + half), slice(c - half, c + half))
+    clean, var, bad = clean[region], var[region], bad[region]
+    start_in_region = dict(start, x=start["x"] - (c - half), y=start["y"] - (c - half))
+    best = _run_imfit(clean, np.sqrt(var), bad, psf_fit, start_in_region, settings, zero_point,
+                      pixel_scale_arcsec)
     # Levenberg–Marquardt can settle in a wrong minimum (seen for compact galaxies started
     # from moments); if the fit is poor, try two other starts and keep the best chi².
     if not best["chi2nu"] <= settings.restart_chi2nu:
         for n_start, re_factor in ((4.0, 0.5), (1.0, 2.0)):
-            alternative = dict(start, n=n_start, re=start["re"] * re_factor)
+            alternative = dict(start_in_region, n=n_start, re=start["re"] * re_factor)
             trial = _run_imfit(clean, np.sqrt(var), bad, psf_fit, alternative, settings, zero_point,
                                pixel_scale_arcsec)
             if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
                 best = trial
+    best["x"] += c - half
+    best["y"] += c - half
+    if not np.isfinite(best["chi2nu"]):
+        best["chi2nu"] = np.nan
     best["start"] = start
+    best["region_px"] = 2 * half
     best["time_s"] = time.perf_counter() - t0
     return best
+
+
+def _region_half_size(re_px: float, size: int, minimum: int) -> int:
+    """Half the side of the fitted square: 4 Re plus 10 pixels of PSF and sky, within [minimum/2, size/2]."""
+    return int(np.clip(np.ceil(4.0 * re_px + 10.0), minimum // 2, size // 2))
 
 
 def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
@@ -170,7 +190,9 @@ def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> di
         return result
     names = ["X0", "Y0", "PA", "ell", "n", "I_e", "r_e"]
     values = dict(zip(names, fit.params, strict=True))
-    errs = dict(zip(names, fit.paramErrs, strict=True))
+    # Imfit gives no errors when the fit did not converge.
+    param_errs = fit.get("paramErrs")
+    errs = dict(zip(names, param_errs if param_errs is not None else np.full(len(names), np.nan), strict=True))
     ours = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=scale)
     result.update({"mag": ours["mag"], "re": ours["re_arcsec"], "n": ours["n"], "q": ours["q"],
                    "pa": float(wrap_pa(ours["pa_deg"])), "x": ours["x"], "y": ours["y"],
@@ -186,8 +208,20 @@ def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> di
 
 
 def _fit_chunk(images, masks, starts, rms, kwargs):
-    return [fit_sersic(img, mask=m, start=s, background_rms=float(r), **kwargs)
+    return [_fit_or_fail(img, mask=m, start=s, background_rms=float(r), **kwargs)
             for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
+
+
+def _fit_or_fail(image, **kwargs) -> dict:
+    """``fit_sersic``, but an unexpected error in one fit is that fit's ``failed`` status, not the run's end."""
+    t0 = time.perf_counter()
+    try:
+        return fit_sersic(image, **kwargs)
+    except Exception as exc:  # noqa: BLE001
+        result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
+        result.update({"chi2nu": np.nan, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                       "time_s": time.perf_counter() - t0})
+        return result
 
 
 def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,
