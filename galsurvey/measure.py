@@ -35,20 +35,23 @@ _WHAT = {"mag": "total magnitude", "re": "semi-major half-light radius", "n": "S
          "q": "axis ratio b/a", "pa": "position angle from +y, counter-clockwise"}
 
 
+def _method_columns(prefix: str, who: str) -> list[Column]:
+    cols = []
+    for p in _UNITS:
+        cols.append(Column(f"{prefix}_{p}", _UNITS[p], f"{who}: {_WHAT[p]}"))
+        cols.append(Column(f"{prefix}_{p}_err", _UNITS[p], f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
+    cols.append(Column(f"{prefix}_chi2nu", "", f"{who}: reduced chi² of the PSF-convolved model against the stamp"))
+    return cols
+
+
 def measure_schema(baseline: bool) -> list[Column]:
     """Columns of a ``measure`` table."""
-    cols = [Column("stamp_index", "", "index of the stamp in the input")]
-    for prefix, who in (("cnn", "CNN"), ("fit", "classical Sérsic fit (pyimfit)")):
-        if prefix == "fit" and not baseline:
-            break
-        for p in _UNITS:
-            cols.append(Column(f"{prefix}_{p}", _UNITS[p], f"{who}: {_WHAT[p]}"))
-            cols.append(Column(f"{prefix}_{p}_err", _UNITS[p], f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
-        cols.append(Column(f"{prefix}_chi2nu", "", f"{who}: reduced chi² of the PSF-convolved model against the stamp"))
-    cols.insert(len(_UNITS) * 2 + 2, Column("cnn_flags", "", "bit flags: " + "; ".join(
-        f"{bit} = {text}" for bit, text in CNN_FLAGS.items())))
+    flags = "; ".join(f"{bit} = {text}" for bit, text in CNN_FLAGS.items())
+    cols = [Column("stamp_index", "", "index of the stamp in the input"), *_method_columns("cnn", "CNN"),
+            Column("cnn_flags", "", f"bit flags: {flags}")]
     if baseline:
-        cols += [Column("fit_status", "", "converged, hit_bound or failed"),
+        cols += [*_method_columns("fit", "classical Sérsic fit (pyimfit)"),
+                 Column("fit_status", "", "converged, hit_bound or failed"),
                  Column("fit_time_s", "s", "wall time of this fit on one core")]
     return cols
 

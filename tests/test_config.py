@@ -3,7 +3,7 @@ from pathlib import Path
 
 import pytest
 
-from galsurvey.config import (SersicPriors, SimulationConfig, config_from_dict, dump_config, load_config)
+from galsurvey.config import SersicPriors, SimulationConfig, config_from_dict, dump_config, load_config
 from galsurvey.errors import ConfigError, InputError
 
 PIPELINES = Path(__file__).parents[1] / "pipelines"

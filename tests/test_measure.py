@@ -104,3 +104,17 @@ def test_measure_bad_inputs(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         measure(tmp_path / "missing.fits", tmp_path / "x.parquet", progress=False)
     assert not (tmp_path / "x.parquet").exists()
+
+
+def test_fit_started_from_the_cnn(small_set, tmp_path):
+    out = tmp_path / "cnn-init.parquet"
+    measure(small_set, out, baseline=True, fit_init="cnn", workers=2, progress=False)
+    df = pq.read_table(out).to_pandas()
+    truth = pq.read_table(small_set / "truth.parquet").to_pandas()
+    converged = df.fit_status == "converged"
+    assert converged.sum() >= 4
+    # Started near the answer, the fit lands on the truth within the S/N of these stamps.
+    assert np.all(np.abs(df.fit_mag[converged] - truth.mag[converged]) < 0.3)
+    assert read_table_metadata(out)["fit_init"] == "cnn"
+    with pytest.raises(InputError, match="--fit-init must be moments or cnn"):
+        measure(small_set, tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)

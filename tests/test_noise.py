@@ -3,8 +3,13 @@ import pytest
 
 from galsurvey.config import Instrument, NoiseModel
 from galsurvey.conventions import mag_to_flux
-from galsurvey.sim.noise import (add_source_poisson, background_rms, correlation_function, noise_field,
-                                 realized_correlation)
+from galsurvey.sim.noise import (
+    add_source_poisson,
+    background_rms,
+    correlation_function,
+    noise_field,
+    realized_correlation,
+)
 from galsurvey.sim.psf import build_psf
 
 
