@@ -127,7 +127,7 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     dict
         ``mag, re, n, q, pa, x, y``, their ``*_err`` (Imfit's formal errors), ``chi2nu``,
         ``status`` (converged / hit_bound / failed) of the best of the tries, ``time_s`` (all
-        tries) and ``start`` (the first guess).
+        tries), ``start`` (the first guess) and ``region_px`` (side of the fitted square).
     """
     t0 = time.perf_counter()
     image = np.asarray(image, dtype=np.float64)
@@ -147,17 +147,15 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     half = _region_half_size(start["re"] / pixel_scale_arcsec, image.shape[0], settings.min_region_px)
     c = image.shape[0] // 2
     region = (slice(c - half, c + half), slice(c - half, c + half))
-    clean, var, bad = clean[region], var[region], bad[region]
+    clean, sigma, bad = clean[region], np.sqrt(var[region]), bad[region]
     start_in_region = dict(start, x=start["x"] - (c - half), y=start["y"] - (c - half))
-    best = _run_imfit(clean, np.sqrt(var), bad, psf_fit, start_in_region, settings, zero_point,
-                      pixel_scale_arcsec)
+    best = _run_imfit(clean, sigma, bad, psf_fit, start_in_region, settings, zero_point, pixel_scale_arcsec)
     # Levenberg–Marquardt can settle in a wrong minimum (seen for compact galaxies started
     # from moments); if the fit is poor, try two other starts and keep the best chi².
     if not best["chi2nu"] <= settings.restart_chi2nu:
         for n_start, re_factor in ((4.0, 0.5), (1.0, 2.0)):
             alternative = dict(start_in_region, n=n_start, re=start["re"] * re_factor)
-            trial = _run_imfit(clean, np.sqrt(var), bad, psf_fit, alternative, settings, zero_point,
-                               pixel_scale_arcsec)
+            trial = _run_imfit(clean, sigma, bad, psf_fit, alternative, settings, zero_point, pixel_scale_arcsec)
             if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
                 best = trial
     best["x"] += c - half
