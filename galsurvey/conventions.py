@@ -23,6 +23,7 @@ Every table, store and function of galsurvey uses these conventions:
 import numpy as np
 
 __all__ = [
+    "SERSIC_PARAMETERS",
     "STAMP_CENTER",
     "STAMP_SIZE",
     "flux_to_mag",
@@ -40,6 +41,9 @@ __all__ = [
 
 STAMP_SIZE = 128
 STAMP_CENTER = STAMP_SIZE // 2
+
+#: The single-Sérsic parameters every table and method reports, in this order.
+SERSIC_PARAMETERS = ("mag", "re", "n", "q", "pa")
 
 
 def mag_to_flux(mag, zero_point: float):

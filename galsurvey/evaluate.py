@@ -16,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .conventions import wrap_pa_difference
+from .conventions import SERSIC_PARAMETERS, wrap_pa_difference
 from .errors import InputError
 from .io.tables import read_table_metadata
 
 __all__ = ["ERRORS", "OUTLIER", "evaluate", "parameter_errors"]
 
-PARAMETERS = ("mag", "re", "n", "q", "pa")
+PARAMETERS = SERSIC_PARAMETERS
 ERRORS = {"mag": "Δmag", "re": "Δre/re", "n": "Δn/n", "q": "Δq", "pa": "ΔPA [deg]"}
 #: Outlier thresholds on |error|.
 OUTLIER = {"mag": 0.5, "re": 0.5, "n": 0.5, "q": 0.2, "pa": 30.0}
@@ -31,9 +31,9 @@ PA_Q_MAX = 0.8
 MAG_BINS = (18.0, 19.0, 20.0, 21.0, 22.0, 23.0)
 
 
-def parameter_errors(pred: pd.Series, true: pd.Series, parameter: str) -> np.ndarray:
-    """Errors of one parameter in the documented sense (relative for re and n)."""
-    p, t = pred.to_numpy(float), true.to_numpy(float)
+def parameter_errors(pred, true, parameter: str) -> np.ndarray:
+    """Errors of one parameter in the documented sense (relative for re and n); arrays or Series."""
+    p, t = np.asarray(pred, dtype=float), np.asarray(true, dtype=float)
     if parameter in ("re", "n"):
         return p / t - 1.0
     if parameter == "pa":

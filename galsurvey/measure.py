@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .conventions import mag_to_flux
+from .conventions import SERSIC_PARAMETERS, mag_to_flux
 from .errors import InputError
 from .io.outputs import atomic_output
 from .io.tables import Column, write_table
@@ -30,7 +30,7 @@ CNN_FLAGS = {
     2: "stamp has no finite pixel: no CNN parameters",
 }
 
-_UNITS = {"mag": "mag(AB)", "re": "arcsec", "n": "", "q": "", "pa": "deg"}
+_UNITS = dict(zip(SERSIC_PARAMETERS, ("mag(AB)", "arcsec", "", "", "deg"), strict=True))
 _WHAT = {"mag": "total magnitude", "re": "semi-major half-light radius", "n": "Sérsic index",
          "q": "axis ratio b/a", "pa": "position angle from +y, counter-clockwise"}
 
@@ -218,16 +218,20 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     InputError
         For bad inputs, or stamps the model was not trained for (size, pixel scale).
     """
+    if fit_init not in ("moments", "cnn"):
+        raise InputError(f"--fit-init must be moments or cnn, got {fit_init!r}")
+    with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
+        return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
+                             pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point, model_dir=model_dir,
+                             fit_init=fit_init, workers=workers, progress=progress)
+
+
+def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
+                  model_dir, fit_init, workers, progress) -> MeasureResult:
+    from .fit.sersic import fit_stamps
     from .nets.device import set_threads
     from .nets.predict import Predictor
 
-    if fit_init not in ("moments", "cnn"):
-        raise InputError(f"--fit-init must be moments or cnn, got {fit_init!r}")
-    out_path = Path(out_path)
-    if out_path.exists() and not overwrite:
-        from .errors import OutputExistsError
-
-        raise OutputExistsError(f"{out_path} already exists; choose another output or pass --overwrite")
     stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
                               zero_point=zero_point)
     predictor = Predictor.load(model_dir)
@@ -238,8 +242,6 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     columns["stamp_index"] = np.arange(n)
     fit_seconds = None
     if baseline:
-        from .fit.sersic import fit_stamps
-
         starts = None
         if fit_init == "cnn":
             starts = [None if not np.isfinite(columns["cnn_mag"][i]) else
@@ -259,6 +261,5 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
             "fit_seconds": fit_seconds, "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / n,
             "fit_init": fit_init if baseline else None, "workers": workers or len(os.sched_getaffinity(0)),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
-    with atomic_output(out_path, overwrite=overwrite) as tmp:
-        write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)
+    write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)
     return MeasureResult(out_path, n, cnn_seconds, fit_seconds)

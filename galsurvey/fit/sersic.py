@@ -14,14 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import STAMP_CENTER, flux_to_mag, imfit_to_sersic, sersic_to_imfit, wrap_pa
+from ..conventions import SERSIC_PARAMETERS, STAMP_CENTER, flux_to_mag, imfit_to_sersic, sersic_to_imfit, wrap_pa
 from ..moments import image_moments
 from ..sim.psf import remove_pixel_response
 
 __all__ = ["FIT_STATUSES", "FitSettings", "fit_sersic", "fit_stamps", "moment_guess"]
 
 FIT_STATUSES = ("converged", "hit_bound", "failed")
-PARAMETERS = ("mag", "re", "n", "q", "pa")
+PARAMETERS = SERSIC_PARAMETERS
 
 
 @dataclass(frozen=True)
@@ -168,6 +168,12 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     return best
 
 
+def _failed(**extra) -> dict:
+    """A result with every parameter and error NaN and status ``failed``."""
+    result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
+    return {**result, "chi2nu": np.nan, "status": "failed", **extra}
+
+
 def _region_half_size(re_px: float, size: int, minimum: int) -> int:
     """Half the side of the fitted square: 4 Re plus 10 pixels of PSF and sky, within [minimum/2, size/2]."""
     return int(np.clip(np.ceil(4.0 * re_px + 10.0), minimum // 2, size // 2))
@@ -176,8 +182,7 @@ def _region_half_size(re_px: float, size: int, minimum: int) -> int:
 def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
     import pyimfit
 
-    result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
-    result.update({"chi2nu": np.inf, "status": "failed"})
+    result = _failed(chi2nu=np.inf)
     try:
         fitter = pyimfit.Imfit(_model(start, settings, zero_point, scale), psf=psf, maxThreads=1)
         with warnings.catch_warnings():
@@ -216,10 +221,7 @@ def _fit_or_fail(image, **kwargs) -> dict:
     try:
         return fit_sersic(image, **kwargs)
     except Exception as exc:  # noqa: BLE001
-        result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
-        result.update({"chi2nu": np.nan, "status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                       "time_s": time.perf_counter() - t0})
-        return result
+        return _failed(error=f"{type(exc).__name__}: {exc}", time_s=time.perf_counter() - t0)
 
 
 def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,
@@ -233,7 +235,7 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
 
     import dask
 
-    from ..sim.stamps import compute
+    from ..parallel import compute
 
     n = len(images)
     rms = np.broadcast_to(np.asarray(background_rms, dtype=float), (n,))

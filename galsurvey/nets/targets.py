@@ -20,12 +20,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..conventions import SERSIC_PARAMETERS
+
 __all__ = ["ASINH_SCALE", "PARAMETERS", "N_TARGETS", "decode", "encode", "preprocess"]
 
 #: Softening of the input stretch, e-/s per pixel (about twice the CANDELS-Wide rms).
 ASINH_SCALE = 0.01
 
-PARAMETERS = ("mag", "re", "n", "q", "pa")
+PARAMETERS = SERSIC_PARAMETERS
 N_TARGETS = 6
 
 _MAG = (20.5, 1.5)

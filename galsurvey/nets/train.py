@@ -25,6 +25,7 @@ from tqdm import tqdm
 from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
+from ..evaluate import parameter_errors
 from ..io.stamps import open_stamps
 from .architectures import build_network
 from .augment import dihedral
@@ -124,12 +125,7 @@ def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, sigma_scale: di
                   sigma_scale=sigma_scale)
     truth = decode(data.targets.numpy(), np.zeros_like(data.targets.numpy()))
     for p in PARAMETERS:
-        if p == "pa":
-            err = np.mod(pred[p] - truth[p] + 90.0, 180.0) - 90.0
-        elif p in ("re", "n"):
-            err = pred[p] / truth[p] - 1.0
-        else:
-            err = pred[p] - truth[p]
+        err = parameter_errors(pred[p], truth[p], p)
         yield p, err, pred[f"{p}_err"] / (truth[p] if p in ("re", "n") else 1.0)
 
 

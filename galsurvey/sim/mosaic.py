@@ -28,11 +28,12 @@ from ..errors import InputError
 from ..io.fits import MosaicWriter, mosaic_wcs, wcs_header
 from ..io.outputs import atomic_output
 from ..io.tables import Column, write_table
+from ..parallel import compute
 from .noise import NoiseField, add_source_poisson, noise_field
 from .priors import draw_bulge_disk, log_uniform, n_values
 from .profiles import bulge_disk_profile, bulge_disk_total_re, sersic_profile
 from .psf import build_psf
-from .stamps import _component, compute
+from .stamps import _component
 
 __all__ = ["MosaicSimulation", "draw_objects", "mosaic_truth_schema", "simulate_mosaic"]
 

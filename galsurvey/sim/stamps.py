@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..io.outputs import atomic_output
 from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, is_stamp_store, write_stamps
 from ..io.tables import Column, write_table
+from ..parallel import compute
 from .noise import add_source_poisson, noise_field
 from .priors import draw_bulge_disk, draw_sersic
 from .profiles import bulge_disk_profile, bulge_disk_total_re, sersic_profile
@@ -216,18 +217,3 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
         write_table(truth, tmp / TRUTH_NAME, schema=truth_schema(model),
                     metadata={"galsurvey_version": __version__, "model": model, "seed": seed, "n_stamps": n})
     return StampSimulation(Path(out), n, model, seed, rms)
-
-
-def compute(tasks, workers: int, progress: bool) -> tuple:
-    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar; their results."""
-    from dask.diagnostics import ProgressBar
-
-    scheduler = "threads" if workers == 1 else "processes"
-    bar = ProgressBar(dt=0.5) if progress else None
-    if bar:
-        bar.register()
-    try:
-        return dask.compute(*tasks, scheduler=scheduler, num_workers=workers)
-    finally:
-        if bar:
-            bar.unregister()

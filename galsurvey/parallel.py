@@ -1,0 +1,26 @@
+"""Running Dask tasks on this machine's cores, with a progress bar.
+
+The simulators and the classical fit use it; the survey pipeline's distributed cluster is
+not here.
+"""
+
+from __future__ import annotations
+
+import dask
+
+__all__ = ["compute"]
+
+
+def compute(tasks, workers: int, progress: bool) -> tuple:
+    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar; their results."""
+    from dask.diagnostics import ProgressBar
+
+    scheduler = "threads" if workers == 1 else "processes"
+    bar = ProgressBar(dt=0.5) if progress else None
+    if bar:
+        bar.register()
+    try:
+        return dask.compute(*tasks, scheduler=scheduler, num_workers=workers)
+    finally:
+        if bar:
+            bar.unregister()
