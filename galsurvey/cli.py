@@ -171,6 +171,68 @@ def evaluate_cmd(pred, truth, out_dir):
     click.echo(f"wrote {out_dir / 'metrics.md'}, {out_dir / 'metrics.json'} and {out_dir / 'error_vs_mag.png'}")
 
 
+def _hdu(value: str | None):
+    return int(value) if value is not None and value.isdigit() else value
+
+
+@cli.command("run")
+@click.argument("mosaic", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--outdir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Output directory (default: <mosaic stem>_galsurvey beside the mosaic).")
+@click.option("--weight", type=click.Path(dir_okay=False, path_type=Path), help="Inverse-variance weight map.")
+@click.option("--rms", type=click.Path(dir_okay=False, path_type=Path), help="Background rms map (e-/s).")
+@click.option("--psf", type=click.Path(dir_okay=False, path_type=Path),
+              help="PSF FITS image at the mosaic's pixel scale (default: the pipeline's F160W model).")
+@click.option("--zeropoint", type=float, default=None, help="AB zero point (default: PHOTZP or MAGZERO).")
+@click.option("--hdu", default=None, help="HDU of the image, number or name (default: the first 2-D image).")
+@click.option("--baseline", type=click.Choice(["none", "sample", "all"]), default=None,
+              help="Classical fit for no objects, a sample, or all (default: the pipeline's run.baseline).")
+@click.option("--pipeline", "pipeline", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Pipeline YAML (default: built-in, as pipelines/candels_f160w.yaml).")
+@click.option("--scheduler", default=None, metavar="ADDRESS", help="Use a running Dask scheduler (tcp://host:port).")
+@click.option("--cluster", type=click.Choice(["slurm", "pbs"]), default=None,
+              help="Start Dask workers as batch jobs (dask-jobqueue; the pipeline's cluster: section).")
+@click.option("--dry-run", is_flag=True, help="With --cluster: print the job script and stop.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Worker processes of the local cluster (default: all cores).")
+@click.option("--resume", is_flag=True, help="Continue a run in OUTDIR: only unfinished tiles are processed.")
+@_OVERWRITE
+@_QUIET
+def run_cmd(mosaic, outdir, weight, rms, psf, zeropoint, hdu, baseline, pipeline, scheduler, cluster, dry_run,
+            workers, resume, overwrite, quiet):
+    """Detect, measure and fit every source of MOSAIC into a Parquet catalog (see docs/pipeline.md).
+
+    Exit status: 0 complete, 2 bad input, 3 incomplete (some tiles failed: fix and rerun with --resume).
+    """
+    from .pipeline import EXIT_INCOMPLETE, run
+
+    if dry_run:
+        from .cluster import job_script
+
+        if cluster is None:
+            raise click.UsageError("--dry-run prints a batch job script: give --cluster slurm or --cluster pbs")
+        click.echo(job_script(cluster, load_config(pipeline).cluster), nl=False)
+        return
+    if outdir is None:
+        stem = mosaic.name[:-5] if mosaic.name.endswith(".fits") else mosaic.stem
+        outdir = mosaic.with_name(f"{stem}_galsurvey")
+    result = run(mosaic, outdir, weight=weight, rms=rms, psf=psf, zeropoint=zeropoint, hdu=_hdu(hdu),
+                 baseline=baseline, pipeline=pipeline, scheduler=scheduler, cluster=cluster, workers=workers,
+                 resume=resume, overwrite=overwrite, progress=not quiet, echo=click.echo)
+    done = result.n_tiles - len(result.failed)
+    click.echo(f"{result.n_objects} objects in {done}/{result.n_tiles} tiles"
+               + (f" ({result.skipped} from the previous run)" if result.skipped else "")
+               + f", {result.n_fitted} fitted, in {result.seconds:.1f} s "
+               f"({result.n_objects / max(result.seconds, 1e-9):.0f} objects/s); catalog {result.catalog}"
+               + (f"; report {result.report}" if result.report else ""))
+    for tile, reason in sorted(result.failed.items()):
+        click.echo(f"galsurvey: tile {tile} failed: {reason}", err=True)
+    if result.failed:
+        click.echo(f"galsurvey: run incomplete ({len(result.failed)} tiles failed); fix the cause and rerun with "
+                   f"--resume", err=True)
+        raise click.exceptions.Exit(EXIT_INCOMPLETE)
+
+
 _DEMO_MARKER = "galsurvey-demo.json"
 
 

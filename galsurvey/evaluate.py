@@ -20,7 +20,8 @@ from .conventions import SERSIC_PARAMETERS, wrap_pa_difference
 from .errors import InputError
 from .io.tables import read_table_metadata
 
-__all__ = ["ERRORS", "OUTLIER", "evaluate", "parameter_errors"]
+__all__ = ["ERRORS", "OUTLIER", "evaluate", "isolated_galaxies", "match_catalog", "mosaic_accuracy",
+           "parameter_errors"]
 
 PARAMETERS = SERSIC_PARAMETERS
 ERRORS = {"mag": "Δmag", "re": "Δre/re", "n": "Δn/n", "q": "Δq", "pa": "ΔPA [deg]"}
@@ -182,3 +183,80 @@ def plot_error_bins(data: pd.DataFrame, methods: list[str], out_dir: Path) -> No
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_mag.png", dpi=110)
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------
+# Mosaic catalogs against the mosaic's truth
+
+
+def isolated_galaxies(truth: pd.DataFrame, nx: int, ny: int, *, separation_px: float = 40.0,
+                      size_factor: float = 3.0, neighbour_mag: float = 25.0, edge_px: float = 64.0,
+                      pixel_scale_arcsec: float = 0.06) -> np.ndarray:
+    """Single-Sérsic truth galaxies of the measurement range (``population == "main"``) that are isolated.
+
+    Isolated: no other object brighter than ``neighbour_mag`` closer than ``separation_px`` or
+    than ``size_factor`` times the sum of the two half-light radii, and at least ``edge_px``
+    from the mosaic's edges.
+    """
+    xy = truth[["x", "y"]].to_numpy()
+    re_px = np.nan_to_num(truth.re.to_numpy(float)) / pixel_scale_arcsec
+    visible = (truth.mag < neighbour_mag).to_numpy()
+    crowded = np.zeros(len(truth), bool)
+    others, others_re = xy[visible], re_px[visible]
+    for k in range(len(truth)):
+        d = np.hypot(*(others - xy[k]).T)
+        limit = np.maximum(separation_px, size_factor * (re_px[k] + others_re))
+        crowded[k] = np.count_nonzero(d < limit) > int(visible[k])  # an object does not crowd itself
+    inside = ((truth.x >= edge_px) & (truth.x < nx - edge_px) & (truth.y >= edge_px) & (truth.y < ny - edge_px))
+    return ((truth.type == "sersic") & (truth.population == "main") & inside).to_numpy() & ~crowded
+
+
+def match_catalog(catalog: pd.DataFrame, truth: pd.DataFrame, radius_px: float = 2.0) -> pd.DataFrame:
+    """``truth`` with the columns of its nearest detection within ``radius_px`` (suffix ``_det``).
+
+    A detection matches at most one truth object (the nearest); ``matched`` and
+    ``separation_px`` say what was found.
+    """
+    from scipy.spatial import cKDTree
+
+    out = truth.reset_index(drop=True).copy()
+    out["matched"], out["separation_px"], out["det_row"] = False, np.nan, -1
+    if len(catalog) and len(truth):
+        d, i = cKDTree(catalog[["x", "y"]].to_numpy()).query(out[["x", "y"]].to_numpy(), distance_upper_bound=radius_px)
+        ok = np.isfinite(d)
+        # Keep the nearest truth per detection.
+        order = np.argsort(np.where(ok, d, np.inf), kind="stable")
+        taken = set()
+        for k in order[: int(ok.sum())]:
+            if i[k] not in taken:
+                taken.add(i[k])
+                out.loc[k, ["matched", "separation_px", "det_row"]] = True, d[k], i[k]
+    det = catalog.reset_index(drop=True).add_suffix("_det")
+    rows = out.det_row.to_numpy()
+    joined = det.reindex(np.where(rows >= 0, rows, -1)).reset_index(drop=True) if len(det) else None
+    if joined is not None:
+        joined.loc[rows < 0] = np.nan
+        out = pd.concat([out, joined], axis=1)
+    return out
+
+
+def mosaic_accuracy(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int) -> dict:
+    """Completeness, positions and CNN errors for the isolated measurement-range galaxies of a mosaic."""
+    sample = truth[isolated_galaxies(truth, nx, ny)]
+    m = match_catalog(catalog, sample)
+    found = m[m.matched]
+    result = {"n_isolated": int(len(sample)), "completeness": float(m.matched.mean()) if len(m) else np.nan,
+              "position_offset_p99_px": float(np.percentile(found.separation_px, 99)) if len(found) else np.nan,
+              "position_offset_max_px": float(found.separation_px.max()) if len(found) else np.nan,
+              "within_half_px": float((found.separation_px < 0.5).mean()) if len(found) else np.nan,
+              "overall": {}, "per_bin": {}}
+    for p in PARAMETERS:
+        if f"cnn_{p}_det" not in found:
+            continue
+        err = parameter_errors(found[f"cnn_{p}_det"], found[p], p)
+        use = np.ones(len(found), bool) if p != "pa" else (found.q <= PA_Q_MAX).to_numpy()
+        result["overall"][f"cnn_{p}"] = _stats(err[use], p)
+        for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
+            sel = use & found.mag.between(lo, hi, inclusive="left").to_numpy()
+            result["per_bin"][f"cnn_{p}_{lo:g}-{hi:g}"] = _stats(err[sel], p)
+    return result

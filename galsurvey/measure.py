@@ -67,6 +67,7 @@ class StampInput:
     background_rms: np.ndarray  # (N,)
     exposure_time_s: float | None
     source: str
+    masks: np.ndarray | None = None  # (N, S, S) bool, True = left out of cnn_chi2nu (e.g. neighbours)
 
 
 def _estimate_rms(images: np.ndarray) -> np.ndarray:
@@ -196,7 +197,8 @@ def cnn_measure(predictor, stamps: StampInput, *, batch_size: int = 1024) -> tup
                                re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
                                pa_deg=pred["pa"], psf=stamps.psf, size=s)
         chi2 = chi2nu(images, models, background_rms=stamps.background_rms[i:i + batch_size],
-                      exposure_time_s=stamps.exposure_time_s)
+                      exposure_time_s=stamps.exposure_time_s,
+                      mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
         flags = np.where(pred["nan_fraction"] > 0, 1, 0) | np.where(pred["nan_fraction"] >= 1, 2, 0)
         for key in ("mag", "re", "n", "q", "pa"):
             for suffix in ("", "_err"):

@@ -19,20 +19,30 @@ __all__ = ["Column", "read_table_metadata", "write_table"]
 
 
 class Column:
-    """Name, unit and description of a table column (unit ``""`` for dimensionless)."""
+    """Name, unit, description and (optionally) Arrow type of a table column.
 
-    __slots__ = ("name", "unit", "description")
+    ``unit`` is ``""`` for dimensionless columns. With a ``dtype`` (an Arrow type name such
+    as ``"float64"``, ``"int64"``, ``"string"``) the writer casts to it and refuses values
+    that do not fit; without one the type is inferred.
+    """
 
-    def __init__(self, name: str, unit: str, description: str):
-        self.name, self.unit, self.description = name, unit, description
+    __slots__ = ("name", "unit", "description", "dtype")
+
+    def __init__(self, name: str, unit: str, description: str, dtype: str | None = None):
+        self.name, self.unit, self.description, self.dtype = name, unit, description, dtype
+
+    def with_dtype(self, dtype: str) -> Column:
+        return Column(self.name, self.unit, self.description, dtype)
 
     def __repr__(self):
-        return f"Column({self.name!r}, {self.unit!r}, {self.description!r})"
+        return f"Column({self.name!r}, {self.unit!r}, {self.description!r}, {self.dtype!r})"
 
 
 def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, schema: list[Column],
-                metadata: Mapping[str, object] | None = None) -> None:
-    """Write a Parquet file whose columns follow ``schema`` (order, units, descriptions).
+                metadata: Mapping[str, object] | None = None, nan_as_null: bool = False) -> None:
+    """Write a Parquet file whose columns follow ``schema`` (order, units, descriptions, types).
+
+    With ``nan_as_null`` NaN and None are written as nulls (no value).
 
     The file is written under a temporary name beside ``path`` and renamed into place, so a
     reader never sees a partial file.
@@ -49,8 +59,13 @@ def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, s
     fields, arrays = [], []
     for col in schema:
         values = np.asarray(columns[col.name])
-        # An empty object column (e.g. a mosaic without objects) is still a string column.
-        array = pa.array(values, type=pa.string() if values.dtype == object and values.size == 0 else None)
+        if col.dtype is not None:
+            kind = pa.type_for_alias(col.dtype)
+            array = pa.array(values, type=kind, from_pandas=nan_as_null) if values.size else pa.array([], kind)
+        else:
+            # An empty object column (e.g. a mosaic without objects) is still a string column.
+            array = pa.array(values, type=pa.string() if values.dtype == object and values.size == 0 else None,
+                             from_pandas=nan_as_null)
         meta = {"unit": col.unit, "description": col.description}
         fields.append(pa.field(col.name, array.type, metadata=meta))
         arrays.append(array)

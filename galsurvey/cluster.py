@@ -1,0 +1,90 @@
+"""Where a run's tasks execute: a local cluster, an existing scheduler, or a batch system.
+
+- nothing given: a :class:`distributed.LocalCluster` with one single-threaded worker
+  process per core (``--workers N`` to choose), dashboard on a free port;
+- ``scheduler="tcp://host:port"``: a running Dask scheduler and its workers;
+- ``cluster="slurm"`` or ``"pbs"``: dask-jobqueue submits ``cluster.jobs`` batch jobs, each
+  running Dask workers, from the ``cluster:`` section of the pipeline YAML.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+from .config import ClusterConfig
+from .errors import InputError
+
+__all__ = ["BATCH_SYSTEMS", "batch_cluster", "connect", "job_script"]
+
+BATCH_SYSTEMS = ("slurm", "pbs")
+#: Seconds to wait for the first worker of a batch cluster or an existing scheduler.
+WORKER_TIMEOUT_S = 600
+
+
+def _jobqueue_class(kind: str):
+    if kind not in BATCH_SYSTEMS:
+        raise InputError(f"--cluster must be one of {', '.join(BATCH_SYSTEMS)}, got {kind!r}")
+    try:
+        import dask_jobqueue
+    except ImportError:
+        raise InputError("--cluster needs dask-jobqueue: pip install 'galsurvey[cluster]'") from None
+    return dask_jobqueue.SLURMCluster if kind == "slurm" else dask_jobqueue.PBSCluster
+
+
+def batch_cluster(kind: str, config: ClusterConfig):
+    """A dask-jobqueue cluster (no jobs submitted yet) built from the ``cluster:`` section."""
+    cls = _jobqueue_class(kind)
+    kwargs = dict(cores=config.cores, processes=config.processes, memory=config.memory, walltime=config.walltime,
+                  job_extra_directives=list(config.job_extra_directives),
+                  job_script_prologue=list(config.job_script_prologue), queue=config.queue, account=config.account,
+                  # One thread per worker process: torch and Imfit use the cores the worker owns.
+                  worker_extra_args=["--nthreads", str(max(config.cores // config.processes, 1))])
+    if config.local_directory:
+        kwargs["local_directory"] = config.local_directory
+    if config.scheduler_host:
+        kwargs["scheduler_options"] = {"host": config.scheduler_host}
+    return cls(**kwargs)
+
+
+def job_script(kind: str, config: ClusterConfig) -> str:
+    """The batch script each worker job would run (``galsurvey run --cluster X --dry-run``)."""
+    cluster = batch_cluster(kind, config)
+    try:
+        return cluster.job_script()
+    finally:
+        cluster.close()
+
+
+@contextlib.contextmanager
+def connect(*, scheduler: str | None = None, cluster: str | None = None, workers: int | None = None,
+            config: ClusterConfig = ClusterConfig(), echo=print):
+    """A :class:`distributed.Client` for the run; the cluster it started (if any) is closed afterwards."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None and cluster is not None:
+        raise InputError("give either --scheduler or --cluster, not both")
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout="30s")
+        except OSError as exc:
+            raise InputError(f"cannot reach the Dask scheduler at {scheduler} ({exc}); start it or fix the "
+                             f"address") from None
+        with client:
+            client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
+            echo(f"scheduler {scheduler}: {len(client.scheduler_info()['workers'])} workers")
+            yield client
+        return
+    if cluster is not None:
+        batch = batch_cluster(cluster, config)
+        with batch, Client(batch) as client:
+            batch.scale(jobs=config.jobs)
+            echo(f"{cluster} cluster: submitted {config.jobs} jobs; dashboard {client.dashboard_link}")
+            client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
+            yield client
+        return
+    n = workers or len(os.sched_getaffinity(0))
+    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0") as local, \
+            Client(local) as client:
+        echo(f"local cluster: {n} workers; dashboard {client.dashboard_link}")
+        yield client

@@ -1,0 +1,174 @@
+"""Cutouts of detected sources and the ``cutouts.zarr`` store of a survey run.
+
+Each source gets a 128x128 stamp centred on the pixel nearest its centroid (so the source
+sits within half a pixel of pixel (64, 64), as in training), background-subtracted, with a
+mask and a noise map:
+
+``mask`` bits (uint8)
+    1 = pixel of another source's segment, 2 = bad pixel (NaN, infinite, zero weight),
+    4 = outside the mosaic.
+``noise``
+    background rms per pixel, e-/s.
+
+The store is a Zarr v3 group whose arrays are created up front with
+``run.max_sources_per_tile`` slots per tile: tile ``t`` writes its ``k`` cutouts at slots
+``[t * slots, t * slots + k)``, a region that starts on a chunk boundary and whose chunks no
+other tile touches. Unwritten slots take no disk space and have ``object_id`` -1. The
+catalog's ``cutout_index`` is the slot of each object.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+from .conventions import STAMP_SIZE
+from .errors import InputError
+
+__all__ = ["CUTOUT_MASK_BITS", "FORMAT", "CutoutStore", "Cutouts", "create_cutout_store", "extract_cutouts",
+           "is_cutout_store", "open_cutouts", "write_cutouts"]
+
+FORMAT = "galsurvey.cutouts"
+FORMAT_VERSION = 1
+NEIGHBOUR, BAD, OUTSIDE = 1, 2, 4
+CUTOUT_MASK_BITS = {NEIGHBOUR: "pixel of another source's segment", BAD: "bad pixel (NaN, infinite or zero weight)",
+                    OUTSIDE: "outside the mosaic"}
+
+
+@dataclass
+class Cutouts:
+    """Stamps of the sources of one tile, in memory."""
+
+    images: np.ndarray  # (N, S, S) float32, background-subtracted, NaN where bad or outside
+    masks: np.ndarray  # (N, S, S) uint8, CUTOUT_MASK_BITS
+    noise: np.ndarray  # (N, S, S) float32, background rms
+    origins: np.ndarray  # (N, 2) int: mosaic (x, y) of each stamp's pixel (0, 0)
+
+
+def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segmentation: np.ndarray,
+                    labels: np.ndarray, x: np.ndarray, y: np.ndarray, origin: tuple[int, int],
+                    mosaic_shape: tuple[int, int], size: int = STAMP_SIZE) -> Cutouts:
+    """Cut ``size``-pixel stamps around centroids ``x, y`` (mosaic pixels) from a tile's read region.
+
+    ``image``, ``rms``, ``bad`` and ``segmentation`` cover the read region whose pixel
+    (0, 0) is mosaic pixel ``origin``; ``labels`` are the sources' own segment labels.
+    Parts of a stamp beyond the read region must be beyond the mosaic (the halo covers the
+    rest) and are padded: NaN image, ``OUTSIDE`` mask.
+    """
+    n = len(labels)
+    half = size // 2
+    out = Cutouts(np.full((n, size, size), np.nan, np.float32), np.full((n, size, size), OUTSIDE, np.uint8),
+                  np.full((n, size, size), np.nan, np.float32), np.zeros((n, 2), np.int64))
+    h, w = image.shape
+    ny, nx = mosaic_shape
+    for k in range(n):
+        # The stamp's pixel (64, 64) is the pixel nearest the centroid.
+        sx = int(np.floor(x[k] + 0.5)) - half
+        sy = int(np.floor(y[k] + 0.5)) - half
+        out.origins[k] = sx, sy
+        # Intersection of the stamp with the read region, in read-region coordinates.
+        ax0, ay0 = max(sx - origin[0], 0), max(sy - origin[1], 0)
+        ax1, ay1 = min(sx + size - origin[0], w), min(sy + size - origin[1], h)
+        if (ax0 > 0 and sx < 0) or (ax1 < w and sx + size > nx) or (ay0 > 0 and sy < 0) or \
+                (ay1 < h and sy + size > ny):
+            raise AssertionError("stamp beyond the read region but inside the mosaic: the halo is too small")
+        bx0, by0 = ax0 - (sx - origin[0]), ay0 - (sy - origin[1])
+        dst = (slice(by0, by0 + ay1 - ay0), slice(bx0, bx0 + ax1 - ax0))
+        src = (slice(ay0, ay1), slice(ax0, ax1))
+        seg = segmentation[src]
+        mask = np.where((seg != 0) & (seg != labels[k]), NEIGHBOUR, 0).astype(np.uint8)
+        mask |= np.where(bad[src], BAD, 0).astype(np.uint8)
+        out.masks[k][dst] = mask
+        out.images[k][dst] = np.where(bad[src], np.nan, image[src])
+        out.noise[k][dst] = rms[src]
+    return out
+
+
+def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, psf: np.ndarray, attrs: dict,
+                        size: int = STAMP_SIZE) -> None:
+    """Create ``cutouts.zarr`` with its arrays (``images``, ``mask``, ``noise``, ``object_id``, ``psf``)."""
+    group = zarr.open_group(path, mode="w-", zarr_format=3)
+    group.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION,
+                        "mask_bits": {str(k): v for k, v in CUTOUT_MASK_BITS.items()}, **attrs})
+    stamp = dict(shape=(n_slots, size, size), chunks=(chunk, size, size), dimension_names=("slot", "y", "x"))
+    images = group.create_array("images", dtype="float32", fill_value=np.nan, **stamp)
+    images.attrs.update({"unit": "electron/s", "description": "background-subtracted cutouts, NaN where bad"})
+    mask = group.create_array("mask", dtype="uint8", fill_value=OUTSIDE, **stamp)
+    mask.attrs.update({"description": "bit mask: " + "; ".join(f"{k} = {v}" for k, v in CUTOUT_MASK_BITS.items())})
+    noise = group.create_array("noise", dtype="float32", fill_value=np.nan, **stamp)
+    noise.attrs.update({"unit": "electron/s", "description": "background rms per pixel"})
+    ids = group.create_array("object_id", shape=(n_slots,), chunks=(chunk,), dtype="int64", fill_value=-1,
+                             dimension_names=("slot",))
+    ids.attrs.update({"description": "catalog object_id of each slot; -1 = unused slot"})
+    origin = group.create_array("origin", shape=(n_slots, 2), chunks=(chunk, 2), dtype="int64", fill_value=-1,
+                                dimension_names=("slot", "axis"))
+    origin.attrs.update({"description": "mosaic (x, y) of the cutout's pixel (0, 0), 0-based"})
+    p = group.create_array("psf", shape=psf.shape, dtype="float64", dimension_names=("y", "x"))
+    p[...] = psf
+    p.attrs.update({"description": "effective (pixel-convolved) PSF at the mosaic pixel scale, sum 1"})
+
+
+def write_cutouts(path: str | os.PathLike, start: int, cutouts: Cutouts, object_ids: np.ndarray) -> None:
+    """Write one tile's cutouts at slot ``start`` (chunk-aligned; the tile owns the chunks it writes)."""
+    group = zarr.open_group(path, mode="r+")
+    chunk = group["images"].chunks[0]
+    if start % chunk:
+        raise ValueError(f"slot {start} is not aligned to chunks of {chunk}")
+    stop = start + len(object_ids)
+    if not len(object_ids):
+        return
+    group["images"][start:stop] = cutouts.images
+    group["mask"][start:stop] = cutouts.masks
+    group["noise"][start:stop] = cutouts.noise
+    group["origin"][start:stop] = cutouts.origins
+    group["object_id"][start:stop] = object_ids  # last: a slot with an id is complete
+
+
+@dataclass(frozen=True)
+class CutoutStore:
+    """An opened ``cutouts.zarr``: its arrays, attributes and the slots in use."""
+
+    group: zarr.Group
+    slots: np.ndarray  # indices of the used slots, in catalog (object_id) order
+
+    @property
+    def attrs(self) -> dict:
+        return dict(self.group.attrs)
+
+    def __len__(self) -> int:
+        return len(self.slots)
+
+
+def open_cutouts(path: str | os.PathLike) -> CutoutStore:
+    """Open ``cutouts.zarr`` (or the run directory holding it).
+
+    Raises
+    ------
+    InputError
+        If the path is not a galsurvey cutout store.
+    """
+    path = Path(path)
+    if path.name != "cutouts.zarr" and (path / "cutouts.zarr").exists():
+        path = path / "cutouts.zarr"
+    try:
+        group = zarr.open_group(path, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError):
+        raise InputError(f"{path} is not a Zarr cutout store; make one with 'galsurvey run'") from None
+    if group.attrs.get("format") != FORMAT:
+        raise InputError(f"{path} is a Zarr group but not a galsurvey cutout store (no format={FORMAT!r})")
+    ids = np.asarray(group["object_id"][:])
+    used = np.flatnonzero(ids >= 0)
+    return CutoutStore(group, used[np.argsort(ids[used], kind="stable")])
+
+
+def is_cutout_store(path: str | os.PathLike) -> bool:
+    try:
+        open_cutouts(path)
+    except InputError:
+        return False
+    return True
+

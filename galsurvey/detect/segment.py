@@ -1,0 +1,212 @@
+"""Background, detection and deblending of one tile with photutils.
+
+The background is estimated on a grid of boxes aligned to the *mosaic's* pixel grid
+(sigma-clipped median and standard deviation per box), median filtered over boxes and
+interpolated bilinearly between box centres. Every step is local, so two tiles that read
+the same pixels compute bit-identical backgrounds there: a source near a tile border has
+the same centroid in both tiles and the owner rule keeps it exactly once.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from ..config import DetectionConfig
+
+__all__ = ["Detections", "background_maps", "detect"]
+
+#: A box needs this fraction of usable pixels for its own background estimate.
+MIN_BOX_COVERAGE = 0.5
+#: The background statistics of a box use every BOX_SAMPLING-th pixel.
+BOX_SAMPLING = 4
+
+
+def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
+                    config: DetectionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Background and background rms of ``data`` (e-/s per pixel), same shape.
+
+    ``origin``, the (x0, y0) of ``data`` in the mosaic, must be a multiple of the box size,
+    so that the boxes fall on the mosaic's grid (only the last row and column of boxes, at
+    the mosaic's edge, may be partial). Boxes with too few usable pixels take the nearest
+    good box's values.
+    """
+    box = config.background_box_px
+    if origin[0] % box or origin[1] % box:
+        raise ValueError(f"origin {origin} is not on the {box}-pixel background grid")
+    h, w = data.shape
+    nby, nbx = -(-h // box), -(-w // box)
+    padded = np.full((nby * box, nbx * box), np.nan, np.float32)
+    padded[:h, :w] = np.where(bad, np.nan, data)
+    boxes = padded.reshape(nby, box, nbx, box).transpose(0, 2, 1, 3).reshape(nby, nbx, box * box)
+    # Every BOX_SAMPLING-th pixel of a box is plenty for its median and rms, at a quarter of the cost.
+    level, rms, count = _clipped_median_std(boxes[..., ::BOX_SAMPLING])
+    level[count < MIN_BOX_COVERAGE * box * box / BOX_SAMPLING] = np.nan
+    good = np.isfinite(level) & np.isfinite(rms)
+    if not good.any():
+        return np.zeros(data.shape, np.float32), np.full(data.shape, np.nan, np.float32)
+    if not good.all():
+        nearest = ndimage.distance_transform_edt(~good, return_distances=False, return_indices=True)
+        level, rms = level[tuple(nearest)], rms[tuple(nearest)]
+    f = config.background_filter_size
+    level = ndimage.median_filter(level, size=f, mode="nearest")
+    rms = ndimage.median_filter(rms, size=f, mode="nearest")
+    # Bilinear interpolation between box centres, in box-index units (separable: rows, then columns).
+    yi = np.clip((np.arange(h) + 0.5) / box - 0.5, 0, nby - 1)
+    xi = np.clip((np.arange(w) + 0.5) / box - 0.5, 0, nbx - 1)
+    return _bilinear(level, yi, xi), _bilinear(rms, yi, xi)
+
+
+def _bilinear(mesh: np.ndarray, yi: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns)."""
+    def weights(idx, n):
+        lo = np.minimum(np.floor(idx).astype(int), n - 1)
+        hi = np.minimum(lo + 1, n - 1)
+        return lo, hi, (idx - lo)[:, None]
+
+    ylo, yhi, fy = weights(yi, mesh.shape[0])
+    rows = mesh[ylo] * (1 - fy) + mesh[yhi] * fy  # (h, nbx)
+    xlo, xhi, fx = weights(xi, mesh.shape[1])
+    return (rows[:, xlo] * (1 - fx.T) + rows[:, xhi] * fx.T).astype(np.float32)
+
+
+def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int = 5):
+    """Sigma-clipped median and standard deviation along the last axis (NaN = missing), vectorized.
+
+    Each row is sorted once; a clipped set is then a contiguous range of the sorted row, so
+    its median is read off and its mean and variance come from cumulative sums.
+    Returns ``(median, std, n_kept)``.
+    """
+    v = np.sort(values, axis=-1).astype(np.float64)  # NaN sort last
+    n_finite = np.count_nonzero(np.isfinite(v), axis=-1)
+    v0 = np.nan_to_num(v)
+    zero = np.zeros(v.shape[:-1] + (1,))
+    cs = np.concatenate([zero, np.cumsum(v0, axis=-1)], axis=-1)
+    cs2 = np.concatenate([zero, np.cumsum(v0**2, axis=-1)], axis=-1)
+    lo, hi = np.zeros_like(n_finite), n_finite.copy()
+    for _ in range(iterations):
+        m = np.maximum(hi - lo, 1)
+        a = np.take_along_axis(v0, np.clip((lo + hi - 1) // 2, 0, v.shape[-1] - 1)[..., None], -1)[..., 0]
+        b = np.take_along_axis(v0, np.clip((lo + hi) // 2, 0, v.shape[-1] - 1)[..., None], -1)[..., 0]
+        median = 0.5 * (a + b)
+        s1 = np.take_along_axis(cs, hi[..., None], -1)[..., 0] - np.take_along_axis(cs, lo[..., None], -1)[..., 0]
+        s2 = np.take_along_axis(cs2, hi[..., None], -1)[..., 0] - np.take_along_axis(cs2, lo[..., None], -1)[..., 0]
+        std = np.sqrt(np.maximum(s2 / m - (s1 / m) ** 2, 0.0))
+        new_lo = np.count_nonzero(v < (median - sigma * std)[..., None], axis=-1)
+        new_hi = np.count_nonzero(v <= (median + sigma * std)[..., None], axis=-1)
+        if np.array_equal(new_lo, lo) and np.array_equal(new_hi, hi):
+            break
+        lo, hi = new_lo, np.maximum(new_hi, new_lo)
+    empty = n_finite == 0
+    return np.where(empty, np.nan, median), np.where(empty, np.nan, std), hi - lo
+
+
+@dataclass
+class Detections:
+    """The segmentation of a tile's read region and the measured properties of its sources.
+
+    ``table`` has one row per segment, pixel coordinates local to the read region; the
+    caller applies the owner rule.
+    """
+
+    segmentation: np.ndarray  # int32 labels, 0 = background
+    table: dict[str, np.ndarray]
+
+
+def _bbox_of_labels(segm: np.ndarray) -> dict[int, tuple]:
+    return {i + 1: s for i, s in enumerate(ndimage.find_objects(segm)) if s is not None}
+
+
+def gaussian_kernel_1d(fwhm_px: float) -> np.ndarray:
+    """A normalized 1-D Gaussian integrated over pixels, out to 1.5 FWHM each side."""
+    from scipy.special import erf
+
+    sigma = fwhm_px / 2.3548
+    half = int(np.ceil(1.5 * fwhm_px))
+    edges = (np.arange(-half, half + 2) - 0.5) / (np.sqrt(2) * sigma)
+    k = np.diff(erf(edges)) / 2
+    return k / k.sum()
+
+
+def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
+    """``image`` convolved with a pixel-integrated circular Gaussian (separable, zero beyond the edges)."""
+    k = gaussian_kernel_1d(fwhm_px).astype(np.float32)
+    out = ndimage.correlate1d(image.astype(np.float32), k, axis=0, mode="constant", cval=0.0)
+    return ndimage.correlate1d(out, k, axis=1, mode="constant", cval=0.0)
+
+
+def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: DetectionConfig,
+           exposure_time_s: float | None = None) -> Detections:
+    """Detect, deblend and measure the sources of a background-subtracted image.
+
+    Parameters
+    ----------
+    image : (H, W) float32
+        Background-subtracted pixels, e-/s; bad pixels may hold anything.
+    rms : (H, W) float32
+        Background rms per pixel, e-/s.
+    bad : (H, W) bool
+        Pixels to ignore (NaN, zero weight, outside the mosaic): never detected.
+    """
+    from photutils.segmentation import SourceCatalog, deblend_sources, detect_sources
+
+    empty = Detections(np.zeros(image.shape, np.int32), {})
+    clean = np.where(bad, 0.0, image).astype(np.float32)
+    if bad.all():
+        return empty
+    convolved = smooth(clean, config.kernel_fwhm_px)
+    threshold = np.where(bad, np.inf, config.threshold_sigma * rms)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # photutils: "no sources found"
+        segm = detect_sources(convolved, threshold, n_pixels=config.min_pixels, mask=bad)
+    if segm is None:
+        return empty
+    too_big = np.zeros(segm.max_label + 1, bool)
+    too_big[segm.labels] = segm.areas > config.deblend_max_area_px
+    if config.deblend:
+        to_deblend = segm.labels[~too_big[segm.labels]]
+        if len(to_deblend):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # photutils' warnings about unsplittable sources
+                deblended = deblend_sources(convolved, segm, n_pixels=config.min_pixels, labels=to_deblend,
+                                            n_levels=config.deblend_levels, contrast=config.deblend_contrast,
+                                            progress_bar=False)
+            parent = deblended.deblended_label_to_parent if deblended.deblended_labels.size else {}
+            # Labels of deblend_sources' output are renumbered; carry "too big" over by pixel.
+            big_pixels = too_big[segm.data]
+            segm = deblended
+        else:
+            parent, big_pixels = {}, too_big[segm.data]
+    else:
+        parent, big_pixels = {}, too_big[segm.data]
+    error = rms if not exposure_time_s else np.sqrt(rms**2 + np.clip(clean, 0, None) / exposure_time_s)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # Kron apertures of edge sources
+        cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error.astype(np.float32), mask=bad)
+        table = {
+            "label": np.asarray(cat.label),
+            # Windowed centroids (SExtractor's XWIN_IMAGE): 3x more precise than isophotal ones here.
+            "x": np.asarray(cat.x_centroid_win, dtype=float),
+            "y": np.asarray(cat.y_centroid_win, dtype=float),
+            "area": np.asarray(cat.area.value, dtype=float),
+            "segment_flux": np.asarray(cat.segment_flux, dtype=float),
+            "segment_flux_err": np.asarray(cat.segment_flux_err, dtype=float),
+            "kron_flux": np.asarray(cat.kron_flux, dtype=float),
+            "kron_flux_err": np.asarray(cat.kron_flux_err, dtype=float),
+            "kron_radius": np.asarray(cat.kron_radius.value, dtype=float),
+            "semimajor_sigma": np.asarray(cat.semimajor_axis.value, dtype=float),
+            "semiminor_sigma": np.asarray(cat.semiminor_axis.value, dtype=float),
+            "orientation": np.asarray(cat.orientation.value, dtype=float),
+            "max_value": np.asarray(cat.max_value, dtype=float),
+        }
+    labels = table["label"]
+    table["deblended"] = np.isin(labels, np.fromiter(parent.keys(), int, len(parent)))
+    lab_big = np.zeros(segm.max_label + 1, bool)
+    np.logical_or.at(lab_big, segm.data[big_pixels], True)
+    table["too_big_to_deblend"] = lab_big[labels]
+    boxes = _bbox_of_labels(segm.data)
+    table["bbox"] = [boxes[int(k)] for k in labels]
+    return Detections(segm.data.astype(np.int32), table)

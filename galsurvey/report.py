@@ -1,0 +1,179 @@
+"""The HTML report of a run: ``OUTDIR/report.html`` with PNG figures in ``OUTDIR/report/``.
+
+Figures: the detections over a block-averaged image of the mosaic, the distributions of
+the CNN parameters, the CNN against the classical fit for the fitted objects, and a
+gallery of cutouts with the CNN's PSF-convolved model and the residual. Everything is
+read back from the run's outputs (catalog, cutouts, run.json), so the report can be
+remade at any time.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["write_report"]
+
+OVERVIEW_PX = 1200
+GALLERY = 8
+
+
+def _overview(run: dict, max_px: int = OVERVIEW_PX) -> tuple[np.ndarray, int]:
+    """The mosaic block-averaged to at most ``max_px`` a side, read band by band; and the factor."""
+    from .io.mosaic import open_mosaic
+
+    m = run["input"]["mosaic"]
+    image = open_mosaic(m["path"], hdu=m["hdu"])
+    f = max(1, -(-max(image.nx, image.ny) // max_px))
+    ny, nx = image.ny // f, image.nx // f
+    out = np.zeros((ny, nx), np.float32)
+    for j in range(ny):
+        band = image.read(0, j * f, nx * f, (j + 1) * f)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # all-NaN blocks
+            out[j] = np.nanmean(band.reshape(f, nx, f), axis=(0, 2))
+    return out, f
+
+
+def _figure_overview(run, cat, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    image, f = _overview(run)
+    fig, ax = plt.subplots(figsize=(8, 8 * image.shape[0] / max(image.shape[1], 1) + 0.5))
+    lo, hi = np.nanpercentile(image, [5, 99.5]) if np.isfinite(image).any() else (0, 1)
+    ax.imshow(image, origin="lower", cmap="gray_r", vmin=lo, vmax=hi, interpolation="nearest")
+    ax.scatter((cat.x + 0.5) / f - 0.5, (cat.y + 0.5) / f - 0.5, s=4, facecolors="none", edgecolors="tab:red",
+               linewidths=0.4)
+    ax.set_title(f"{len(cat)} detections (image averaged in {f}x{f} blocks)")
+    ax.set_xlabel(f"x / {f} (pixels)")
+    ax.set_ylabel(f"y / {f} (pixels)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _figure_distributions(cat, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    keys = [("mag_kron", "Kron magnitude (AB)"), ("cnn_mag", "CNN magnitude (AB)"), ("cnn_re", "CNN Re (arcsec)"),
+            ("cnn_n", "CNN Sérsic n"), ("cnn_q", "CNN q"), ("cnn_pa", "CNN PA (deg)")]
+    fig, axes = plt.subplots(2, 3, figsize=(11, 6))
+    for ax, (key, label) in zip(axes.flat, keys, strict=True):
+        values = cat[key].dropna().to_numpy()
+        if key == "cnn_re":
+            values = np.log10(values[values > 0])
+            label = "log10 " + label
+        ax.hist(values, bins=40, color="tab:blue")
+        ax.set_xlabel(label)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _figure_baseline(cat, path: Path) -> bool:
+    import matplotlib.pyplot as plt
+
+    fitted = cat[cat.fit_status.notna() & cat.fit_mag.notna()]
+    if fitted.empty:
+        return False
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3.6))
+    for ax, key in zip(axes, ("mag", "re", "n", "q"), strict=True):
+        a, b = fitted[f"fit_{key}"], fitted[f"cnn_{key}"]
+        ax.scatter(a, b, s=5, alpha=0.6)
+        lo, hi = np.nanmin([a.min(), b.min()]), np.nanmax([a.max(), b.max()])
+        ax.plot([lo, hi], [lo, hi], color="k", lw=0.8)
+        if key == "re":
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+        ax.set_xlabel(f"classical fit {key}")
+        ax.set_ylabel(f"CNN {key}")
+    fig.suptitle(f"CNN against the classical fit ({len(fitted)} fitted objects)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
+def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
+    import matplotlib.pyplot as plt
+
+    from .conventions import mag_to_flux
+    from .cutouts import open_cutouts
+    from .moments import weighted_centroids
+    from .nets.render import render_sersic
+
+    good = cat[cat.cnn_mag.notna() & (cat["flags"] == 0)].sort_values("cnn_mag")
+    if good.empty:
+        return False
+    pick = good.iloc[np.linspace(0, len(good) - 1, min(GALLERY, len(good))).astype(int)]
+    store = open_cutouts(outdir)
+    images = np.stack([store.group["images"][int(i)] for i in pick.cutout_index])
+    psf = np.asarray(store.group["psf"][...])
+    zp, scale = run["input"]["zero_point"], run["input"]["pixel_scale_arcsec"]
+    x, y = weighted_centroids(images)
+    models = render_sersic(x=x, y=y, flux=mag_to_flux(pick.cnn_mag.to_numpy(), zp),
+                           re_px=pick.cnn_re.to_numpy() / scale, n=pick.cnn_n.to_numpy(), q=pick.cnn_q.to_numpy(),
+                           pa_deg=pick.cnn_pa.to_numpy(), psf=psf, size=images.shape[-1]).numpy()
+    fig, axes = plt.subplots(3, len(pick), figsize=(1.6 * len(pick), 5.2), squeeze=False)
+    for k, row in enumerate(pick.itertuples()):
+        lim = np.nanpercentile(images[k], 99.5)
+        for r, (img, label) in enumerate(((images[k], "data"), (models[k], "CNN model"),
+                                          (images[k] - models[k], "residual"))):
+            ax = axes[r, k]
+            ax.imshow(img, origin="lower", cmap="gray_r", vmin=-0.1 * lim, vmax=lim)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if k == 0:
+                ax.set_ylabel(label)
+        axes[0, k].set_title(f"{row.cnn_mag:.1f} mag, n={row.cnn_n:.1f}", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return True
+
+
+def write_report(outdir) -> Path:
+    """Write ``OUTDIR/report.html`` and its figures from a finished run; returns the HTML path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import pandas as pd
+
+    outdir = Path(outdir)
+    run = json.loads((outdir / "run.json").read_text())
+    manifest = json.loads((outdir / "manifest.json").read_text())
+    cat = pd.read_parquet(outdir / "catalog.parquet")
+    figdir = outdir / "report"
+    figdir.mkdir(exist_ok=True)
+    figures = []
+    if len(cat):
+        _figure_overview(run, cat, figdir / "detections.png")
+        figures.append(("detections.png", "Detections over the mosaic"))
+        _figure_distributions(cat, figdir / "distributions.png")
+        figures.append(("distributions.png", "Distributions of the detection and CNN parameters"))
+        if _figure_baseline(cat, figdir / "cnn_vs_fit.png"):
+            figures.append(("cnn_vs_fit.png", "CNN against the classical fit"))
+        if _figure_gallery(outdir, cat, run, figdir / "gallery.png"):
+            figures.append(("gallery.png", "Cutouts, CNN models and residuals (unflagged objects, bright to faint)"))
+    seconds = [e["seconds"] for e in manifest["completed"].values()]
+    stage_totals = {s: sum(d[s] for d in seconds) for s in (seconds[0] if seconds else {})}
+    m = run["input"]["mosaic"]
+    rows = [("mosaic", f"{m['path']} (HDU {m['hdu']}, {m['nx']} x {m['ny']} px)"),
+            ("objects", f"{len(cat)}"), ("fitted (classical baseline)", f"{int(cat.fit_status.notna().sum())}"),
+            ("tiles", f"{manifest['n_tiles']}"), ("model", f"{run['model']} (sha256 {run['model_sha256'][:12]}…)"),
+            ("galsurvey", run["galsurvey_version"]),
+            ("task time per stage (s, summed over tiles)",
+             ", ".join(f"{k} {v:.1f}" for k, v in stage_totals.items()))]
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
+    figs = "".join(f'<h2>{html.escape(t)}</h2><img src="report/{f}" alt="{html.escape(t)}">' for f, t in figures)
+    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>galsurvey run report</title>"
+            f"<style>body{{font-family:sans-serif;max-width:1200px;margin:auto}}img{{max-width:100%}}"
+            f"th{{text-align:left;padding-right:1em}}</style></head><body><h1>galsurvey run report</h1>"
+            f"<table>{body}</table>{figs}</body></html>")
+    path = outdir / "report.html"
+    path.write_text(page)
+    return path

@@ -1,0 +1,204 @@
+"""``galsurvey run`` end to end on small simulated mosaics, on real Dask clusters."""
+
+import dataclasses
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow.dataset as ds
+import pyarrow.parquet as pq
+import pytest
+import zarr
+from astropy.io import fits
+
+from galsurvey.cli import main
+from galsurvey.config import MosaicConfig, RunConfig, SimulationConfig, dump_config
+from galsurvey.conventions import STAMP_CENTER
+from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
+from galsurvey.io.catalog import SCHEMA_VERSION, catalog_schema
+from galsurvey.sim.mosaic import simulate_mosaic
+from galsurvey.sim.stamps import render_stamp
+
+TILE = 256
+
+
+def _pipeline(tmp_path, **mosaic):
+    """A pipeline YAML with small tiles, so a small mosaic has several."""
+    config = SimulationConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
+                              run=dataclasses.replace(RunConfig(), tile_size_px=TILE, halo_px=128,
+                                                      max_sources_per_tile=512, baseline_fraction=0.05))
+    path = tmp_path / "pipeline.yaml"
+    path.write_text(dump_config(config))
+    return path, config
+
+
+@pytest.fixture(scope="module")
+def sky(tmp_path_factory):
+    """A 1024x1024 mosaic (16 tiles) with a weight map."""
+    tmp = tmp_path_factory.mktemp("sky")
+    pipeline, config = _pipeline(tmp, galaxy_density_per_arcmin2=80.0, faint_density_per_arcmin2=30.0)
+    sim = simulate_mosaic(tmp / "sky.fits", 1024, 1024, seed=11, config=config, noise_map="weight", workers=2,
+                          progress=False)
+    return tmp, sim, pipeline
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def dask_cluster():
+    """A real ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    procs = [subprocess.Popen([*dask, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--no-dashboard",
+              "--host", "127.0.0.1"]
+    procs += [subprocess.Popen(worker, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]
+    from distributed import Client
+
+    deadline = time.time() + 60
+    while True:
+        try:
+            with Client(address, timeout="5s") as client:
+                client.wait_for_workers(2, timeout=max(deadline - time.time(), 1))
+            break
+        except OSError:
+            if time.time() > deadline:
+                raise
+            time.sleep(0.5)
+    yield address
+    for p in procs[::-1]:
+        p.terminate()
+    for p in procs:
+        p.wait(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def scheduler_run(sky, dask_cluster):
+    tmp, sim, pipeline = sky
+    out = tmp / "run-scheduler"
+    status = main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
+                   str(pipeline), "--scheduler", dask_cluster, "--baseline", "sample", "--quiet"])
+    assert status == 0
+    return out
+
+
+def test_catalog_matches_the_truth(sky, scheduler_run):
+    _, sim, _ = sky
+    catalog = pd.read_parquet(scheduler_run / "catalog.parquet")
+    truth = pd.read_parquet(sim.truth_path)
+    result = mosaic_accuracy(catalog, truth, sim.nx, sim.ny)
+    assert result["n_isolated"] >= 20
+    assert result["completeness"] >= 0.98
+    # Within 0.5 px: all but the odd galaxy blended with a neighbour fainter than the isolation cut.
+    assert result["within_half_px"] >= 0.95
+    found = match_catalog(catalog, truth[isolated_galaxies(truth, sim.nx, sim.ny)])
+    single = found[found.matched & (found.flags_det.astype(int) & 8 == 0)]
+    assert len(single) >= 10 and single.separation_px.max() < 0.5
+    # The CNN on isolated mosaic galaxies: roughly as on stamps (loose bounds for a handful of objects).
+    assert abs(result["overall"]["cnn_mag"]["bias"]) < 0.1
+    assert result["overall"]["cnn_re"]["dispersion"] < 0.15
+    assert catalog.object_id.is_unique and (catalog.tile_id.nunique() > 1)
+    # Every object sits in the core of the tile that owns it.
+    col, row = np.floor(catalog.x + 0.5) // TILE, np.floor(catalog.y + 0.5) // TILE
+    assert np.array_equal(catalog.tile_id, (row * 4 + col).astype(int))
+
+
+def test_schema_units_and_provenance(scheduler_run):
+    parts = sorted((scheduler_run / "catalog.parquet").glob("part-*.parquet"))
+    assert len(parts) == 16
+    schema = pq.read_schema(parts[0])
+    expected = catalog_schema()
+    assert schema.names == [c.name for c in expected]
+    for col in expected:
+        field = schema.field(col.name)
+        assert str(field.type) == {"float64": "double", "int32": "int32", "int64": "int64",
+                                   "string": "string"}[col.dtype]
+        assert field.metadata[b"unit"].decode() == col.unit
+        assert field.metadata[b"description"].decode() == col.description
+    meta = {k.decode(): json.loads(v) for k, v in schema.metadata.items()}
+    assert meta["schema_version"] == SCHEMA_VERSION and meta["galsurvey_version"]
+    assert len(meta["model_sha256"]) == 64 and meta["input"]["mosaic"]["path"].endswith("sky.fits")
+    assert meta["config"]["run"]["tile_size_px"] == TILE
+    # The dataset reads whole with pyarrow.dataset too; the baseline sample left fit_* null elsewhere.
+    table = ds.dataset(scheduler_run / "catalog.parquet").to_table().to_pandas()
+    fitted = table.fit_status.notna()
+    assert 0 < fitted.sum() < len(table)
+    assert table.loc[~fitted, "fit_mag"].isna().all() and table.loc[fitted, "fit_mag"].notna().mean() > 0.8
+
+
+def test_cutouts_are_centred_and_readable_with_zarr(scheduler_run):
+    catalog = pd.read_parquet(scheduler_run / "catalog.parquet")
+    group = zarr.open_group(scheduler_run / "cutouts.zarr", mode="r")
+    bright = catalog[(catalog.mag_kron < 21) & (catalog["flags"] & 1 == 0)].head(5)
+    assert len(bright)
+    for row in bright.itertuples():
+        image = group["images"][row.cutout_index]
+        assert group["object_id"][row.cutout_index] == row.object_id
+        peak = np.unravel_index(np.nanargmax(np.where(group["mask"][row.cutout_index] == 0, image, -np.inf)),
+                                image.shape)
+        assert abs(peak[0] - STAMP_CENTER) <= 2 and abs(peak[1] - STAMP_CENTER) <= 2
+        origin = group["origin"][row.cutout_index]
+        assert np.allclose(origin + STAMP_CENTER, np.floor([row.x + 0.5, row.y + 0.5]))
+    assert (group["object_id"][:] >= 0).sum() == len(catalog)
+
+
+def test_same_input_same_catalog_on_a_local_cluster(sky, scheduler_run):
+    tmp, sim, pipeline = sky
+    out = tmp / "run-local"
+    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
+                 str(pipeline), "--workers", "2", "--baseline", "sample", "--quiet"]) == 0
+    a = pd.read_parquet(scheduler_run / "catalog.parquet").drop(columns="fit_time_s")
+    b = pd.read_parquet(out / "catalog.parquet").drop(columns="fit_time_s")
+    pd.testing.assert_frame_equal(a, b)
+    assert (out / "report.html").exists() and (out / "report" / "detections.png").exists()
+
+
+def test_galaxy_across_a_tile_border_appears_once(tmp_path):
+    pipeline, config = _pipeline(tmp_path, galaxy_density_per_arcmin2=0.0, faint_density_per_arcmin2=0.0,
+                                 star_density_per_arcmin2=0.0)
+    sim = simulate_mosaic(tmp_path / "empty.fits", 512, 256, seed=3, config=config, workers=1, progress=False)
+    truth = {"mag": 19.5, "re": 0.5, "n": 1.5, "q": 0.6, "pa": 60.0, "dx": 0.7, "dy": 0.2}
+    stamp = render_stamp("sersic", truth, config, rng=None)
+    with fits.open(sim.path, mode="update") as hdul:
+        x0, y0 = TILE - 1 - STAMP_CENTER, 128 - STAMP_CENTER  # centre at x = 255.7, astride the border at 255.5
+        hdul[0].data[y0:y0 + 128, x0:x0 + 128] += stamp.astype(np.float32)
+    out = tmp_path / "run"
+    assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "1",
+                 "--quiet"]) == 0
+    catalog = pd.read_parquet(out / "catalog.parquet")
+    near = catalog[np.hypot(catalog.x - 255.7, catalog.y - 128.2) < 20]
+    assert len(near) == 1, near[["x", "y", "tile_id"]]
+    row = near.iloc[0]
+    assert row.tile_id == 1 and abs(row.x - 255.7) < 0.3
+    assert abs(row.cnn_mag - truth["mag"]) < 0.15
+    assert abs(row.cnn_re / truth["re"] - 1) < 0.15 and abs(row.cnn_q - truth["q"]) < 0.1
+
+
+def test_refuses_a_non_empty_outdir_and_resumes_a_finished_run(sky, scheduler_run, capsys):
+    tmp, sim, pipeline = sky
+    args = ["run", str(sim.path), "-o", str(scheduler_run), "--weight", str(sim.noise_map_path), "--pipeline",
+            str(pipeline), "--workers", "1", "--baseline", "sample", "--quiet"]
+    before = pd.read_parquet(scheduler_run / "catalog.parquet")
+    assert main(args) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main([*args, "--resume"]) == 0
+    assert "16 from the previous run" in capsys.readouterr().out
+    pd.testing.assert_frame_equal(before, pd.read_parquet(scheduler_run / "catalog.parquet"))
+
+
+def test_match_catalog_pairs_each_detection_once():
+    truth = pd.DataFrame({"x": [10.0, 10.5, 50.0], "y": [10.0, 10.0, 50.0]})
+    catalog = pd.DataFrame({"x": [10.4, 80.0], "y": [10.0, 80.0], "cnn_mag": [20.0, 21.0]})
+    m = match_catalog(catalog, truth)
+    assert m.matched.tolist() == [False, True, False]
+    assert m.cnn_mag_det[1] == 20.0 and np.isnan(m.cnn_mag_det[0])
