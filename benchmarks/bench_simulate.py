@@ -12,47 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import shutil
-import threading
 import time
 from pathlib import Path
 
-import psutil
-
-
-class PeakRSS:
-    """Samples the RSS of this process tree in a thread; ``peak_gib`` after ``stop()``."""
-
-    def __init__(self, interval: float = 0.2):
-        self.interval, self.peak = interval, 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self):
-        me = psutil.Process()
-        while not self._stop.is_set():
-            total = 0
-            for p in [me, *me.children(recursive=True)]:
-                try:
-                    total += p.memory_info().rss
-                except psutil.Error:
-                    pass
-            self.peak = max(self.peak, total)
-            time.sleep(self.interval)
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join()
-
-    @property
-    def peak_gib(self) -> float:
-        return self.peak / 2**30
+from common import PeakRSS, machine
 
 
 def main():
@@ -70,8 +34,7 @@ def main():
     shutil.rmtree(args.workdir, ignore_errors=True)
     args.workdir.mkdir(parents=True)
     results = {"galsurvey_version": __version__, "date": time.strftime("%Y-%m-%d"),
-               "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-                          f"{psutil.virtual_memory().total / 2**30:.0f} GiB"}
+               "machine": machine()}
     if args.stamps:
         with PeakRSS() as mem:
             t0 = time.perf_counter()

@@ -239,21 +239,37 @@ _DEMO_MARKER = "galsurvey-demo.json"
 @cli.command("demo")
 @click.option("-o", "--outdir", type=click.Path(file_okay=False, path_type=Path), default=Path("galsurvey-demo"),
               show_default=True, help="Directory for the demo's outputs (a previous demo there is replaced).")
-@click.option("--size", type=int, default=1024, show_default=True, help="Side of the demo mosaic, pixels.")
+@click.option("--size", type=click.IntRange(min=256), default=1024, show_default=True,
+              help="Side of the demo mosaic, pixels.")
+@_WORKERS
 @_QUIET
-def demo_cmd(outdir, size, quiet):
-    """Simulate a small CANDELS-like mosaic with its truth catalog and say where it is."""
+def demo_cmd(outdir, size, workers, quiet):
+    """Simulate a small CANDELS-like mosaic, run the whole pipeline on it and compare with the truth."""
+    import pandas as pd
+
     from .errors import OutputExistsError
+    from .evaluate import mosaic_accuracy
+    from .pipeline import run
     from .sim.mosaic import simulate_mosaic
 
     if outdir.exists() and not (outdir / _DEMO_MARKER).exists():
         raise OutputExistsError(f"{outdir} exists and is not a galsurvey demo directory; choose another --outdir")
     outdir.mkdir(parents=True, exist_ok=True)
-    result = simulate_mosaic(outdir / "mosaic.fits", size, size, seed=2017, noise_map="rms",
-                             overwrite=True, progress=not quiet)
     (outdir / _DEMO_MARKER).write_text(json.dumps({"galsurvey_version": __version__, "mosaic": "mosaic.fits"}))
-    click.echo(f"demo mosaic: {result.path} ({result.nx}x{result.ny} px, {result.n_objects} objects)\n"
-               f"truth catalog: {result.truth_path}\nrms map: {result.noise_map_path}")
+    sim = simulate_mosaic(outdir / "mosaic.fits", size, size, seed=2017, noise_map="weight", overwrite=True,
+                          progress=not quiet)
+    click.echo(f"simulated {sim.path} ({sim.nx}x{sim.ny} px, {sim.n_objects} objects; truth {sim.truth_path})")
+    result = run(sim.path, outdir / "run", weight=sim.noise_map_path, baseline="sample", workers=workers,
+                 overwrite=True, progress=not quiet, echo=click.echo)
+    catalog = pd.read_parquet(result.catalog)
+    acc = mosaic_accuracy(catalog, pd.read_parquet(sim.truth_path), sim.nx, sim.ny)
+    click.echo(f"catalog: {result.catalog} ({result.n_objects} objects, {result.n_fitted} with the classical fit; "
+               f"{result.seconds:.1f} s)\nreport: {result.report}")
+    if acc["n_isolated"]:
+        disp = ", ".join(f"{k.removeprefix('cnn_')} {v['dispersion']:.3f}" for k, v in acc["overall"].items())
+        click.echo(f"CNN against the truth, {acc['n_isolated']} isolated galaxies of 18-23 mag: "
+                   f"{100 * acc['completeness']:.0f}% detected; dispersion {disp} "
+                   f"(mag, q absolute; re, n relative; pa in degrees)")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,7 +4,8 @@
   process per core (``--workers N`` to choose), dashboard on a free port;
 - ``scheduler="tcp://host:port"``: a running Dask scheduler and its workers;
 - ``cluster="slurm"`` or ``"pbs"``: dask-jobqueue submits ``cluster.jobs`` batch jobs, each
-  running Dask workers, from the ``cluster:`` section of the pipeline YAML.
+  running ``cluster.processes`` Dask workers of ``cores / processes`` threads each, from the
+  ``cluster:`` section of the pipeline YAML.
 """
 
 from __future__ import annotations
@@ -37,9 +38,7 @@ def batch_cluster(kind: str, config: ClusterConfig):
     cls = _jobqueue_class(kind)
     kwargs = dict(cores=config.cores, processes=config.processes, memory=config.memory, walltime=config.walltime,
                   job_extra_directives=list(config.job_extra_directives),
-                  job_script_prologue=list(config.job_script_prologue), queue=config.queue, account=config.account,
-                  # One thread per worker process: torch and Imfit use the cores the worker owns.
-                  worker_extra_args=["--nthreads", str(max(config.cores // config.processes, 1))])
+                  job_script_prologue=list(config.job_script_prologue), queue=config.queue, account=config.account)
     if config.local_directory:
         kwargs["local_directory"] = config.local_directory
     if config.scheduler_host:

@@ -88,9 +88,13 @@ def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segment
     return out
 
 
-def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, psf: np.ndarray, attrs: dict,
-                        size: int = STAMP_SIZE) -> None:
-    """Create ``cutouts.zarr`` with its arrays (``images``, ``mask``, ``noise``, ``object_id``, ``psf``)."""
+def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, slots_per_tile: int, psf: np.ndarray,
+                        attrs: dict, size: int = STAMP_SIZE) -> None:
+    """Create ``cutouts.zarr`` with its arrays (``images``, ``mask``, ``noise``, ``object_id``, ``origin``, ``psf``).
+
+    The stamp arrays have chunks of ``chunk`` slots; ``object_id`` and ``origin`` one chunk
+    per tile (``slots_per_tile``), so listing the used slots reads one chunk per tile.
+    """
     group = zarr.open_group(path, mode="w-", zarr_format=3)
     group.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION,
                         "mask_bits": {str(k): v for k, v in CUTOUT_MASK_BITS.items()}, **attrs})
@@ -101,10 +105,10 @@ def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, ps
     mask.attrs.update({"description": "bit mask: " + "; ".join(f"{k} = {v}" for k, v in CUTOUT_MASK_BITS.items())})
     noise = group.create_array("noise", dtype="float32", fill_value=np.nan, **stamp)
     noise.attrs.update({"unit": "electron/s", "description": "background rms per pixel"})
-    ids = group.create_array("object_id", shape=(n_slots,), chunks=(chunk,), dtype="int64", fill_value=-1,
+    ids = group.create_array("object_id", shape=(n_slots,), chunks=(slots_per_tile,), dtype="int64", fill_value=-1,
                              dimension_names=("slot",))
     ids.attrs.update({"description": "catalog object_id of each slot; -1 = unused slot"})
-    origin = group.create_array("origin", shape=(n_slots, 2), chunks=(chunk, 2), dtype="int64", fill_value=-1,
+    origin = group.create_array("origin", shape=(n_slots, 2), chunks=(slots_per_tile, 2), dtype="int64", fill_value=-1,
                                 dimension_names=("slot", "axis"))
     origin.attrs.update({"description": "mosaic (x, y) of the cutout's pixel (0, 0), 0-based"})
     p = group.create_array("psf", shape=psf.shape, dtype="float64", dimension_names=("y", "x"))
@@ -113,7 +117,7 @@ def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, ps
 
 
 def write_cutouts(path: str | os.PathLike, start: int, cutouts: Cutouts, object_ids: np.ndarray) -> None:
-    """Write one tile's cutouts at slot ``start`` (chunk-aligned; the tile owns the chunks it writes)."""
+    """Write one tile's cutouts at its first slot ``start`` (aligned; the tile owns the chunks it writes)."""
     group = zarr.open_group(path, mode="r+")
     chunk = group["images"].chunks[0]
     if start % chunk:

@@ -222,17 +222,15 @@ def process_tile(tile, inputs: RunInputs) -> dict:
     rms = map_rms if map_rms is not None else bkg_rms
     bad |= ~np.isfinite(rms)
     image = np.where(bad, np.nan, data - bkg).astype(np.float32)
-    det = detect(image, rms, bad, cfg.detection, inputs.exposure_time_s)
+    core = (tile.x0 - rx0, tile.y0 - ry0, tile.x1 - rx0, tile.y1 - ry0)
+    det = detect(image, rms, bad, cfg.detection, inputs.exposure_time_s, core=core,
+                 keep=lambda x, y: tile.owns(x + rx0, y + ry0) & np.isfinite(x) & np.isfinite(y))
     t["detect"] = time.perf_counter()
 
     table = det.table
-    if table:
-        x, y = table["x"] + rx0, table["y"] + ry0
-        keep = tile.owns(x, y) & np.isfinite(x) & np.isfinite(y)
-    else:
-        x = y = np.zeros(0)
-        keep = np.zeros(0, bool)
-    order = np.flatnonzero(keep)[np.lexsort((x[keep], y[keep]))]
+    x = table["x"] + rx0 if table else np.zeros(0)
+    y = table["y"] + ry0 if table else np.zeros(0)
+    order = np.lexsort((x, y))  # rank in the tile: by y, then x
     n = len(order)
     if n > inputs.slots_per_tile:
         raise TileError(f"{tile.name} has {n} sources, more than run.max_sources_per_tile = "
@@ -445,7 +443,7 @@ def _claim_outdir(outdir: Path, inputs: RunInputs, *, resume: bool, overwrite: b
     (outdir / "catalog.parquet").mkdir()
     tiles = _tiles_of(inputs)
     create_cutout_store(outdir / "cutouts.zarr", n_slots=len(tiles) * inputs.slots_per_tile,
-                        chunk=inputs.config.run.cutout_chunk, psf=inputs.psf,
+                        chunk=inputs.config.run.cutout_chunk, slots_per_tile=inputs.slots_per_tile, psf=inputs.psf,
                         attrs={"pixel_scale_arcsec": inputs.pixel_scale_arcsec, "zero_point_ab": inputs.zero_point,
                                "exposure_time_s": inputs.exposure_time_s, "slots_per_tile": inputs.slots_per_tile,
                                "mosaic": str(inputs.mosaic.path)})

@@ -102,7 +102,7 @@ def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
     import matplotlib.pyplot as plt
 
     from .conventions import mag_to_flux
-    from .cutouts import open_cutouts
+    import zarr
     from .moments import weighted_centroids
     from .nets.render import render_sersic
 
@@ -110,9 +110,9 @@ def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
     if good.empty:
         return False
     pick = good.iloc[np.linspace(0, len(good) - 1, min(GALLERY, len(good))).astype(int)]
-    store = open_cutouts(outdir)
-    images = np.stack([store.group["images"][int(i)] for i in pick.cutout_index])
-    psf = np.asarray(store.group["psf"][...])
+    group = zarr.open_group(outdir / "cutouts.zarr", mode="r")
+    images = np.stack([group["images"][int(i)] for i in pick.cutout_index])
+    psf = np.asarray(group["psf"][...])
     zp, scale = run["input"]["zero_point"], run["input"]["pixel_scale_arcsec"]
     x, y = weighted_centroids(images)
     models = render_sersic(x=x, y=y, flux=mag_to_flux(pick.cnn_mag.to_numpy(), zp),

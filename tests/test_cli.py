@@ -21,7 +21,7 @@ def test_version():
 
 
 @pytest.mark.parametrize("command", [[], ["simulate"], ["simulate", "stamps"], ["simulate", "mosaic"], ["config"],
-                                     ["demo"], ["train"], ["measure"], ["evaluate"]])
+                                     ["demo"], ["train"], ["measure"], ["evaluate"], ["run"]])
 def test_help_on_every_command(command):
     result = galsurvey(*command, "--help")
     assert result.returncode == 0 and "Usage: galsurvey" in result.stdout
@@ -84,12 +84,14 @@ def test_simulate_stamps_and_demo_end_to_end(tmp_path):
                        "--quiet", "--depth", "deep")
     assert result.returncode == 0, result.stderr
     assert "wrote 3 sersic stamps" in result.stdout
-    demo = galsurvey("demo", "--size", "256", "--quiet", cwd=tmp_path)
+    demo = galsurvey("demo", "--size", "512", "--workers", "1", "--quiet", cwd=tmp_path)
     assert demo.returncode == 0, demo.stderr
     assert (tmp_path / "galsurvey-demo" / "mosaic.fits").exists()
     assert (tmp_path / "galsurvey-demo" / "mosaic_truth.parquet").exists()
+    assert (tmp_path / "galsurvey-demo" / "run" / "report.html").exists()
+    assert "catalog: galsurvey-demo/run/catalog.parquet" in demo.stdout and "CNN against the truth" in demo.stdout
     # A second demo replaces the first; a foreign directory of that name is refused.
-    assert galsurvey("demo", "--size", "256", "--quiet", cwd=tmp_path).returncode == 0
+    assert galsurvey("demo", "--size", "256", "--workers", "1", "--quiet", cwd=tmp_path).returncode == 0
     (tmp_path / "elsewhere").mkdir()
     _assert_one_line_error(galsurvey("demo", "-o", "elsewhere", "--quiet", cwd=tmp_path), "is not a galsurvey demo")
 

@@ -202,3 +202,21 @@ def test_match_catalog_pairs_each_detection_once():
     m = match_catalog(catalog, truth)
     assert m.matched.tolist() == [False, True, False]
     assert m.cnn_mag_det[1] == 20.0 and np.isnan(m.cnn_mag_det[0])
+
+
+def test_published_schema_is_what_the_writer_enforces():
+    from pathlib import Path
+
+    from galsurvey.io.catalog import published_paths
+
+    root = Path(__file__).resolve().parents[1]
+    for path, text in published_paths(root).items():
+        assert path.read_text() == text, f"{path} is stale: run python -m galsurvey.io.catalog"
+
+
+def test_catalog_part_refuses_missing_columns(tmp_path):
+    from galsurvey.io.catalog import write_catalog_part
+
+    with pytest.raises(KeyError, match="lacks schema columns"):
+        write_catalog_part({"object_id": np.zeros(1, np.int64)}, tmp_path / "part.parquet", {})
+    assert not list(tmp_path.iterdir())

@@ -61,16 +61,18 @@ def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
 
 
 def _bilinear(mesh: np.ndarray, yi: np.ndarray, xi: np.ndarray) -> np.ndarray:
-    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns)."""
+    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns): ``Wy @ mesh @ Wx.T``."""
     def weights(idx, n):
         lo = np.minimum(np.floor(idx).astype(int), n - 1)
         hi = np.minimum(lo + 1, n - 1)
-        return lo, hi, (idx - lo)[:, None]
+        w = np.zeros((len(idx), n))
+        rows = np.arange(len(idx))
+        np.add.at(w, (rows, lo), 1 - (idx - lo))
+        np.add.at(w, (rows, hi), idx - lo)
+        return w
 
-    ylo, yhi, fy = weights(yi, mesh.shape[0])
-    rows = mesh[ylo] * (1 - fy) + mesh[yhi] * fy  # (h, nbx)
-    xlo, xhi, fx = weights(xi, mesh.shape[1])
-    return (rows[:, xlo] * (1 - fx.T) + rows[:, xhi] * fx.T).astype(np.float32)
+    wy, wx = weights(yi, mesh.shape[0]), weights(xi, mesh.shape[1])
+    return (wy @ mesh @ wx.T).astype(np.float32)
 
 
 def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int = 5):
@@ -138,8 +140,63 @@ def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
     return ndimage.correlate1d(out, k, axis=1, mode="constant", cval=0.0)
 
 
+def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: np.ndarray, *,
+                       iterations: int = 8, max_shift_px: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian-windowed centroids (SExtractor's XWIN/YWIN), iterated from ``x, y``.
+
+    Each source has its own window ``sigma`` (pixels); the result stays within
+    ``max_shift_px`` of the start. ``image`` has bad pixels set to 0.
+    """
+    n = len(x)
+    if n == 0:
+        return x, y
+    half = int(np.ceil(3 * sigma.max() + max_shift_px)) + 1
+    padded = np.pad(image, half)
+    cx, cy = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
+    offsets = np.arange(-half, half + 1)
+    patches = padded[(cy + half)[:, None, None] + offsets[None, :, None],
+                     (cx + half)[:, None, None] + offsets[None, None, :]].astype(np.float64)
+    gx = cx[:, None] + offsets[None, :]
+    gy = cy[:, None] + offsets[None, :]
+    wx0, wy0 = x.astype(float).copy(), y.astype(float).copy()
+    xw, yw = wx0.copy(), wy0.copy()
+    for _ in range(iterations):
+        wx = np.exp(-0.5 * ((gx - xw[:, None]) / sigma[:, None]) ** 2)
+        wy = np.exp(-0.5 * ((gy - yw[:, None]) / sigma[:, None]) ** 2)
+        weight = patches * wy[:, :, None] * wx[:, None, :]
+        total = weight.sum(axis=(1, 2))
+        ok = total > 0
+        safe = np.where(ok, total, 1.0)
+        xn = np.where(ok, np.einsum("nyx,nx->n", weight, gx) / safe, xw)
+        yn = np.where(ok, np.einsum("nyx,ny->n", weight, gy) / safe, yw)
+        xw = np.clip(xn, wx0 - max_shift_px, wx0 + max_shift_px)
+        yw = np.clip(yn, wy0 - max_shift_px, wy0 + max_shift_px)
+    return xw, yw
+
+
+def _segment_moments(values: np.ndarray, segm: np.ndarray, labels: np.ndarray):
+    """Flux-weighted centroid and geometric-mean rms size of each segment (positive ``values`` only)."""
+    flat = np.flatnonzero(segm)
+    lab = segm.ravel()[flat]
+    w = np.clip(values.ravel()[flat], 0, None).astype(np.float64)
+    yy, xx = np.divmod(flat, segm.shape[1])
+    n = int(labels.max()) + 1
+
+    def total(v):
+        return np.bincount(lab, weights=v, minlength=n)[labels]
+
+    s0 = total(w)
+    safe = np.where(s0 > 0, s0, 1.0)
+    mx, my = total(w * xx) / safe, total(w * yy) / safe
+    cxx = total(w * xx * xx) / safe - mx**2
+    cyy = total(w * yy * yy) / safe - my**2
+    cxy = total(w * xx * yy) / safe - mx * my
+    return mx, my, np.sqrt(np.sqrt(np.clip(cxx * cyy - cxy**2, 0, None)))
+
+
 def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: DetectionConfig,
-           exposure_time_s: float | None = None) -> Detections:
+           exposure_time_s: float | None = None, *, core: tuple[int, int, int, int] | None = None,
+           keep=None) -> Detections:
     """Detect, deblend and measure the sources of a background-subtracted image.
 
     Parameters
@@ -150,6 +207,18 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         Background rms per pixel, e-/s.
     bad : (H, W) bool
         Pixels to ignore (NaN, zero weight, outside the mosaic): never detected.
+    core : (x0, y0, x1, y1), optional
+        Only segments that reach into this box (local pixels) are deblended: the others
+        cannot hold a source the caller keeps.
+    keep : callable, optional
+        ``keep(x, y)`` (local pixels) -> bool array: the sources to measure, chosen by their
+        windowed centroid (the owner rule). Default: all.
+
+    Returns
+    -------
+    Detections
+        The segmentation of the whole image and the table of the kept sources: label,
+        windowed centroid, segment and Kron photometry, shape, and deblending flags.
     """
     from photutils.segmentation import SourceCatalog, deblend_sources, detect_sources
 
@@ -166,47 +235,51 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         return empty
     too_big = np.zeros(segm.max_label + 1, bool)
     too_big[segm.labels] = segm.areas > config.deblend_max_area_px
+    big_pixels = too_big[segm.data]
+    parent = {}
     if config.deblend:
-        to_deblend = segm.labels[~too_big[segm.labels]]
+        reach = np.ones(segm.max_label + 1, bool)
+        if core is not None:
+            x0, y0, x1, y1 = core
+            for label, (sy, sx) in _bbox_of_labels(segm.data).items():
+                reach[label] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
+        to_deblend = segm.labels[~too_big[segm.labels] & reach[segm.labels]]
         if len(to_deblend):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # photutils' warnings about unsplittable sources
-                deblended = deblend_sources(convolved, segm, n_pixels=config.min_pixels, labels=to_deblend,
-                                            n_levels=config.deblend_levels, contrast=config.deblend_contrast,
-                                            progress_bar=False)
-            parent = deblended.deblended_label_to_parent if deblended.deblended_labels.size else {}
-            # Labels of deblend_sources' output are renumbered; carry "too big" over by pixel.
-            big_pixels = too_big[segm.data]
-            segm = deblended
-        else:
-            parent, big_pixels = {}, too_big[segm.data]
-    else:
-        parent, big_pixels = {}, too_big[segm.data]
+                segm = deblend_sources(convolved, segm, n_pixels=config.min_pixels, labels=to_deblend,
+                                       n_levels=config.deblend_levels, contrast=config.deblend_contrast,
+                                       progress_bar=False)
+            parent = segm.deblended_label_to_parent if segm.deblended_labels.size else {}
+    labels = segm.labels
+    # Windowed centroids, started from the isophotal ones, with a window of the segment's size.
+    mx, my, size = _segment_moments(convolved, segm.data, labels)
+    x, y = windowed_centroids(clean, mx, my, np.clip(size, 1.0, 8.0))
+    chosen = np.ones(len(labels), bool) if keep is None else np.asarray(keep(x, y), bool)
+    if not chosen.any():
+        return Detections(segm.data.astype(np.int32), {})
     error = rms if not exposure_time_s else np.sqrt(rms**2 + np.clip(clean, 0, None) / exposure_time_s)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Kron apertures of edge sources
-        cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error.astype(np.float32), mask=bad)
+        cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error.astype(np.float32),
+                            mask=bad)[np.flatnonzero(chosen)]
         table = {
-            "label": np.asarray(cat.label),
-            # Windowed centroids (SExtractor's XWIN_IMAGE): 3x more precise than isophotal ones here.
-            "x": np.asarray(cat.x_centroid_win, dtype=float),
-            "y": np.asarray(cat.y_centroid_win, dtype=float),
-            "area": np.asarray(cat.area.value, dtype=float),
-            "segment_flux": np.asarray(cat.segment_flux, dtype=float),
-            "segment_flux_err": np.asarray(cat.segment_flux_err, dtype=float),
-            "kron_flux": np.asarray(cat.kron_flux, dtype=float),
-            "kron_flux_err": np.asarray(cat.kron_flux_err, dtype=float),
-            "kron_radius": np.asarray(cat.kron_radius.value, dtype=float),
-            "semimajor_sigma": np.asarray(cat.semimajor_axis.value, dtype=float),
-            "semiminor_sigma": np.asarray(cat.semiminor_axis.value, dtype=float),
-            "orientation": np.asarray(cat.orientation.value, dtype=float),
-            "max_value": np.asarray(cat.max_value, dtype=float),
+            "label": np.atleast_1d(np.asarray(cat.label)),
+            "x": x[chosen],
+            "y": y[chosen],
         }
-    labels = table["label"]
-    table["deblended"] = np.isin(labels, np.fromiter(parent.keys(), int, len(parent)))
+        for key, prop in (("area", "area"), ("segment_flux", "segment_flux"), ("segment_flux_err", "segment_flux_err"),
+                          ("kron_flux", "kron_flux"), ("kron_flux_err", "kron_flux_err"),
+                          ("kron_radius", "kron_radius"), ("semimajor_sigma", "semimajor_axis"),
+                          ("semiminor_sigma", "semiminor_axis"), ("orientation", "orientation"),
+                          ("max_value", "max_value")):
+            value = getattr(cat, prop)
+            table[key] = np.atleast_1d(np.asarray(getattr(value, "value", value), dtype=float))
+    kept = table["label"]
+    table["deblended"] = np.isin(kept, np.fromiter(parent.keys(), int, len(parent)))
     lab_big = np.zeros(segm.max_label + 1, bool)
     np.logical_or.at(lab_big, segm.data[big_pixels], True)
-    table["too_big_to_deblend"] = lab_big[labels]
+    table["too_big_to_deblend"] = lab_big[kept]
     boxes = _bbox_of_labels(segm.data)
-    table["bbox"] = [boxes[int(k)] for k in labels]
+    table["bbox"] = [boxes[int(k)] for k in kept]
     return Detections(segm.data.astype(np.int32), table)
