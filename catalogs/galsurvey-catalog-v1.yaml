@@ -11,6 +11,7 @@ flags:
   16: 'segment larger than detection.deblend_max_area_px: not deblended'
   32: 'segment touches the edge of the region read for its tile (larger than the halo): may be cut'
   64: mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations)
+  128: classical fit stopped at run.fit_time_limit_s (fit_status timed_out)
 columns:
 - name: object_id
   dtype: int64
@@ -187,7 +188,7 @@ columns:
 - name: fit_status
   dtype: string
   unit: ''
-  description: converged, hit_bound or failed (null where not fitted)
+  description: converged, hit_bound, failed or timed_out (null where not fitted)
 - name: fit_time_s
   dtype: float64
   unit: s
@@ -195,4 +196,4 @@ columns:
 - name: flags
   dtype: int32
   unit: ''
-  description: 'bit flags: 1 = cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked); 2 = cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid; 4 = neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them); 8 = deblended from a larger segment; 16 = segment larger than detection.deblend_max_area_px: not deblended; 32 = segment touches the edge of the region read for its tile (larger than the halo): may be cut; 64 = mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations)'
+  description: 'bit flags: 1 = cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked); 2 = cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid; 4 = neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them); 8 = deblended from a larger segment; 16 = segment larger than detection.deblend_max_area_px: not deblended; 32 = segment touches the edge of the region read for its tile (larger than the halo): may be cut; 64 = mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations); 128 = classical fit stopped at run.fit_time_limit_s (fit_status timed_out)'

@@ -25,7 +25,8 @@ _DEPTH = click.option("--depth", type=click.Choice(sorted(DEPTH_PRESETS)),
                       help="CANDELS depth preset for the noise (overrides the config's noise depth).")
 _WORKERS = click.option("--workers", type=click.IntRange(min=1), default=None,
                         help="Processes to use (default: all cores).")
-_OVERWRITE = click.option("--overwrite", is_flag=True, help="Replace existing outputs (once the new ones are complete).")
+_OVERWRITE = click.option("--overwrite", is_flag=True,
+                          help="Replace existing outputs (once the new ones are complete).")
 _QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
 
 
@@ -89,7 +90,8 @@ def simulate_mosaic_cmd(out, size, seed, noise_map, config_path, depth, workers,
     result = simulate_mosaic(out, size[0], size[1], seed, config=config, noise_map=noise_map, workers=workers,
                              overwrite=overwrite, progress=not quiet)
     click.echo(f"wrote {result.nx}x{result.ny} mosaic {result.path} with {result.n_objects} objects; "
-               f"truth in {result.truth_path}" + (f"; noise map {result.noise_map_path}" if result.noise_map_path else ""))
+               f"truth in {result.truth_path}"
+               + (f"; noise map {result.noise_map_path}" if result.noise_map_path else ""))
 
 
 @cli.command("config")
@@ -196,7 +198,7 @@ def _hdu(value: str | None):
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Worker processes of the local cluster (default: all cores).")
 @click.option("--resume", is_flag=True, help="Continue a run in OUTDIR: only unfinished tiles are processed.")
-@_OVERWRITE
+@click.option("--overwrite", is_flag=True, help="Delete the previous run in OUTDIR first (only a galsurvey run).")
 @_QUIET
 def run_cmd(mosaic, outdir, weight, rms, psf, zeropoint, hdu, baseline, pipeline, scheduler, cluster, dry_run,
             workers, resume, overwrite, quiet):
@@ -275,7 +277,10 @@ def demo_cmd(outdir, size, workers, quiet):
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``galsurvey`` console script; returns the exit status."""
     try:
-        cli.main(args=argv, prog_name="galsurvey", standalone_mode=False)
+        # Outside standalone mode click returns (not raises) the status of ctx.exit(n) / Exit(n).
+        status = cli.main(args=argv, prog_name="galsurvey", standalone_mode=False)
+        if isinstance(status, int) and not isinstance(status, bool):
+            return status
     except click.exceptions.Exit as exc:
         return exc.exit_code
     except click.Abort:

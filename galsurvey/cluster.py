@@ -41,8 +41,10 @@ def batch_cluster(kind: str, config: ClusterConfig):
                   job_script_prologue=list(config.job_script_prologue), queue=config.queue, account=config.account)
     if config.local_directory:
         kwargs["local_directory"] = config.local_directory
+    # The dashboard on a free port (printed), so that two runs on one host do not collide.
+    kwargs["scheduler_options"] = {"dashboard_address": ":0"}
     if config.scheduler_host:
-        kwargs["scheduler_options"] = {"host": config.scheduler_host}
+        kwargs["scheduler_options"]["host"] = config.scheduler_host
     return cls(**kwargs)
 
 
@@ -57,10 +59,11 @@ def job_script(kind: str, config: ClusterConfig) -> str:
 
 @contextlib.contextmanager
 def connect(*, scheduler: str | None = None, cluster: str | None = None, workers: int | None = None,
-            config: ClusterConfig = ClusterConfig(), echo=print):
+            config: ClusterConfig | None = None, echo=print):
     """A :class:`distributed.Client` for the run; the cluster it started (if any) is closed afterwards."""
     from distributed import Client, LocalCluster
 
+    config = config or ClusterConfig()
     if scheduler is not None and cluster is not None:
         raise InputError("give either --scheduler or --cluster, not both")
     if scheduler is not None:

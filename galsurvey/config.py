@@ -331,6 +331,8 @@ class DetectionConfig:
     """Fraction of a segment's flux a component needs to be split off."""
     deblend_max_area_px: int = 40000
     """Segments larger than this are not deblended (flagged): it bounds photutils' slowest case."""
+    deblend_min_area_px: int = 40
+    """Segments smaller than this are not deblended (their components would hardly be separable)."""
 
     def __post_init__(self):
         for name in ("background_box_px", "background_filter_size", "min_pixels", "deblend_levels",
@@ -349,6 +351,9 @@ class DetectionConfig:
             raise ConfigError("detection.deblend_contrast", self.deblend_contrast, "expected 0 < contrast < 1")
         if not isinstance(self.deblend, bool):
             raise ConfigError("detection.deblend", self.deblend, "expected true or false")
+        if not (isinstance(self.deblend_min_area_px, int) and 0 <= self.deblend_min_area_px):
+            raise ConfigError("detection.deblend_min_area_px", self.deblend_min_area_px,
+                              "expected a non-negative integer")
 
 
 BASELINE_MODES = ("none", "sample", "all")
@@ -371,6 +376,8 @@ class RunConfig:
     """Fraction of objects fitted with ``baseline: sample``."""
     baseline_seed: int = 0
     """Seed of the baseline sample (a hash of seed and object id, so independent of tiling)."""
+    fit_time_limit_s: float = 60.0
+    """Wall-time limit of one classical fit; a fit that runs over is stopped (status timed_out, flag 128)."""
     batch_size: int = 256
     """Cutouts per CNN batch."""
     cutout_chunk: int = 16
@@ -392,6 +399,7 @@ class RunConfig:
             raise ConfigError("run.baseline", self.baseline, f"expected one of {', '.join(BASELINE_MODES)}")
         if not 0 < self.baseline_fraction <= 1:
             raise ConfigError("run.baseline_fraction", self.baseline_fraction, "expected 0 < fraction <= 1")
+        _check_positive("run.fit_time_limit_s", self.fit_time_limit_s)
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from .conventions import STAMP_SIZE
 from .errors import InputError
 
 __all__ = ["CUTOUT_MASK_BITS", "FORMAT", "CutoutStore", "Cutouts", "create_cutout_store", "extract_cutouts",
-           "is_cutout_store", "open_cutouts", "write_cutouts"]
+           "fill_masked", "is_cutout_store", "open_cutouts", "write_cutouts"]
 
 FORMAT = "galsurvey.cutouts"
 FORMAT_VERSION = 1
@@ -85,6 +85,21 @@ def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segment
         out.masks[k][dst] = mask
         out.images[k][dst] = np.where(bad[src], np.nan, image[src])
         out.noise[k][dst] = rms[src]
+    return out
+
+
+def fill_masked(cutouts: Cutouts, seeds: np.ndarray) -> np.ndarray:
+    """The stamps with every masked pixel (neighbour, bad, outside) replaced by Gaussian noise of the stamp's
+    median background rms; each stamp's noise is seeded by its ``seeds`` entry (the object id), so it is
+    reproducible. This is what the CNN sees."""
+    out = cutouts.images.copy()
+    for k, seed in enumerate(seeds):
+        masked = cutouts.masks[k] != 0
+        if masked.any():
+            rng = np.random.default_rng([int(seed), 17])
+            noise = cutouts.noise[k]
+            rms = float(np.nanmedian(noise)) if np.isfinite(noise).any() else 0.0
+            out[k][masked] = rng.normal(0.0, rms, int(masked.sum()))
     return out
 
 
@@ -145,6 +160,17 @@ class CutoutStore:
 
     def __len__(self) -> int:
         return len(self.slots)
+
+    def read(self) -> tuple[Cutouts, np.ndarray]:
+        """All used slots in object_id order (in memory), and their object ids."""
+        g, slots = self.group, self.slots
+        if not len(slots):
+            size = g["images"].shape[-1]
+            empty = np.zeros((0, size, size), np.float32)
+            return Cutouts(empty, empty.astype(np.uint8), empty, np.zeros((0, 2), np.int64)), np.zeros(0, np.int64)
+        cut = Cutouts(np.stack([g["images"][int(i)] for i in slots]), np.stack([g["mask"][int(i)] for i in slots]),
+                      np.stack([g["noise"][int(i)] for i in slots]), np.asarray(g["origin"][:])[slots])
+        return cut, np.asarray(g["object_id"][:])[slots]
 
 
 def open_cutouts(path: str | os.PathLike) -> CutoutStore:

@@ -1,6 +1,7 @@
 """``galsurvey measure``: CNN parameters (and optionally the classical fit) of a set of stamps.
 
-Inputs: a Zarr stamp store, a FITS cube (N, S, S) or a single 2-D FITS stamp. Output: one
+Inputs: a Zarr stamp store, the cutouts.zarr of a ``galsurvey run`` (stamps in object_id
+order), a FITS cube (N, S, S) or a single 2-D FITS stamp. Output: one
 Parquet row per stamp with the ``cnn_*`` columns, their errors and ``cnn_chi2nu`` (the
 model-consistency check), and with ``baseline`` the ``fit_*`` twins. Units are in the
 Parquet field metadata; timings and provenance in the file metadata.
@@ -51,7 +52,7 @@ def measure_schema(baseline: bool) -> list[Column]:
             Column("cnn_flags", "", f"bit flags: {flags}")]
     if baseline:
         cols += [*_method_columns("fit", "classical Sérsic fit (pyimfit)"),
-                 Column("fit_status", "", "converged, hit_bound or failed"),
+                 Column("fit_status", "", "converged, hit_bound, failed or timed_out"),
                  Column("fit_time_s", "s", "wall time of this fit on one core")]
     return cols
 
@@ -100,6 +101,10 @@ def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point
         raise InputError(f"{path} does not exist")
     psf = read_psf_image(psf_path) if psf_path is not None else None
     if path.is_dir():
+        from .cutouts import is_cutout_store
+
+        if is_cutout_store(path):
+            return _read_cutouts(path, psf)
         from .io.stamps import open_stamps
 
         stamps = open_stamps(path)
@@ -112,6 +117,21 @@ def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point
                           rms if rms is not None else _estimate_rms(np.asarray(stamps.images[:])),
                           noise.get("exposure_time_s"), str(path))
     return _read_fits_stamps(path, psf, pixel_scale_arcsec, zero_point)
+
+
+def _read_cutouts(path: Path, psf) -> StampInput:
+    """The cutouts of a ``galsurvey run`` (in object_id order), as the CNN saw them: masked pixels noise-filled."""
+    from .cutouts import fill_masked, open_cutouts
+
+    store = open_cutouts(path)
+    cutouts, ids = store.read()
+    attrs = store.attrs
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # all-NaN noise maps
+        rms = np.array([np.nanmedian(n) for n in cutouts.noise]) if len(ids) else np.zeros(0)
+    psf = psf if psf is not None else np.asarray(store.group["psf"][...])
+    return StampInput(fill_masked(cutouts, ids), float(attrs["pixel_scale_arcsec"]), float(attrs["zero_point_ab"]),
+                      psf, rms, attrs.get("exposure_time_s"), str(path), masks=cutouts.masks != 0)
 
 
 def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point) -> StampInput:

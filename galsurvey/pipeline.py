@@ -35,6 +35,7 @@ from .conventions import SERSIC_PARAMETERS, STAMP_SIZE, flux_to_mag, wrap_pa
 from .errors import GalSurveyError, InputError, OutputExistsError
 from .io.catalog import SCHEMA_VERSION, catalog_schema, part_name, write_catalog_part
 from .io.mosaic import MosaicImage, open_mosaic, pixel_scale_arcsec, zero_point
+from .io.outputs import sha256_file
 
 __all__ = ["EXIT_INCOMPLETE", "RunInputs", "RunResult", "TileError", "prepare_inputs", "process_tile", "run"]
 
@@ -43,7 +44,8 @@ EXIT_INCOMPLETE = 3
 #: object_id = tile_id * 2**ID_SHIFT + rank within the tile.
 ID_SHIFT = 20
 RUN_FORMAT = "galsurvey.run"
-FLAG_EDGE, FLAG_BAD, FLAG_NEIGHBOURS, FLAG_DEBLENDED, FLAG_NOT_DEBLENDED, FLAG_CUT, FLAG_RANGE = 1, 2, 4, 8, 16, 32, 64
+FLAG_EDGE, FLAG_BAD, FLAG_NEIGHBOURS, FLAG_DEBLENDED, FLAG_NOT_DEBLENDED, FLAG_CUT, FLAG_RANGE, FLAG_TIMEOUT = (
+    1, 2, 4, 8, 16, 32, 64, 128)
 #: Margin around the model's training magnitudes before FLAG_RANGE, mag.
 RANGE_MARGIN_MAG = 0.5
 
@@ -96,6 +98,9 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         raise InputError("give either --weight or --rms, not both")
     mosaic = open_mosaic(mosaic_path, hdu=hdu)
     scale = pixel_scale_arcsec(mosaic)
+    if not mosaic.has_finite_pixels():
+        raise InputError(f"{mosaic.path} HDU {mosaic.hdu} has no finite pixel (all NaN or infinite); "
+                         f"check the file or choose another HDU with --hdu")
     zp = zero_point(mosaic, zeropoint)
     noise_map, kind = None, None
     if weight is not None or rms is not None:
@@ -105,7 +110,10 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
             raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
                              f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
     predictor = Predictor.load(model_dir)
-    predictor.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
+    try:
+        predictor.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
+    except InputError as exc:
+        raise InputError(f"{mosaic.path}: {exc}") from None
     if psf is not None:
         psf_image = read_psf_image(psf)
     else:
@@ -139,6 +147,7 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
 
 
 _PREDICTORS: dict = {}
+_FITTERS: dict = {}
 
 
 def _predictor(model_dir):
@@ -148,6 +157,15 @@ def _predictor(model_dir):
     if model_dir not in _PREDICTORS:
         _PREDICTORS[model_dir] = Predictor.load(model_dir)
     return _PREDICTORS[model_dir]
+
+
+def _fitter(time_limit_s: float):
+    """The guarded classical fitter (a child process), one per worker process."""
+    from .fit.guarded import GuardedFitter
+
+    if time_limit_s not in _FITTERS:
+        _FITTERS[time_limit_s] = GuardedFitter(time_limit_s)
+    return _FITTERS[time_limit_s]
 
 
 def _worker_threads() -> int:
@@ -185,18 +203,6 @@ def in_baseline(object_ids: np.ndarray, mode: str, fraction: float, seed: int) -
     u = np.array([int.from_bytes(hashlib.blake2b(f"{seed}:{int(i)}".encode(), digest_size=8).digest(), "little")
                   for i in object_ids], dtype=np.float64) / 2.0**64
     return u < fraction
-
-
-def _noise_filled(cutouts, object_ids) -> np.ndarray:
-    """CNN input: masked pixels (neighbours, bad, outside) replaced by noise of the local rms, seeded per object."""
-    out = cutouts.images.copy()
-    for k, oid in enumerate(object_ids):
-        masked = cutouts.masks[k] != 0
-        if masked.any():
-            rng = np.random.default_rng([int(oid), 17])
-            rms = np.nanmedian(cutouts.noise[k]) if np.isfinite(cutouts.noise[k]).any() else 0.0
-            out[k][masked] = rng.normal(0.0, rms, int(masked.sum()))
-    return out
 
 
 def process_tile(tile, inputs: RunInputs) -> dict:
@@ -251,17 +257,13 @@ def process_tile(tile, inputs: RunInputs) -> dict:
     t["fit"] = time.perf_counter()
 
     columns.update(_detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot))
-    columns["flags"] = _flags(rows, bboxes, cutouts, data.shape, tile)
-    lo, hi = cfg.sersic.mag_range  # the priors of the training set
-    with np.errstate(invalid="ignore"):
-        outside = ~((columns["mag_kron"] >= lo - RANGE_MARGIN_MAG) & (columns["mag_kron"] <= hi + RANGE_MARGIN_MAG))
-    columns["flags"] |= np.where(outside, FLAG_RANGE, 0).astype(np.int32)
+    columns["flags"] = _flags(rows, bboxes, cutouts, data.shape, tile, columns, cfg.sersic.mag_range)
     part = inputs.outdir / "catalog.parquet" / part_name(tile.index)
     write_catalog_part(columns, part, {**inputs.provenance, "tile": _tile_meta(tile)})
     t["write"] = time.perf_counter()
     stages = ("read", "detect", "cutouts", "cnn", "fit", "write")
     previous = ["start", *stages[:-1]]
-    return {"tile": tile.index, "n_objects": n, "part": part.name, "sha256": _sha256(part),
+    return {"tile": tile.index, "n_objects": n, "part": part.name, "sha256": sha256_file(part),
             "n_fitted": int(np.count_nonzero(columns["fit_status"] != None)),  # noqa: E711
             "seconds": {s: round(t[s] - t[p], 4) for s, p in zip(stages, previous, strict=True)}}
 
@@ -270,15 +272,8 @@ def _tile_meta(tile) -> dict:
     return {"index": tile.index, "core": [tile.x0, tile.y0, tile.x1, tile.y1], "read": list(tile.read_box)}
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
+    from .cutouts import fill_masked
     from .measure import StampInput, cnn_measure
     from .nets.device import set_threads
 
@@ -289,7 +284,7 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
     set_threads(_worker_threads())
     with np.errstate(all="ignore"):
         rms = np.array([np.nanmedian(s) if np.isfinite(s).any() else np.nan for s in cutouts.noise])
-    stamps = StampInput(_noise_filled(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
+    stamps = StampInput(fill_masked(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
                         inputs.psf, rms, inputs.exposure_time_s, str(inputs.mosaic.path), masks=cutouts.masks != 0)
     columns, _ = cnn_measure(_predictor(inputs.model_dir), stamps, batch_size=inputs.config.run.batch_size)
     return columns
@@ -297,8 +292,6 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
 
 def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
     """The fit_* columns: the classical fit for the objects in the baseline, null for the others."""
-    from .fit.sersic import _fit_or_fail
-
     run_cfg = inputs.config.run
     n = len(object_ids)
     names = [f"fit_{p}{s}" for p in SERSIC_PARAMETERS for s in ("", "_err")] + ["fit_chi2nu", "fit_time_s"]
@@ -311,9 +304,10 @@ def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
         if not np.isfinite(rms) or not np.isfinite(cnn["cnn_mag"][k]):
             cols["fit_status"][k] = "failed"
             continue
-        result = _fit_or_fail(cutouts.images[k], mask=cutouts.masks[k] != 0, psf=inputs.psf, background_rms=rms,
-                              zero_point=inputs.zero_point, pixel_scale_arcsec=inputs.pixel_scale_arcsec,
-                              exposure_time_s=inputs.exposure_time_s)
+        result = _fitter(run_cfg.fit_time_limit_s).fit(
+            cutouts.images[k], mask=cutouts.masks[k] != 0, psf=inputs.psf, background_rms=rms,
+            zero_point=inputs.zero_point, pixel_scale_arcsec=inputs.pixel_scale_arcsec,
+            exposure_time_s=inputs.exposure_time_s)
         for p in SERSIC_PARAMETERS:
             cols[f"fit_{p}"][k], cols[f"fit_{p}_err"][k] = result[p], result[f"{p}_err"]
         cols["fit_chi2nu"][k], cols["fit_time_s"][k] = result["chi2nu"], result["time_s"]
@@ -343,7 +337,9 @@ def _detection_columns(tile, inputs: RunInputs, rows: dict, x, y, object_ids, cu
     }
 
 
-def _flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int], tile) -> np.ndarray:
+def _flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int], tile, columns: dict,
+           mag_range: tuple[float, float]) -> np.ndarray:
+    """The ``flags`` bits (CATALOG_FLAGS) of a tile's sources; ``mag_range`` is the CNN's training range."""
     from .cutouts import BAD, NEIGHBOUR, OUTSIDE
 
     n = len(bboxes)
@@ -364,7 +360,12 @@ def _flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int], tile)
         cut_y = (sy.start == 0 and ry0 > 0) or (sy.stop == h and ry1 < tile.ny)
         if cut_x or cut_y:
             flags[k] |= FLAG_CUT
-    return flags
+    lo, hi = mag_range
+    with np.errstate(invalid="ignore"):
+        inside = (columns["mag_kron"] >= lo - RANGE_MARGIN_MAG) & (columns["mag_kron"] <= hi + RANGE_MARGIN_MAG)
+    flags |= np.where(inside, 0, FLAG_RANGE)
+    flags |= np.where(columns["fit_status"] == "timed_out", FLAG_TIMEOUT, 0)
+    return flags.astype(np.int32)
 
 
 # --------------------------------------------------------------------------------------
@@ -413,8 +414,6 @@ def _write_json(path: Path, doc: dict) -> None:
 
 def _claim_outdir(outdir: Path, inputs: RunInputs, *, resume: bool, overwrite: bool) -> dict:
     """Create, reuse (resume) or replace (overwrite) the output directory; returns the manifest."""
-    from .cutouts import create_cutout_store
-
     fingerprint = _fingerprint(inputs)
     exists = outdir.exists() and (not outdir.is_dir() or any(outdir.iterdir()))
     if exists and resume:
@@ -425,8 +424,9 @@ def _claim_outdir(outdir: Path, inputs: RunInputs, *, resume: bool, overwrite: b
         if run_doc.get("fingerprint") != fingerprint:
             raise InputError(f"{outdir} was made from other inputs or another configuration; resume with the same "
                              f"mosaic, maps, PSF, pipeline and model, or choose another OUTDIR")
-        manifest = json.loads((outdir / "manifest.json").read_text())
-        return _verified(outdir, manifest)
+        if (outdir / "manifest.json").exists():
+            return _verified(outdir, json.loads((outdir / "manifest.json").read_text()))
+        return _new_stores(outdir, inputs)  # killed while the stores were being created
     if exists and not overwrite:
         raise OutputExistsError(f"{outdir} is not empty; continue that run with --resume, replace it with --overwrite, "
                                 f"or choose another OUTDIR")
@@ -438,9 +438,18 @@ def _claim_outdir(outdir: Path, inputs: RunInputs, *, resume: bool, overwrite: b
     if not outdir.parent.is_dir():
         raise InputError(f"cannot write {outdir}: directory {outdir.parent} does not exist")
     outdir.mkdir(exist_ok=True)
+    # run.json first: from here on the directory is recognisably a run (for --resume and --overwrite).
     _write_json(outdir / "run.json", {"format": RUN_FORMAT, "fingerprint": fingerprint,
                                       "schema_version": SCHEMA_VERSION, **inputs.provenance})
-    (outdir / "catalog.parquet").mkdir()
+    return _new_stores(outdir, inputs)
+
+
+def _new_stores(outdir: Path, inputs: RunInputs) -> dict:
+    """Create the catalog directory, cutouts.zarr and, last, an empty manifest."""
+    from .cutouts import create_cutout_store
+
+    shutil.rmtree(outdir / "cutouts.zarr", ignore_errors=True)
+    (outdir / "catalog.parquet").mkdir(exist_ok=True)
     tiles = _tiles_of(inputs)
     create_cutout_store(outdir / "cutouts.zarr", n_slots=len(tiles) * inputs.slots_per_tile,
                         chunk=inputs.config.run.cutout_chunk, slots_per_tile=inputs.slots_per_tile, psf=inputs.psf,
@@ -457,7 +466,7 @@ def _verified(outdir: Path, manifest: dict) -> dict:
     done = {}
     for key, entry in manifest.get("completed", {}).items():
         part = outdir / "catalog.parquet" / entry["part"]
-        if part.exists() and _sha256(part) == entry["sha256"]:
+        if part.exists() and sha256_file(part) == entry["sha256"]:
             done[key] = entry
     return {**manifest, "completed": done, "failed": {}}
 

@@ -100,9 +100,9 @@ def _figure_baseline(cat, path: Path) -> bool:
 
 def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
     import matplotlib.pyplot as plt
+    import zarr
 
     from .conventions import mag_to_flux
-    import zarr
     from .moments import weighted_centroids
     from .nets.render import render_sersic
 

@@ -51,3 +51,36 @@ mosaic:
   dec_center_deg: -27.7914
   block_size_px: 2048
   max_render_radius_px: 256
+detection:
+  background_box_px: 64
+  background_filter_size: 3
+  kernel_fwhm_px: 3.0
+  threshold_sigma: 1.5
+  min_pixels: 10
+  deblend: true
+  deblend_levels: 32
+  deblend_contrast: 0.005
+  deblend_max_area_px: 40000
+  deblend_min_area_px: 40
+run:
+  tile_size_px: 2048
+  halo_px: 256
+  max_sources_per_tile: 16384
+  baseline: none
+  baseline_fraction: 0.05
+  baseline_seed: 0
+  fit_time_limit_s: 60.0
+  batch_size: 256
+  cutout_chunk: 16
+cluster:
+  jobs: 2
+  cores: 1
+  processes: 1
+  memory: 3GB
+  walltime: 01:00:00
+  queue: null
+  account: null
+  job_extra_directives: []
+  job_script_prologue: []
+  local_directory: null
+  scheduler_host: null

@@ -12,12 +12,14 @@ import pandas as pd
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
+import yaml
 import zarr
 from astropy.io import fits
 
 from galsurvey.cli import main
 from galsurvey.config import MosaicConfig, RunConfig, SimulationConfig, dump_config
-from galsurvey.conventions import STAMP_CENTER
+from galsurvey.conventions import STAMP_CENTER, wrap_pa_difference
+from galsurvey.detect.tiles import make_tiles
 from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
 from galsurvey.io.catalog import SCHEMA_VERSION, catalog_schema
 from galsurvey.sim.mosaic import simulate_mosaic
@@ -152,6 +154,16 @@ def test_cutouts_are_centred_and_readable_with_zarr(scheduler_run):
     assert (group["object_id"][:] >= 0).sum() == len(catalog)
 
 
+def test_galsurvey_measure_reads_the_cutouts(scheduler_run, tmp_path):
+    """``galsurvey measure OUTDIR/cutouts.zarr`` sees what the run's CNN saw, in object_id order."""
+    assert main(["measure", str(scheduler_run / "cutouts.zarr"), "-o", str(tmp_path / "m.parquet"), "--quiet"]) == 0
+    measured = pd.read_parquet(tmp_path / "m.parquet")
+    catalog = pd.read_parquet(scheduler_run / "catalog.parquet").sort_values("object_id")
+    assert len(measured) == len(catalog)
+    np.testing.assert_allclose(measured.cnn_mag, catalog.cnn_mag, atol=0.02)
+    np.testing.assert_allclose(measured.cnn_re, catalog.cnn_re, rtol=0.02)
+
+
 def test_same_input_same_catalog_on_a_local_cluster(sky, scheduler_run):
     tmp, sim, pipeline = sky
     out = tmp / "run-local"
@@ -182,6 +194,41 @@ def test_galaxy_across_a_tile_border_appears_once(tmp_path):
     assert row.tile_id == 1 and abs(row.x - 255.7) < 0.3
     assert abs(row.cnn_mag - truth["mag"]) < 0.15
     assert abs(row.cnn_re / truth["re"] - 1) < 0.15 and abs(row.cnn_q - truth["q"]) < 0.1
+    # Position angles from +y, counter-clockwise, for the detection moments and the CNN alike.
+    assert abs(wrap_pa_difference(row.det_pa - truth["pa"])) < 5
+    assert abs(wrap_pa_difference(row.cnn_pa - truth["pa"])) < 5
+
+
+def test_owner_rule_partitions_the_mosaic():
+    tiles = make_tiles(1000, 700, 256, 128)
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-0.5, 999.5, 20000), rng.uniform(-0.5, 699.5, 20000)
+    x[:4], y[:4] = [255.4999, 255.5, -0.5, 999.49], [0.0, 0.0, 699.49, 300.0]  # on and near the borders
+    owners = np.sum([t.owns(x, y) for t in tiles], axis=0)
+    assert np.all(owners == 1)
+    assert tiles[0].owns(255.4999, 0.0) and tiles[1].owns(255.5, 0.0)
+
+
+def test_background_is_identical_where_tiles_overlap(sky):
+    """Two neighbouring tiles compute the same background in the pixels they share (so the same centroids)."""
+    from galsurvey.config import DetectionConfig
+    from galsurvey.detect.segment import background_maps
+    from galsurvey.io.mosaic import open_mosaic
+
+    _, sim, _ = sky
+    image = open_mosaic(sim.path)
+    a, b = make_tiles(image.nx, image.ny, TILE, 128)[:2]
+    maps = []
+    for t in (a, b):
+        data = image.read(*t.read_box)
+        maps.append((t.read_box, background_maps(data, ~np.isfinite(data), t.read_box[:2], DetectionConfig())))
+    (ra, (bkg_a, rms_a)), (rb, (bkg_b, rms_b)) = maps
+    # Shared pixels at least 1.5 boxes (96 px) inside both read regions: bit-identical.
+    x0, x1 = rb[0] + 96, ra[2] - 96
+    assert x1 > x0
+    sa = (slice(0, 200), slice(x0 - ra[0], x1 - ra[0]))
+    sb = (slice(0, 200), slice(x0 - rb[0], x1 - rb[0]))
+    assert np.array_equal(bkg_a[sa], bkg_b[sb]) and np.array_equal(rms_a[sa], rms_b[sb])
 
 
 def test_refuses_a_non_empty_outdir_and_resumes_a_finished_run(sky, scheduler_run, capsys):
@@ -220,3 +267,42 @@ def test_catalog_part_refuses_missing_columns(tmp_path):
     with pytest.raises(KeyError, match="lacks schema columns"):
         write_catalog_part({"object_id": np.zeros(1, np.int64)}, tmp_path / "part.parquet", {})
     assert not list(tmp_path.iterdir())
+
+
+def test_job_script_for_a_batch_cluster(tmp_path):
+    pytest.importorskip("dask_jobqueue")
+    pipeline = tmp_path / "cluster.yaml"
+    pipeline.write_text("cluster:\n  cores: 4\n  processes: 2\n  memory: 8GB\n  walltime: '02:00:00'\n"
+                        "  job_script_prologue: ['source /opt/venv/bin/activate']\n")
+    result = subprocess.run([sys.executable, "-m", "galsurvey.cli", "run", "any.fits", "--pipeline", str(pipeline),
+                             "--cluster", "slurm", "--dry-run"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    script = result.stdout
+    for line in ("#SBATCH --cpus-per-task=4", "#SBATCH --mem=8G", "#SBATCH -t 02:00:00",
+                 "source /opt/venv/bin/activate", "--nworkers 2", "--nthreads 2"):
+        assert line in script, script
+
+
+def _slurm_available() -> bool:
+    import os
+    import shutil
+
+    return bool(os.environ.get("SLURM_CONF")) and shutil.which("sbatch") is not None
+
+
+@pytest.mark.skipif(not _slurm_available() and not __import__("os").environ.get("GALSURVEY_REQUIRE_SLURM"),
+                    reason="no SLURM here (.ci/run starts a single-node one with .ci/slurm-up.sh)")
+def test_run_on_a_real_slurm_cluster(sky, scheduler_run):
+    """Dask workers started as SLURM batch jobs (dask-jobqueue) give the same catalog."""
+    tmp, sim, pipeline = sky
+    config = yaml.safe_load(pipeline.read_text())
+    config["cluster"].update(jobs=2, cores=1, processes=1, memory="3GB", walltime="00:20:00",
+                             scheduler_host="127.0.0.1")
+    slurm_pipeline = tmp / "slurm.yaml"
+    slurm_pipeline.write_text(yaml.safe_dump(config))
+    out = tmp / "run-slurm"
+    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
+                 str(slurm_pipeline), "--cluster", "slurm", "--baseline", "sample", "--quiet"]) == 0
+    a = pd.read_parquet(scheduler_run / "catalog.parquet").drop(columns="fit_time_s")
+    b = pd.read_parquet(out / "catalog.parquet").drop(columns="fit_time_s")
+    pd.testing.assert_frame_equal(a, b)

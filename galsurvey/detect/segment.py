@@ -243,7 +243,9 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
             x0, y0, x1, y1 = core
             for label, (sy, sx) in _bbox_of_labels(segm.data).items():
                 reach[label] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
-        to_deblend = segm.labels[~too_big[segm.labels] & reach[segm.labels]]
+        large_enough = np.zeros(segm.max_label + 1, bool)
+        large_enough[segm.labels] = segm.areas >= config.deblend_min_area_px
+        to_deblend = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]]
         if len(to_deblend):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # photutils' warnings about unsplittable sources

@@ -20,7 +20,8 @@ from ..sim.psf import remove_pixel_response
 
 __all__ = ["FIT_STATUSES", "FitSettings", "fit_sersic", "fit_stamps", "moment_guess"]
 
-FIT_STATUSES = ("converged", "hit_bound", "failed")
+#: ``timed_out`` comes from :class:`~galsurvey.fit.guarded.GuardedFitter` (a fit stopped at its time limit).
+FIT_STATUSES = ("converged", "hit_bound", "failed", "timed_out")
 PARAMETERS = SERSIC_PARAMETERS
 
 

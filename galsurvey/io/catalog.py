@@ -38,6 +38,7 @@ CATALOG_FLAGS = {
     32: "segment touches the edge of the region read for its tile (larger than the halo): may be cut",
     64: "mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on "
         "(its parameters are extrapolations)",
+    128: "classical fit stopped at run.fit_time_limit_s (fit_status timed_out)",
 }
 
 _DETECTION = [

@@ -19,13 +19,16 @@ from ..errors import InputError
 __all__ = ["MosaicWriter", "mosaic_wcs", "read_psf_image", "wcs_header"]
 
 _FITS_BLOCK = 2880
+#: A PSF pixel may be negative (noise in an empirical PSF) down to this fraction of the peak.
+NEGATIVE_PSF_TOLERANCE = 0.05
 
 
 def read_psf_image(path: str | os.PathLike) -> np.ndarray:
     """Read a PSF image from the first HDU of a FITS file that holds a 2-D image.
 
-    The image must be 2-D, odd-sized on both axes, finite, with a positive sum; it is
-    returned as float64 normalized to sum 1. The file is only read.
+    The image must be 2-D, odd-sized on both axes, finite, with a positive sum and no
+    pixel below -5% of the peak; it is returned as float64 normalized to sum 1. The file
+    is only read.
 
     Raises
     ------
@@ -55,6 +58,9 @@ def read_psf_image(path: str | os.PathLike) -> np.ndarray:
     total = data.sum()
     if not total > 0:
         raise InputError(f"PSF file {path} has a pixel sum of {total:g}; a PSF must have a positive sum")
+    if data.min() < -NEGATIVE_PSF_TOLERANCE * data.max():
+        raise InputError(f"PSF file {path} has negative pixels down to {data.min() / data.max():.1%} of its peak; "
+                         f"a PSF must be (nearly) non-negative")
     return data / total
 
 

@@ -69,6 +69,14 @@ class MosaicImage:
             warnings.simplefilter("ignore", FITSFixedWarning)
             return WCS(self.fits_header(), naxis=2)
 
+    def has_finite_pixels(self, rows_per_read: int = 256) -> bool:
+        """True if any pixel is finite: every 32nd row first, then (if need be) the whole image, in bands."""
+        for y in range(0, self.ny, 32):
+            if np.isfinite(self.read(0, y, self.nx, y + 1)).any():
+                return True
+        return any(np.isfinite(self.read(0, y, self.nx, y + rows_per_read)).any()
+                   for y in range(0, self.ny, rows_per_read))
+
     def read(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
         """Pixels [y0:y1, x0:x1] (0-based, clipped to the image) as native float32; BLANK is NaN."""
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, self.nx), min(y1, self.ny)

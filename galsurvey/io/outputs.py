@@ -8,13 +8,14 @@ when complete; a failed or killed run leaves no half-written product under the f
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import shutil
 from pathlib import Path
 
 from ..errors import InputError, OutputExistsError
 
-__all__ = ["atomic_output"]
+__all__ = ["atomic_output", "sha256_file"]
 
 
 def _remove(path: Path) -> None:
@@ -80,3 +81,12 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
         _remove(old)
     else:
         os.replace(partial, path)
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file's contents."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()

@@ -57,7 +57,7 @@ class Predictor:
         InputError
             If the directory holds no model, or its weights do not match the card's sha256.
         """
-        from .train import sha256
+        from ..io.outputs import sha256_file
 
         model_dir = Path(model_dir) if model_dir is not None else shipped_model_dir()
         card_path = model_dir / "model_card.json"
@@ -65,7 +65,7 @@ class Predictor:
             raise InputError(f"{model_dir} holds no model_card.json; give a directory made by 'galsurvey train'")
         card = json.loads(card_path.read_text())
         weights = model_dir / card["weights"]
-        if sha256(weights) != card["sha256"]:
+        if sha256_file(weights) != card["sha256"]:
             raise InputError(f"{weights} does not match the sha256 of its model card; the file is damaged")
         net = build_network(card["architecture"], **card.get("architecture_kwargs", {}))
         state = torch.load(weights, weights_only=True)
@@ -95,7 +95,7 @@ class Predictor:
                              f"the model's {s}x{s}; cut {s}x{s} stamps centred on the sources")
         if pixel_scale_arcsec is not None and not np.isclose(pixel_scale_arcsec, self.pixel_scale_arcsec,
                                                              rtol=1e-3):
-            raise InputError(f"pixel scale {pixel_scale_arcsec}″ does not match the model's "
+            raise InputError(f"pixel scale {pixel_scale_arcsec:.4g}″ does not match the model's "
                              f"{self.pixel_scale_arcsec}″; resample the images or train a model for this scale")
 
     @torch.inference_mode()

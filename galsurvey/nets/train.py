@@ -11,7 +11,6 @@ as an uninterrupted run.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import time
@@ -26,6 +25,7 @@ from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
 from ..evaluate import parameter_errors
+from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from .architectures import build_network
 from .augment import dihedral
@@ -151,15 +151,6 @@ def _save_atomic(obj, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def sha256(path: Path) -> str:
-    """Hex SHA-256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str | os.PathLike = ".",
           resume: bool = False, progress: bool = True, epochs_this_run: int | None = None) -> TrainResult | None:
     """Train the CNN of ``config``; write checkpoints and the final model into ``out_dir``.
@@ -269,7 +260,7 @@ def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: fl
                                 if config.architecture == "galnet" else {}),
         "weights": WEIGHTS,
         "weights_dtype": "bfloat16",
-        "sha256": sha256(weights),
+        "sha256": sha256_file(weights),
         "stamp_size": train_set.images.shape[-1],
         "pixel_scale_arcsec": inst["pixel_scale_arcsec"],
         "zero_point_ab": inst["zero_point_ab"],
