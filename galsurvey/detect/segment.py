@@ -54,7 +54,7 @@ def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
     f = config.background_filter_size
     level = ndimage.median_filter(level, size=f, mode="nearest")
     rms = ndimage.median_filter(rms, size=f, mode="nearest")
-    # Bilinear interpolation between box centres, in box-index units (separable: rows, then columns).
+    # Bilinear interpolation between box centres, in box-index units.
     yi = np.clip((np.arange(h) + 0.5) / box - 0.5, 0, nby - 1)
     xi = np.clip((np.arange(w) + 0.5) / box - 0.5, 0, nbx - 1)
     return _bilinear(level, yi, xi), _bilinear(rms, yi, xi)
@@ -108,10 +108,10 @@ def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int 
 
 @dataclass
 class Detections:
-    """The segmentation of a tile's read region and the measured properties of its sources.
+    """The segmentation of a tile's read region and the measured properties of the kept sources.
 
-    ``table`` has one row per segment, pixel coordinates local to the read region; the
-    caller applies the owner rule.
+    ``table`` maps column names to arrays, one entry per kept source (see :func:`detect`),
+    pixel coordinates local to the read region; it is empty when nothing is kept.
     """
 
     segmentation: np.ndarray  # int32 labels, 0 = background
@@ -141,7 +141,7 @@ def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
 
 
 def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: np.ndarray, *,
-                       iterations: int = 8, max_shift_px: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+                       iterations: int = 16, max_shift_px: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian-windowed centroids (SExtractor's XWIN/YWIN), iterated from ``x, y``.
 
     Each source has its own window ``sigma`` (pixels); the result stays within
@@ -167,8 +167,10 @@ def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: n
         total = weight.sum(axis=(1, 2))
         ok = total > 0
         safe = np.where(ok, total, 1.0)
-        xn = np.where(ok, np.einsum("nyx,nx->n", weight, gx) / safe, xw)
-        yn = np.where(ok, np.einsum("nyx,ny->n", weight, gy) / safe, yw)
+        # SExtractor's step: twice the offset of the windowed mean (exact in one step for a Gaussian
+        # source as wide as its window; plain fixed-point iteration only halves the error).
+        xn = np.where(ok, xw + 2.0 * (np.einsum("nyx,nx->n", weight, gx) / safe - xw), xw)
+        yn = np.where(ok, yw + 2.0 * (np.einsum("nyx,ny->n", weight, gy) / safe - yw), yw)
         xw = np.clip(xn, wx0 - max_shift_px, wx0 + max_shift_px)
         yw = np.clip(yn, wy0 - max_shift_px, wy0 + max_shift_px)
     return xw, yw

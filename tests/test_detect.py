@@ -1,0 +1,45 @@
+"""Detection pieces: the background statistics, windowed centroids, and detect() on a rendered galaxy."""
+
+import warnings
+
+import numpy as np
+from astropy.stats import sigma_clipped_stats
+
+from galsurvey.config import DetectionConfig, SimulationConfig
+from galsurvey.conventions import STAMP_CENTER
+from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, windowed_centroids
+from galsurvey.sim.stamps import render_stamp
+
+
+def test_clipped_statistics_match_astropy():
+    rng = np.random.default_rng(3)
+    values = rng.normal(0.2, 1.0, (4, 5, 1024))
+    values[0, 0, :60] = 40.0  # a source in the box
+    values[1, 2, 300:] = np.nan  # a masked part
+    median, std, _ = _clipped_median_std(values)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, ref_median, ref_std = sigma_clipped_stats(values, axis=2, sigma=3.0, maxiters=5)
+    np.testing.assert_allclose(median, ref_median, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(std, ref_std, rtol=1e-10)
+
+
+def test_windowed_centroid_of_a_gaussian():
+    yy, xx = np.mgrid[:64, :64]
+    image = np.exp(-0.5 * ((xx - 30.3) ** 2 + (yy - 33.8) ** 2) / 2.0**2)
+    x, y = windowed_centroids(image, np.array([31.0]), np.array([33.0]), np.array([2.0]))
+    assert abs(x[0] - 30.3) < 1e-3 and abs(y[0] - 33.8) < 1e-3
+
+
+def test_detect_finds_a_rendered_galaxy_where_it_is():
+    config = SimulationConfig()
+    truth = {"mag": 20.0, "re": 0.3, "n": 1.5, "q": 0.5, "pa": 30.0, "dx": 0.4, "dy": -0.3}
+    image = render_stamp("sersic", truth, config, rng=np.random.default_rng(1)).astype(np.float32)
+    bad = np.zeros(image.shape, bool)
+    bkg, rms = background_maps(image, bad, (0, 0), DetectionConfig())
+    det = detect(image - bkg, rms, bad, DetectionConfig(), exposure_time_s=2100.0)
+    k = int(np.argmax(det.table["segment_flux"]))
+    assert abs(det.table["x"][k] - (STAMP_CENTER + 0.4)) < 0.05
+    assert abs(det.table["y"][k] - (STAMP_CENTER - 0.3)) < 0.05
+    # Kron flux close to the total (the stamp background is noise only).
+    assert abs(-2.5 * np.log10(det.table["kron_flux"][k]) + 25.9463 - 20.0) < 0.15
