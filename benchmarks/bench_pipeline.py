@@ -29,18 +29,20 @@ from common import PeakRSS, machine
 REPO = Path(__file__).resolve().parents[1]
 
 
-def mosaic(workdir: Path, side: int) -> Path:
+def mosaic(workdir: Path, side: int, weight: bool = True) -> Path:
     path = workdir / f"mosaic{side}.fits"
     if not path.exists():
         subprocess.run([sys.executable, "-m", "galsurvey.cli", "simulate", "mosaic", str(path), "--size", str(side),
-                        str(side), "--seed", str(side), "--noise-map", "weight", "--quiet"], check=True)
+                        str(side), "--seed", str(side), *(["--noise-map", "weight"] if weight else []), "--quiet"],
+                       check=True)
     return path
 
 
 def run(path: Path, out: Path, *, workers: int, baseline: str = "none") -> dict:
     shutil.rmtree(out, ignore_errors=True)
-    command = [sys.executable, "-m", "galsurvey.cli", "run", str(path), "-o", str(out), "--weight",
-               str(path.with_name(path.name.replace(".fits", "_wht.fits"))), "--workers", str(workers),
+    weight = path.with_name(path.name.replace(".fits", "_wht.fits"))
+    command = [sys.executable, "-m", "galsurvey.cli", "run", str(path), "-o", str(out),
+               *(["--weight", str(weight)] if weight.exists() else []), "--workers", str(workers),
                "--baseline", baseline, "--quiet"]
     with PeakRSS() as mem:
         t0 = time.perf_counter()
@@ -75,10 +77,12 @@ def accuracy(path: Path, out: Path) -> dict:
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--workdir", type=Path, default=Path("/tmp/galsurvey-bench"))
-    parser.add_argument("--sizes", type=int, nargs="+", default=[8192, 16384, 24576])
+    parser.add_argument("--sizes", type=int, nargs="*", default=[8192, 16384, 24576])
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--speedup-size", type=int, default=8192, help="side of the 1- vs 2-worker comparison")
     parser.add_argument("--baseline-size", type=int, default=1024, help="side of the --baseline all run (0 to skip)")
+    parser.add_argument("--scale", type=int, default=0,
+                        help="side of a mosaic without weight map to simulate (timed) and run, e.g. 40000 (0 to skip)")
     parser.add_argument("--output", type=Path, default=None, help="also write the results as JSON here")
     args = parser.parse_args()
 
@@ -121,6 +125,14 @@ def main():
             "extra_wall_s_per_object": round((on["seconds"] - off["seconds"]) / max(len(fits), 1), 3),
             "fit_seconds_per_object_one_core": round(float(fitted.fit_time_s.mean()), 3),
             "fit_status": fitted.fit_status.value_counts().to_dict()}
+    if args.scale:
+        t0 = time.perf_counter()
+        with PeakRSS() as mem:
+            path = mosaic(args.workdir, args.scale, weight=False)
+        results["scale_simulation"] = {"side": args.scale, "seconds": round(time.perf_counter() - t0, 1),
+                                       "peak_rss_gib": round(mem.peak_gib, 2),
+                                       "file_gib": round(path.stat().st_size / 2**30, 2)}
+        record(run(path, args.workdir / f"run{args.scale}", workers=args.workers))
     if args.output:
         args.output.write_text(json.dumps(results, indent=2) + "\n")
     print(json.dumps({k: v for k, v in results.items() if k != "runs"}, indent=2))

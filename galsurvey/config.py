@@ -313,7 +313,7 @@ class DetectionConfig:
     filtered and interpolated bilinearly; an rms or weight map, when given, replaces the rms.
     """
 
-    background_box_px: int = 64
+    background_box_px: int = 128
     """Side of the background boxes, pixels (the tile size and halo are multiples of it)."""
     background_filter_size: int = 3
     """Median filter over the box grid, boxes (odd)."""

@@ -33,7 +33,7 @@ from . import __version__
 from .config import SimulationConfig, load_config
 from .conventions import SERSIC_PARAMETERS, STAMP_SIZE, flux_to_mag, wrap_pa
 from .errors import GalSurveyError, InputError, OutputExistsError
-from .io.catalog import SCHEMA_VERSION, catalog_schema, part_name, write_catalog_part
+from .io.catalog import SCHEMA_VERSION, part_name, write_catalog_part
 from .io.mosaic import MosaicImage, open_mosaic, pixel_scale_arcsec, zero_point
 from .io.outputs import sha256_file
 
@@ -541,8 +541,3 @@ def _run_tiles(client, todo, inputs: RunInputs, manifest: dict, outdir: Path, pr
             bar.set_postfix(objects=objects, failed=len(manifest["failed"]))
     finally:
         bar.close()
-
-
-def catalog_columns() -> list[str]:
-    """Names of the catalog's columns, in order."""
-    return [c.name for c in catalog_schema()]

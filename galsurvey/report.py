@@ -146,7 +146,9 @@ def write_report(outdir) -> Path:
     outdir = Path(outdir)
     run = json.loads((outdir / "run.json").read_text())
     manifest = json.loads((outdir / "manifest.json").read_text())
-    cat = pd.read_parquet(outdir / "catalog.parquet")
+    columns = ["x", "y", "mag_kron", "cutout_index", "flags", "fit_status",
+               *[f"{m}_{p}" for m in ("cnn", "fit") for p in ("mag", "re", "n", "q", "pa")]]
+    cat = pd.read_parquet(outdir / "catalog.parquet", columns=columns)
     figdir = outdir / "report"
     figdir.mkdir(exist_ok=True)
     figures = []

@@ -1,5 +1,5 @@
 # galsurvey pipeline: HST WFC3/IR F160W in CANDELS-Wide mosaics (the built-in defaults).
-# Every field is documented in galsurvey/config.py and docs/simulation.md; units are in the names.
+# Every field is documented in galsurvey/config.py, docs/simulation.md and docs/pipeline.md; units are in the names.
 # Regenerate with: galsurvey config > pipelines/candels_f160w.yaml
 instrument:
   name: HST WFC3/IR F160W, CANDELS mosaic
@@ -53,7 +53,7 @@ mosaic:
   block_size_px: 2048
   max_render_radius_px: 256
 detection:
-  background_box_px: 64
+  background_box_px: 128
   background_filter_size: 3
   kernel_fwhm_px: 3.0
   threshold_sigma: 1.5

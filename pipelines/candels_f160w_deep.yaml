@@ -52,7 +52,7 @@ mosaic:
   block_size_px: 2048
   max_render_radius_px: 256
 detection:
-  background_box_px: 64
+  background_box_px: 128
   background_filter_size: 3
   kernel_fwhm_px: 3.0
   threshold_sigma: 1.5

@@ -17,7 +17,7 @@ import zarr
 from astropy.io import fits
 
 from galsurvey.cli import main
-from galsurvey.config import MosaicConfig, RunConfig, SimulationConfig, dump_config
+from galsurvey.config import DetectionConfig, MosaicConfig, RunConfig, SimulationConfig, dump_config
 from galsurvey.conventions import STAMP_CENTER, wrap_pa_difference
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
@@ -30,7 +30,10 @@ TILE = 256
 
 def _pipeline(tmp_path, **mosaic):
     """A pipeline YAML with small tiles, so a small mosaic has several."""
+    # 64-px background boxes: with 128-px halos they keep the background of neighbouring tiles identical
+    # near the borders (1.5 boxes), as the default 128-px boxes do with the default 256-px halo.
     config = SimulationConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
+                              detection=DetectionConfig(background_box_px=64),
                               run=dataclasses.replace(RunConfig(), tile_size_px=TILE, halo_px=128,
                                                       max_sources_per_tile=512, baseline_fraction=0.05))
     path = tmp_path / "pipeline.yaml"
@@ -211,7 +214,6 @@ def test_owner_rule_partitions_the_mosaic():
 
 def test_background_is_identical_where_tiles_overlap(sky):
     """Two neighbouring tiles compute the same background in the pixels they share (so the same centroids)."""
-    from galsurvey.config import DetectionConfig
     from galsurvey.detect.segment import background_maps
     from galsurvey.io.mosaic import open_mosaic
 
@@ -221,7 +223,8 @@ def test_background_is_identical_where_tiles_overlap(sky):
     maps = []
     for t in (a, b):
         data = image.read(*t.read_box)
-        maps.append((t.read_box, background_maps(data, ~np.isfinite(data), t.read_box[:2], DetectionConfig())))
+        maps.append((t.read_box, background_maps(data, ~np.isfinite(data), t.read_box[:2],
+                                                 DetectionConfig(background_box_px=64))))
     (ra, (bkg_a, rms_a)), (rb, (bkg_b, rms_b)) = maps
     # Shared pixels at least 1.5 boxes (96 px) inside both read regions: bit-identical.
     x0, x1 = rb[0] + 96, ra[2] - 96

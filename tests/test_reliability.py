@@ -16,7 +16,7 @@ import pytest
 from astropy.io import fits
 
 from galsurvey.cli import main
-from galsurvey.config import MosaicConfig, RunConfig, SimulationConfig, dump_config
+from galsurvey.config import DetectionConfig, MosaicConfig, RunConfig, SimulationConfig, dump_config
 from galsurvey.conventions import STAMP_CENTER
 from galsurvey.sim.mosaic import simulate_mosaic
 from galsurvey.sim.stamps import render_stamp
@@ -27,6 +27,7 @@ TILE = 256
 def _write_pipeline(path, *, run=None, **mosaic):
     run = {"tile_size_px": TILE, "halo_px": 128, "max_sources_per_tile": 512, **(run or {})}
     config = SimulationConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
+                              detection=DetectionConfig(background_box_px=64),  # small tiles, small boxes
                               run=dataclasses.replace(RunConfig(), **run))
     path.write_text(dump_config(config))
     return path, config
