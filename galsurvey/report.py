@@ -121,10 +121,13 @@ def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
     fig, axes = plt.subplots(3, len(pick), figsize=(1.6 * len(pick), 5.2), squeeze=False)
     for k, row in enumerate(pick.itertuples()):
         lim = np.nanpercentile(images[k], 99.5)
-        for r, (img, label) in enumerate(((images[k], "data"), (models[k], "CNN model"),
-                                          (images[k] - models[k], "residual"))):
+        noise = 1.4826 * np.nanmedian(np.abs(images[k] - np.nanmedian(images[k])))
+        # Data and model on one grey scale; the residual in units of the noise, ±5 sigma.
+        panels = ((images[k], "data", "gray_r", -0.1 * lim, lim), (models[k], "CNN model", "gray_r", -0.1 * lim, lim),
+                  (images[k] - models[k], "residual (±5σ)", "RdBu_r", -5 * noise, 5 * noise))
+        for r, (img, label, cmap, lo, hi) in enumerate(panels):
             ax = axes[r, k]
-            ax.imshow(img, origin="lower", cmap="gray_r", vmin=-0.1 * lim, vmax=lim)
+            ax.imshow(img, origin="lower", cmap=cmap, vmin=lo, vmax=hi)
             ax.set_xticks([])
             ax.set_yticks([])
             if k == 0:
