@@ -20,8 +20,9 @@ catalog's ``cutout_index`` is the slot of each object.
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
-from pathlib import Path
+from functools import cached_property
 
 import numpy as np
 import zarr
@@ -47,6 +48,13 @@ class Cutouts:
     masks: np.ndarray  # (N, S, S) uint8, CUTOUT_MASK_BITS
     noise: np.ndarray  # (N, S, S) float32, background rms
     origins: np.ndarray  # (N, 2) int: mosaic (x, y) of each stamp's pixel (0, 0)
+
+    @cached_property
+    def background_rms(self) -> np.ndarray:
+        """(N,) median background rms of each stamp, e-/s; NaN for a stamp without a finite noise pixel."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN noise maps
+            return np.nanmedian(self.noise.reshape(len(self.noise), -1), axis=1) if len(self.noise) else np.zeros(0)
 
 
 def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segmentation: np.ndarray,
@@ -97,8 +105,7 @@ def fill_masked(cutouts: Cutouts, seeds: np.ndarray) -> np.ndarray:
         masked = cutouts.masks[k] != 0
         if masked.any():
             rng = np.random.default_rng([int(seed), 17])
-            noise = cutouts.noise[k]
-            rms = float(np.nanmedian(noise)) if np.isfinite(noise).any() else 0.0
+            rms = float(np.nan_to_num(cutouts.background_rms[k]))
             out[k][masked] = rng.normal(0.0, rms, int(masked.sum()))
     return out
 
@@ -181,15 +188,9 @@ def open_cutouts(path: str | os.PathLike) -> CutoutStore:
     InputError
         If the path is not a galsurvey cutout store.
     """
-    path = Path(path)
-    if path.name != "cutouts.zarr" and (path / "cutouts.zarr").exists():
-        path = path / "cutouts.zarr"
-    try:
-        group = zarr.open_group(path, mode="r")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError):
-        raise InputError(f"{path} is not a Zarr cutout store; make one with 'galsurvey run'") from None
-    if group.attrs.get("format") != FORMAT:
-        raise InputError(f"{path} is a Zarr group but not a galsurvey cutout store (no format={FORMAT!r})")
+    from .io.stamps import open_format_group
+
+    _, group = open_format_group(path, "cutouts.zarr", FORMAT, what="cutout store", make_with="galsurvey run")
     ids = np.asarray(group["object_id"][:])
     used = np.flatnonzero(ids >= 0)
     return CutoutStore(group, used[np.argsort(ids[used], kind="stable")])

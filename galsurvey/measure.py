@@ -126,12 +126,9 @@ def _read_cutouts(path: Path, psf) -> StampInput:
     store = open_cutouts(path)
     cutouts, ids = store.read()
     attrs = store.attrs
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # all-NaN noise maps
-        rms = np.array([np.nanmedian(n) for n in cutouts.noise]) if len(ids) else np.zeros(0)
     psf = psf if psf is not None else np.asarray(store.group["psf"][...])
     return StampInput(fill_masked(cutouts, ids), float(attrs["pixel_scale_arcsec"]), float(attrs["zero_point_ab"]),
-                      psf, rms, attrs.get("exposure_time_s"), str(path), masks=cutouts.masks != 0)
+                      psf, cutouts.background_rms, attrs.get("exposure_time_s"), str(path), masks=cutouts.masks != 0)
 
 
 def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point) -> StampInput:

@@ -282,10 +282,9 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
         cols = {f"cnn_{p}{s}": np.zeros(0) for p in SERSIC_PARAMETERS for s in ("", "_err")}
         return {**cols, "cnn_chi2nu": np.zeros(0), "cnn_flags": np.zeros(0, np.int32)}
     set_threads(_worker_threads())
-    with np.errstate(all="ignore"):
-        rms = np.array([np.nanmedian(s) if np.isfinite(s).any() else np.nan for s in cutouts.noise])
     stamps = StampInput(fill_masked(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
-                        inputs.psf, rms, inputs.exposure_time_s, str(inputs.mosaic.path), masks=cutouts.masks != 0)
+                        inputs.psf, cutouts.background_rms, inputs.exposure_time_s, str(inputs.mosaic.path),
+                        masks=cutouts.masks != 0)
     columns, _ = cnn_measure(_predictor(inputs.model_dir), stamps, batch_size=inputs.config.run.batch_size)
     return columns
 
@@ -299,8 +298,7 @@ def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
     cols["fit_status"] = np.full(n, None, dtype=object)
     chosen = in_baseline(object_ids, run_cfg.baseline, run_cfg.baseline_fraction, run_cfg.baseline_seed)
     for k in np.flatnonzero(chosen):
-        noise = cutouts.noise[k]
-        rms = float(np.nanmedian(noise)) if np.isfinite(noise).any() else np.nan
+        rms = float(cutouts.background_rms[k])
         if not np.isfinite(rms) or not np.isfinite(cnn["cnn_mag"][k]):
             cols["fit_status"][k] = "failed"
             continue
@@ -324,7 +322,6 @@ def _detection_columns(tile, inputs: RunInputs, rows: dict, x, y, object_ids, cu
     with np.errstate(all="ignore"):
         mag_kron = np.where(kron > 0, flux_to_mag(kron, inputs.zero_point), np.nan)
         mag_kron_err = np.where(kron > 0, 2.5 / np.log(10) * kron_err / kron, np.nan)
-        rms = np.array([np.nanmedian(s) if np.isfinite(s).any() else np.nan for s in cutouts.noise])
     return {
         "object_id": object_ids, "tile_id": np.full(n, tile.index, np.int32),
         "cutout_index": first_slot + np.arange(n, dtype=np.int64), "x": x, "y": y,
@@ -333,7 +330,7 @@ def _detection_columns(tile, inputs: RunInputs, rows: dict, x, y, object_ids, cu
         "kron_flux": kron, "kron_flux_err": kron_err, "mag_kron": mag_kron, "mag_kron_err": mag_kron_err,
         "kron_radius": get("kron_radius"), "semimajor_sigma": get("semimajor_sigma"),
         "semiminor_sigma": get("semiminor_sigma"), "det_pa": wrap_pa(get("orientation") - 90.0),
-        "max_value": get("max_value"), "background_rms": rms.reshape(n),
+        "max_value": get("max_value"), "background_rms": cutouts.background_rms,
     }
 
 

@@ -23,8 +23,8 @@ import zarr
 
 from ..errors import InputError
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "StampSet", "create_stamp_store", "is_stamp_store", "open_stamps",
-           "write_stamps"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "StampSet", "create_stamp_store", "is_stamp_store", "open_format_group",
+           "open_stamps", "write_stamps"]
 
 FORMAT = "galsurvey.stamps"
 FORMAT_VERSION = 1
@@ -97,6 +97,28 @@ class StampSet:
         return pd.read_parquet(self.truth_path).sort_values("stamp_index", ignore_index=True)
 
 
+def open_format_group(path: str | os.PathLike, zarr_name: str, fmt: str, *, what: str,
+                      make_with: str) -> tuple[Path, zarr.Group]:
+    """Open the galsurvey Zarr group ``zarr_name`` (given itself, or the directory holding it) read-only,
+    checking its ``format`` attribute is ``fmt``; returns the group's path and the group.
+
+    Raises
+    ------
+    InputError
+        If the path is not a Zarr group, or not one of this format (``what``, made by ``make_with``).
+    """
+    path = Path(path)
+    if path.name != zarr_name and (path / zarr_name).exists():
+        path = path / zarr_name
+    try:
+        group = zarr.open_group(path, mode="r")
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError):
+        raise InputError(f"{path} is not a Zarr {what}; make one with '{make_with}'") from None
+    if group.attrs.get("format") != fmt:
+        raise InputError(f"{path} is a Zarr group but not a galsurvey {what} (no format={fmt!r})")
+    return path, group
+
+
 def is_stamp_store(path: str | os.PathLike) -> bool:
     """True if ``path`` is a stamp-store directory written by galsurvey."""
     try:
@@ -114,15 +136,8 @@ def open_stamps(path: str | os.PathLike) -> StampSet:
     InputError
         If the path is not a galsurvey stamp store.
     """
-    path = Path(path)
-    if path.name != ZARR_NAME and (path / ZARR_NAME).exists():
-        path = path / ZARR_NAME
-    try:
-        group = zarr.open_group(path, mode="r")
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError, ValueError):
-        raise InputError(f"{path} is not a Zarr stamp store; make one with 'galsurvey simulate stamps'") from None
+    path, group = open_format_group(path, ZARR_NAME, FORMAT, what="stamp store",
+                                    make_with="galsurvey simulate stamps")
     attrs = dict(group.attrs)
-    if attrs.get("format") != FORMAT:
-        raise InputError(f"{path} is a Zarr group but not a galsurvey stamp store (no format={FORMAT!r})")
     truth = path.parent / TRUTH_NAME
     return StampSet(group["images"], np.asarray(group["psf"][...]), attrs, truth if truth.exists() else None)
