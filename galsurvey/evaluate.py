@@ -55,6 +55,19 @@ def _stats(err: np.ndarray, parameter: str) -> dict:
             "outliers": float(np.mean(np.abs(err) > OUTLIER[parameter]))}
 
 
+def _binned_stats(result: dict, key: str, pred, truth: pd.DataFrame, parameter: str) -> tuple[np.ndarray, np.ndarray]:
+    """Fill ``result["overall"][key]`` and ``result["per_bin"][f"{key}_{lo}-{hi}"]`` (bins of true magnitude)
+    with the error statistics of ``pred`` against ``truth``; returns the errors and the rows used (PA only
+    where ``q <= PA_Q_MAX``)."""
+    err = parameter_errors(pred, truth[parameter], parameter)
+    use = np.ones(len(truth), bool) if parameter != "pa" else (truth.q <= PA_Q_MAX).to_numpy()
+    result["overall"][key] = _stats(err[use], parameter)
+    for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
+        sel = use & truth.mag.between(lo, hi, inclusive="left").to_numpy()
+        result["per_bin"][f"{key}_{lo:g}-{hi:g}"] = _stats(err[sel], parameter)
+    return err, use
+
+
 def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict:
     """Compare a ``measure`` table with the truth table of the same stamps; write the report into ``out_dir``.
 
@@ -87,12 +100,7 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict
               "per_bin": {}, "overall": {}, "coverage": {}}
     for method in methods:
         for p in PARAMETERS:
-            err = parameter_errors(data[f"{method}_{p}"], data[p], p)
-            use = np.ones(len(data), bool) if p != "pa" else (data.q <= PA_Q_MAX).to_numpy()
-            result["overall"][f"{method}_{p}"] = _stats(err[use], p)
-            for lo, hi in bins:
-                sel = use & data.mag.between(lo, hi, inclusive="left").to_numpy()
-                result["per_bin"][f"{method}_{p}_{lo:g}-{hi:g}"] = _stats(err[sel], p)
+            err, use = _binned_stats(result, f"{method}_{p}", data[f"{method}_{p}"], data, p)
             sigma = _scaled_sigma(data[f"{method}_{p}_err"].to_numpy(float), data[p].to_numpy(float), p)
             ok = use & np.isfinite(err) & np.isfinite(sigma)
             result["coverage"][f"{method}_{p}"] = {
@@ -253,10 +261,5 @@ def mosaic_accuracy(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int
     for p in PARAMETERS:
         if f"cnn_{p}_det" not in found:
             continue
-        err = parameter_errors(found[f"cnn_{p}_det"], found[p], p)
-        use = np.ones(len(found), bool) if p != "pa" else (found.q <= PA_Q_MAX).to_numpy()
-        result["overall"][f"cnn_{p}"] = _stats(err[use], p)
-        for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
-            sel = use & found.mag.between(lo, hi, inclusive="left").to_numpy()
-            result["per_bin"][f"cnn_{p}_{lo:g}-{hi:g}"] = _stats(err[sel], p)
+        _binned_stats(result, f"cnn_{p}", found[f"cnn_{p}_det"], found, p)
     return result
