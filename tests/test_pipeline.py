@@ -2,10 +2,8 @@
 
 import dataclasses
 import json
-import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pandas as pd
@@ -15,6 +13,7 @@ import pytest
 import yaml
 import zarr
 from astropy.io import fits
+from conftest import dask_processes
 
 from galsurvey.cli import main
 from galsurvey.config import DetectionConfig, MosaicConfig, RunConfig, SimulationConfig, dump_config
@@ -51,40 +50,17 @@ def sky(tmp_path_factory):
     return tmp, sim, pipeline
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _assert_same_catalog(a, b):
+    """The catalogs of two run directories are equal, row for row (fit wall times aside)."""
+    pd.testing.assert_frame_equal(pd.read_parquet(a / "catalog.parquet").drop(columns="fit_time_s"),
+                                  pd.read_parquet(b / "catalog.parquet").drop(columns="fit_time_s"))
 
 
 @pytest.fixture(scope="module")
 def dask_cluster():
     """A real ``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1."""
-    port = _free_port()
-    address = f"tcp://127.0.0.1:{port}"
-    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    procs = [subprocess.Popen([*dask, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--no-dashboard",
-              "--host", "127.0.0.1"]
-    procs += [subprocess.Popen(worker, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]
-    from distributed import Client
-
-    deadline = time.time() + 60
-    while True:
-        try:
-            with Client(address, timeout="5s") as client:
-                client.wait_for_workers(2, timeout=max(deadline - time.time(), 1))
-            break
-        except OSError:
-            if time.time() > deadline:
-                raise
-            time.sleep(0.5)
-    yield address
-    for p in procs[::-1]:
-        p.terminate()
-    for p in procs:
-        p.wait(timeout=30)
+    with dask_processes(2) as (address, _):
+        yield address
 
 
 @pytest.fixture(scope="module")
@@ -172,9 +148,7 @@ def test_same_input_same_catalog_on_a_local_cluster(sky, scheduler_run):
     out = tmp / "run-local"
     assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
                  str(pipeline), "--workers", "2", "--baseline", "sample", "--quiet"]) == 0
-    a = pd.read_parquet(scheduler_run / "catalog.parquet").drop(columns="fit_time_s")
-    b = pd.read_parquet(out / "catalog.parquet").drop(columns="fit_time_s")
-    pd.testing.assert_frame_equal(a, b)
+    _assert_same_catalog(scheduler_run, out)
     assert (out / "report.html").exists() and (out / "report" / "detections.png").exists()
 
 
@@ -306,6 +280,4 @@ def test_run_on_a_real_slurm_cluster(sky, scheduler_run):
     out = tmp / "run-slurm"
     assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
                  str(slurm_pipeline), "--cluster", "slurm", "--baseline", "sample", "--quiet"]) == 0
-    a = pd.read_parquet(scheduler_run / "catalog.parquet").drop(columns="fit_time_s")
-    b = pd.read_parquet(out / "catalog.parquet").drop(columns="fit_time_s")
-    pd.testing.assert_frame_equal(a, b)
+    _assert_same_catalog(scheduler_run, out)

@@ -14,6 +14,7 @@ import pandas as pd
 import psutil
 import pytest
 from astropy.io import fits
+from conftest import dask_processes
 
 from galsurvey.cli import main
 from galsurvey.config import DetectionConfig, MosaicConfig, RunConfig, SimulationConfig, dump_config
@@ -286,28 +287,11 @@ def test_resume_after_sigkill_gives_the_same_catalog(sixteen_tiles):
     assert not list((out / "catalog.parquet").glob(".*"))  # no partial part left
 
 
-def _dask_processes(port):
-    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
-    procs = [subprocess.Popen([*dask, "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    worker = [sys.executable, "-m", "distributed.cli.dask_worker", f"tcp://127.0.0.1:{port}", "--nthreads", "1",
-              "--no-dashboard", "--host", "127.0.0.1"]
-    procs += [subprocess.Popen(worker, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(2)]
-    return procs
-
-
 def test_a_worker_killed_mid_run_changes_nothing(sixteen_tiles):
-    import socket
-
     tmp, sim, pipeline, reference, _ = sixteen_tiles
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    procs = _dask_processes(port)
     out = tmp / "worker-killed"
-    try:
-        run = _galsurvey("run", sim.path, "-o", out, "--pipeline", pipeline, "--scheduler",
-                         f"tcp://127.0.0.1:{port}", "--quiet")
+    with dask_processes(2) as (address, procs):
+        run = _galsurvey("run", sim.path, "-o", out, "--pipeline", pipeline, "--scheduler", address, "--quiet")
         deadline = time.time() + 120
         while _completed_tiles(out) < 2 and run.poll() is None and time.time() < deadline:
             time.sleep(0.05)
@@ -316,10 +300,5 @@ def test_a_worker_killed_mid_run_changes_nothing(sixteen_tiles):
         victim.kill()
         _, err = run.communicate(timeout=300)
         assert run.returncode == 0, err
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=30)
     assert _completed_tiles(out) == 16
     pd.testing.assert_frame_equal(pd.read_parquet(out / "catalog.parquet"), reference)
