@@ -274,7 +274,8 @@ def test_run_on_a_real_slurm_cluster(sky, scheduler_run):
     tmp, sim, pipeline = sky
     config = yaml.safe_load(pipeline.read_text())
     config["cluster"].update(jobs=2, cores=1, processes=1, memory="3GB", walltime="00:20:00",
-                             scheduler_host="127.0.0.1")
+                             scheduler_host="127.0.0.1",
+                             job_extra_directives=[f"--output={tmp}/slurm-%j.out"])  # not in the cwd
     slurm_pipeline = tmp / "slurm.yaml"
     slurm_pipeline.write_text(yaml.safe_dump(config))
     out = tmp / "run-slurm"
