@@ -3,9 +3,10 @@
     python benchmarks/bench_cnn.py --stamps data/test --output docs/benchmark_cnn.json
 
 1. Throughput of the CNN on --n stamps (preprocessing included, batches of 1024), bf16 and
-   fp32, for the shipped model and for the paper's architecture (untrained weights: speed only),
-   and of the model-consistency check (torch render + chi²), and of the two together as
-   ``galsurvey measure`` runs them.
+   fp32, for the shipped single-Sérsic model, the shipped bulge + disk model with its class
+   head, the two together (``ModelSet``: the full model set, one preprocessing) and the
+   paper's architecture (untrained weights: speed only); of the model-consistency check
+   (torch render + chi²); and of all of it as ``galsurvey measure`` runs it.
 2. Renderer accuracy: for the first --n-render stamps of the store, the noiseless GalSim
    stamp of the true parameters against ``render_sersic`` of the same parameters: peak and
    flux differences, and the chi² they add at the store's noise level.
@@ -47,7 +48,7 @@ def main():
     from galsurvey.measure import cnn_measure, read_stamp_input
     from galsurvey.nets.architectures import build_network
     from galsurvey.nets.device import bf16_available, set_threads
-    from galsurvey.nets.predict import Predictor
+    from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
     from galsurvey.nets.render import chi2nu, render_sersic
     from galsurvey.sim.stamps import render_stamp
 
@@ -57,13 +58,18 @@ def main():
     images = np.concatenate([base] * (-(-args.n // len(base))))[:args.n]
     out = {"threads": threads, "bf16_available": bf16_available(), "n": args.n, "torch": torch.__version__}
 
+    few = images[:1024]
     for bf16 in (True, False):
+        kind = "bf16" if bf16 else "fp32"
         pred = Predictor.load(bf16=bf16)
-        out[f"cnn_{'bf16' if bf16 else 'fp32'}_stamps_per_s"] = round(_rate(lambda: pred.predict(images, batch_size=1024), args.n), 1)
+        bd = Predictor.load(shipped_model_dir("bulge_disk"), bf16=bf16)
+        models = ModelSet(pred, bd)
         paper = Predictor(build_network("paper").eval().to(memory_format=torch.channels_last), pred.card, bf16)
-        few = images[:1024]
-        out[f"paper_{'bf16' if bf16 else 'fp32'}_stamps_per_s"] = round(
-            _rate(lambda: paper.predict(few, batch_size=256), len(few), repeat=1), 1)
+        for name, model, batch, sample in (("cnn", pred, 1024, images), ("bulge_disk", bd, 1024, images),
+                                           ("model_set", models, 1024, images), ("paper", paper, 256, few)):
+            out[f"{name}_{kind}_stamps_per_s"] = round(
+                _rate(lambda m=model, b=batch, x=sample: m.predict(x, batch_size=b), len(sample),
+                      repeat=3 if sample is images else 1), 1)
     pred = Predictor.load()
     p = pred.predict(images)
     psf = stamps.psf
@@ -78,14 +84,15 @@ def main():
     out["chi2_check_stamps_per_s"] = round(_rate(check, args.n, repeat=1), 1)
     inp = read_stamp_input(args.stamps)
     t0 = time.perf_counter()
-    cnn_measure(pred, inp)
+    cnn_measure(ModelSet.load(), inp)
     out["measure_cnn_and_chi2_stamps_per_s"] = round(len(stamps) / (time.perf_counter() - t0), 1)
 
     config = SimulationConfig()
     truth = stamps.truth().iloc[:args.n_render]
     peak, flux, chi2 = [], [], []
     for row in truth.itertuples():
-        params = {"mag": row.mag, "re": row.re, "n": row.n, "q": row.q, "pa": row.pa, "dx": row.x - 64, "dy": row.y - 64}
+        params = {"mag": row.mag, "re": row.re, "n": row.n, "q": row.q, "pa": row.pa, "dx": row.x - 64,
+                  "dy": row.y - 64}
         g = render_stamp("sersic", params, config, None)
         m = render_sersic(x=[row.x], y=[row.y], flux=[row.flux], re_px=[row.re / 0.06], n=[row.n], q=[row.q],
                           pa_deg=[row.pa], psf=psf)[0].numpy()

@@ -36,7 +36,8 @@ def main():
     print(f"peak pixel of the effective PSF: {psf.image.max():.4f}")
     for name, preset in DEPTH_PRESETS.items():
         model = dataclasses.replace(NoiseModel(), **preset)
-        print(f"{name}: 5σ H = {preset['depth_5sigma_ab']}, background rms = {background_rms(model, inst):.5f} e-/s/pixel,"
+        print(f"{name}: 5σ H = {preset['depth_5sigma_ab']}, "
+              f"background rms = {background_rms(model, inst):.5f} e-/s/pixel,"
               f" exposure {preset['exposure_time_s']:.0f} s")
     rho = correlation_function(NoiseModel())
     r = NoiseModel().correlation_radius_px

@@ -52,8 +52,8 @@ def simulate():
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--n", "n", type=int, required=True, help="Number of 128x128 stamps.")
 @click.option("--seed", type=int, required=True, help="Seed; the same seed gives the same stamps.")
-@click.option("--model", type=click.Choice(["sersic", "bulge-disk"]), default="sersic", show_default=True,
-              help="One Sérsic component, or bulge + disk.")
+@click.option("--model", type=click.Choice(["sersic", "bulge-disk", "star"]), default="sersic", show_default=True,
+              help="One Sérsic component, bulge + disk, or a star (the PSF).")
 @click.option("--chunk", type=int, default=64, show_default=True, help="Stamps per Zarr chunk and per task.")
 @_CONFIG
 @_DEPTH
@@ -113,7 +113,7 @@ def config_cmd(config_path, depth):
               help="Stop after this many epochs (continue later with --resume), e.g. within a job's wall time.")
 @_QUIET
 def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, quiet):
-    """Train the single-Sérsic CNN described by CONFIG.yaml (see pipelines/train_sersic.yaml)."""
+    """Train the CNN described by CONFIG.yaml (pipelines/train_sersic.yaml, pipelines/train_bulge_disk.yaml)."""
     from .config import load_training_config
     from .nets.train import train
 
@@ -124,7 +124,7 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
     if result is None:
         click.echo(f"stopped after {epochs_this_run} epochs; continue with --resume (checkpoint in {out_dir})")
         return
-    click.echo(f"trained {config.architecture} in {result.seconds:.0f} s; validation NLL {result.val_loss:.3f}; "
+    click.echo(f"trained {config.architecture} in {result.seconds:.0f} s; validation loss {result.val_loss:.3f}; "
                f"model in {result.weights}, card {result.card}")
 
 
@@ -132,26 +132,30 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
 @click.argument("stamps", type=click.Path(path_type=Path))
 @click.option("-o", "--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output Parquet table, one row per stamp.")
-@click.option("--baseline", is_flag=True, help="Also run the classical Sérsic fit (pyimfit): the fit_* columns.")
+@click.option("--baseline", is_flag=True,
+              help="Also run the classical Sérsic and bulge + disk fits (pyimfit): the fit_* columns.")
 @click.option("--fit-init", type=click.Choice(["moments", "cnn"]), default="moments", show_default=True,
-              help="Starting values of the classical fit.")
+              help="Starting values of the classical fits.")
+@click.option("--first", type=click.IntRange(min=1), default=None, help="Measure only the first N stamps.")
 @click.option("--psf", "psf_path", type=click.Path(dir_okay=False, path_type=Path),
               help="PSF FITS image (default: the store's PSF, or the F160W model for FITS input).")
 @click.option("--pixel-scale", type=float, default=None, help="Pixel scale, arcsec (default: from the input).")
 @click.option("--zeropoint", type=float, default=None, help="AB zero point (default: from the input).")
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Model directory (default: the shipped single-Sérsic model).")
+              help="Single-Sérsic model directory (default: the shipped one).")
+@click.option("--bd-model", "bd_model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Bulge + disk model directory, with the class head (default: the shipped one).")
 @_WORKERS
 @_OVERWRITE
 @_QUIET
-def measure_cmd(stamps, out_path, baseline, fit_init, psf_path, pixel_scale, zeropoint, model_dir, workers,
-                overwrite, quiet):
+def measure_cmd(stamps, out_path, baseline, fit_init, first, psf_path, pixel_scale, zeropoint, model_dir,
+                bd_model_dir, workers, overwrite, quiet):
     """Measure the stamps in STAMPS (a stamp store, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
     result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale,
-                     zero_point=zeropoint, model_dir=model_dir, fit_init=fit_init, workers=workers,
-                     overwrite=overwrite, progress=not quiet)
+                     zero_point=zeropoint, model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init,
+                     first=first, workers=workers, overwrite=overwrite, progress=not quiet)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
     if result.fit_seconds is not None:
@@ -170,7 +174,21 @@ def evaluate_cmd(pred, truth, out_dir):
     from .evaluate import evaluate
 
     evaluate(pred, truth, out_dir)
-    click.echo(f"wrote {out_dir / 'metrics.md'}, {out_dir / 'metrics.json'} and {out_dir / 'error_vs_mag.png'}")
+    click.echo(f"wrote {out_dir / 'metrics.md'}, {out_dir / 'metrics.json'} and the figures in {out_dir}")
+
+
+@cli.command("evaluate-classes")
+@click.option("--pair", "pairs", type=(click.Path(dir_okay=False, path_type=Path),
+                                       click.Path(dir_okay=False, path_type=Path)), multiple=True, required=True,
+              help="A 'measure' table and the truth table of its stamps; give one pair per stamp set.")
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Directory for classes.md and classes.json.")
+def evaluate_classes_cmd(pairs, out_dir):
+    """Confusion matrix and accuracies of the star / sersic / bulge_disk class on stamp sets of known class."""
+    from .evaluate import evaluate_classes
+
+    evaluate_classes(pairs, out_dir)
+    click.echo(f"wrote {out_dir / 'classes.md'} and {out_dir / 'classes.json'}")
 
 
 def _hdu(value: str | None):

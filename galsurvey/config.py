@@ -31,6 +31,7 @@ __all__ = [
     "RunConfig",
     "SersicPriors",
     "SimulationConfig",
+    "StarPriors",
     "TrainingConfig",
     "dump_config",
     "load_config",
@@ -251,6 +252,25 @@ class BulgeDiskPriors:
 
 
 @dataclass(frozen=True)
+class StarPriors:
+    """Priors of star stamps (``simulate stamps --model star``): the PSF at a uniform magnitude.
+
+    The range matches the galaxies' so that brightness alone does not tell a star from a
+    galaxy in the classifier's training set.
+    """
+
+    mag_range: tuple[float, float] = (18.0, 23.0)
+    """AB magnitude range."""
+    center_jitter_px: float = 0.5
+    """Centre offset from the stamp's nominal centre, as for galaxies."""
+
+    def __post_init__(self):
+        _check_range("star.mag_range", self.mag_range, 5, 35)
+        if not 0 <= self.center_jitter_px <= 8:
+            raise ConfigError("star.center_jitter_px", self.center_jitter_px, "expected 0..8 pixels")
+
+
+@dataclass(frozen=True)
 class MosaicConfig:
     """What a simulated mosaic holds besides the instrument and noise.
 
@@ -452,6 +472,7 @@ class SimulationConfig:
     noise: NoiseModel = field(default_factory=NoiseModel)
     sersic: SersicPriors = field(default_factory=SersicPriors)
     bulge_disk: BulgeDiskPriors = field(default_factory=BulgeDiskPriors)
+    star: StarPriors = field(default_factory=StarPriors)
     mosaic: MosaicConfig = field(default_factory=MosaicConfig)
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     run: RunConfig = field(default_factory=RunConfig)
@@ -557,12 +578,17 @@ def dump_config(config: SimulationConfig) -> str:
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    """Training of the single-Sérsic CNN (``galsurvey train``; ``pipelines/train_sersic.yaml``).
+    """Training of a CNN (``galsurvey train``; ``pipelines/train_sersic.yaml``, ``train_bulge_disk.yaml``).
 
     Stores are stamp-store directories made by ``galsurvey simulate stamps``; relative
-    paths are taken from the directory of the YAML file.
+    paths are taken from the directory of the YAML file. The ``bulge_disk`` task trains the
+    bulge + disk regression on ``train_store`` (bulge-disk stamps) and, on those and the
+    ``class_train_stores`` (stars, single Sérsic), a head that classifies each stamp as
+    star, sersic or bulge_disk.
     """
 
+    task: str = "sersic"
+    """``sersic`` (single-Sérsic parameters) or ``bulge_disk`` (bulge + disk parameters and the class head)."""
     train_store: str = "data/train"
     """Training stamp store (24,000 stamps in the paper's split)."""
     val_store: str = "data/val"
@@ -571,6 +597,16 @@ class TrainingConfig:
     """Use only the first n_train training stamps (0 = all)."""
     n_val: int = 0
     """Use only the first n_val validation stamps (0 = all)."""
+    class_train_stores: tuple[str, ...] = ()
+    """Further training stores for the class head only (``bulge_disk`` task): star and sersic stamps."""
+    class_val_stores: tuple[str, ...] = ()
+    """Their validation stores."""
+    n_class_train: int = 0
+    """Use only the first n_class_train stamps of each class store (0 = all)."""
+    n_class_val: int = 0
+    """Use only the first n_class_val stamps of each class validation store (0 = all)."""
+    class_loss_weight: float = 1.0
+    """Weight of the class head's cross-entropy beside the regression's Gaussian NLL."""
     architecture: str = "galnet"
     """``galnet`` (default) or ``paper`` (Tuccillo et al. 2017)."""
     width: int = 32
@@ -597,6 +633,14 @@ class TrainingConfig:
     """Seed of initialization, shuffling and augmentation."""
 
     def __post_init__(self):
+        if self.task not in ("sersic", "bulge_disk"):
+            raise ConfigError("training.task", self.task, "expected sersic or bulge_disk")
+        if self.task == "sersic" and (self.class_train_stores or self.class_val_stores):
+            raise ConfigError("training.class_train_stores", self.class_train_stores,
+                              "only the bulge_disk task has a class head; remove them or set task: bulge_disk")
+        if bool(self.class_train_stores) != bool(self.class_val_stores):
+            raise ConfigError("training.class_val_stores", self.class_val_stores,
+                              "give validation stores for the class head as well as training stores")
         if self.architecture not in ("galnet", "paper"):
             raise ConfigError("training.architecture", self.architecture, "expected galnet or paper")
         if self.optimizer not in ("adamw", "sgd"):
@@ -609,16 +653,20 @@ class TrainingConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ConfigError(f"training.{name}", value, "expected a positive integer")
-        for name in ("n_train", "n_val", "threads", "seed"):
+        for name in ("n_train", "n_val", "n_class_train", "n_class_val", "threads", "seed"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 0):
                 raise ConfigError(f"training.{name}", value, "expected a non-negative integer")
         _check_positive("training.learning_rate", self.learning_rate)
+        _check_positive("training.class_loss_weight", self.class_loss_weight)
         if not (isinstance(self.weight_decay, int | float) and 0 <= self.weight_decay < 1):
             raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
         for name in ("train_store", "val_store"):
             if not isinstance(getattr(self, name), str):
                 raise ConfigError(f"training.{name}", getattr(self, name), "expected a path to a stamp store")
+        for name in ("class_train_stores", "class_val_stores"):
+            if not all(isinstance(v, str) for v in getattr(self, name)):
+                raise ConfigError(f"training.{name}", getattr(self, name), "expected a list of stamp-store paths")
 
 
 def load_training_config(path: str | Path) -> tuple[TrainingConfig, Path]:

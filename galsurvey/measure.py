@@ -1,14 +1,19 @@
-"""``galsurvey measure``: CNN parameters (and optionally the classical fit) of a set of stamps.
+"""``galsurvey measure``: CNN parameters (and optionally the classical fits) of a set of stamps.
 
 Inputs: a Zarr stamp store, the cutouts.zarr of a ``galsurvey run`` (stamps in object_id
-order), a FITS cube (N, S, S) or a single 2-D FITS stamp. Output: one
-Parquet row per stamp with the ``cnn_*`` columns, their errors and ``cnn_chi2nu`` (the
-model-consistency check), and with ``baseline`` the ``fit_*`` twins. Units are in the
-Parquet field metadata; timings and provenance in the file metadata.
+order), a FITS cube (N, S, S) or a single 2-D FITS stamp. Output: one Parquet row per
+stamp with the columns of both galaxy models, each with its error: the single-Sérsic
+``cnn_*`` and ``cnn_chi2nu`` (the model-consistency check), the bulge + disk ``cnn_bt``,
+``cnn_bulge_*``, ``cnn_disk_*``, ``cnn_total_re``, and the class (``class``, ``p_star``,
+``p_sersic``, ``p_bulge_disk``) that says which to trust; stars get no galaxy parameters.
+With ``baseline`` the ``fit_*`` twins of both models and the fits' own choice between them
+(``fit_delta_bic``, ``fit_class``). Units are in the Parquet field metadata; timings and
+provenance in the file metadata.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 import warnings
@@ -23,13 +28,18 @@ from .errors import InputError
 from .io.outputs import atomic_output
 from .io.tables import Column, write_table
 
-__all__ = ["CNN_FLAGS", "MeasureResult", "StampInput", "measure", "measure_schema", "read_stamp_input"]
+__all__ = ["BULGE_DISK_COLUMNS", "CLASSES", "CNN_FLAGS", "MeasureResult", "StampInput", "cnn_measure", "fit_columns",
+           "measure", "measure_schema", "read_stamp_input"]
 
 #: Bits of ``cnn_flags``.
 CNN_FLAGS = {
     1: "stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu)",
     2: "stamp has no finite pixel: no CNN parameters",
+    4: "classified as a star (class = star): no galaxy parameters, no classical fit",
 }
+
+#: A bulge + disk fit is preferred over the single Sérsic (``fit_class``) when it lowers the BIC by more.
+DELTA_BIC_BULGE_DISK = 10.0
 
 _UNITS = dict(zip(SERSIC_PARAMETERS, ("mag(AB)", "arcsec", "", "", "deg"), strict=True))
 _WHAT = {"mag": "total magnitude", "re": "semi-major half-light radius", "n": "Sérsic index",
@@ -45,15 +55,54 @@ def _method_columns(prefix: str, who: str) -> list[Column]:
     return cols
 
 
+_BULGE_DISK = (
+    ("bd_mag", "mag(AB)", "total magnitude of the bulge + disk model"),
+    ("bt", "", "bulge-to-total flux ratio B/T"),
+    ("bulge_mag", "mag(AB)", "bulge magnitude (inf where B/T = 0)"),
+    ("bulge_re", "arcsec", "bulge semi-major half-light radius"),
+    ("bulge_n", "", "bulge Sérsic index (the bulge is the component with n > 1)"),
+    ("bulge_q", "", "bulge axis ratio b/a"),
+    ("disk_mag", "mag(AB)", "disk magnitude (inf where B/T = 1)"),
+    ("disk_re", "arcsec", "disk (n = 1) semi-major half-light radius"),
+    ("disk_q", "", "disk axis ratio b/a"),
+    ("disk_pa", "deg", "disk position angle from +y, counter-clockwise"),
+    ("total_re", "arcsec", "semi-major half-light radius of the summed light, in ellipses of the disk's q and PA"),
+)
+#: The bulge + disk parameters of a ``measure`` table or catalog (each also with ``_err``), without prefix.
+BULGE_DISK_COLUMNS = tuple(name for name, _, _ in _BULGE_DISK)
+#: The classes of the ``class`` column.
+CLASSES = ("star", "sersic", "bulge_disk")
+
+
+def _bulge_disk_columns(prefix: str, who: str) -> list[Column]:
+    cols = []
+    for name, unit, what in _BULGE_DISK:
+        cols.append(Column(f"{prefix}_{name}", unit, f"{who}: {what}"))
+        cols.append(Column(f"{prefix}_{name}_err", unit, f"{who}: 1-sigma uncertainty of {prefix}_{name}"))
+    return cols
+
+
 def measure_schema(baseline: bool) -> list[Column]:
     """Columns of a ``measure`` table."""
     flags = "; ".join(f"{bit} = {text}" for bit, text in CNN_FLAGS.items())
     cols = [Column("stamp_index", "", "index of the stamp in the input"), *_method_columns("cnn", "CNN"),
+            *_bulge_disk_columns("cnn", "bulge + disk CNN"),
+            Column("class", "", "CNN classification: star, sersic (one component) or bulge_disk; says which "
+                   "model's columns to trust"),
+            *[Column(f"p_{c}", "", f"CNN probability that the source is {c} (the three sum to 1)") for c in CLASSES],
             Column("cnn_flags", "", f"bit flags: {flags}")]
     if baseline:
         cols += [*_method_columns("fit", "classical Sérsic fit (pyimfit)"),
                  Column("fit_status", "", "converged, hit_bound, failed or timed_out"),
-                 Column("fit_time_s", "s", "wall time of this fit on one core")]
+                 Column("fit_time_s", "s", "wall time of this fit on one core"),
+                 *_bulge_disk_columns("fit", "classical bulge + disk fit (pyimfit)"),
+                 Column("fit_bd_chi2nu", "", "classical bulge + disk fit: reduced chi²"),
+                 Column("fit_bd_status", "", "bulge + disk fit: converged, hit_bound, failed or timed_out"),
+                 Column("fit_bd_time_s", "s", "wall time of the bulge + disk fit on one core"),
+                 Column("fit_delta_bic", "", "BIC of the Sérsic fit minus BIC of the bulge + disk fit "
+                        "(> 0 favours bulge + disk)"),
+                 Column("fit_class", "", f"the fits' choice: bulge_disk where fit_delta_bic > "
+                        f"{DELTA_BIC_BULGE_DISK:g}, else sersic")]
     return cols
 
 
@@ -69,6 +118,11 @@ class StampInput:
     exposure_time_s: float | None
     source: str
     masks: np.ndarray | None = None  # (N, S, S) bool, True = left out of cnn_chi2nu (e.g. neighbours)
+
+    def head(self, n: int) -> StampInput:
+        """The first ``n`` stamps."""
+        return dataclasses.replace(self, images=self.images[:n], background_rms=self.background_rms[:n],
+                                   masks=None if self.masks is None else self.masks[:n])
 
 
 def _estimate_rms(images: np.ndarray) -> np.ndarray:
@@ -195,8 +249,9 @@ class MeasureResult:
     fit_seconds: float | None
 
 
-def cnn_measure(predictor, stamps: StampInput, *, batch_size: int = 1024) -> tuple[dict, float]:
-    """CNN parameters, errors, flags and cnn_chi2nu of every stamp, in batches; and the wall time."""
+def cnn_measure(models, stamps: StampInput, *, batch_size: int = 1024) -> tuple[dict, float]:
+    """Both CNNs' parameters and errors, the class, flags and cnn_chi2nu of every stamp, in batches; and the
+    wall time. ``models`` is a :class:`~galsurvey.nets.predict.ModelSet`."""
     from .moments import weighted_centroids
     from .nets.render import chi2nu, render_sersic
 
@@ -205,79 +260,135 @@ def cnn_measure(predictor, stamps: StampInput, *, batch_size: int = 1024) -> tup
     t0 = time.perf_counter()
     for i in range(0, n, batch_size):
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
-        pred = predictor.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
+        pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
         s = images.shape[-1]
         # The CNN does not predict the centre: the model sits at the light's weighted centroid.
         x, y = weighted_centroids(images)
-        models = render_sersic(x=x, y=y,
-                               flux=mag_to_flux(pred["mag"], stamps.zero_point),
-                               re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
-                               pa_deg=pred["pa"], psf=stamps.psf, size=s)
-        chi2 = chi2nu(images, models, background_rms=stamps.background_rms[i:i + batch_size],
+        rendered = render_sersic(x=x, y=y,
+                                 flux=mag_to_flux(pred["mag"], stamps.zero_point),
+                                 re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
+                                 pa_deg=pred["pa"], psf=stamps.psf, size=s)
+        chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
                       exposure_time_s=stamps.exposure_time_s,
                       mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
-        flags = np.where(pred["nan_fraction"] > 0, 1, 0) | np.where(pred["nan_fraction"] >= 1, 2, 0)
-        for key in ("mag", "re", "n", "q", "pa"):
-            for suffix in ("", "_err"):
-                values = np.where(flags & 2, np.nan, pred[key + suffix])
-                columns.setdefault(f"cnn_{key}{suffix}", []).append(values)
-        columns.setdefault("cnn_chi2nu", []).append(np.where(flags & 2, np.nan, chi2))
+        flags = (np.where(pred["nan_fraction"] > 0, 1, 0) | np.where(pred["nan_fraction"] >= 1, 2, 0)
+                 | np.where(pred["class"] == "star", 4, 0))
+        no_galaxy = (flags & 6) != 0
+        pred["chi2nu"] = chi2
+        for key in (*[f"{p}{e}" for p in _UNITS for e in ("", "_err")], "chi2nu",
+                    *[f"{p}{e}" for p in BULGE_DISK_COLUMNS for e in ("", "_err")]):
+            columns.setdefault(f"cnn_{key}", []).append(np.where(no_galaxy, np.nan, pred[key]))
+        unusable = (flags & 2) != 0
+        columns.setdefault("class", []).append(np.where(unusable, None, pred["class"]))
+        for c in CLASSES:
+            columns.setdefault(f"p_{c}", []).append(np.where(unusable, np.nan, pred[f"p_{c}"]))
         columns.setdefault("cnn_flags", []).append(flags.astype(np.int32))
     seconds = time.perf_counter() - t0
+    if n == 0:
+        return {c.name: np.zeros(0, object if c.name == "class" else np.int32 if c.name == "cnn_flags" else float)
+                for c in measure_schema(baseline=False) if c.name != "stamp_index"}, seconds
     return {k: np.concatenate(v) for k, v in columns.items()}, seconds
 
 
 def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
-            zero_point=None, model_dir=None, fit_init: str = "moments", workers: int | None = None,
-            overwrite: bool = False, progress: bool = True) -> MeasureResult:
-    """Measure every stamp of ``stamps_path`` with the CNN (and the classical fit) into ``out_path``.
+            zero_point=None, model_dir=None, bd_model_dir=None, fit_init: str = "moments", first: int | None = None,
+            workers: int | None = None, overwrite: bool = False, progress: bool = True) -> MeasureResult:
+    """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
+    into ``out_path``.
 
     Raises
     ------
     InputError
-        For bad inputs, or stamps the model was not trained for (size, pixel scale).
+        For bad inputs, or stamps the models were not trained for (size, pixel scale).
     """
     if fit_init not in ("moments", "cnn"):
         raise InputError(f"--fit-init must be moments or cnn, got {fit_init!r}")
+    if first is not None and first < 1:
+        raise InputError(f"--first must be a positive number of stamps, got {first}")
     with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
         return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point, model_dir=model_dir,
-                             fit_init=fit_init, workers=workers, progress=progress)
+                             bd_model_dir=bd_model_dir, fit_init=fit_init, first=first, workers=workers,
+                             progress=progress)
+
+
+def _fit_starts(columns: dict, model: str, n: int) -> list:
+    """Starting values for the classical fits from the CNN's columns (None where the CNN gave none)."""
+    starts = []
+    for i in range(n):
+        if model == "sersic":
+            start = {"x": 64.0, "y": 64.0, **{p: float(columns[f"cnn_{p}"][i]) for p in _UNITS}}
+        else:
+            start = {"x": 64.0, "y": 64.0, "mag": float(columns["cnn_bd_mag"][i]),
+                     "bulge_pa": float(columns["cnn_disk_pa"][i]),
+                     **{k: float(columns[f"cnn_{k}"][i]) for k in ("bt", "bulge_re", "bulge_n", "bulge_q", "disk_re",
+                                                                  "disk_q", "disk_pa")}}
+        starts.append(start if np.isfinite(list(start.values())).all() else None)
+    return starts
+
+
+def fit_columns(fits_sersic: list[dict], fits_bd: list[dict], n: int, rows) -> dict:
+    """The ``fit_*`` columns of ``n`` stamps from the fits of the stamps ``rows`` (null for the others)."""
+    cols = {}
+    keys = [f"{p}{e}" for p in _UNITS for e in ("", "_err")] + ["chi2nu", "time_s"]
+    for key in keys:
+        cols[f"fit_{key}"] = np.full(n, np.nan)
+        cols[f"fit_{key}"][rows] = [f[key] for f in fits_sersic]
+    bd_keys = {f"fit_{p}{e}": ("mag" if p == "bd_mag" else p) + e for p in BULGE_DISK_COLUMNS for e in ("", "_err")}
+    bd_keys.update({"fit_bd_chi2nu": "chi2nu", "fit_bd_time_s": "time_s"})
+    for column, key in bd_keys.items():
+        cols[column] = np.full(n, np.nan)
+        cols[column][rows] = [f[key] for f in fits_bd]
+    for column, fits in (("fit_status", fits_sersic), ("fit_bd_status", fits_bd)):
+        cols[column] = np.full(n, None, dtype=object)
+        cols[column][rows] = [f["status"] for f in fits]
+    delta = np.array([fs["bic"] - fb["bic"] for fs, fb in zip(fits_sersic, fits_bd, strict=True)], dtype=float)
+    cols["fit_delta_bic"] = np.full(n, np.nan)
+    cols["fit_delta_bic"][rows] = delta
+    cols["fit_class"] = np.full(n, None, dtype=object)
+    cols["fit_class"][rows] = np.where(np.isfinite(delta),
+                                       np.where(delta > DELTA_BIC_BULGE_DISK, "bulge_disk", "sersic"), None)
+    return cols
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
-                  model_dir, fit_init, workers, progress) -> MeasureResult:
+                  model_dir, bd_model_dir, fit_init, first, workers, progress) -> MeasureResult:
     from .fit.sersic import fit_stamps
     from .nets.device import set_threads
-    from .nets.predict import Predictor
+    from .nets.predict import ModelSet
 
     stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
                               zero_point=zero_point)
-    predictor = Predictor.load(model_dir)
-    predictor.check_stamps(tuple(stamps.images.shape), stamps.pixel_scale_arcsec)
+    if first is not None:
+        stamps = stamps.head(first)
+    models = ModelSet.load(model_dir, bd_model_dir)
+    models.check_stamps(tuple(stamps.images.shape), stamps.pixel_scale_arcsec)
     set_threads(workers or 0)
-    columns, cnn_seconds = cnn_measure(predictor, stamps)
+    columns, cnn_seconds = cnn_measure(models, stamps)
     n = stamps.images.shape[0]
     columns["stamp_index"] = np.arange(n)
     fit_seconds = None
     if baseline:
-        starts = None
-        if fit_init == "cnn":
-            starts = [None if not np.isfinite(columns["cnn_mag"][i]) else
-                      {"x": 64.0, "y": 64.0, **{p: float(columns[f"cnn_{p}"][i]) for p in _UNITS}} for i in range(n)]
+        # Stars (by the CNN's class) and empty stamps are kept out of the galaxy fits.
+        rows = np.flatnonzero((columns["cnn_flags"] & 6) == 0)
+        images = np.asarray(stamps.images[:])[rows]
         t0 = time.perf_counter()
-        fits = fit_stamps(np.asarray(stamps.images[:]), psf=stamps.psf, background_rms=stamps.background_rms,
-                          zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                          exposure_time_s=stamps.exposure_time_s, starts=starts, workers=workers,
-                          progress=progress)
+        fits = {}
+        for model in ("sersic", "bulge_disk"):
+            starts = [_fit_starts(columns, model, n)[i] for i in rows] if fit_init == "cnn" else None
+            fits[model] = fit_stamps(images, psf=stamps.psf, background_rms=stamps.background_rms[rows],
+                                     zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                                     exposure_time_s=stamps.exposure_time_s, starts=starts, workers=workers,
+                                     progress=progress, model=model)
         fit_seconds = time.perf_counter() - t0
-        for key in (*[f"{p}{s}" for p in _UNITS for s in ("", "_err")], "chi2nu", "status"):
-            columns[f"fit_{key}"] = np.array([f[key] for f in fits])
-        columns["fit_time_s"] = np.array([f["time_s"] for f in fits])
+        columns.update(fit_columns(fits["sersic"], fits["bulge_disk"], n, rows))
+    cards = models.cards
     meta = {"galsurvey_version": __version__, "input": stamps.source, "n_stamps": n,
-            "model": predictor.card["name"], "model_sha256": predictor.card["sha256"],
+            "model": cards["sersic"]["name"], "model_sha256": cards["sersic"]["sha256"],
+            "bd_model": cards["bulge_disk"]["name"], "bd_model_sha256": cards["bulge_disk"]["sha256"],
             "cnn_seconds": cnn_seconds, "cnn_seconds_per_stamp": cnn_seconds / max(n, 1),
-            "fit_seconds": fit_seconds, "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / n,
+            "fit_seconds": fit_seconds,
+            "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),
             "fit_init": fit_init if baseline else None, "workers": workers or len(os.sched_getaffinity(0)),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
     write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)

@@ -31,7 +31,7 @@ import numpy as np
 
 from . import __version__
 from .config import SimulationConfig, load_config
-from .conventions import SERSIC_PARAMETERS, STAMP_SIZE, flux_to_mag, wrap_pa
+from .conventions import STAMP_SIZE, flux_to_mag, wrap_pa
 from .errors import GalSurveyError, InputError, OutputExistsError
 from .io.catalog import SCHEMA_VERSION, part_name, write_catalog_part
 from .io.mosaic import MosaicImage, open_mosaic, pixel_scale_arcsec, zero_point
@@ -44,8 +44,8 @@ EXIT_INCOMPLETE = 3
 #: object_id = tile_id * 2**ID_SHIFT + rank within the tile.
 ID_SHIFT = 20
 RUN_FORMAT = "galsurvey.run"
-FLAG_EDGE, FLAG_BAD, FLAG_NEIGHBOURS, FLAG_DEBLENDED, FLAG_NOT_DEBLENDED, FLAG_CUT, FLAG_RANGE, FLAG_TIMEOUT = (
-    1, 2, 4, 8, 16, 32, 64, 128)
+(FLAG_EDGE, FLAG_BAD, FLAG_NEIGHBOURS, FLAG_DEBLENDED, FLAG_NOT_DEBLENDED, FLAG_CUT, FLAG_RANGE, FLAG_TIMEOUT,
+ FLAG_STAR) = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 #: Margin around the model's training magnitudes before FLAG_RANGE, mag.
 RANGE_MARGIN_MAG = 0.5
 
@@ -67,6 +67,7 @@ class RunInputs:
     exposure_time_s: float | None
     config: SimulationConfig
     model_dir: str | None
+    bd_model_dir: str | None
     outdir: Path
     provenance: dict = field(default_factory=dict)
 
@@ -81,7 +82,7 @@ def _file_identity(path: Path) -> dict:
 
 
 def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zeropoint=None, hdu=None,
-                   config: SimulationConfig | None = None, model_dir=None) -> RunInputs:
+                   config: SimulationConfig | None = None, model_dir=None, bd_model_dir=None) -> RunInputs:
     """Open and check every input of a run; nothing is written.
 
     Raises
@@ -90,7 +91,7 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         Naming the file and what is wrong with it.
     """
     from .io.fits import read_psf_image
-    from .nets.predict import Predictor
+    from .nets.predict import ModelSet
     from .sim.psf import build_psf
 
     config = config or SimulationConfig()
@@ -109,9 +110,9 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         if (noise_map.nx, noise_map.ny) != (mosaic.nx, mosaic.ny):
             raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
                              f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
-    predictor = Predictor.load(model_dir)
+    models = ModelSet.load(model_dir, bd_model_dir)
     try:
-        predictor.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
+        models.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
     except InputError as exc:
         raise InputError(f"{mosaic.path}: {exc}") from None
     if psf is not None:
@@ -135,28 +136,30 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
                   "noise_map": None if noise_map is None else {**_file_identity(noise_map.path), "kind": kind},
                   "psf": "configured model" if psf is None else _file_identity(Path(psf)),
                   "zero_point": zp, "pixel_scale_arcsec": scale, "exposure_time_s": exptime},
-        "model": predictor.card["name"], "model_sha256": predictor.card["sha256"],
+        "model": models.sersic.card["name"], "model_sha256": models.sersic.card["sha256"],
+        "bd_model": models.bulge_disk.card["name"], "bd_model_sha256": models.bulge_disk.card["sha256"],
         "config": config.to_dict(),
     }
     return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, config,
-                     None if model_dir is None else str(model_dir), Path(outdir), provenance)
+                     None if model_dir is None else str(model_dir),
+                     None if bd_model_dir is None else str(bd_model_dir), Path(outdir), provenance)
 
 
 # --------------------------------------------------------------------------------------
 # The tile task
 
 
-_PREDICTORS: dict = {}
+_MODELS: dict = {}
 _FITTERS: dict = {}
 
 
-def _predictor(model_dir):
-    """The CNN, loaded once per worker process."""
-    from .nets.predict import Predictor
+def _models(model_dir, bd_model_dir):
+    """The CNNs, loaded once per worker process."""
+    from .nets.predict import ModelSet
 
-    if model_dir not in _PREDICTORS:
-        _PREDICTORS[model_dir] = Predictor.load(model_dir)
-    return _PREDICTORS[model_dir]
+    if (model_dir, bd_model_dir) not in _MODELS:
+        _MODELS[model_dir, bd_model_dir] = ModelSet.load(model_dir, bd_model_dir)
+    return _MODELS[model_dir, bd_model_dir]
 
 
 def _fitter(time_limit_s: float):
@@ -277,39 +280,34 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
     from .measure import StampInput, cnn_measure
     from .nets.device import set_threads
 
-    n = len(object_ids)
-    if n == 0:
-        cols = {f"cnn_{p}{s}": np.zeros(0) for p in SERSIC_PARAMETERS for s in ("", "_err")}
-        return {**cols, "cnn_chi2nu": np.zeros(0), "cnn_flags": np.zeros(0, np.int32)}
     set_threads(_worker_threads())
     stamps = StampInput(fill_masked(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
                         inputs.psf, cutouts.background_rms, inputs.exposure_time_s, str(inputs.mosaic.path),
                         masks=cutouts.masks != 0)
-    columns, _ = cnn_measure(_predictor(inputs.model_dir), stamps, batch_size=inputs.config.run.batch_size)
+    columns, _ = cnn_measure(_models(inputs.model_dir, inputs.bd_model_dir), stamps,
+                             batch_size=inputs.config.run.batch_size)
     return columns
 
 
 def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
-    """The fit_* columns: the classical fit for the objects in the baseline, null for the others."""
+    """The fit_* columns: both classical fits for the galaxies in the baseline (not the stars), null for the
+    others."""
+    from .measure import fit_columns
+
     run_cfg = inputs.config.run
-    n = len(object_ids)
-    names = [f"fit_{p}{s}" for p in SERSIC_PARAMETERS for s in ("", "_err")] + ["fit_chi2nu", "fit_time_s"]
-    cols = {k: np.full(n, np.nan) for k in names}
-    cols["fit_status"] = np.full(n, None, dtype=object)
     chosen = in_baseline(object_ids, run_cfg.baseline, run_cfg.baseline_fraction, run_cfg.baseline_seed)
-    for k in np.flatnonzero(chosen):
-        rms = float(cutouts.background_rms[k])
-        if not np.isfinite(rms) or not np.isfinite(cnn["cnn_mag"][k]):
-            cols["fit_status"][k] = "failed"
-            continue
-        result = _fitter(run_cfg.fit_time_limit_s).fit(
-            cutouts.images[k], mask=cutouts.masks[k] != 0, psf=inputs.psf, background_rms=rms,
-            zero_point=inputs.zero_point, pixel_scale_arcsec=inputs.pixel_scale_arcsec,
-            exposure_time_s=inputs.exposure_time_s)
-        for p in SERSIC_PARAMETERS:
-            cols[f"fit_{p}"][k], cols[f"fit_{p}_err"][k] = result[p], result[f"{p}_err"]
-        cols["fit_chi2nu"][k], cols["fit_time_s"][k] = result["chi2nu"], result["time_s"]
-        cols["fit_status"][k] = result["status"]
+    fittable = np.isfinite(cutouts.background_rms) & np.isfinite(cnn["cnn_mag"])  # stars have no cnn_mag
+    rows = np.flatnonzero(chosen & fittable)
+    fits = {"sersic": [], "bulge_disk": []}
+    for k in rows:
+        for model, results in fits.items():
+            results.append(_fitter(run_cfg.fit_time_limit_s).fit(
+                cutouts.images[k], model=model, mask=cutouts.masks[k] != 0, psf=inputs.psf,
+                background_rms=float(cutouts.background_rms[k]), zero_point=inputs.zero_point,
+                pixel_scale_arcsec=inputs.pixel_scale_arcsec, exposure_time_s=inputs.exposure_time_s))
+    cols = fit_columns(fits["sersic"], fits["bulge_disk"], len(object_ids), rows)
+    unfittable = np.flatnonzero(chosen & ~fittable & ~(cnn["cnn_flags"] & 4).astype(bool))
+    cols["fit_status"][unfittable] = cols["fit_bd_status"][unfittable] = "failed"
     return cols
 
 
@@ -361,7 +359,9 @@ def _flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int], tile,
     with np.errstate(invalid="ignore"):
         inside = (columns["mag_kron"] >= lo - RANGE_MARGIN_MAG) & (columns["mag_kron"] <= hi + RANGE_MARGIN_MAG)
     flags |= np.where(inside, 0, FLAG_RANGE)
-    flags |= np.where(columns["fit_status"] == "timed_out", FLAG_TIMEOUT, 0)
+    flags |= np.where((columns["fit_status"] == "timed_out") | (columns["fit_bd_status"] == "timed_out"),
+                      FLAG_TIMEOUT, 0)
+    flags |= np.where(columns["class"] == "star", FLAG_STAR, 0)
     return flags.astype(np.int32)
 
 
@@ -477,7 +477,7 @@ def _tiles_of(inputs: RunInputs):
 
 def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zeropoint=None, hdu=None, baseline=None,
         pipeline=None, scheduler=None, cluster=None, workers=None, resume=False, overwrite=False, model_dir=None,
-        progress=True, report=True, echo=print) -> RunResult:
+        bd_model_dir=None, progress=True, report=True, echo=print) -> RunResult:
     """Run the survey pipeline on a mosaic (see the module docstring and docs/pipeline.md).
 
     Raises
@@ -494,7 +494,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zeropoint=None,
         config = config.replace(run=dataclasses.replace(config.run, baseline=baseline))
     outdir = Path(outdir)
     inputs = prepare_inputs(mosaic_path, outdir, weight=weight, rms=rms, psf=psf, zeropoint=zeropoint, hdu=hdu,
-                            config=config, model_dir=model_dir)
+                            config=config, model_dir=model_dir, bd_model_dir=bd_model_dir)
     t0 = time.perf_counter()
     manifest = _claim_outdir(outdir, inputs, resume=resume, overwrite=overwrite)
     tiles = _tiles_of(inputs)

@@ -149,7 +149,7 @@ def write_report(outdir) -> Path:
     outdir = Path(outdir)
     run = json.loads((outdir / "run.json").read_text())
     manifest = json.loads((outdir / "manifest.json").read_text())
-    columns = ["x", "y", "mag_kron", "cutout_index", "flags", "fit_status",
+    columns = ["x", "y", "mag_kron", "cutout_index", "flags", "fit_status", "class",
                *[f"{m}_{p}" for m in ("cnn", "fit") for p in ("mag", "re", "n", "q", "pa")]]
     cat = pd.read_parquet(outdir / "catalog.parquet", columns=columns)
     figdir = outdir / "report"
@@ -168,8 +168,11 @@ def write_report(outdir) -> Path:
     stage_totals = {s: sum(d[s] for d in seconds) for s in (seconds[0] if seconds else {})}
     m = run["input"]["mosaic"]
     rows = [("mosaic", f"{m['path']} (HDU {m['hdu']}, {m['nx']} x {m['ny']} px)"),
-            ("objects", f"{len(cat)}"), ("fitted (classical baseline)", f"{int(cat.fit_status.notna().sum())}"),
+            ("objects", f"{len(cat)}"),
+            ("classes", ", ".join(f"{k} {v}" for k, v in cat["class"].value_counts().items())),
+            ("fitted (classical baseline)", f"{int(cat.fit_status.notna().sum())}"),
             ("tiles", f"{manifest['n_tiles']}"), ("model", f"{run['model']} (sha256 {run['model_sha256'][:12]}…)"),
+            ("bulge + disk model", f"{run['bd_model']} (sha256 {run['bd_model_sha256'][:12]}…)"),
             ("galsurvey", run["galsurvey_version"]),
             ("task time per stage (s, summed over tiles)",
              ", ".join(f"{k} {v:.1f}" for k, v in stage_totals.items()))]

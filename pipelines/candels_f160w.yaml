@@ -40,6 +40,9 @@ bulge_disk:
   bulge_q_range: [0.5, 0.95]
   bulge_pa_scatter_deg: 5.0
   center_jitter_px: 0.5
+star:
+  mag_range: [18.0, 23.0]
+  center_jitter_px: 0.5
 mosaic:
   galaxy_density_per_arcmin2: 12.0
   faint_density_per_arcmin2: 60.0

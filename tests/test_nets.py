@@ -72,7 +72,7 @@ def test_tiny_cnn_trains_and_loss_falls_and_resumes(tiny_stores, tmp_path):
                             learning_rate=3e-3, threads=1, seed=1)
     result = train(config, tmp_path / "model", base_dir=tiny_stores, progress=False)
     history = json.loads(result.card.read_text())["history"]
-    assert history[-1]["train_nll"] < history[0]["train_nll"] - 0.2
+    assert history[-1]["train_loss"] < history[0]["train_loss"] - 0.2
     with pytest.raises(OutputExistsError, match="pass --resume"):
         train(config, tmp_path / "model", base_dir=tiny_stores, progress=False)
     # Stopping after 2 epochs and resuming gives the same weights as the uninterrupted run.

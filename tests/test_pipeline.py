@@ -44,7 +44,8 @@ def _pipeline(tmp_path, **mosaic):
 def sky(tmp_path_factory):
     """A 1024x1024 mosaic (16 tiles) with a weight map."""
     tmp = tmp_path_factory.mktemp("sky")
-    pipeline, config = _pipeline(tmp, galaxy_density_per_arcmin2=80.0, faint_density_per_arcmin2=30.0)
+    pipeline, config = _pipeline(tmp, galaxy_density_per_arcmin2=80.0, faint_density_per_arcmin2=30.0,
+                                 star_density_per_arcmin2=12.0)
     sim = simulate_mosaic(tmp / "sky.fits", 1024, 1024, seed=11, config=config, noise_map="weight", workers=2,
                           progress=False)
     return tmp, sim, pipeline
@@ -92,6 +93,26 @@ def test_catalog_matches_the_truth(sky, scheduler_run):
     # Every object sits in the core of the tile that owns it.
     col, row = np.floor(catalog.x + 0.5) // TILE, np.floor(catalog.y + 0.5) // TILE
     assert np.array_equal(catalog.tile_id, (row * 4 + col).astype(int))
+
+
+def test_stars_are_classified_and_get_no_galaxy_parameters(sky, scheduler_run):
+    _, sim, _ = sky
+    catalog = pd.read_parquet(scheduler_run / "catalog.parquet")
+    truth = pd.read_parquet(sim.truth_path)
+    inside = truth.x.between(64, sim.nx - 64) & truth.y.between(64, sim.ny - 64)
+    stars = match_catalog(catalog, truth[(truth.type == "star") & (truth.mag < 22.5) & inside])
+    stars = stars[stars.matched]
+    assert len(stars) >= 4
+    assert (stars.class_det == "star").mean() >= 0.9
+    called = stars[stars.class_det == "star"]
+    assert (called.flags_det.astype(int) & 256 != 0).all() and called.cnn_mag_det.isna().all()
+    assert called.cnn_bt_det.isna().all() and called.fit_status_det.isna().all()
+    galaxies = match_catalog(catalog, truth[isolated_galaxies(truth, sim.nx, sim.ny) & (truth.re > 0.15)])
+    galaxies = galaxies[galaxies.matched]
+    assert (galaxies.class_det != "star").mean() >= 0.95
+    assert galaxies.cnn_total_re_det.notna().mean() >= 0.95
+    fitted = catalog[catalog.fit_status.notna()]
+    assert len(fitted) and fitted.fit_bd_status.notna().all() and fitted.fit_class.notna().all()
 
 
 def test_schema_units_and_provenance(scheduler_run):

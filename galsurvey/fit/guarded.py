@@ -37,7 +37,8 @@ def _read_exactly(fd: int, n: int) -> bytes:
 
 
 class GuardedFitter:
-    """Runs :func:`~galsurvey.fit.sersic.fit_sersic` in a child process with a time limit per fit."""
+    """Runs :func:`~galsurvey.fit.sersic.fit_sersic` or :func:`~galsurvey.fit.bulge_disk.fit_bulge_disk` in a
+    child process with a time limit per fit."""
 
     def __init__(self, time_limit_s: float):
         self.time_limit_s = float(time_limit_s)
@@ -56,14 +57,18 @@ class GuardedFitter:
             self.close()
             raise RuntimeError(f"the fit process did not start within {STARTUP_TIMEOUT_S} s")
 
-    def fit(self, image, **kwargs) -> dict:
-        """``fit_sersic(image, **kwargs)``; a fit over the limit gives status ``timed_out`` and NaN parameters."""
-        from .sersic import _failed
+    def fit(self, image, model: str = "sersic", **kwargs) -> dict:
+        """``fit_sersic(image, **kwargs)`` (or ``fit_bulge_disk`` for ``model="bulge_disk"``); a fit over the
+        limit gives status ``timed_out`` and NaN parameters."""
+        if model == "bulge_disk":
+            from .bulge_disk import _failed
+        else:
+            from .sersic import _failed
 
         if self._proc is None or self._proc.poll() is not None:
             self.close()
             self._start()
-        payload = pickle.dumps((image, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+        payload = pickle.dumps((image, model, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
         t0 = time.perf_counter()
         try:
             self._proc.stdin.write(_HEADER.pack(len(payload)) + payload)
@@ -99,7 +104,7 @@ class GuardedFitter:
 
 def _serve(results_fd: int) -> None:
     """The child's loop: read (image, kwargs), fit, write the result, until stdin closes."""
-    from .sersic import _fit_or_fail
+    from .sersic import fit_function
 
     stdin = sys.stdin.buffer.fileno()
     with os.fdopen(results_fd, "wb") as out:
@@ -110,8 +115,8 @@ def _serve(results_fd: int) -> None:
                 (size,) = _HEADER.unpack(_read_exactly(stdin, _HEADER.size))
             except EOFError:
                 return
-            image, kwargs = pickle.loads(_read_exactly(stdin, size))
-            result = pickle.dumps(_fit_or_fail(image, **kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+            image, model, kwargs = pickle.loads(_read_exactly(stdin, size))
+            result = pickle.dumps(fit_function(model)(image, **kwargs), protocol=pickle.HIGHEST_PROTOCOL)
             out.write(_HEADER.pack(len(result)) + result)
             out.flush()
 

@@ -18,7 +18,7 @@ from ..conventions import SERSIC_PARAMETERS, STAMP_CENTER, flux_to_mag, imfit_to
 from ..moments import image_moments
 from ..sim.psf import remove_pixel_response
 
-__all__ = ["FIT_STATUSES", "FitSettings", "fit_sersic", "fit_stamps", "moment_guess"]
+__all__ = ["FIT_STATUSES", "FitData", "FitSettings", "fit_function", "fit_sersic", "fit_stamps", "moment_guess"]
 
 #: ``timed_out`` comes from :class:`~galsurvey.fit.guarded.GuardedFitter` (a fit stopped at its time limit).
 FIT_STATUSES = ("converged", "hit_bound", "failed", "timed_out")
@@ -127,29 +127,20 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     -------
     dict
         ``mag, re, n, q, pa, x, y``, their ``*_err`` (Imfit's formal errors), ``chi2nu``,
-        ``status`` (converged / hit_bound / failed) of the best of the tries, ``time_s`` (all
-        tries), ``start`` (the first guess) and ``region_px`` (side of the fitted square).
+        ``bic`` (Imfit's Bayesian information criterion), ``status`` (converged / hit_bound /
+        failed) of the best of the tries, ``time_s`` (all tries), ``start`` (the first guess)
+        and ``region_px`` (side of the fitted square, ~8 moment radii plus 20 px).
     """
     t0 = time.perf_counter()
-    image = np.asarray(image, dtype=np.float64)
-    bad = ~np.isfinite(image)
-    if mask is not None:
-        bad |= np.asarray(mask, dtype=bool)
-    clean = np.where(bad, 0.0, image)
-    var = np.full(image.shape, float(background_rms) ** 2)
-    if exposure_time_s:
-        var = var + np.clip(clean, 0.0, None) / exposure_time_s
-    if start is None:
-        start = moment_guess(clean, psf=psf, background_rms=background_rms, zero_point=zero_point,
-                             pixel_scale_arcsec=pixel_scale_arcsec, mask=bad)
+    data = FitData.prepare(image, mask=mask, background_rms=background_rms, exposure_time_s=exposure_time_s)
+    moments = moment_guess(data.clean, psf=psf, background_rms=background_rms, zero_point=zero_point,
+                           pixel_scale_arcsec=pixel_scale_arcsec, mask=data.bad)
+    start = moments if start is None else start
     psf_fit = remove_pixel_response(psf)  # Imfit integrates over pixels itself
-    # Fit the square region that holds the galaxy (~8 Re across, at least min_region_px):
-    # the cost of each model evaluation grows with the area.
-    half = _region_half_size(start["re"] / pixel_scale_arcsec, image.shape[0], settings.min_region_px)
-    c = image.shape[0] // 2
-    region = (slice(c - half, c + half), slice(c - half, c + half))
-    clean, sigma, bad = clean[region], np.sqrt(var[region]), bad[region]
-    start_in_region = dict(start, x=start["x"] - (c - half), y=start["y"] - (c - half))
+    # The region comes from the moments whatever the start, so that the Sérsic and bulge + disk
+    # fits of a stamp see the same pixels and their BICs compare.
+    clean, sigma, bad, corner = data.region(moments["re"] / pixel_scale_arcsec, settings.min_region_px)
+    start_in_region = dict(start, x=start["x"] - corner, y=start["y"] - corner)
     best = _run_imfit(clean, sigma, bad, psf_fit, start_in_region, settings, zero_point, pixel_scale_arcsec)
     # Levenberg–Marquardt can settle in a wrong minimum (seen for compact galaxies started
     # from moments); if the fit is poor, try two other starts and keep the best chi².
@@ -159,20 +150,52 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
             trial = _run_imfit(clean, sigma, bad, psf_fit, alternative, settings, zero_point, pixel_scale_arcsec)
             if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
                 best = trial
-    best["x"] += c - half
-    best["y"] += c - half
+    best["x"] += corner
+    best["y"] += corner
     if not np.isfinite(best["chi2nu"]):
         best["chi2nu"] = np.nan
     best["start"] = start
-    best["region_px"] = 2 * half
+    best["region_px"] = clean.shape[0]
     best["time_s"] = time.perf_counter() - t0
     return best
+
+
+@dataclass(frozen=True)
+class FitData:
+    """A stamp ready for Imfit: bad pixels (non-finite or masked) zeroed and flagged, per-pixel sigma."""
+
+    clean: np.ndarray
+    sigma: np.ndarray
+    bad: np.ndarray
+
+    @classmethod
+    def prepare(cls, image, *, mask, background_rms, exposure_time_s) -> FitData:
+        image = np.asarray(image, dtype=np.float64)
+        bad = ~np.isfinite(image)
+        if mask is not None:
+            bad |= np.asarray(mask, dtype=bool)
+        clean = np.where(bad, 0.0, image)
+        var = np.full(image.shape, float(background_rms) ** 2)
+        if exposure_time_s:
+            var = var + np.clip(clean, 0.0, None) / exposure_time_s
+        return cls(clean, np.sqrt(var), bad)
+
+    def region(self, re_px: float, min_region_px: int):
+        """``clean, sigma, bad`` of the centred square that holds the galaxy, and its corner offset (px).
+
+        The square is ~8 Re plus 20 px across, at least ``min_region_px``: the cost of each
+        model evaluation grows with the area.
+        """
+        half = _region_half_size(re_px, self.clean.shape[0], min_region_px)
+        c = self.clean.shape[0] // 2
+        cut = (slice(c - half, c + half), slice(c - half, c + half))
+        return self.clean[cut], self.sigma[cut], self.bad[cut], c - half
 
 
 def _failed(**extra) -> dict:
     """A result with every parameter and error NaN and status ``failed``."""
     result = {f"{p}{s}": np.nan for p in (*PARAMETERS, "x", "y") for s in ("", "_err")}
-    return {**result, "chi2nu": np.nan, "status": "failed", **extra}
+    return {**result, "chi2nu": np.nan, "bic": np.nan, "status": "failed", **extra}
 
 
 def _region_half_size(re_px: float, size: int, minimum: int) -> int:
@@ -180,15 +203,27 @@ def _region_half_size(re_px: float, size: int, minimum: int) -> int:
     return int(np.clip(np.ceil(4.0 * re_px + 10.0), minimum // 2, size // 2))
 
 
-def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
+def run_imfit(model, image, sigma, bad, psf, ftol: float):
+    """Imfit's Levenberg–Marquardt on one model description (one thread); returns (fit result, fitter)."""
     import pyimfit
 
+    fitter = pyimfit.Imfit(model, psf=psf, maxThreads=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fitter.fit(image, error=sigma, mask=bad.astype(np.int32), solver="LM", ftol=ftol)
+    return fit, fitter
+
+
+def fit_summary(fit, fitter) -> dict:
+    """``chi2nu``, ``bic`` and ``status`` (converged, hit_bound: a parameter pegged at a bound, failed) of a fit."""
+    status = "failed" if not fit.fitConverged else "hit_bound" if fitter.nPegged > 0 else "converged"
+    return {"chi2nu": float(fit.fitStatReduced), "bic": float(fitter.BIC), "status": status}
+
+
+def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
     result = _failed(chi2nu=np.inf)
     try:
-        fitter = pyimfit.Imfit(_model(start, settings, zero_point, scale), psf=psf, maxThreads=1)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            fit = fitter.fit(image, error=sigma, mask=bad.astype(np.int32), solver="LM", ftol=settings.ftol)
+        fit, fitter = run_imfit(_model(start, settings, zero_point, scale), image, sigma, bad, psf, settings.ftol)
     except Exception as exc:  # noqa: BLE001 - a failed fit is a result, not a crash
         result["error"] = f"{type(exc).__name__}: {exc}"
         return result
@@ -200,19 +235,24 @@ def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> di
     ours = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=scale)
     result.update({"mag": ours["mag"], "re": ours["re_arcsec"], "n": ours["n"], "q": ours["q"],
                    "pa": float(wrap_pa(ours["pa_deg"])), "x": ours["x"], "y": ours["y"],
-                   "x_err": errs["X0"], "y_err": errs["Y0"], "chi2nu": float(fit.fitStatReduced)})
+                   "x_err": errs["X0"], "y_err": errs["Y0"]})
     result.update({f"{k}_err": v for k, v in _errors(values, errs, zero_point, scale).items()})
-    if not fit.fitConverged:
-        result["status"] = "failed"
-    elif fitter.nPegged > 0:
-        result["status"] = "hit_bound"
-    else:
-        result["status"] = "converged"
+    result.update(fit_summary(fit, fitter))
     return result
 
 
-def _fit_chunk(images, masks, starts, rms, kwargs):
-    return [_fit_or_fail(img, mask=m, start=s, background_rms=float(r), **kwargs)
+def fit_function(model: str):
+    """The guarded one-stamp fit of ``model`` (``sersic`` or ``bulge_disk``): errors become a failed result."""
+    if model == "bulge_disk":
+        from .bulge_disk import _fit_or_fail as fit_bd
+
+        return fit_bd
+    return _fit_or_fail
+
+
+def _fit_chunk(images, masks, starts, rms, kwargs, model):
+    fit = fit_function(model)
+    return [fit(img, mask=m, start=s, background_rms=float(r), **kwargs)
             for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
 
 
@@ -226,11 +266,14 @@ def _fit_or_fail(image, **kwargs) -> dict:
 
 
 def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,
-               starts=None, workers: int | None = None, chunk: int = 8, progress: bool = False) -> list[dict]:
+               starts=None, workers: int | None = None, chunk: int = 8, progress: bool = False,
+               model: str = "sersic") -> list[dict]:
     """Fit many stamps in parallel Dask processes (one Imfit thread each); results in input order.
 
     ``background_rms`` is a scalar or one value per stamp, ``masks`` None or one (S, S) bool
-    array per stamp, ``starts`` None or one start dict (or None, for moments) per stamp.
+    array per stamp, ``starts`` None or one start dict (or None, for moments) per stamp;
+    ``model`` is ``sersic`` (:func:`fit_sersic`) or ``bulge_disk``
+    (:func:`~galsurvey.fit.bulge_disk.fit_bulge_disk`).
     """
     import os
 
@@ -245,7 +288,7 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     kwargs = {"psf": np.asarray(psf, dtype=float), "zero_point": zero_point, "pixel_scale_arcsec": pixel_scale_arcsec,
               "exposure_time_s": exposure_time_s}
     tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
-                                      starts[i:i + chunk], rms[i:i + chunk], kwargs)
+                                      starts[i:i + chunk], rms[i:i + chunk], kwargs, model)
              for i in range(0, n, chunk)]
     parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress)
     return [r for part in parts for r in part]

@@ -26,7 +26,7 @@ __all__ = ["CATALOG_FLAGS", "SCHEMA_NAME", "SCHEMA_VERSION", "catalog_schema", "
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 #: Bits of the ``flags`` column.
 CATALOG_FLAGS = {
@@ -38,7 +38,8 @@ CATALOG_FLAGS = {
     32: "segment touches the edge of the region read for its tile (larger than the halo): may be cut",
     64: "mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on "
         "(its parameters are extrapolations)",
-    128: "classical fit stopped at run.fit_time_limit_s (fit_status timed_out)",
+    128: "a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)",
+    256: "classified as a star (class = star): no galaxy parameters, not fitted",
 }
 
 _DETECTION = [
@@ -68,7 +69,8 @@ _DETECTION = [
     Column("background_rms", "electron/s", "median background rms per pixel in the cutout", "float64"),
 ]
 
-_FIT_TYPES = {"fit_status": "string", "cnn_flags": "int32", "stamp_index": "int64"}
+_FIT_TYPES = {"fit_status": "string", "fit_bd_status": "string", "fit_class": "string", "class": "string",
+              "cnn_flags": "int32", "stamp_index": "int64"}
 
 
 def catalog_schema() -> list[Column]:

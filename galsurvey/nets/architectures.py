@@ -1,7 +1,8 @@
 """CNN architectures: ``galnet`` (the default) and ``paper`` (Tuccillo et al. 2017).
 
-Both map a (N, 1, 128, 128) stretched stamp to (N, 2 * N_TARGETS): the means and the
-log-variances of the normalized targets (``galsurvey.nets.targets``).
+Both map a (N, 1, 128, 128) stretched stamp to (N, n_outputs): by default 2 * N_TARGETS,
+the means and the log-variances of the single-Sérsic targets; a task with more targets or
+a class head (``galsurvey.nets.targets.Task``) sets ``n_outputs``.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ class GalNet(nn.Module):
     map flattened into two fully connected layers. ``width`` scales all channel counts.
     """
 
-    def __init__(self, width: int = 32, stem_stride: int = 2):
+    def __init__(self, width: int = 32, stem_stride: int = 2, n_outputs: int = 2 * N_TARGETS):
         super().__init__()
         w = width
         chans = [w, 2 * w, 4 * w, 8 * w][(stem_stride // 2 - 1):]
@@ -50,7 +51,7 @@ class GalNet(nn.Module):
             c = c_out
         self.features = nn.Sequential(*layers)
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(c * 16, 256), nn.ReLU(inplace=True),
-                                  nn.Linear(256, 2 * N_TARGETS))
+                                  nn.Linear(256, n_outputs))
 
     def forward(self, x):
         return self.head(self.features(x))
@@ -63,7 +64,7 @@ class PaperNet(nn.Module):
     The paper fitted one parameter at a time; here the last layer gives all targets jointly.
     """
 
-    def __init__(self, dropout: float = 0.25):
+    def __init__(self, dropout: float = 0.25, n_outputs: int = 2 * N_TARGETS):
         super().__init__()
         self.features = nn.Sequential(
             nn.Conv2d(1, 32, 3, padding=1), nn.ReLU(inplace=True),
@@ -77,7 +78,7 @@ class PaperNet(nn.Module):
             nn.MaxPool2d(2),
         )
         self.head = nn.Sequential(nn.Flatten(), nn.LazyLinear(256), nn.ReLU(inplace=True),
-                                  nn.Linear(256, 2 * N_TARGETS))
+                                  nn.Linear(256, n_outputs))
 
     def forward(self, x):
         return self.head(self.features(x))

@@ -1,7 +1,10 @@
-"""Batched CNN inference with a shipped or trained model, checked against its model card.
+"""Batched CNN inference with shipped or trained models, checked against their model cards.
 
-``Predictor.load()`` loads the shipped single-Sérsic model (package data); ``predict``
-takes stamps in e-/s and returns parameters with 1-sigma errors in our conventions.
+``Predictor.load()`` loads the shipped single-Sérsic model (package data), ``Predictor.load(
+shipped_model_dir("bulge_disk"))`` the bulge + disk model with its class head; ``predict``
+takes stamps in e-/s and returns parameters with 1-sigma errors in our conventions (and
+class probabilities). :class:`ModelSet` runs both on the same stamps, as ``measure`` and
+``run`` do.
 """
 
 from __future__ import annotations
@@ -18,12 +21,14 @@ import torch
 from ..errors import InputError
 from .architectures import build_network
 from .device import autocast, bf16_available
-from .targets import N_TARGETS, decode, preprocess
+from .targets import TASKS, Task, preprocess
 
-__all__ = ["SHIPPED_MODEL", "Predictor", "shipped_model_dir"]
+__all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "ModelSet", "Predictor", "shipped_model_dir"]
 
 #: Name of the shipped single-Sérsic model (a directory under galsurvey/nets/weights/).
 SHIPPED_MODEL = "sersic"
+#: Name of the shipped bulge + disk model with the star / sersic / bulge_disk class head.
+SHIPPED_BULGE_DISK_MODEL = "bulge_disk"
 
 
 def shipped_model_dir(name: str = SHIPPED_MODEL) -> Path:
@@ -47,6 +52,11 @@ class Predictor:
     net: torch.nn.Module
     card: dict
     bf16: bool
+
+    @property
+    def task(self) -> Task:
+        """The card's task; cards of galsurvey 0.1 describe the single-Sérsic task in prose."""
+        return TASKS.get(self.card.get("task"), TASKS["sersic"])
 
     @classmethod
     def load(cls, model_dir: str | os.PathLike | None = None, *, bf16: bool | None = None) -> Predictor:
@@ -100,20 +110,87 @@ class Predictor:
 
     @torch.inference_mode()
     def predict(self, images, *, pixel_scale_arcsec: float | None = None, batch_size: int = 512) -> dict:
-        """Parameters of (N, S, S) stamps in e-/s: ``mag, re, n, q, pa`` and their ``*_err``.
+        """Parameters of (N, S, S) stamps in e-/s with their ``*_err``: ``mag, re, n, q, pa`` for the
+        single-Sérsic task, ``mag, bt, bulge_*, disk_*, total_re`` and ``p_<class>`` for the bulge + disk one.
 
         Stamps with NaN pixels are predicted with those pixels set to 0 and reported in
         ``nan_fraction`` (fraction of non-finite pixels per stamp).
         """
         images = np.asarray(images, dtype=np.float32)
         self.check_stamps(images.shape, pixel_scale_arcsec)
+        result = self.predict_preprocessed(preprocess(images), batch_size=batch_size)
+        result["nan_fraction"] = (~np.isfinite(images)).mean(axis=(1, 2))
+        return result
+
+    @torch.inference_mode()
+    def predict_preprocessed(self, x: torch.Tensor, *, batch_size: int = 512) -> dict:
+        """:meth:`predict` of stamps already through :func:`~galsurvey.nets.targets.preprocess`."""
+        from .train import class_probabilities
+
+        task = self.task
         outs = []
-        for i in range(0, len(images), batch_size):
-            x = preprocess(images[i:i + batch_size]).contiguous(memory_format=torch.channels_last)
+        for i in range(0, len(x), batch_size):
             with autocast(self.bf16):
-                outs.append(self.net(x).float())
-        out = torch.cat(outs).numpy() if outs else np.zeros((0, 2 * N_TARGETS), np.float32)
-        result = decode(out[:, :N_TARGETS], np.clip(out[:, N_TARGETS:], -12.0, 6.0),
-                        sigma_scale=self.card.get("sigma_scale"))
+                outs.append(self.net(x[i:i + batch_size].contiguous(memory_format=torch.channels_last)).float())
+        out = torch.cat(outs).numpy() if outs else np.zeros((0, task.n_outputs), np.float32)
+        t = task.n_targets
+        result = task.decode(out[:, :t], np.clip(out[:, t:2 * t], -12.0, 6.0), sigma_scale=self.card.get("sigma_scale"))
+        if task.classes:
+            probs = class_probabilities(out[:, 2 * t:], self.card.get("class_temperature") or 1.0)
+            result.update({f"p_{name}": probs[:, k] for k, name in enumerate(task.classes)})
+        return result
+
+
+@dataclass
+class ModelSet:
+    """The single-Sérsic model and the bulge + disk model with its class head, run on the same stamps."""
+
+    sersic: Predictor
+    bulge_disk: Predictor
+
+    @classmethod
+    def load(cls, sersic_dir=None, bulge_disk_dir=None, *, bf16: bool | None = None) -> ModelSet:
+        """Load two model directories (default: the shipped models); see :meth:`Predictor.load`.
+
+        Raises
+        ------
+        InputError
+            If a directory holds no model, the wrong task, or damaged weights.
+        """
+        sersic = Predictor.load(sersic_dir, bf16=bf16)
+        bulge_disk = Predictor.load(bulge_disk_dir if bulge_disk_dir is not None
+                                    else shipped_model_dir(SHIPPED_BULGE_DISK_MODEL), bf16=bf16)
+        for predictor, name, option in ((sersic, "sersic", "--model"), (bulge_disk, "bulge_disk", "--bd-model")):
+            if predictor.task.name != name:
+                raise InputError(f"the model given with {option} is a {predictor.task.name} model; "
+                                 f"give a {name} model")
+        if not np.isclose(sersic.pixel_scale_arcsec, bulge_disk.pixel_scale_arcsec) or \
+                sersic.stamp_size != bulge_disk.stamp_size:
+            raise InputError("the single-Sérsic and bulge + disk models were trained for different stamps; "
+                             "give models trained on the same instrument")
+        return cls(sersic, bulge_disk)
+
+    @property
+    def cards(self) -> dict:
+        return {"sersic": self.sersic.card, "bulge_disk": self.bulge_disk.card}
+
+    def check_stamps(self, shape, pixel_scale_arcsec) -> None:
+        self.sersic.check_stamps(shape, pixel_scale_arcsec)
+
+    @torch.inference_mode()
+    def predict(self, images, *, pixel_scale_arcsec: float | None = None, batch_size: int = 512) -> dict:
+        """Both models' results: the single-Sérsic keys as in :meth:`Predictor.predict`, the bulge + disk
+        keys prefixed ``bd_`` where they clash (``bd_mag``), the class probabilities ``p_<class>`` and
+        ``class`` (the most probable), and ``nan_fraction``."""
+        images = np.asarray(images, dtype=np.float32)
+        self.check_stamps(images.shape, pixel_scale_arcsec)
+        x = preprocess(images)
+        result = self.sersic.predict_preprocessed(x, batch_size=batch_size)
+        bd = self.bulge_disk.predict_preprocessed(x, batch_size=batch_size)
+        for key, value in bd.items():
+            result[f"bd_{key}" if key in result else key] = value
+        classes = self.bulge_disk.task.classes
+        probs = np.stack([result[f"p_{c}"] for c in classes], axis=1)
+        result["class"] = np.array(classes, dtype=object)[probs.argmax(axis=1)] if len(x) else np.zeros(0, object)
         result["nan_fraction"] = (~np.isfinite(images)).mean(axis=(1, 2))
         return result

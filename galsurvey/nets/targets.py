@@ -1,7 +1,10 @@
-"""Transforms between Sérsic parameters and the CNN's normalized targets.
+"""Transforms between galaxy parameters and the CNN's normalized targets, per task.
 
-The network predicts, for each stamp, the mean and log-variance of six normalized
-targets::
+A :class:`Task` says what a network predicts. Its outputs are laid out as
+``[means (T), log-variances (T), class logits (K)]``: T normalized regression targets and,
+for a task with a class head, K logits. Two tasks are shipped:
+
+``sersic`` (T = 6, no class head): the mean and log-variance of six normalized targets::
 
     0  (mag - 20.5) / 1.5
     1  (log10 re[arcsec] + 0.6) / 0.6
@@ -10,19 +13,31 @@ targets::
     4  cos 2 pa        PA through the double angle: no wrap-around at 0/180
     5  sin 2 pa
 
-and turns them back into ``mag, re, n, q, pa`` with 1-sigma errors. The image input is
+and turns them back into ``mag, re, n, q, pa`` with 1-sigma errors.
+
+``bulge_disk`` (T = 10, K = 3): the bulge + disk parameters (see :func:`encode_bulge_disk`)
+and the logits of the classes ``star, sersic, bulge_disk``. The *bulge* is by definition
+the component with the larger Sérsic index (n >= 2; the disk is exponential), so the
+labels are never swapped. Component magnitudes are not predicted directly: they follow
+from the total magnitude and B/T, which stay finite when one component vanishes.
+
+The image input is
 ``asinh(image / ASINH_SCALE)``, an invertible stretch that keeps faint wings and bright
 cores in one range.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
 from ..conventions import SERSIC_PARAMETERS
 
-__all__ = ["ASINH_SCALE", "PARAMETERS", "N_TARGETS", "decode", "encode", "preprocess"]
+__all__ = ["ASINH_SCALE", "CLASSES", "PARAMETERS", "N_TARGETS", "TASKS", "Task", "decode", "decode_bulge_disk",
+           "encode", "encode_bulge_disk", "preprocess"]
 
 #: Softening of the input stretch, e-/s per pixel (about twice the CANDELS-Wide rms).
 ASINH_SCALE = 0.01
@@ -83,3 +98,152 @@ def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = Non
     for p, factor in (sigma_scale or {}).items():
         out[f"{p}_err"] = out[f"{p}_err"] * factor
     return out
+
+
+#: Classes of the classifier head, in the order of its logits.
+CLASSES = ("star", "sersic", "bulge_disk")
+#: The stamp-store model (``simulate stamps --model``) of each class.
+CLASS_OF_STAMP_MODEL = {"star": 0, "sersic": 1, "bulge-disk": 2}
+
+_BT = (0.5, 0.29)
+_BULGE_LOGRE = (-0.8, 0.45)
+_BULGE_LOGN = (0.55, 0.14)
+_BULGE_Q = (0.725, 0.13)
+_DISK_LOGRE = (-0.27, 0.32)
+_DISK_Q = (0.5, 0.17)
+_TOTAL_LOGRE = (-0.4, 0.35)
+_MAG_PER_LN = 2.5 / np.log(10.0)
+
+
+def encode_sersic(truth) -> np.ndarray:
+    """:func:`encode` of the columns of a single-Sérsic truth table."""
+    return encode(truth["mag"], truth["re"], truth["n"], truth["q"], truth["pa"])
+
+
+def encode_bulge_disk(truth) -> np.ndarray:
+    """(N, 10) float32 normalized bulge + disk targets from a truth table (columns as simulated)::
+
+        0  (mag - 20.5) / 1.5                total magnitude
+        1  (bt - 0.5) / 0.29                 B/T
+        2  (log10 bulge_re + 0.8) / 0.45
+        3  (log10 bulge_n - 0.55) / 0.14
+        4  (bulge_q - 0.725) / 0.13
+        5  (log10 disk_re + 0.27) / 0.32
+        6  (disk_q - 0.5) / 0.17
+        7  (log10 total_re + 0.4) / 0.35
+        8  cos 2 disk_pa
+        9  sin 2 disk_pa
+
+    The disk n is fixed by the priors (1) and not predicted.
+    """
+    two_pa = np.deg2rad(2.0 * np.asarray(truth["disk_pa"], dtype=float))
+    col = {k: np.asarray(truth[k], dtype=float) for k in
+           ("mag", "bt", "bulge_re", "bulge_n", "bulge_q", "disk_re", "disk_q", "total_re")}
+    return np.stack([
+        (col["mag"] - _MAG[0]) / _MAG[1],
+        (col["bt"] - _BT[0]) / _BT[1],
+        (np.log10(col["bulge_re"]) - _BULGE_LOGRE[0]) / _BULGE_LOGRE[1],
+        (np.log10(col["bulge_n"]) - _BULGE_LOGN[0]) / _BULGE_LOGN[1],
+        (col["bulge_q"] - _BULGE_Q[0]) / _BULGE_Q[1],
+        (np.log10(col["disk_re"]) - _DISK_LOGRE[0]) / _DISK_LOGRE[1],
+        (col["disk_q"] - _DISK_Q[0]) / _DISK_Q[1],
+        (np.log10(col["total_re"]) - _TOTAL_LOGRE[0]) / _TOTAL_LOGRE[1],
+        np.cos(two_pa),
+        np.sin(two_pa),
+    ], axis=1).astype(np.float32)
+
+
+def _log10_param(mean, sigma, loc_scale):
+    value = 10.0 ** (mean * loc_scale[1] + loc_scale[0])
+    return value, value * np.log(10.0) * sigma * loc_scale[1]
+
+
+def decode_bulge_disk(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = None) -> dict[str, np.ndarray]:
+    """Bulge + disk parameters and 1-sigma errors from (N, 10) means and log-variances.
+
+    B/T is clipped to [0, 1]; ``bulge_mag = mag - 2.5 log10(bt)`` (inf for B/T = 0) and
+    ``disk_mag = mag - 2.5 log10(1 - bt)``, their errors propagated from those of mag and
+    B/T (as independent). q values are clipped to [0.05, 1]. ``sigma_scale`` multiplies
+    the errors, as for :func:`decode`.
+    """
+    mean = np.asarray(mean, dtype=np.float64)
+    sigma = np.exp(0.5 * np.asarray(log_var, dtype=np.float64))
+    out = {"mag": mean[:, 0] * _MAG[1] + _MAG[0], "mag_err": sigma[:, 0] * _MAG[1]}
+    out["bt"] = np.clip(mean[:, 1] * _BT[1] + _BT[0], 0.0, 1.0)
+    out["bt_err"] = sigma[:, 1] * _BT[1]
+    out["bulge_re"], out["bulge_re_err"] = _log10_param(mean[:, 2], sigma[:, 2], _BULGE_LOGRE)
+    out["bulge_n"], out["bulge_n_err"] = _log10_param(mean[:, 3], sigma[:, 3], _BULGE_LOGN)
+    out["bulge_q"] = np.clip(mean[:, 4] * _BULGE_Q[1] + _BULGE_Q[0], 0.05, 1.0)
+    out["bulge_q_err"] = sigma[:, 4] * _BULGE_Q[1]
+    out["disk_re"], out["disk_re_err"] = _log10_param(mean[:, 5], sigma[:, 5], _DISK_LOGRE)
+    out["disk_q"] = np.clip(mean[:, 6] * _DISK_Q[1] + _DISK_Q[0], 0.05, 1.0)
+    out["disk_q_err"] = sigma[:, 6] * _DISK_Q[1]
+    out["total_re"], out["total_re_err"] = _log10_param(mean[:, 7], sigma[:, 7], _TOTAL_LOGRE)
+    length = np.hypot(mean[:, 8], mean[:, 9])
+    out["disk_pa"] = np.mod(np.degrees(0.5 * np.arctan2(mean[:, 9], mean[:, 8])), 180.0)
+    pa_sigma = 0.5 * np.sqrt(0.5 * (sigma[:, 8] ** 2 + sigma[:, 9] ** 2)) / np.maximum(length, 0.05)
+    out["disk_pa_err"] = np.minimum(np.degrees(pa_sigma), 90.0)
+    for p, factor in (sigma_scale or {}).items():
+        if p in BULGE_DISK_PREDICTED:
+            out[f"{p}_err"] = out[f"{p}_err"] * factor
+    out.update(component_magnitudes(out["mag"], out["mag_err"], out["bt"], out["bt_err"]))
+    return out
+
+
+def component_magnitudes(mag, mag_err, bt, bt_err) -> dict[str, np.ndarray]:
+    """``bulge_mag, disk_mag`` and their errors from a total magnitude and B/T (independent errors)."""
+    bt = np.asarray(bt, dtype=float)
+    out = {}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for name, fraction in (("bulge", bt), ("disk", 1.0 - bt)):
+            out[f"{name}_mag"] = np.asarray(mag) - 2.5 * np.log10(fraction)
+            out[f"{name}_mag_err"] = np.hypot(mag_err, _MAG_PER_LN * np.asarray(bt_err) / fraction)
+    return out
+
+
+#: Parameters the bulge + disk network predicts directly (each with a calibrated error).
+BULGE_DISK_PREDICTED = ("mag", "bt", "bulge_re", "bulge_n", "bulge_q", "disk_re", "disk_q", "total_re", "disk_pa")
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a network predicts: its regression targets, their transforms, and its classes.
+
+    Attributes
+    ----------
+    name : str
+        ``sersic`` or ``bulge_disk``; the model card's ``task``.
+    stamp_model : str
+        The stamp-store model whose truth the regression targets come from.
+    parameters : tuple of str
+        Decoded parameters with calibrated errors (the validation metrics).
+    n_targets : int
+        T, the number of normalized regression targets.
+    pa_key : str
+        Truth column of the PA that augmentation transforms.
+    pa_targets : (int, int)
+        Indices of the target's (cos 2 PA, sin 2 PA).
+    classes : tuple of str
+        Names of the classifier head's logits (empty: no head).
+    """
+
+    name: str
+    stamp_model: str
+    parameters: tuple[str, ...]
+    n_targets: int
+    pa_key: str
+    pa_targets: tuple[int, int]
+    encode: Callable
+    decode: Callable
+    classes: tuple[str, ...] = ()
+
+    @property
+    def n_outputs(self) -> int:
+        return 2 * self.n_targets + len(self.classes)
+
+
+TASKS = {
+    "sersic": Task("sersic", "sersic", PARAMETERS, N_TARGETS, "pa", (4, 5), encode_sersic, decode),
+    "bulge_disk": Task("bulge_disk", "bulge-disk", BULGE_DISK_PREDICTED, 10, "disk_pa", (8, 9),
+                       encode_bulge_disk, decode_bulge_disk, CLASSES),
+}

@@ -1,8 +1,9 @@
-"""Training of the single-Sérsic CNN: seeded, checkpointed every epoch, resumable.
+"""Training of the CNNs: seeded, checkpointed every epoch, resumable.
 
 ``train(config, out_dir)`` reads the training and validation stamp stores into memory,
-optimizes the Gaussian negative log-likelihood of the normalized targets
-(``galsurvey.nets.targets``) and writes ``OUT/checkpoint.pt`` after every epoch and, at the
+optimizes the Gaussian negative log-likelihood of the task's normalized targets
+(``galsurvey.nets.targets``), plus for the ``bulge_disk`` task the class-balanced
+cross-entropy of its star / sersic / bulge_disk head, and writes ``OUT/checkpoint.pt`` after every epoch and, at the
 end, the shipped artefacts ``OUT/model.pt`` (weights) and ``OUT/model_card.json``.
 Re-running with ``resume=True`` continues from the checkpoint and gives the same weights
 as an uninterrupted run.
@@ -30,10 +31,15 @@ from ..io.stamps import open_stamps
 from .architectures import build_network
 from .augment import dihedral
 from .device import autocast, set_threads, use_bf16
-from .targets import N_TARGETS, PARAMETERS, decode, encode, preprocess
+from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, preprocess
 
-__all__ = ["TrainResult", "gaussian_nll", "load_training_set", "train"]
+__all__ = ["TrainResult", "class_probabilities", "gaussian_nll", "load_training_set", "task_loss", "train"]
 
+_DESCRIPTION = {
+    "sersic": "single-Sérsic parameters (mag, re, n, q, pa) with 1-sigma uncertainties",
+    "bulge_disk": "bulge + disk parameters (total mag, B/T, bulge re, n, q, disk re, q, total re, disk PA) with "
+                  "1-sigma uncertainties, and the class (star, sersic, bulge_disk) with calibrated probabilities",
+}
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "model.pt"
 CARD = "model_card.json"
@@ -42,13 +48,20 @@ _LOG_VAR_RANGE = (-12.0, 6.0)
 
 @dataclass(frozen=True)
 class TrainingSet:
-    """Stretched images (N, 1, 128, 128), normalized targets (N, 6), truth PA and magnitudes."""
+    """Stretched images (N, 1, 128, 128) with what the task learns from them.
+
+    ``targets`` (N, T) are NaN, and ``has_targets`` False, for stamps that only train the
+    class head; ``labels`` (N,) are the class indices (-1 for a task without classes);
+    ``pa`` is the truth PA that augmentation transforms (NaN where there are no targets).
+    """
 
     images: torch.Tensor
     targets: torch.Tensor
+    has_targets: torch.Tensor
+    labels: torch.Tensor
     pa: torch.Tensor
-    mag: np.ndarray
     attrs: dict
+    class_stores: list = dataclasses.field(default_factory=list)  # model, seed and count of each class store
 
 
 @dataclass(frozen=True)
@@ -62,40 +75,87 @@ class TrainResult:
     seconds: float
 
 
-def load_training_set(store, n: int = 0) -> TrainingSet:
-    """Read the first ``n`` (0 = all) stamps of a stamp store with their targets."""
+def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_stores=(), n_class: int = 0
+                      ) -> TrainingSet:
+    """Read the first ``n`` (0 = all) stamps of a stamp store with their targets.
+
+    For a task with a class head, the first ``n_class`` stamps of each of ``class_stores``
+    join them, labelled by their stores' model and without regression targets.
+    """
     stamps = open_stamps(store)
-    if stamps.attrs.get("model") != "sersic":
-        raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the Sérsic CNN trains on sersic stamps")
+    if stamps.attrs.get("model") != task.stamp_model:
+        raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the {task.name} CNN trains on "
+                         f"{task.stamp_model} stamps")
     count = len(stamps) if n == 0 else min(n, len(stamps))
     truth = stamps.truth().iloc[:count]
-    images = preprocess(stamps.images[:count])
-    targets = torch.from_numpy(encode(truth.mag, truth.re, truth.n, truth.q, truth.pa))
-    return TrainingSet(images, targets, torch.from_numpy(truth.pa.to_numpy(np.float32)), truth.mag.to_numpy(),
-                       stamps.attrs)
+    parts_images = [preprocess(stamps.images[:count])]
+    parts_targets = [torch.from_numpy(task.encode(truth))]
+    parts_pa = [torch.from_numpy(truth[task.pa_key].to_numpy(np.float32))]
+    parts_labels = [torch.full((count,), CLASS_OF_STAMP_MODEL[task.stamp_model] if task.classes else -1)]
+    class_info = []
+    for extra in class_stores:
+        other = open_stamps(extra)
+        model = other.attrs.get("model")
+        if model not in CLASS_OF_STAMP_MODEL or model == task.stamp_model:
+            raise InputError(f"{extra} holds {model} stamps; class stores hold star or sersic stamps")
+        _check_compatible(stamps.attrs, other.attrs)
+        k = len(other) if n_class == 0 else min(n_class, len(other))
+        parts_images.append(preprocess(other.images[:k]))
+        parts_targets.append(torch.full((k, task.n_targets), float("nan")))
+        parts_pa.append(torch.full((k,), float("nan")))
+        parts_labels.append(torch.full((k,), CLASS_OF_STAMP_MODEL[model]))
+        class_info.append({"model": model, "seed": other.attrs["seed"], "n": k})
+    targets = torch.cat(parts_targets)
+    return TrainingSet(torch.cat(parts_images), targets, ~torch.isnan(targets[:, 0]), torch.cat(parts_labels).long(),
+                       torch.cat(parts_pa), stamps.attrs, class_info)
 
 
 def gaussian_nll(output: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """Mean Gaussian negative log-likelihood (without the constant) of (N, 12) outputs."""
-    mean = output[:, :N_TARGETS].float()
-    log_var = output[:, N_TARGETS:].float().clamp(*_LOG_VAR_RANGE)
+    """Mean Gaussian negative log-likelihood (without the constant) of (N, 2T) outputs (means, log-variances)."""
+    t = targets.shape[1]
+    mean = output[:, :t].float()
+    log_var = output[:, t:2 * t].float().clamp(*_LOG_VAR_RANGE)
     return 0.5 * (log_var + (targets - mean) ** 2 * torch.exp(-log_var)).mean()
 
 
-def _augment(images, targets, pa, generator):
+def task_loss(output: torch.Tensor, targets: torch.Tensor, has_targets: torch.Tensor, labels: torch.Tensor,
+              task: Task, class_weights: torch.Tensor | None = None, class_loss_weight: float = 1.0) -> torch.Tensor:
+    """Gaussian NLL over the stamps with targets, plus the weighted cross-entropy of the class head."""
+    loss = output.new_zeros((), dtype=torch.float32)
+    if has_targets.any():
+        loss = loss + gaussian_nll(output[has_targets, :2 * task.n_targets], targets[has_targets])
+    if task.classes:
+        logits = output[:, 2 * task.n_targets:].float()
+        loss = loss + class_loss_weight * torch.nn.functional.cross_entropy(logits, labels, weight=class_weights)
+    return loss
+
+
+def _class_weights(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
+    """Weights that make every class count equally in the cross-entropy (equal priors)."""
+    counts = torch.bincount(labels, minlength=n_classes).float().clamp(min=1.0)
+    return counts.sum() / (n_classes * counts)
+
+
+def _augment(images, targets, pa, task: Task, generator):
     n = len(images)
     flips = torch.rand(3, n, generator=generator) < 0.5
     images, pa = dihedral(images, pa, flips[0], flips[1], flips[2])
     targets = targets.clone()
     two_pa = torch.deg2rad(2.0 * pa)
-    targets[:, 4], targets[:, 5] = torch.cos(two_pa), torch.sin(two_pa)
+    i_cos, i_sin = task.pa_targets
+    targets[:, i_cos], targets[:, i_sin] = torch.cos(two_pa), torch.sin(two_pa)
     return images, targets
 
 
-def _network(config: TrainingConfig):
-    if config.architecture == "galnet":
-        return build_network("galnet", width=config.width, stem_stride=config.stem_stride)
-    return build_network("paper")
+def _architecture_kwargs(config: TrainingConfig, task: Task) -> dict:
+    kwargs = {"width": config.width, "stem_stride": config.stem_stride} if config.architecture == "galnet" else {}
+    if task.name != "sersic":  # the shipped single-Sérsic card predates n_outputs; its default is right
+        kwargs["n_outputs"] = task.n_outputs
+    return kwargs
+
+
+def _network(config: TrainingConfig, task: Task):
+    return build_network(config.architecture, **_architecture_kwargs(config, task))
 
 
 def _optimizer(config: TrainingConfig, net, steps_total: int):
@@ -120,28 +180,60 @@ def evaluate_outputs(net, images: torch.Tensor, bf16: bool, batch: int = 512) ->
     return torch.cat(outs)
 
 
-def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, sigma_scale: dict | None = None):
-    pred = decode(outputs[:, :N_TARGETS].numpy(), outputs[:, N_TARGETS:].clamp(*_LOG_VAR_RANGE).numpy(),
-                  sigma_scale=sigma_scale)
-    truth = decode(data.targets.numpy(), np.zeros_like(data.targets.numpy()))
-    for p in PARAMETERS:
+def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task, sigma_scale: dict | None = None):
+    t = task.n_targets
+    has = data.has_targets.numpy()
+    out = outputs[has].numpy()
+    pred = task.decode(out[:, :t], np.clip(out[:, t:2 * t], *_LOG_VAR_RANGE), sigma_scale=sigma_scale)
+    targets = data.targets[has].numpy()
+    truth = task.decode(targets, np.zeros_like(targets))
+    for p in task.parameters:
         err = parameter_errors(pred[p], truth[p], p)
-        yield p, err, pred[f"{p}_err"] / (truth[p] if p in ("re", "n") else 1.0)
+        relative = p.rsplit("_", 1)[-1] in ("re", "n")
+        yield p, err, pred[f"{p}_err"] / (truth[p] if relative else 1.0)
 
 
-def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet) -> dict:
+def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task) -> dict:
     """Per-parameter factors that make the ±1σ intervals hold 68.27% of the (validation) truths."""
-    return {p: float(np.quantile(np.abs(err) / sigma, 0.6827)) for p, err, sigma in _errors_and_sigmas(outputs, data)}
+    return {p: float(np.quantile(np.abs(err) / sigma, 0.6827))
+            for p, err, sigma in _errors_and_sigmas(outputs, data, task)}
 
 
-def validation_metrics(outputs: torch.Tensor, data: TrainingSet, sigma_scale: dict | None = None) -> dict:
-    """NLL, and per parameter the dispersion (68th percentile of |err - median|) and ±1σ coverage."""
-    metrics = {"nll": float(gaussian_nll(outputs, data.targets))}
-    for p, err, sigma in _errors_and_sigmas(outputs, data, sigma_scale):
+def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
+    """Softmax of (N, K) class logits divided by the calibration temperature."""
+    z = np.asarray(logits, dtype=np.float64) / temperature
+    z = np.exp(z - z.max(axis=1, keepdims=True))
+    return z / z.sum(axis=1, keepdims=True)
+
+
+def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) -> float:
+    """The temperature that minimizes the class-balanced cross-entropy of the validation set."""
+    logits = outputs[:, 2 * task.n_targets:].numpy()
+    labels = data.labels.numpy()
+    weights = _class_weights(data.labels, len(task.classes)).numpy()[labels]
+    grid = np.exp(np.linspace(np.log(0.25), np.log(4.0), 121))
+    nll = [-(weights * np.log(class_probabilities(logits, t)[np.arange(len(labels)), labels] + 1e-12)).sum()
+           for t in grid]
+    return float(grid[int(np.argmin(nll))])
+
+
+def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sigma_scale: dict | None = None,
+                       temperature: float = 1.0) -> dict:
+    """Loss; per parameter the bias, dispersion (68th percentile of |err - median|) and ±1σ coverage;
+    for a class head the class-balanced accuracy and each class's recall."""
+    weights = _class_weights(data.labels, len(task.classes)) if task.classes else None
+    metrics = {"loss": float(task_loss(outputs, data.targets, data.has_targets, data.labels, task, weights))}
+    for p, err, sigma in _errors_and_sigmas(outputs, data, task, sigma_scale):
         med = np.median(err)
         metrics[f"{p}_bias"] = float(med)
         metrics[f"{p}_dispersion"] = float(np.percentile(np.abs(err - med), 68))
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
+    if task.classes:
+        chosen = class_probabilities(outputs[:, 2 * task.n_targets:].numpy(), temperature).argmax(axis=1)
+        labels = data.labels.numpy()
+        recalls = [float(np.mean(chosen[labels == k] == k)) for k in range(len(task.classes))]
+        metrics["balanced_accuracy"] = float(np.mean(recalls))
+        metrics.update({f"recall_{name}": r for name, r in zip(task.classes, recalls, strict=True)})
     return metrics
 
 
@@ -172,11 +264,15 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     set_threads(config.threads)
     bf16 = use_bf16(config.bf16)
     torch.manual_seed(config.seed)
-    train_set = load_training_set(base_dir / config.train_store, config.n_train)
-    val_set = load_training_set(base_dir / config.val_store, config.n_val)
+    task = TASKS[config.task]
+    train_set = load_training_set(base_dir / config.train_store, config.n_train, task,
+                                  [base_dir / s for s in config.class_train_stores], config.n_class_train)
+    val_set = load_training_set(base_dir / config.val_store, config.n_val, task,
+                                [base_dir / s for s in config.class_val_stores], config.n_class_val)
     _check_compatible(train_set.attrs, val_set.attrs)
+    class_weights = _class_weights(train_set.labels, len(task.classes)) if task.classes else None
 
-    net = _network(config).to(memory_format=torch.channels_last)
+    net = _network(config, task).to(memory_format=torch.channels_last)
     steps_per_epoch = -(-len(train_set.images) // config.batch_size)
     opt, sched = _optimizer(config, net, steps_per_epoch * config.epochs)
     start_epoch, history, elapsed = 0, [], 0.0
@@ -205,10 +301,11 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
             idx = order[step * config.batch_size:(step + 1) * config.batch_size]
             images, targets = train_set.images[idx], train_set.targets[idx]
             if config.augment:
-                images, targets = _augment(images, targets, train_set.pa[idx], generator)
+                images, targets = _augment(images, targets, train_set.pa[idx], task, generator)
             with autocast(bf16):
                 output = net(images.contiguous(memory_format=torch.channels_last))
-            loss = gaussian_nll(output, targets)
+            loss = task_loss(output, targets, train_set.has_targets[idx], train_set.labels[idx], task,
+                             class_weights, config.class_loss_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 5.0)
@@ -216,22 +313,23 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
             sched.step()
             running += loss.detach().item()
             bar.set_postfix(loss=f"{running / (step + 1):.3f}")
-        metrics = validation_metrics(evaluate_outputs(net, val_set.images, bf16), val_set)
+        metrics = validation_metrics(evaluate_outputs(net, val_set.images, bf16), val_set, task)
         elapsed += time.perf_counter() - t0
-        history.append({"epoch": epoch + 1, "train_nll": running / steps_per_epoch, **metrics,
+        history.append({"epoch": epoch + 1, "train_loss": running / steps_per_epoch, **metrics,
                         "seconds": round(elapsed, 1)})
         if progress:
-            print(f"epoch {epoch + 1}: train nll {running / steps_per_epoch:.3f}  val nll {metrics['nll']:.3f}  "
-                  f"mag disp {metrics['mag_dispersion']:.3f}  re disp {metrics['re_dispersion']:.3f}  "
-                  f"n disp {metrics['n_dispersion']:.3f}  q disp {metrics['q_dispersion']:.3f}  ({elapsed:.0f} s)",
-                  flush=True)
+            shown = "  ".join(f"{p} disp {metrics[f'{p}_dispersion']:.3f}" for p in task.parameters[:5])
+            if task.classes:
+                shown += f"  class acc {metrics['balanced_accuracy']:.3f}"
+            print(f"epoch {epoch + 1}: train loss {running / steps_per_epoch:.3f}  val loss {metrics['loss']:.3f}  "
+                  f"{shown}  ({elapsed:.0f} s)", flush=True)
         _save_atomic({"model": net.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                       "epoch": epoch + 1, "history": history, "seconds": elapsed,
                       "config": dataclasses.asdict(config), "torch_rng": torch.get_rng_state()}, checkpoint_path)
     if last_epoch < config.epochs:
         return None
 
-    return _export(net, config, history, train_set, val_set, out_dir, elapsed, bf16)
+    return _export(net, config, task, history, train_set, val_set, out_dir, elapsed, bf16)
 
 
 def _check_compatible(a: dict, b: dict) -> None:
@@ -240,7 +338,8 @@ def _check_compatible(a: dict, b: dict) -> None:
             raise InputError(f"training and validation stores differ in {key}")
 
 
-def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: float, bf16: bool) -> TrainResult:
+def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path, elapsed: float,
+            bf16: bool) -> TrainResult:
     weights = out_dir / WEIGHTS
     state = {k: v.to(torch.bfloat16) if v.is_floating_point() else v for k, v in net.state_dict().items()}
     _save_atomic(state, weights)
@@ -248,16 +347,19 @@ def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: fl
     # the predicted sigmas scaled so that ±1σ holds 68.27% of the validation truths.
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
     outputs = evaluate_outputs(net, val_set.images, bf16)
-    sigma_scale = calibrate_sigmas(outputs, val_set)
-    shipped_metrics = validation_metrics(outputs, val_set, sigma_scale)
+    sigma_scale = calibrate_sigmas(outputs, val_set, task)
+    temperature = calibrate_temperature(outputs, val_set, task) if task.classes else None
+    shipped_metrics = validation_metrics(outputs, val_set, task, sigma_scale, temperature or 1.0)
     inst = train_set.attrs["instrument"]
     card = {
-        "name": f"sersic-{config.architecture}",
+        "name": f"{task.name}-{config.architecture}",
         "galsurvey_version": __version__,
-        "task": "single-Sérsic parameters (mag, re, n, q, pa) with 1-sigma uncertainties",
+        "task": task.name,
+        "description": _DESCRIPTION[task.name],
+        "parameters": list(task.parameters),
+        "classes": list(task.classes),
         "architecture": config.architecture,
-        "architecture_kwargs": ({"width": config.width, "stem_stride": config.stem_stride}
-                                if config.architecture == "galnet" else {}),
+        "architecture_kwargs": _architecture_kwargs(config, task),
         "weights": WEIGHTS,
         "weights_dtype": "bfloat16",
         "sha256": sha256_file(weights),
@@ -267,10 +369,12 @@ def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: fl
         "instrument": inst,
         "noise": train_set.attrs["noise"],
         "training_config": dataclasses.asdict(config),
-        "data": {"train": {"seed": train_set.attrs["seed"], "n": len(train_set.images)},
-                 "val": {"seed": val_set.attrs["seed"], "n": len(val_set.images)}},
+        "data": {"train": {"seed": train_set.attrs["seed"], "n": int(train_set.has_targets.sum())},
+                 "val": {"seed": val_set.attrs["seed"], "n": int(val_set.has_targets.sum())},
+                 "class_train": train_set.class_stores, "class_val": val_set.class_stores},
         "training_seconds": round(elapsed, 1),
         "sigma_scale": sigma_scale,
+        "class_temperature": temperature,
         "validation": shipped_metrics,
         "history": history,
         "torch_version": torch.__version__,
@@ -279,4 +383,4 @@ def _export(net, config, history, train_set, val_set, out_dir: Path, elapsed: fl
     tmp = card_path.with_name(f".{CARD}.partial")
     tmp.write_text(json.dumps(card, indent=2) + "\n")
     os.replace(tmp, card_path)
-    return TrainResult(out_dir, weights, card_path, shipped_metrics["nll"], elapsed)
+    return TrainResult(out_dir, weights, card_path, shipped_metrics["loss"], elapsed)

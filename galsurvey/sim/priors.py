@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..config import BulgeDiskPriors, SersicPriors
+from ..config import BulgeDiskPriors, SersicPriors, StarPriors
 from ..conventions import wrap_pa
 
-__all__ = ["draw_bulge_disk", "draw_sersic", "log_uniform", "n_values"]
+__all__ = ["draw_bulge_disk", "draw_sersic", "draw_star", "log_uniform", "n_values"]
 
 
 def log_uniform(rng: np.random.Generator, lo: float, hi: float, size: int) -> np.ndarray:
@@ -68,3 +68,10 @@ def draw_bulge_disk(priors: BulgeDiskPriors, size: int, rng: np.random.Generator
         "disk_mag": disk_mag, "disk_re": disk_re, "disk_n": np.full(size, priors.disk_n), "disk_q": disk_q,
         "disk_pa": disk_pa, "dx": dx, "dy": dy,
     }
+
+
+def draw_star(priors: StarPriors, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Star parameters: ``mag`` and centre offsets ``dx, dy`` (pixels)."""
+    mag = rng.uniform(*priors.mag_range, size)
+    dx, dy = _jitter(rng, priors.center_jitter_px, size)
+    return {"mag": mag, "dx": dx, "dy": dy}

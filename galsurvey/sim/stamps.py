@@ -24,17 +24,17 @@ from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, is_stamp_store
 from ..io.tables import Column, write_table
 from ..parallel import compute
 from .noise import add_source_poisson, noise_field
-from .priors import draw_bulge_disk, draw_sersic
+from .priors import draw_bulge_disk, draw_sersic, draw_star
 from .profiles import bulge_disk_profile, bulge_disk_total_re, sersic_profile
 from .psf import build_psf
 
 __all__ = ["MODELS", "StampSimulation", "render_stamp", "simulate_stamps", "truth_schema"]
 
-MODELS = ("sersic", "bulge-disk")
+MODELS = ("sersic", "bulge-disk", "star")
 
 _COMMON = [
     Column("stamp_index", "", "index of the stamp along the images axis"),
-    Column("model", "", "model rendered: sersic or bulge-disk"),
+    Column("model", "", "model rendered: sersic, bulge-disk or star"),
     Column("mag", "mag(AB)", "total (untruncated) model magnitude"),
     Column("flux", "electron/s", "total model flux"),
 ]
@@ -65,6 +65,8 @@ def truth_schema(model: str) -> list[Column]:
     """Columns of the truth table of a stamp set of ``model``."""
     if model == "sersic":
         return _COMMON + _SERSIC + _POSITION
+    if model == "star":
+        return _COMMON + _POSITION
     return (_COMMON
             + [Column("bt", "", "bulge-to-total flux ratio"),
                Column("total_re", "arcsec",
@@ -84,6 +86,10 @@ class StampSimulation:
 
 
 def _profile(model: str, p: dict, zero_point: float):
+    import galsim
+
+    if model == "star":
+        return galsim.DeltaFunction(flux=float(mag_to_flux(p["mag"], zero_point)))
     if model == "sersic":
         return sersic_profile(mag=p["mag"], re_arcsec=p["re"], n=p["n"], q=p["q"], pa_deg=p["pa"],
                               zero_point=zero_point)
@@ -130,6 +136,8 @@ def draw_parameters(model: str, n: int, seed: int, config: SimulationConfig) -> 
     rng = np.random.default_rng([seed, 0])
     if model == "sersic":
         return draw_sersic(config.sersic, n, rng)
+    if model == "star":
+        return draw_star(config.star, n, rng)
     params = draw_bulge_disk(config.bulge_disk, n, rng)
     params["total_re"] = np.array([bulge_disk_total_re({k: v[i] for k, v in params.items()}) for i in range(n)])
     return params
@@ -148,7 +156,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
         Number of stamps, >= 1.
     seed : int
         Seed of everything random; the same seed gives the same store.
-    model : {"sersic", "bulge-disk"}
+    model : {"sersic", "bulge-disk", "star"}
     config : SimulationConfig, optional
         Instrument, noise and priors; default CANDELS-Wide F160W.
     workers : int, optional
