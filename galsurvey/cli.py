@@ -137,6 +137,8 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
 @click.option("--fit-init", type=click.Choice(["moments", "cnn"]), default="moments", show_default=True,
               help="Starting values of the classical fits.")
 @click.option("--first", type=click.IntRange(min=1), default=None, help="Measure only the first N stamps.")
+@click.option("--fit-time-limit", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True,
+              help="Stop a classical fit after this many seconds (status timed_out).")
 @click.option("--psf", "psf_path", type=click.Path(dir_okay=False, path_type=Path),
               help="PSF FITS image (default: the store's PSF, or the F160W model for FITS input).")
 @click.option("--pixel-scale", type=float, default=None, help="Pixel scale, arcsec (default: from the input).")
@@ -148,14 +150,15 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
 @_WORKERS
 @_OVERWRITE
 @_QUIET
-def measure_cmd(stamps, out_path, baseline, fit_init, first, psf_path, pixel_scale, zeropoint, model_dir,
-                bd_model_dir, workers, overwrite, quiet):
+def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit, psf_path, pixel_scale, zeropoint,
+                model_dir, bd_model_dir, workers, overwrite, quiet):
     """Measure the stamps in STAMPS (a stamp store, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
     result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale,
                      zero_point=zeropoint, model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init,
-                     first=first, workers=workers, overwrite=overwrite, progress=not quiet)
+                     first=first, fit_time_limit_s=fit_time_limit, workers=workers, overwrite=overwrite,
+                     progress=not quiet)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
     if result.fit_seconds is not None:

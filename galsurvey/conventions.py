@@ -23,6 +23,7 @@ Every table, store and function of galsurvey uses these conventions:
 import numpy as np
 
 __all__ = [
+    "CLASSES",
     "SERSIC_PARAMETERS",
     "STAMP_CENTER",
     "STAMP_SIZE",
@@ -44,6 +45,8 @@ STAMP_CENTER = STAMP_SIZE // 2
 
 #: The single-Sérsic parameters every table and method reports, in this order.
 SERSIC_PARAMETERS = ("mag", "re", "n", "q", "pa")
+#: The morphological classes of the ``class`` column, in the order of the classifier's logits.
+CLASSES = ("star", "sersic", "bulge_disk")
 
 
 def mag_to_flux(mag, zero_point: float):

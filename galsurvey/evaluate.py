@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .conventions import SERSIC_PARAMETERS, wrap_pa_difference
+from .conventions import CLASSES, SERSIC_PARAMETERS, wrap_pa_difference
 from .errors import InputError
 from .io.tables import read_table_metadata
 
@@ -407,8 +407,6 @@ def evaluate_classes(pairs, out_dir) -> dict:
     InputError
         If a table cannot be read or lacks the class columns.
     """
-    from .measure import CLASSES
-
     frames = []
     for pred_path, truth_path in pairs:
         try:

@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .conventions import SERSIC_PARAMETERS, mag_to_flux
+from .conventions import CLASSES, SERSIC_PARAMETERS, mag_to_flux
 from .errors import InputError
 from .io.outputs import atomic_output
 from .io.tables import Column, write_table
 
-__all__ = ["BULGE_DISK_COLUMNS", "CLASSES", "CNN_FLAGS", "MeasureResult", "StampInput", "cnn_measure", "fit_columns",
+__all__ = ["BULGE_DISK_COLUMNS", "CNN_FLAGS", "MeasureResult", "StampInput", "cnn_measure", "fit_columns",
            "measure", "measure_schema", "read_stamp_input"]
 
 #: Bits of ``cnn_flags``.
@@ -70,8 +70,6 @@ _BULGE_DISK = (
 )
 #: The bulge + disk parameters of a ``measure`` table or catalog (each also with ``_err``), without prefix.
 BULGE_DISK_COLUMNS = tuple(name for name, _, _ in _BULGE_DISK)
-#: The classes of the ``class`` column.
-CLASSES = ("star", "sersic", "bulge_disk")
 
 
 def _bulge_disk_columns(prefix: str, who: str) -> list[Column]:
@@ -292,9 +290,11 @@ def cnn_measure(models, stamps: StampInput, *, batch_size: int = 1024) -> tuple[
 
 def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
             zero_point=None, model_dir=None, bd_model_dir=None, fit_init: str = "moments", first: int | None = None,
-            workers: int | None = None, overwrite: bool = False, progress: bool = True) -> MeasureResult:
+            fit_time_limit_s: float | None = 60.0, workers: int | None = None, overwrite: bool = False,
+            progress: bool = True) -> MeasureResult:
     """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
-    into ``out_path``.
+    into ``out_path``. A classical fit longer than ``fit_time_limit_s`` (None: no limit) is stopped
+    and reported ``timed_out``.
 
     Raises
     ------
@@ -305,11 +305,13 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         raise InputError(f"--fit-init must be moments or cnn, got {fit_init!r}")
     if first is not None and first < 1:
         raise InputError(f"--first must be a positive number of stamps, got {first}")
+    if fit_time_limit_s is not None and not fit_time_limit_s > 0:
+        raise InputError(f"--fit-time-limit must be a positive number of seconds, got {fit_time_limit_s}")
     with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
         return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point, model_dir=model_dir,
-                             bd_model_dir=bd_model_dir, fit_init=fit_init, first=first, workers=workers,
-                             progress=progress)
+                             bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
+                             fit_time_limit_s=fit_time_limit_s, workers=workers, progress=progress)
 
 
 def _fit_starts(columns: dict, model: str, n: int) -> list:
@@ -352,7 +354,7 @@ def fit_columns(fits_sersic: list[dict], fits_bd: list[dict], n: int, rows) -> d
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
-                  model_dir, bd_model_dir, fit_init, first, workers, progress) -> MeasureResult:
+                  model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, workers, progress) -> MeasureResult:
     from .fit.sersic import fit_stamps
     from .nets.device import set_threads
     from .nets.predict import ModelSet
@@ -375,11 +377,14 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
         t0 = time.perf_counter()
         fits = {}
         for model in ("sersic", "bulge_disk"):
-            starts = [_fit_starts(columns, model, n)[i] for i in rows] if fit_init == "cnn" else None
+            starts = None
+            if fit_init == "cnn":
+                from_cnn = _fit_starts(columns, model, n)
+                starts = [from_cnn[i] for i in rows]
             fits[model] = fit_stamps(images, psf=stamps.psf, background_rms=stamps.background_rms[rows],
                                      zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
                                      exposure_time_s=stamps.exposure_time_s, starts=starts, workers=workers,
-                                     progress=progress, model=model)
+                                     progress=progress, model=model, time_limit_s=fit_time_limit_s)
         fit_seconds = time.perf_counter() - t0
         columns.update(fit_columns(fits["sersic"], fits["bulge_disk"], n, rows))
     cards = models.cards
@@ -389,7 +394,8 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
             "cnn_seconds": cnn_seconds, "cnn_seconds_per_stamp": cnn_seconds / max(n, 1),
             "fit_seconds": fit_seconds,
             "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),
-            "fit_init": fit_init if baseline else None, "workers": workers or len(os.sched_getaffinity(0)),
+            "fit_init": fit_init if baseline else None, "fit_time_limit_s": fit_time_limit_s if baseline else None,
+            "workers": workers or len(os.sched_getaffinity(0)),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
     write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)
     return MeasureResult(out_path, n, cnn_seconds, fit_seconds)

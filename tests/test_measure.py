@@ -69,7 +69,7 @@ def test_measure_store_with_baseline_and_evaluate(small_set, tmp_path):
     assert meta["model_sha256"] == Predictor.load().card["sha256"] and meta["cnn_seconds_per_stamp"] > 0
     report = evaluate(out, small_set / "truth.parquet", tmp_path / "eval")
     assert report["n"] == 6 and report["methods"] == ["fit", "cnn"]
-    assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 6.")
+    assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 6 (6 with both methods).")
     assert (tmp_path / "eval" / "error_vs_mag.png").stat().st_size > 10_000
 
 
@@ -118,3 +118,14 @@ def test_fit_started_from_the_cnn(small_set, tmp_path):
     assert read_table_metadata(out)["fit_init"] == "cnn"
     with pytest.raises(InputError, match="--fit-init must be moments or cnn"):
         measure(small_set, tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
+
+
+def test_fits_over_the_time_limit_are_stopped(small_set, tmp_path):
+    out = tmp_path / "limited.parquet"
+    measure(small_set, out, baseline=True, first=2, fit_time_limit_s=0.05, workers=1, progress=False)
+    df = pq.read_table(out).to_pandas()
+    assert list(df.fit_status) == ["timed_out"] * 2 and list(df.fit_bd_status) == ["timed_out"] * 2
+    assert df.fit_mag.isna().all() and df.cnn_mag.notna().all()
+    assert read_table_metadata(out)["fit_time_limit_s"] == 0.05
+    with pytest.raises(InputError, match="--fit-time-limit must be a positive"):
+        measure(small_set, tmp_path / "x.parquet", baseline=True, fit_time_limit_s=0, progress=False)

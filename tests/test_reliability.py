@@ -183,7 +183,8 @@ def test_integer_image_with_bscale_and_nan_borders(small, tmp_path):
     b = pd.read_parquet(tmp_path / "run-f64" / "catalog.parquet")
     assert len(a) >= 3 and len(a) == len(b)
     # Positions identical; the CNN, in bf16, can move by one bf16 step of its output (~0.01 mag).
-    assert np.allclose(a.x, b.x, atol=1e-3) and np.allclose(a.cnn_mag, b.cnn_mag, atol=0.02)
+    assert np.allclose(a.x, b.x, atol=1e-3) and np.allclose(a.cnn_mag, b.cnn_mag, atol=0.02, equal_nan=True)
+    assert (a["class"] == b["class"]).all()
     assert (a.x > 19.5).all()  # nothing detected in the blank border
     assert ((a["flags"] & 1) != 0).any()  # cutouts that reach into it are flagged
 
@@ -256,8 +257,10 @@ def test_a_runaway_fit_is_stopped_and_flagged(small, tmp_path):
     assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "1",
                  "--baseline", "all", "--quiet"]) == 0
     catalog = pd.read_parquet(out / "catalog.parquet")
-    assert len(catalog) and (catalog.fit_status == "timed_out").all()
-    assert ((catalog["flags"] & 128) != 0).all() and catalog.fit_mag.isna().all()
+    galaxies = catalog[catalog["class"] != "star"]  # stars are never fitted
+    assert len(galaxies) and (galaxies.fit_status == "timed_out").all()
+    assert (galaxies.fit_bd_status == "timed_out").all()
+    assert ((galaxies["flags"] & 128) != 0).all() and catalog.fit_mag.isna().all()
     assert time.perf_counter() - t0 < 60 + 5 * len(catalog)
 
 

@@ -250,10 +250,16 @@ def fit_function(model: str):
     return _fit_or_fail
 
 
-def _fit_chunk(images, masks, starts, rms, kwargs, model):
-    fit = fit_function(model)
-    return [fit(img, mask=m, start=s, background_rms=float(r), **kwargs)
-            for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
+def _fit_chunk(images, masks, starts, rms, kwargs, model, time_limit_s):
+    if time_limit_s is None:
+        fit = fit_function(model)
+        return [fit(img, mask=m, start=s, background_rms=float(r), **kwargs)
+                for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
+    from .guarded import GuardedFitter
+
+    with GuardedFitter(time_limit_s) as fitter:
+        return [fitter.fit(img, model=model, mask=m, start=s, background_rms=float(r), **kwargs)
+                for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
 
 
 def _fit_or_fail(image, **kwargs) -> dict:
@@ -267,13 +273,15 @@ def _fit_or_fail(image, **kwargs) -> dict:
 
 def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,
                starts=None, workers: int | None = None, chunk: int = 8, progress: bool = False,
-               model: str = "sersic") -> list[dict]:
+               model: str = "sersic", time_limit_s: float | None = None) -> list[dict]:
     """Fit many stamps in parallel Dask processes (one Imfit thread each); results in input order.
 
     ``background_rms`` is a scalar or one value per stamp, ``masks`` None or one (S, S) bool
     array per stamp, ``starts`` None or one start dict (or None, for moments) per stamp;
     ``model`` is ``sersic`` (:func:`fit_sersic`) or ``bulge_disk``
-    (:func:`~galsurvey.fit.bulge_disk.fit_bulge_disk`).
+    (:func:`~galsurvey.fit.bulge_disk.fit_bulge_disk`). With ``time_limit_s`` each fit runs in a
+    :class:`~galsurvey.fit.guarded.GuardedFitter` and one that runs longer is stopped (status
+    ``timed_out``).
     """
     import os
 
@@ -288,7 +296,7 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     kwargs = {"psf": np.asarray(psf, dtype=float), "zero_point": zero_point, "pixel_scale_arcsec": pixel_scale_arcsec,
               "exposure_time_s": exposure_time_s}
     tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
-                                      starts[i:i + chunk], rms[i:i + chunk], kwargs, model)
+                                      starts[i:i + chunk], rms[i:i + chunk], kwargs, model, time_limit_s)
              for i in range(0, n, chunk)]
     parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress)
     return [r for part in parts for r in part]

@@ -21,7 +21,7 @@ import torch
 from ..errors import InputError
 from .architectures import build_network
 from .device import autocast, bf16_available
-from .targets import TASKS, Task, preprocess
+from .targets import TASKS, Task, class_probabilities, preprocess
 
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "ModelSet", "Predictor", "shipped_model_dir"]
 
@@ -125,8 +125,6 @@ class Predictor:
     @torch.inference_mode()
     def predict_preprocessed(self, x: torch.Tensor, *, batch_size: int = 512) -> dict:
         """:meth:`predict` of stamps already through :func:`~galsurvey.nets.targets.preprocess`."""
-        from .train import class_probabilities
-
         task = self.task
         outs = []
         for i in range(0, len(x), batch_size):

@@ -34,10 +34,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..conventions import SERSIC_PARAMETERS
+from ..conventions import CLASSES, SERSIC_PARAMETERS
 
-__all__ = ["ASINH_SCALE", "CLASSES", "PARAMETERS", "N_TARGETS", "TASKS", "Task", "decode", "decode_bulge_disk",
-           "encode", "encode_bulge_disk", "preprocess"]
+__all__ = ["ASINH_SCALE", "CLASSES", "PARAMETERS", "N_TARGETS", "TASKS", "Task", "class_probabilities", "decode",
+           "decode_bulge_disk", "encode", "encode_bulge_disk", "encode_sersic", "preprocess"]
 
 #: Softening of the input stretch, e-/s per pixel (about twice the CANDELS-Wide rms).
 ASINH_SCALE = 0.01
@@ -100,8 +100,13 @@ def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = Non
     return out
 
 
-#: Classes of the classifier head, in the order of its logits.
-CLASSES = ("star", "sersic", "bulge_disk")
+def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
+    """Softmax of (N, K) class logits divided by the calibration temperature."""
+    z = np.asarray(logits, dtype=np.float64) / temperature
+    z = np.exp(z - z.max(axis=1, keepdims=True))
+    return z / z.sum(axis=1, keepdims=True)
+
+
 #: The stamp-store model (``simulate stamps --model``) of each class.
 CLASS_OF_STAMP_MODEL = {"star": 0, "sersic": 1, "bulge-disk": 2}
 

@@ -31,9 +31,9 @@ from ..io.stamps import open_stamps
 from .architectures import build_network
 from .augment import dihedral
 from .device import autocast, set_threads, use_bf16
-from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, preprocess
+from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
 
-__all__ = ["TrainResult", "class_probabilities", "gaussian_nll", "load_training_set", "task_loss", "train"]
+__all__ = ["TrainResult", "gaussian_nll", "load_training_set", "task_loss", "train"]
 
 _DESCRIPTION = {
     "sersic": "single-Sérsic parameters (mag, re, n, q, pa) with 1-sigma uncertainties",
@@ -197,13 +197,6 @@ def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task) -> di
     """Per-parameter factors that make the ±1σ intervals hold 68.27% of the (validation) truths."""
     return {p: float(np.quantile(np.abs(err) / sigma, 0.6827))
             for p, err, sigma in _errors_and_sigmas(outputs, data, task)}
-
-
-def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
-    """Softmax of (N, K) class logits divided by the calibration temperature."""
-    z = np.asarray(logits, dtype=np.float64) / temperature
-    z = np.exp(z - z.max(axis=1, keepdims=True))
-    return z / z.sum(axis=1, keepdims=True)
 
 
 def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) -> float:
