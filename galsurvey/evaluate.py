@@ -284,7 +284,8 @@ def plot_bulge_disk(data: pd.DataFrame, methods: list[str], out_dir: Path) -> No
 
     from .conventions import mag_to_flux
 
-    fig, axes = plt.subplots(2, len(methods), figsize=(4.5 * len(methods), 8.4), squeeze=False)
+    fig, axes = plt.subplots(2, len(methods), figsize=(4.5 * len(methods) + 1.2, 8.4), squeeze=False,
+                             layout="constrained")
     for j, m in enumerate(methods):
         with np.errstate(over="ignore"):
             true_flux, pred_flux = mag_to_flux(data.bulge_mag, 0.0), mag_to_flux(data[f"{m}_bulge_mag"], 0.0)
@@ -307,7 +308,7 @@ def plot_bulge_disk(data: pd.DataFrame, methods: list[str], out_dir: Path) -> No
             ax.set_ylabel(f"{m} {label}")
             if i == 0:
                 ax.set_title(_TITLES[m])
-        fig.colorbar(points, ax=axes[:, j], label="true total magnitude", shrink=0.6)
+    fig.colorbar(points, ax=axes, label="true total magnitude", shrink=0.6)
     fig.savefig(out_dir / "bulge_disk_true_vs_predicted.png", dpi=110)
     plt.close(fig)
 
