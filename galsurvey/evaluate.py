@@ -30,7 +30,7 @@ from .errors import InputError
 from .io.tables import read_table_metadata
 
 __all__ = ["BULGE_DISK_EVALUATED", "ERRORS", "OUTLIER", "SERSIC_EVALUATED", "evaluate", "evaluate_classes",
-           "isolated_galaxies", "match_catalog", "mosaic_accuracy", "parameter_errors"]
+           "isolated_galaxies", "match_catalog", "mosaic_accuracy", "parameter_errors", "scaled_sigma"]
 
 PARAMETERS = SERSIC_PARAMETERS
 ERRORS = {"mag": "Δmag", "re": "Δre/re", "n": "Δn/n", "q": "Δq", "pa": "ΔPA [deg]", "bt": "ΔB/T"}
@@ -100,8 +100,9 @@ def parameter_errors(pred, true, parameter: str) -> np.ndarray:
     return p - t
 
 
-def _scaled_sigma(sigma: np.ndarray, true: np.ndarray, kind: str) -> np.ndarray:
-    return sigma / true if kind in ("re", "n") else sigma
+def scaled_sigma(sigma, true, parameter: str) -> np.ndarray:
+    """A 1-sigma error in the units of :func:`parameter_errors` (relative for radii and indices)."""
+    return sigma / true if parameter.rsplit("_", 1)[-1] in ("re", "n") else sigma
 
 
 def _stats(err: np.ndarray, kind: str) -> dict:
@@ -163,14 +164,13 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict
               "per_bin": {}, "overall": {}, "coverage": {}}
     if methods == ["fit", "cnn"]:
         # Compare on the same galaxies: where the fit ran (not on stamps the CNN called stars).
-        data = data[data[f"fit_{specs[0].name}"].notna() | data["fit_status" if specs is SERSIC_EVALUATED
-                                                                 else "fit_bd_status"].notna()]
+        data = data[data["fit_status" if specs is SERSIC_EVALUATED else "fit_bd_status"].notna()]
         result["n_compared"] = int(len(data))
     for method in methods:
         for spec in specs:
             key = f"{method}_{spec.name}"
             err, use = _binned_stats(result, key, data[key], data, spec)
-            sigma = _scaled_sigma(data[f"{key}_err"].to_numpy(float), data[spec.truth].to_numpy(float), spec.kind)
+            sigma = scaled_sigma(data[f"{key}_err"].to_numpy(float), data[spec.truth].to_numpy(float), spec.kind)
             ok = use & np.isfinite(err) & np.isfinite(sigma)
             result["coverage"][key] = {
                 "1sigma": float(np.mean(np.abs(err[ok]) <= sigma[ok])),

@@ -28,8 +28,8 @@ from .errors import InputError
 from .io.outputs import atomic_output
 from .io.tables import Column, write_table
 
-__all__ = ["BULGE_DISK_COLUMNS", "CNN_FLAGS", "MeasureResult", "StampInput", "cnn_measure", "fit_columns",
-           "measure", "measure_schema", "read_stamp_input"]
+__all__ = ["BULGE_DISK_COLUMNS", "CNN_FLAGS", "NO_GALAXY", "MeasureResult", "StampInput", "cnn_measure", "fit_columns",
+           "galaxy_rows", "measure", "measure_schema", "read_stamp_input"]
 
 #: Bits of ``cnn_flags``.
 CNN_FLAGS = {
@@ -37,6 +37,14 @@ CNN_FLAGS = {
     2: "stamp has no finite pixel: no CNN parameters",
     4: "classified as a star (class = star): no galaxy parameters, no classical fit",
 }
+FLAG_NAN_PIXELS, FLAG_EMPTY, FLAG_STAR = 1, 2, 4
+#: ``cnn_flags`` bits of the stamps that get no galaxy parameters and no classical fit.
+NO_GALAXY = FLAG_EMPTY | FLAG_STAR
+
+
+def galaxy_rows(cnn_flags) -> np.ndarray:
+    """Indices of the stamps with galaxy parameters (not empty, not classified as stars): the ones fitted."""
+    return np.flatnonzero((np.asarray(cnn_flags) & NO_GALAXY) == 0)
 
 #: A bulge + disk fit is preferred over the single Sérsic (``fit_class``) when it lowers the BIC by more.
 DELTA_BIC_BULGE_DISK = 10.0
@@ -269,14 +277,14 @@ def cnn_measure(models, stamps: StampInput, *, batch_size: int = 1024) -> tuple[
         chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
                       exposure_time_s=stamps.exposure_time_s,
                       mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
-        flags = (np.where(pred["nan_fraction"] > 0, 1, 0) | np.where(pred["nan_fraction"] >= 1, 2, 0)
-                 | np.where(pred["class"] == "star", 4, 0))
-        no_galaxy = (flags & 6) != 0
+        flags = (np.where(pred["nan_fraction"] > 0, FLAG_NAN_PIXELS, 0)
+                 | np.where(pred["nan_fraction"] >= 1, FLAG_EMPTY, 0) | np.where(pred["class"] == "star", FLAG_STAR, 0))
+        no_galaxy = (flags & NO_GALAXY) != 0
         pred["chi2nu"] = chi2
         for key in (*[f"{p}{e}" for p in _UNITS for e in ("", "_err")], "chi2nu",
                     *[f"{p}{e}" for p in BULGE_DISK_COLUMNS for e in ("", "_err")]):
             columns.setdefault(f"cnn_{key}", []).append(np.where(no_galaxy, np.nan, pred[key]))
-        unusable = (flags & 2) != 0
+        unusable = (flags & FLAG_EMPTY) != 0
         columns.setdefault("class", []).append(np.where(unusable, None, pred["class"]))
         for c in CLASSES:
             columns.setdefault(f"p_{c}", []).append(np.where(unusable, np.nan, pred[f"p_{c}"]))
@@ -314,10 +322,11 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
                              fit_time_limit_s=fit_time_limit_s, workers=workers, progress=progress)
 
 
-def _fit_starts(columns: dict, model: str, n: int) -> list:
-    """Starting values for the classical fits from the CNN's columns (None where the CNN gave none)."""
+def _fit_starts(columns: dict, model: str, rows) -> list:
+    """Starting values of the classical fits of the stamps ``rows`` from the CNN's columns (None where the CNN
+    gave none)."""
     starts = []
-    for i in range(n):
+    for i in rows:
         if model == "sersic":
             start = {"x": 64.0, "y": 64.0, **{p: float(columns[f"cnn_{p}"][i]) for p in _UNITS}}
         else:
@@ -331,25 +340,22 @@ def _fit_starts(columns: dict, model: str, n: int) -> list:
 
 def fit_columns(fits_sersic: list[dict], fits_bd: list[dict], n: int, rows) -> dict:
     """The ``fit_*`` columns of ``n`` stamps from the fits of the stamps ``rows`` (null for the others)."""
-    cols = {}
-    keys = [f"{p}{e}" for p in _UNITS for e in ("", "_err")] + ["chi2nu", "time_s"]
-    for key in keys:
-        cols[f"fit_{key}"] = np.full(n, np.nan)
-        cols[f"fit_{key}"][rows] = [f[key] for f in fits_sersic]
-    bd_keys = {f"fit_{p}{e}": ("mag" if p == "bd_mag" else p) + e for p in BULGE_DISK_COLUMNS for e in ("", "_err")}
-    bd_keys.update({"fit_bd_chi2nu": "chi2nu", "fit_bd_time_s": "time_s"})
-    for column, key in bd_keys.items():
-        cols[column] = np.full(n, np.nan)
-        cols[column][rows] = [f[key] for f in fits_bd]
-    for column, fits in (("fit_status", fits_sersic), ("fit_bd_status", fits_bd)):
-        cols[column] = np.full(n, None, dtype=object)
-        cols[column][rows] = [f["status"] for f in fits]
+    def spread(values, dtype=float):
+        column = np.full(n, np.nan if dtype is float else None, dtype=dtype)
+        column[rows] = values
+        return column
+
+    sersic = {f"fit_{key}": key for key in [f"{p}{e}" for p in _UNITS for e in ("", "_err")] + ["chi2nu", "time_s"]}
+    bd = {f"fit_{p}{e}": ("mag" if p == "bd_mag" else p) + e for p in BULGE_DISK_COLUMNS for e in ("", "_err")}
+    bd.update({"fit_bd_chi2nu": "chi2nu", "fit_bd_time_s": "time_s"})
+    cols = {column: spread([f[key] for f in fits]) for names, fits in ((sersic, fits_sersic), (bd, fits_bd))
+            for column, key in names.items()}
+    cols["fit_status"] = spread([f["status"] for f in fits_sersic], object)
+    cols["fit_bd_status"] = spread([f["status"] for f in fits_bd], object)
     delta = np.array([fs["bic"] - fb["bic"] for fs, fb in zip(fits_sersic, fits_bd, strict=True)], dtype=float)
-    cols["fit_delta_bic"] = np.full(n, np.nan)
-    cols["fit_delta_bic"][rows] = delta
-    cols["fit_class"] = np.full(n, None, dtype=object)
-    cols["fit_class"][rows] = np.where(np.isfinite(delta),
-                                       np.where(delta > DELTA_BIC_BULGE_DISK, "bulge_disk", "sersic"), None)
+    cols["fit_delta_bic"] = spread(delta)
+    cols["fit_class"] = spread(np.where(np.isfinite(delta), np.where(delta > DELTA_BIC_BULGE_DISK, "bulge_disk",
+                                                                     "sersic"), None), object)
     return cols
 
 
@@ -372,15 +378,12 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
     fit_seconds = None
     if baseline:
         # Stars (by the CNN's class) and empty stamps are kept out of the galaxy fits.
-        rows = np.flatnonzero((columns["cnn_flags"] & 6) == 0)
+        rows = galaxy_rows(columns["cnn_flags"])
         images = np.asarray(stamps.images[:])[rows]
         t0 = time.perf_counter()
         fits = {}
         for model in ("sersic", "bulge_disk"):
-            starts = None
-            if fit_init == "cnn":
-                from_cnn = _fit_starts(columns, model, n)
-                starts = [from_cnn[i] for i in rows]
+            starts = _fit_starts(columns, model, rows) if fit_init == "cnn" else None
             fits[model] = fit_stamps(images, psf=stamps.psf, background_rms=stamps.background_rms[rows],
                                      zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
                                      exposure_time_s=stamps.exposure_time_s, starts=starts, workers=workers,

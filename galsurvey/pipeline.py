@@ -150,7 +150,6 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
 
 
 _MODELS: dict = {}
-_FITTERS: dict = {}
 
 
 def _models(model_dir, bd_model_dir):
@@ -160,15 +159,6 @@ def _models(model_dir, bd_model_dir):
     if (model_dir, bd_model_dir) not in _MODELS:
         _MODELS[model_dir, bd_model_dir] = ModelSet.load(model_dir, bd_model_dir)
     return _MODELS[model_dir, bd_model_dir]
-
-
-def _fitter(time_limit_s: float):
-    """The guarded classical fitter (a child process), one per worker process."""
-    from .fit.guarded import GuardedFitter
-
-    if time_limit_s not in _FITTERS:
-        _FITTERS[time_limit_s] = GuardedFitter(time_limit_s)
-    return _FITTERS[time_limit_s]
 
 
 def _worker_threads() -> int:
@@ -292,21 +282,25 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
 def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
     """The fit_* columns: both classical fits for the galaxies in the baseline (not the stars), null for the
     others."""
-    from .measure import fit_columns
+    from .fit.guarded import shared_fitter
+    from .measure import FLAG_STAR, fit_columns, galaxy_rows
 
     run_cfg = inputs.config.run
     chosen = in_baseline(object_ids, run_cfg.baseline, run_cfg.baseline_fraction, run_cfg.baseline_seed)
-    fittable = np.isfinite(cutouts.background_rms) & np.isfinite(cnn["cnn_mag"])  # stars have no cnn_mag
+    galaxy = np.zeros(len(object_ids), bool)
+    galaxy[galaxy_rows(cnn["cnn_flags"])] = True
+    fittable = galaxy & np.isfinite(cutouts.background_rms)
     rows = np.flatnonzero(chosen & fittable)
     fits = {"sersic": [], "bulge_disk": []}
     for k in rows:
         for model, results in fits.items():
-            results.append(_fitter(run_cfg.fit_time_limit_s).fit(
+            results.append(shared_fitter(run_cfg.fit_time_limit_s).fit(
                 cutouts.images[k], model=model, mask=cutouts.masks[k] != 0, psf=inputs.psf,
                 background_rms=float(cutouts.background_rms[k]), zero_point=inputs.zero_point,
                 pixel_scale_arcsec=inputs.pixel_scale_arcsec, exposure_time_s=inputs.exposure_time_s))
     cols = fit_columns(fits["sersic"], fits["bulge_disk"], len(object_ids), rows)
-    unfittable = np.flatnonzero(chosen & ~fittable & ~(cnn["cnn_flags"] & 4).astype(bool))
+    # Chosen galaxies that cannot be fitted (an empty stamp, no noise estimate) are failed fits; stars are not fitted.
+    unfittable = np.flatnonzero(chosen & ~fittable & ((cnn["cnn_flags"] & FLAG_STAR) == 0))
     cols["fit_status"][unfittable] = cols["fit_bd_status"][unfittable] = "failed"
     return cols
 

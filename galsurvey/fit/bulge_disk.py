@@ -18,7 +18,7 @@ import numpy as np
 
 from ..conventions import imfit_to_sersic, mag_to_flux, sersic_to_imfit, wrap_pa
 from ..sim.psf import remove_pixel_response
-from .sersic import FitData, _errors, fit_summary, moment_guess, run_imfit
+from .sersic import FitData, ImfitSettings, _errors, best_fit, finish_fit, fit_summary, moment_guess, run_imfit
 
 __all__ = ["BULGE_DISK_KEYS", "BulgeDiskFitSettings", "bulge_disk_start", "fit_bulge_disk"]
 
@@ -30,25 +30,13 @@ _IMFIT_NAMES = ("PA", "ell", "n", "I_e", "r_e")
 
 
 @dataclass(frozen=True)
-class BulgeDiskFitSettings:
-    """Bounds and options of the bulge + disk fit."""
+class BulgeDiskFitSettings(ImfitSettings):
+    """Bounds and options of the bulge + disk fit (the shared ones apply to each component)."""
 
     bulge_n_range: tuple[float, float] = (1.5, 8.0)
     """Bounds of the bulge's Sérsic index (the disk's is fixed at ``disk_n``)."""
     disk_n: float = 1.0
     """The disk's Sérsic index (exponential), as in the simulation priors."""
-    q_min: float = 0.05
-    """Smallest axis ratio of either component."""
-    re_range_px: tuple[float, float] = (0.2, 400.0)
-    """Bounds of each component's semi-major half-light radius, pixels."""
-    center_box_px: float = 4.0
-    """The shared centre may move this far from its start, pixels per axis."""
-    ftol: float = 1e-8
-    """Imfit's relative tolerance on chi² for convergence."""
-    min_region_px: int = 48
-    """Smallest side of the fitted square region, pixels."""
-    restart_chi2nu: float = 1.5
-    """A fit with a larger reduced chi² is retried from a bulge- and a disk-dominated start."""
 
 
 def _failed(**extra) -> dict:
@@ -187,29 +175,9 @@ def fit_bulge_disk(image: np.ndarray, *, psf: np.ndarray, background_rms: float,
     # The same region as fit_sersic's (from the moments), so that the two BICs compare.
     clean, sigma, bad, corner = data.region(moments["re"] / pixel_scale_arcsec, settings.min_region_px)
     local = dict(start, x=start["x"] - corner, y=start["y"] - corner)
-    best = _run_imfit(clean, sigma, bad, psf_fit, local, settings, zero_point, pixel_scale_arcsec)
-    if not best["chi2nu"] <= settings.restart_chi2nu:
-        single = {"x": local["x"], "y": local["y"], "mag": start["mag"], "q": start["disk_q"],
-                  "pa": start["disk_pa"], "re": start["disk_re"] / 1.2}
-        for bt in (0.8, 0.15):
-            trial = _run_imfit(clean, sigma, bad, psf_fit, bulge_disk_start(single, bt), settings, zero_point,
-                               pixel_scale_arcsec)
-            if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
-                best = trial
-    best["x"] += corner
-    best["y"] += corner
-    if not np.isfinite(best["chi2nu"]):
-        best["chi2nu"] = np.nan
-    best["start"] = start
-    best["region_px"] = clean.shape[0]
-    best["time_s"] = time.perf_counter() - t0
-    return best
-
-
-def _fit_or_fail(image, **kwargs) -> dict:
-    """``fit_bulge_disk``, but an unexpected error is that fit's ``failed`` status, not the run's end."""
-    t0 = time.perf_counter()
-    try:
-        return fit_bulge_disk(image, **kwargs)
-    except Exception as exc:  # noqa: BLE001
-        return _failed(error=f"{type(exc).__name__}: {exc}", time_s=time.perf_counter() - t0)
+    # A poor fit is retried from a bulge-dominated and a disk-dominated start.
+    single = {"x": local["x"], "y": local["y"], "mag": start["mag"], "q": start["disk_q"], "pa": start["disk_pa"],
+              "re": start["disk_re"] / 1.2}
+    best = best_fit(lambda s: _run_imfit(clean, sigma, bad, psf_fit, s, settings, zero_point, pixel_scale_arcsec),
+                    local, [bulge_disk_start(single, bt) for bt in (0.8, 0.15)], settings.restart_chi2nu)
+    return finish_fit(best, corner=corner, start=start, region_px=clean.shape[0], t0=t0)

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import time
 
-__all__ = ["GuardedFitter"]
+__all__ = ["GuardedFitter", "shared_fitter"]
 
 _HEADER = struct.Struct("<Q")
 #: Seconds a fresh fit process may take to import pyimfit and galsurvey.
@@ -60,10 +60,9 @@ class GuardedFitter:
     def fit(self, image, model: str = "sersic", **kwargs) -> dict:
         """``fit_sersic(image, **kwargs)`` (or ``fit_bulge_disk`` for ``model="bulge_disk"``); a fit over the
         limit gives status ``timed_out`` and NaN parameters."""
-        if model == "bulge_disk":
-            from .bulge_disk import _failed
-        else:
-            from .sersic import _failed
+        from .sersic import model_functions
+
+        _, failed = model_functions(model)
 
         if self._proc is None or self._proc.poll() is not None:
             self.close()
@@ -79,9 +78,9 @@ class GuardedFitter:
                 return pickle.loads(_read_exactly(self._results_fd, size))
         except (BrokenPipeError, EOFError) as exc:
             self.close()
-            return _failed(error=f"the fit process died ({exc})", time_s=time.perf_counter() - t0)
+            return failed(error=f"the fit process died ({exc})", time_s=time.perf_counter() - t0)
         self.close()  # the fit ran over: stop it
-        return _failed(status="timed_out", error=f"stopped after {self.time_limit_s:g} s",
+        return failed(status="timed_out", error=f"stopped after {self.time_limit_s:g} s",
                        time_s=time.perf_counter() - t0)
 
     def close(self) -> None:
@@ -102,9 +101,20 @@ class GuardedFitter:
         self.close()
 
 
+_SHARED: dict = {}
+
+
+def shared_fitter(time_limit_s: float) -> GuardedFitter:
+    """One :class:`GuardedFitter` per process and time limit, kept for the process's life (a Dask worker's
+    fits reuse one child instead of starting a Python for every task)."""
+    if time_limit_s not in _SHARED:
+        _SHARED[time_limit_s] = GuardedFitter(time_limit_s)
+    return _SHARED[time_limit_s]
+
+
 def _serve(results_fd: int) -> None:
     """The child's loop: read (image, kwargs), fit, write the result, until stdin closes."""
-    from .sersic import fit_function
+    from .sersic import fit_or_fail
 
     stdin = sys.stdin.buffer.fileno()
     with os.fdopen(results_fd, "wb") as out:
@@ -116,7 +126,7 @@ def _serve(results_fd: int) -> None:
             except EOFError:
                 return
             image, model, kwargs = pickle.loads(_read_exactly(stdin, size))
-            result = pickle.dumps(fit_function(model)(image, **kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+            result = pickle.dumps(fit_or_fail(model, image, **kwargs), protocol=pickle.HIGHEST_PROTOCOL)
             out.write(_HEADER.pack(len(result)) + result)
             out.flush()
 

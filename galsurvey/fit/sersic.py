@@ -11,6 +11,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 
@@ -18,7 +19,8 @@ from ..conventions import SERSIC_PARAMETERS, STAMP_CENTER, flux_to_mag, imfit_to
 from ..moments import image_moments
 from ..sim.psf import remove_pixel_response
 
-__all__ = ["FIT_STATUSES", "FitData", "FitSettings", "fit_function", "fit_sersic", "fit_stamps", "moment_guess"]
+__all__ = ["FIT_STATUSES", "FitData", "FitSettings", "ImfitSettings", "best_fit", "finish_fit", "fit_or_fail",
+           "fit_sersic", "fit_stamps", "model_functions", "moment_guess"]
 
 #: ``timed_out`` comes from :class:`~galsurvey.fit.guarded.GuardedFitter` (a fit stopped at its time limit).
 FIT_STATUSES = ("converged", "hit_bound", "failed", "timed_out")
@@ -26,15 +28,13 @@ PARAMETERS = SERSIC_PARAMETERS
 
 
 @dataclass(frozen=True)
-class FitSettings:
-    """Bounds and options of the single-Sérsic fit."""
+class ImfitSettings:
+    """Bounds and options shared by the single-Sérsic and the bulge + disk fits."""
 
-    n_range: tuple[float, float] = (0.2, 8.0)
-    """Bounds of the Sérsic index."""
     q_min: float = 0.05
-    """Smallest axis ratio (largest ellipticity 1 - q_min)."""
+    """Smallest axis ratio of a component (largest ellipticity 1 - q_min)."""
     re_range_px: tuple[float, float] = (0.2, 400.0)
-    """Bounds of the semi-major half-light radius, pixels."""
+    """Bounds of a component's semi-major half-light radius, pixels."""
     center_box_px: float = 4.0
     """The centre may move this far from its start, pixels per axis."""
     ftol: float = 1e-8
@@ -42,7 +42,16 @@ class FitSettings:
     min_region_px: int = 48
     """Smallest side of the square region around the centre that is fitted, pixels."""
     restart_chi2nu: float = 1.5
-    """A fit with a larger reduced chi² is retried from two other starts (n = 4 and n = 1)."""
+    """A fit with a larger reduced chi² is retried from two other starts (single Sérsic: n = 4 and n = 1;
+    bulge + disk: B/T = 0.8 and 0.15)."""
+
+
+@dataclass(frozen=True)
+class FitSettings(ImfitSettings):
+    """Bounds and options of the single-Sérsic fit."""
+
+    n_range: tuple[float, float] = (0.2, 8.0)
+    """Bounds of the Sérsic index."""
 
 
 def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
@@ -141,21 +150,35 @@ def fit_sersic(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zer
     # fits of a stamp see the same pixels and their BICs compare.
     clean, sigma, bad, corner = data.region(moments["re"] / pixel_scale_arcsec, settings.min_region_px)
     start_in_region = dict(start, x=start["x"] - corner, y=start["y"] - corner)
-    best = _run_imfit(clean, sigma, bad, psf_fit, start_in_region, settings, zero_point, pixel_scale_arcsec)
     # Levenberg–Marquardt can settle in a wrong minimum (seen for compact galaxies started
     # from moments); if the fit is poor, try two other starts and keep the best chi².
-    if not best["chi2nu"] <= settings.restart_chi2nu:
-        for n_start, re_factor in ((4.0, 0.5), (1.0, 2.0)):
-            alternative = dict(start_in_region, n=n_start, re=start["re"] * re_factor)
-            trial = _run_imfit(clean, sigma, bad, psf_fit, alternative, settings, zero_point, pixel_scale_arcsec)
+    alternatives = [dict(start_in_region, n=n_start, re=start["re"] * re_factor)
+                    for n_start, re_factor in ((4.0, 0.5), (1.0, 2.0))]
+    best = best_fit(lambda s: _run_imfit(clean, sigma, bad, psf_fit, s, settings, zero_point, pixel_scale_arcsec),
+                    start_in_region, alternatives, settings.restart_chi2nu)
+    return finish_fit(best, corner=corner, start=start, region_px=clean.shape[0], t0=t0)
+
+
+def best_fit(run, start: dict, alternatives: list[dict], restart_chi2nu: float) -> dict:
+    """``run(start)``; if its reduced chi² is above ``restart_chi2nu`` (or not finite), ``run`` each of the
+    ``alternatives`` too and keep the result with the lowest chi²."""
+    best = run(start)
+    if not best["chi2nu"] <= restart_chi2nu:
+        for alternative in alternatives:
+            trial = run(alternative)
             if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
                 best = trial
+    return best
+
+
+def finish_fit(best: dict, *, corner: int, start: dict, region_px: int, t0: float) -> dict:
+    """A fit result in stamp coordinates, with its first start, region size and wall time (since ``t0``)."""
     best["x"] += corner
     best["y"] += corner
     if not np.isfinite(best["chi2nu"]):
         best["chi2nu"] = np.nan
     best["start"] = start
-    best["region_px"] = clean.shape[0]
+    best["region_px"] = region_px
     best["time_s"] = time.perf_counter() - t0
     return best
 
@@ -241,34 +264,35 @@ def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> di
     return result
 
 
-def fit_function(model: str):
-    """The guarded one-stamp fit of ``model`` (``sersic`` or ``bulge_disk``): errors become a failed result."""
+def model_functions(model: str):
+    """``(fit, failed)`` of ``model`` (``sersic`` or ``bulge_disk``): its one-stamp fit and its all-NaN result."""
     if model == "bulge_disk":
-        from .bulge_disk import _fit_or_fail as fit_bd
+        from .bulge_disk import _failed as failed_bd
+        from .bulge_disk import fit_bulge_disk
 
-        return fit_bd
-    return _fit_or_fail
+        return fit_bulge_disk, failed_bd
+    return fit_sersic, _failed
+
+
+def fit_or_fail(model: str, image, **kwargs) -> dict:
+    """The fit of ``model``, but an unexpected error in one fit is that fit's ``failed`` status, not the run's end."""
+    fit, failed = model_functions(model)
+    t0 = time.perf_counter()
+    try:
+        return fit(image, **kwargs)
+    except Exception as exc:  # noqa: BLE001
+        return failed(error=f"{type(exc).__name__}: {exc}", time_s=time.perf_counter() - t0)
 
 
 def _fit_chunk(images, masks, starts, rms, kwargs, model, time_limit_s):
     if time_limit_s is None:
-        fit = fit_function(model)
-        return [fit(img, mask=m, start=s, background_rms=float(r), **kwargs)
-                for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
-    from .guarded import GuardedFitter
+        fit = partial(fit_or_fail, model)
+    else:
+        from .guarded import shared_fitter
 
-    with GuardedFitter(time_limit_s) as fitter:
-        return [fitter.fit(img, model=model, mask=m, start=s, background_rms=float(r), **kwargs)
-                for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
-
-
-def _fit_or_fail(image, **kwargs) -> dict:
-    """``fit_sersic``, but an unexpected error in one fit is that fit's ``failed`` status, not the run's end."""
-    t0 = time.perf_counter()
-    try:
-        return fit_sersic(image, **kwargs)
-    except Exception as exc:  # noqa: BLE001
-        return _failed(error=f"{type(exc).__name__}: {exc}", time_s=time.perf_counter() - t0)
+        fit = partial(shared_fitter(time_limit_s).fit, model=model)
+    return [fit(img, mask=m, start=s, background_rms=float(r), **kwargs)
+            for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
 
 
 def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,

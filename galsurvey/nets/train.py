@@ -25,7 +25,7 @@ from tqdm import tqdm
 from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
-from ..evaluate import parameter_errors
+from ..evaluate import parameter_errors, scaled_sigma
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from .architectures import build_network
@@ -188,9 +188,7 @@ def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task, sig
     targets = data.targets[has].numpy()
     truth = task.decode(targets, np.zeros_like(targets))
     for p in task.parameters:
-        err = parameter_errors(pred[p], truth[p], p)
-        relative = p.rsplit("_", 1)[-1] in ("re", "n")
-        yield p, err, pred[f"{p}_err"] / (truth[p] if relative else 1.0)
+        yield p, parameter_errors(pred[p], truth[p], p), scaled_sigma(pred[f"{p}_err"], truth[p], p)
 
 
 def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task) -> dict:
