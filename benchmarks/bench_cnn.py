@@ -42,10 +42,11 @@ def main():
     parser.add_argument("--output", type=Path, default=None)
     args = parser.parse_args()
 
-    from galsurvey.config import SimulationConfig
+    from galsurvey.config import PipelineConfig
     from galsurvey.conventions import mag_to_flux
+    from galsurvey.infer import infer
+    from galsurvey.io.stamp_inputs import read_stamp_input
     from galsurvey.io.stamps import open_stamps
-    from galsurvey.measure import cnn_measure, read_stamp_input
     from galsurvey.nets.architectures import build_network
     from galsurvey.nets.device import bf16_available, set_threads
     from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
@@ -84,10 +85,10 @@ def main():
     out["chi2_check_stamps_per_s"] = round(_rate(check, args.n, repeat=1), 1)
     inp = read_stamp_input(args.stamps)
     t0 = time.perf_counter()
-    cnn_measure(ModelSet.load(), inp)
+    infer(ModelSet.load(), inp)
     out["measure_cnn_and_chi2_stamps_per_s"] = round(len(stamps) / (time.perf_counter() - t0), 1)
 
-    config = SimulationConfig()
+    config = PipelineConfig()
     truth = stamps.truth().iloc[:args.n_render]
     peak, flux, chi2 = [], [], []
     for row in truth.itertuples():

@@ -61,12 +61,14 @@ def run(path: Path, out: Path, *, workers: int, baseline: str = "none") -> dict:
 
 
 def accuracy(path: Path, out: Path) -> dict:
+    from galsurvey.config import PipelineConfig
     from galsurvey.evaluate import mosaic_accuracy
 
     catalog = pd.read_parquet(out / "catalog.parquet")
     truth = pd.read_parquet(path.with_name(path.name.replace(".fits", "_truth.parquet")))
     side = int(path.stem.removeprefix("mosaic"))
-    result = mosaic_accuracy(catalog, truth, side, side)
+    result = mosaic_accuracy(catalog, truth, side, side,
+                             pixel_scale_arcsec=PipelineConfig().instrument.pixel_scale_arcsec)
     stamps = json.loads((REPO / "docs/results/sersic/metrics.json").read_text())["overall"]
     result["stamp_dispersion"] = {k: stamps[k]["dispersion"] for k in result["overall"]}
     result["ratio_to_stamps"] = {k: result["overall"][k]["dispersion"] / stamps[k]["dispersion"]

@@ -29,7 +29,8 @@ def main():
     truth = pd.read_parquet(args.truth)
     inside = truth.x.between(64, args.nx - 64) & truth.y.between(64, args.ny - 64)
     samples = {"stars": truth[(truth.type == "star") & inside],
-               "isolated single-Sérsic galaxies": truth[isolated_galaxies(truth, args.nx, args.ny)]}
+               "isolated single-Sérsic galaxies": truth[isolated_galaxies(truth, args.nx, args.ny,
+                                                                          pixel_scale_arcsec=0.06)]}
     pd.set_option("display.width", 200)
     pd.set_option("display.max_columns", None)
     for name, sample in samples.items():

@@ -7,19 +7,29 @@ becomes one line on stderr and exit status 2; anything else is a bug and keeps i
 from __future__ import annotations
 
 import dataclasses
-import json
+import re
 import sys
 from pathlib import Path
 
 import click
 
 from . import __version__
-from .config import DEPTH_PRESETS, SimulationConfig, dump_config, load_config
+from .config import DEPTH_PRESETS, PipelineConfig, dump_config, load_config
 from .errors import GalSurveyError
 
 __all__ = ["cli", "main", "run_main"]
 
-_CONFIG = click.option("--config", "config_path", type=click.Path(dir_okay=False, path_type=Path),
+#: The command-line spelling of the library arguments that error messages name (GalSurveyError.arguments).
+_OPTION_OF_ARGUMENT = {
+    "bd_model_dir": "--bd-model", "bulge_disk_dir": "--bd-model", "cluster": "--cluster", "fit_init": "--fit-init",
+    "fit_time_limit_s": "--fit-time-limit", "first": "--first", "hdu": "--hdu", "model": "--model",
+    "model_dir": "--model", "sersic_dir": "--model", "n": "--n", "noise_map": "--noise-map", "nx": "--size NX",
+    "ny": "--size NY", "out_dir": "-o", "outdir": "--outdir", "overwrite": "--overwrite",
+    "pixel_scale_arcsec": "--pixel-scale", "psf": "--psf", "psf_path": "--psf", "resume": "--resume",
+    "rms": "--rms", "scheduler": "--scheduler", "seed": "--seed", "weight": "--weight", "zero_point": "--zero-point",
+}
+
+_CONFIG = click.option("--config", "--pipeline", "config_path", type=click.Path(dir_okay=False, path_type=Path),
                        help="Pipeline YAML (default: built-in CANDELS-Wide F160W, as pipelines/candels_f160w.yaml).")
 _DEPTH = click.option("--depth", type=click.Choice(sorted(DEPTH_PRESETS)),
                       help="CANDELS depth preset for the noise (overrides the config's noise depth).")
@@ -30,7 +40,7 @@ _OVERWRITE = click.option("--overwrite", is_flag=True,
 _QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
 
 
-def _resolve_config(config_path: Path | None, depth: str | None) -> SimulationConfig:
+def _resolve_config(config_path: Path | None, depth: str | None) -> PipelineConfig:
     config = load_config(config_path)
     if depth is not None:
         config = config.replace(noise=dataclasses.replace(config.noise, **DEPTH_PRESETS[depth]))
@@ -137,28 +147,31 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
 @click.option("--fit-init", type=click.Choice(["moments", "cnn"]), default="moments", show_default=True,
               help="Starting values of the classical fits.")
 @click.option("--first", type=click.IntRange(min=1), default=None, help="Measure only the first N stamps.")
-@click.option("--fit-time-limit", type=click.FloatRange(min=0, min_open=True), default=60.0, show_default=True,
-              help="Stop a classical fit after this many seconds (status timed_out).")
+@click.option("--fit-time-limit", "fit_time_limit_s", type=click.FloatRange(min=0, min_open=True), default=60.0,
+              show_default=True, help="Stop a classical fit after this many seconds (status timed_out).")
 @click.option("--psf", "psf_path", type=click.Path(dir_okay=False, path_type=Path),
-              help="PSF FITS image (default: the store's PSF, or the F160W model for FITS input).")
-@click.option("--pixel-scale", type=float, default=None, help="Pixel scale, arcsec (default: from the input).")
-@click.option("--zeropoint", type=float, default=None, help="AB zero point (default: from the input).")
+              help="PSF FITS image (default: the store's PSF, or the configured instrument's for FITS input).")
+@click.option("--pixel-scale", "pixel_scale_arcsec", type=float, default=None,
+              help="Pixel scale, arcsec (default: from the input).")
+@click.option("--zero-point", "--zeropoint", "zero_point", type=float, default=None,
+              help="AB zero point (default: from the input).")
 @click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Single-Sérsic model directory (default: the shipped one).")
 @click.option("--bd-model", "bd_model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Bulge + disk model directory, with the class head (default: the shipped one).")
+@_CONFIG
 @_WORKERS
 @_OVERWRITE
 @_QUIET
-def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit, psf_path, pixel_scale, zeropoint,
-                model_dir, bd_model_dir, workers, overwrite, quiet):
-    """Measure the stamps in STAMPS (a stamp store, a FITS cube or a 2-D FITS stamp)."""
+def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit_s, psf_path, pixel_scale_arcsec,
+                zero_point, model_dir, bd_model_dir, config_path, workers, overwrite, quiet):
+    """Measure the stamps in STAMPS (a stamp store, a run's cutouts.zarr, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
-    result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale,
-                     zero_point=zeropoint, model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init,
-                     first=first, fit_time_limit_s=fit_time_limit, workers=workers, overwrite=overwrite,
-                     progress=not quiet)
+    result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
+                     zero_point=zero_point, config=load_config(config_path), model_dir=model_dir,
+                     bd_model_dir=bd_model_dir, fit_init=fit_init, first=first, fit_time_limit_s=fit_time_limit_s,
+                     workers=workers, overwrite=overwrite, progress=not quiet)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
     if result.fit_seconds is not None:
@@ -206,12 +219,12 @@ def _hdu(value: str | None):
 @click.option("--rms", type=click.Path(dir_okay=False, path_type=Path), help="Background rms map (e-/s).")
 @click.option("--psf", type=click.Path(dir_okay=False, path_type=Path),
               help="PSF FITS image at the mosaic's pixel scale (default: the pipeline's F160W model).")
-@click.option("--zeropoint", type=float, default=None, help="AB zero point (default: PHOTZP or MAGZERO).")
+@click.option("--zero-point", "--zeropoint", "zero_point", type=float, default=None,
+              help="AB zero point (default: PHOTZP or MAGZERO).")
 @click.option("--hdu", default=None, help="HDU of the image, number or name (default: the first 2-D image).")
 @click.option("--baseline", type=click.Choice(["none", "sample", "all"]), default=None,
               help="Classical fit for no objects, a sample, or all (default: the pipeline's run.baseline).")
-@click.option("--pipeline", "pipeline", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Pipeline YAML (default: built-in, as pipelines/candels_f160w.yaml).")
+@_CONFIG
 @click.option("--scheduler", default=None, metavar="ADDRESS", help="Use a running Dask scheduler (tcp://host:port).")
 @click.option("--cluster", type=click.Choice(["slurm", "pbs"]), default=None,
               help="Start Dask workers as batch jobs (dask-jobqueue; the pipeline's cluster: section).")
@@ -221,7 +234,7 @@ def _hdu(value: str | None):
 @click.option("--resume", is_flag=True, help="Continue a run in OUTDIR: only unfinished tiles are processed.")
 @click.option("--overwrite", is_flag=True, help="Delete the previous run in OUTDIR first (only a galsurvey run).")
 @_QUIET
-def run_cmd(mosaic, outdir, weight, rms, psf, zeropoint, hdu, baseline, pipeline, scheduler, cluster, dry_run,
+def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_path, scheduler, cluster, dry_run,
             workers, resume, overwrite, quiet):
     """Detect, measure and fit every source of MOSAIC into a Parquet catalog (see docs/pipeline.md).
 
@@ -234,13 +247,14 @@ def run_cmd(mosaic, outdir, weight, rms, psf, zeropoint, hdu, baseline, pipeline
 
         if cluster is None:
             raise click.UsageError("--dry-run prints a batch job script: give --cluster slurm or --cluster pbs")
-        click.echo(job_script(cluster, load_config(pipeline).cluster), nl=False)
+        click.echo(job_script(cluster, load_config(config_path).cluster), nl=False)
         return
     if outdir is None:
         stem = mosaic.name[:-5] if mosaic.name.endswith(".fits") else mosaic.stem
         outdir = mosaic.with_name(f"{stem}_galsurvey")
-    result = run(mosaic, outdir, weight=weight, rms=rms, psf=psf, zeropoint=zeropoint, hdu=_hdu(hdu),
-                 baseline=baseline, pipeline=pipeline, scheduler=scheduler, cluster=cluster, workers=workers,
+    result = run(mosaic, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=_hdu(hdu),
+                 baseline=baseline, config=load_config(config_path), scheduler=scheduler, cluster=cluster,
+                 workers=workers,
                  resume=resume, overwrite=overwrite, progress=not quiet, echo=click.echo)
     done = result.n_tiles - len(result.failed)
     click.echo(f"{result.n_objects} objects in {done}/{result.n_tiles} tiles"
@@ -256,9 +270,6 @@ def run_cmd(mosaic, outdir, weight, rms, psf, zeropoint, hdu, baseline, pipeline
         raise click.exceptions.Exit(EXIT_INCOMPLETE)
 
 
-_DEMO_MARKER = "galsurvey-demo.json"
-
-
 @cli.command("demo")
 @click.option("-o", "--outdir", type=click.Path(file_okay=False, path_type=Path), default=Path("galsurvey-demo"),
               show_default=True, help="Directory for the demo's outputs (a previous demo there is replaced).")
@@ -268,31 +279,27 @@ _DEMO_MARKER = "galsurvey-demo.json"
 @_QUIET
 def demo_cmd(outdir, size, workers, quiet):
     """Simulate a small CANDELS-like mosaic, run the whole pipeline on it and compare with the truth."""
-    import pandas as pd
+    from .demo import demo
 
-    from .errors import OutputExistsError
-    from .evaluate import mosaic_accuracy
-    from .pipeline import run
-    from .sim.mosaic import simulate_mosaic
-
-    if outdir.exists() and not (outdir / _DEMO_MARKER).exists():
-        raise OutputExistsError(f"{outdir} exists and is not a galsurvey demo directory; choose another --outdir")
-    outdir.mkdir(parents=True, exist_ok=True)
-    (outdir / _DEMO_MARKER).write_text(json.dumps({"galsurvey_version": __version__, "mosaic": "mosaic.fits"}))
-    sim = simulate_mosaic(outdir / "mosaic.fits", size, size, seed=2017, noise_map="weight", overwrite=True,
-                          progress=not quiet)
-    click.echo(f"simulated {sim.path} ({sim.nx}x{sim.ny} px, {sim.n_objects} objects; truth {sim.truth_path})")
-    result = run(sim.path, outdir / "run", weight=sim.noise_map_path, baseline="sample", workers=workers,
-                 overwrite=True, progress=not quiet, echo=click.echo)
-    catalog = pd.read_parquet(result.catalog)
-    acc = mosaic_accuracy(catalog, pd.read_parquet(sim.truth_path), sim.nx, sim.ny)
-    click.echo(f"catalog: {result.catalog} ({result.n_objects} objects, {result.n_fitted} with the classical fit; "
-               f"{result.seconds:.1f} s)\nreport: {result.report}")
+    result = demo(outdir, size=size, workers=workers, progress=not quiet, echo=click.echo)
+    run, acc = result.run, result.accuracy
+    click.echo(f"catalog: {run.catalog} ({run.n_objects} objects, {run.n_fitted} with the classical fit; "
+               f"{run.seconds:.1f} s)\nreport: {run.report}")
     if acc["n_isolated"]:
         disp = ", ".join(f"{k.removeprefix('cnn_')} {v['dispersion']:.3f}" for k, v in acc["overall"].items())
         click.echo(f"CNN against the truth, {acc['n_isolated']} isolated galaxies of 18-23 mag: "
                    f"{100 * acc['completeness']:.0f}% detected; dispersion {disp} "
                    f"(mag, q absolute; re, n relative; pa in degrees)")
+
+
+def _message(exc: GalSurveyError) -> str:
+    """The error's message with the library's argument names it quotes written as this command's options."""
+    message = str(exc)
+    for argument in exc.arguments:
+        option = _OPTION_OF_ARGUMENT.get(argument)
+        if option is not None:
+            message = re.sub(rf"(?<![\w.-]){re.escape(argument)}(?![\w-])", option, message)
+    return message
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -311,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         click.echo(f"galsurvey: error: {exc.format_message()}", err=True)
         return 2
     except GalSurveyError as exc:
-        click.echo(f"galsurvey: error: {exc}", err=True)
+        click.echo(f"galsurvey: error: {_message(exc)}", err=True)
         return 2
     return 0
 

@@ -25,11 +25,12 @@ WORKER_TIMEOUT_S = 600
 
 def _jobqueue_class(kind: str):
     if kind not in BATCH_SYSTEMS:
-        raise InputError(f"--cluster must be one of {', '.join(BATCH_SYSTEMS)}, got {kind!r}")
+        raise InputError(f"cluster must be one of {', '.join(BATCH_SYSTEMS)}, got {kind!r}", arguments=("cluster",))
     try:
         import dask_jobqueue
     except ImportError:
-        raise InputError("--cluster needs dask-jobqueue: pip install 'galsurvey[cluster]'") from None
+        raise InputError("cluster needs dask-jobqueue: pip install 'galsurvey[cluster]'",
+                         arguments=("cluster",)) from None
     return dask_jobqueue.SLURMCluster if kind == "slurm" else dask_jobqueue.PBSCluster
 
 
@@ -65,7 +66,7 @@ def connect(*, scheduler: str | None = None, cluster: str | None = None, workers
 
     config = config or ClusterConfig()
     if scheduler is not None and cluster is not None:
-        raise InputError("give either --scheduler or --cluster, not both")
+        raise InputError("give either scheduler or cluster, not both", arguments=("scheduler", "cluster"))
     if scheduler is not None:
         try:
             client = Client(scheduler, timeout="30s")

@@ -16,17 +16,22 @@ Every table, store and function of galsurvey uses these conventions:
 * **Pixels**: 0-based NumPy coordinates, ``x`` = column, ``y`` = row; the centre of pixel
   ``[j, i]`` is at ``(x, y) = (i, j)``. GalSim images here are 1-based (``x_galsim = x + 1``)
   and so is Imfit.
+* **Bulge + disk total radius** ``total_re``: the semi-major axis of the ellipse with the
+  disk's ``q`` and ``pa`` that holds half of the summed (unconvolved, untruncated) light
+  (:func:`bulge_disk_total_re`).
 * **Stamps** are ``STAMP_SIZE`` square; their nominal centre is pixel
   ``(STAMP_CENTER, STAMP_CENTER) = (64, 64)``, the pixel a cutout is centred on.
 """
 
 import numpy as np
+from scipy.special import gammainc, gammaincinv
 
 __all__ = [
     "CLASSES",
     "SERSIC_PARAMETERS",
     "STAMP_CENTER",
     "STAMP_SIZE",
+    "bulge_disk_total_re",
     "flux_to_mag",
     "galsim_beta_deg_to_pa",
     "imfit_to_sersic",
@@ -138,3 +143,52 @@ def imfit_to_sersic(params: dict, *, zero_point, pixel_scale_arcsec):
         "q": q,
         "pa_deg": float(wrap_pa(params["PA"])),
     }
+
+
+def _enclosed_fraction_in_ellipse(radius, *, re, n, q, pa_deg, q_ap, pa_ap_deg, n_phi=180):
+    """Fraction of a Sérsic's light inside ellipses of semi-major ``radius`` and shape (q_ap, pa_ap).
+
+    Integrates along rays of the aperture ellipse: in the direction at angle phi the ray
+    meets the Sérsic's own isophote of elliptical radius ``radius * g(phi)``; the light in
+    the wedge is the Sérsic's enclosed-light function there.
+    """
+    b = gammaincinv(2.0 * n, 0.5)
+    dpa = np.deg2rad(pa_deg - pa_ap_deg)
+
+    def galaxy_frame(phi):
+        # Point of the unit aperture ellipse (major axis along +y) in the galaxy's frame.
+        u, v = q_ap * np.cos(phi), np.sin(phi)
+        return u * np.cos(dpa) + v * np.sin(dpa), -u * np.sin(dpa) + v * np.cos(dpa)
+
+    # In the galaxy's circularized frame (x/q, y) the isophotes are circles and equal angles
+    # hold equal light; weight each aperture ray by the circularized angle it spans.
+    edges = np.linspace(0.0, 2 * np.pi, n_phi + 1)
+    xe, ye = galaxy_frame(edges)
+    dtheta = np.diff(np.unwrap(np.arctan2(ye, xe / q))) / (2 * np.pi)
+    x, y = galaxy_frame(0.5 * (edges[1:] + edges[:-1]))
+    g = np.sqrt((x / q) ** 2 + y**2)  # elliptical radius of the ray's unit point
+    r = np.multiply.outer(np.atleast_1d(radius), g) / re
+    return np.sum(gammainc(2.0 * n, b * r ** (1.0 / n)) * dtheta, axis=-1)
+
+
+def bulge_disk_total_re(p: dict) -> float:
+    """Total half-light radius of a bulge + disk, arcsec.
+
+    Defined as the semi-major axis of the ellipse, with the disk's axis ratio and position
+    angle, that holds half of the total (unconvolved, untruncated) light.
+    """
+    from scipy.optimize import brentq
+
+    weights = {"bulge": p["bt"], "disk": 1.0 - p["bt"]}
+
+    def half_light_gap(radius):
+        total = 0.0
+        for c, w in weights.items():
+            if w > 0:
+                total += w * _enclosed_fraction_in_ellipse(
+                    radius, re=p[f"{c}_re"], n=p[f"{c}_n"], q=p[f"{c}_q"], pa_deg=p[f"{c}_pa"],
+                    q_ap=p["disk_q"], pa_ap_deg=p["disk_pa"])[0]
+        return total - 0.5
+
+    hi = 20.0 * max(p["bulge_re"], p["disk_re"])
+    return float(brentq(half_light_gap, 1e-4, hi, xtol=1e-6))

@@ -9,7 +9,20 @@ __all__ = ["ConfigError", "GalSurveyError", "InputError", "OutputExistsError"]
 
 
 class GalSurveyError(Exception):
-    """Base class of the errors that are the user's to fix, not ours."""
+    """Base class of the errors that are the user's to fix, not ours.
+
+    Parameters
+    ----------
+    message : str
+        What is wrong and what to do, as one sentence.
+    arguments : tuple of str, optional
+        The arguments the message names, as the Python API spells them (``zero_point``,
+        ``fit_time_limit_s``): the command line writes its own option names in their place.
+    """
+
+    def __init__(self, message: str = "", *, arguments: tuple[str, ...] = ()):
+        super().__init__(message)
+        self.arguments = tuple(arguments)
 
 
 class InputError(GalSurveyError, ValueError):

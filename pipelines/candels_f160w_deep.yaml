@@ -3,7 +3,7 @@
 instrument:
   name: HST WFC3/IR F160W, CANDELS mosaic
   pixel_scale_arcsec: 0.06
-  zero_point_ab: 25.9463
+  zero_point: 25.9463
   wavelength_nm: 1545.0
   diameter_m: 2.4
   obscuration: 0.33

@@ -1,6 +1,6 @@
 # galsurvey run on a SLURM cluster: the CANDELS-Wide defaults plus a cluster: section.
-#   galsurvey run mosaic.fits --weight mosaic_wht.fits --pipeline pipelines/cluster_slurm.yaml --cluster slurm
-#   galsurvey run mosaic.fits --pipeline pipelines/cluster_slurm.yaml --cluster slurm --dry-run   # the job script
+#   galsurvey run mosaic.fits --weight mosaic_wht.fits --config pipelines/cluster_slurm.yaml --cluster slurm
+#   galsurvey run mosaic.fits --config pipelines/cluster_slurm.yaml --cluster slurm --dry-run   # the job script
 # Sections left out take their defaults (galsurvey config --config pipelines/cluster_slurm.yaml prints them all).
 # The output directory must be on a file system the compute nodes share with the submitting host.
 run:

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from galsurvey.config import TrainingConfig
-from galsurvey.conventions import mag_to_flux, wrap_pa_difference
+from galsurvey.conventions import bulge_disk_total_re, mag_to_flux, wrap_pa_difference
 from galsurvey.errors import ConfigError, InputError
 from galsurvey.evaluate import evaluate, evaluate_classes
 from galsurvey.fit.bulge_disk import fit_bulge_disk
@@ -20,7 +20,6 @@ from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS, decode_bulge_disk, encode_bulge_disk
 from galsurvey.nets.train import train
 from galsurvey.sim.noise import noise_field
-from galsurvey.sim.profiles import bulge_disk_total_re
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp, simulate_stamps
 

@@ -3,24 +3,24 @@ from pathlib import Path
 
 import pytest
 
-from galsurvey.config import SersicPriors, SimulationConfig, config_from_dict, dump_config, load_config
+from galsurvey.config import PipelineConfig, SersicPriors, config_from_dict, dump_config, load_config
 from galsurvey.errors import ConfigError, InputError
 
 PIPELINES = Path(__file__).parents[1] / "pipelines"
 
 
 def test_default_pipeline_file_is_the_builtin_default():
-    assert load_config(PIPELINES / "candels_f160w.yaml") == SimulationConfig()
+    assert load_config(PIPELINES / "candels_f160w.yaml") == PipelineConfig()
 
 
 def test_deep_pipeline_changes_only_the_depth():
     deep = load_config(PIPELINES / "candels_f160w_deep.yaml")
     assert deep.noise.depth_5sigma_ab == 27.7
-    assert deep.replace(noise=SimulationConfig().noise) == SimulationConfig()
+    assert deep.replace(noise=PipelineConfig().noise) == PipelineConfig()
 
 
 def test_dump_load_round_trip(tmp_path):
-    config = SimulationConfig(sersic=dataclasses.replace(SersicPriors(), n_range=(0.5, 4.0), n_grid_size=0))
+    config = PipelineConfig(sersic=dataclasses.replace(SersicPriors(), n_range=(0.5, 4.0), n_grid_size=0))
     path = tmp_path / "c.yaml"
     path.write_text(dump_config(config))
     assert load_config(path) == config
@@ -57,4 +57,4 @@ def test_unreadable_or_invalid_yaml(tmp_path):
 
 def test_configs_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
-        SimulationConfig().noise.depth_5sigma_ab = 20.0
+        PipelineConfig().noise.depth_5sigma_ab = 20.0

@@ -5,7 +5,7 @@ import warnings
 import numpy as np
 from astropy.stats import sigma_clipped_stats
 
-from galsurvey.config import DetectionConfig, SimulationConfig
+from galsurvey.config import DetectionConfig, PipelineConfig
 from galsurvey.conventions import STAMP_CENTER
 from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, windowed_centroids
 from galsurvey.sim.stamps import render_stamp
@@ -32,7 +32,7 @@ def test_windowed_centroid_of_a_gaussian():
 
 
 def test_detect_finds_a_rendered_galaxy_where_it_is():
-    config = SimulationConfig()
+    config = PipelineConfig()
     truth = {"mag": 20.0, "re": 0.3, "n": 1.5, "q": 0.5, "pa": 30.0, "dx": 0.4, "dy": -0.3}
     image = render_stamp("sersic", truth, config, rng=np.random.default_rng(1)).astype(np.float32)
     bad = np.zeros(image.shape, bool)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from galsurvey.conventions import wrap_pa_difference
-from galsurvey.fit.sersic import fit_sersic, fit_stamps
+from galsurvey.fit.batch import fit_stamps
+from galsurvey.fit.sersic import fit_sersic
 from galsurvey.sim.noise import noise_field
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp

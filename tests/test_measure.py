@@ -94,7 +94,7 @@ def test_measure_fits_inputs_and_nan_flags(config, tmp_path):
 def test_measure_bad_inputs(tmp_path):
     no_zp = tmp_path / "nozp.fits"
     fits.PrimaryHDU(np.zeros((128, 128), np.float32), header=fits.Header({"PIXSCALE": 0.06})).writeto(no_zp)
-    with pytest.raises(InputError, match="no PHOTZP or MAGZERO.*give --zeropoint"):
+    with pytest.raises(InputError, match="no PHOTZP or MAGZERO.*give zero_point"):
         measure(no_zp, tmp_path / "x.parquet", progress=False)
     wrong = tmp_path / "wrong.fits"
     fits.PrimaryHDU(np.zeros((2, 100, 100), np.float32),
@@ -116,7 +116,7 @@ def test_fit_started_from_the_cnn(small_set, tmp_path):
     # Started near the answer, the fit lands on the truth within the S/N of these stamps.
     assert np.all(np.abs(df.fit_mag[converged] - truth.mag[converged]) < 0.3)
     assert read_table_metadata(out)["fit_init"] == "cnn"
-    with pytest.raises(InputError, match="--fit-init must be moments or cnn"):
+    with pytest.raises(InputError, match="fit_init must be moments or cnn"):
         measure(small_set, tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
 
 
@@ -127,5 +127,5 @@ def test_fits_over_the_time_limit_are_stopped(small_set, tmp_path):
     assert list(df.fit_status) == ["timed_out"] * 2 and list(df.fit_bd_status) == ["timed_out"] * 2
     assert df.fit_mag.isna().all() and df.cnn_mag.notna().all()
     assert read_table_metadata(out)["fit_time_limit_s"] == 0.05
-    with pytest.raises(InputError, match="--fit-time-limit must be a positive"):
+    with pytest.raises(InputError, match="fit_time_limit_s must be a positive"):
         measure(small_set, tmp_path / "x.parquet", baseline=True, fit_time_limit_s=0, progress=False)

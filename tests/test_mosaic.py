@@ -97,9 +97,9 @@ def test_weight_map_and_determinism(mosaic, tmp_path, small_mosaic_config):
 
 
 def test_bad_mosaic_arguments_leave_nothing_behind(tmp_path):
-    with pytest.raises(InputError, match="--size NX must be an integer number of pixels"):
+    with pytest.raises(InputError, match="nx must be an integer number of pixels"):
         simulate_mosaic(tmp_path / "m.fits", 10, 512, seed=1)
-    with pytest.raises(InputError, match="--noise-map must be rms or weight"):
+    with pytest.raises(InputError, match="noise_map must be rms or weight"):
         simulate_mosaic(tmp_path / "m.fits", 512, 512, seed=1, noise_map="variance")
     assert list(tmp_path.iterdir()) == []
 

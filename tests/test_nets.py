@@ -73,7 +73,7 @@ def test_tiny_cnn_trains_and_loss_falls_and_resumes(tiny_stores, tmp_path):
     result = train(config, tmp_path / "model", base_dir=tiny_stores, progress=False)
     history = json.loads(result.card.read_text())["history"]
     assert history[-1]["train_loss"] < history[0]["train_loss"] - 0.2
-    with pytest.raises(OutputExistsError, match="pass --resume"):
+    with pytest.raises(OutputExistsError, match="pass resume"):
         train(config, tmp_path / "model", base_dir=tiny_stores, progress=False)
     # Stopping after 2 epochs and resuming gives the same weights as the uninterrupted run.
     assert train(config, tmp_path / "again", base_dir=tiny_stores, progress=False, epochs_this_run=2) is None

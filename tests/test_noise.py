@@ -52,7 +52,7 @@ def test_depth_gives_snr_5_for_a_point_source():
     c, radius = psf.shape[0] // 2, model.depth_aperture_radius_arcsec / inst.pixel_scale_arcsec
     yy, xx = np.mgrid[:psf.shape[0], :psf.shape[1]] - c
     aperture = xx**2 + yy**2 <= radius**2
-    signal = mag_to_flux(model.depth_5sigma_ab, inst.zero_point_ab) * psf[aperture].sum()
+    signal = mag_to_flux(model.depth_5sigma_ab, inst.zero_point) * psf[aperture].sum()
     rng = np.random.default_rng(11)
     sums = [field.draw(psf.shape, rng)[aperture].sum() for _ in range(3000)]
     # 3000 draws: the rms of the aperture sums is known to ~1.3%; allow 4%.

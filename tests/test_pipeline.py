@@ -16,7 +16,7 @@ from astropy.io import fits
 from conftest import dask_processes
 
 from galsurvey.cli import main
-from galsurvey.config import DetectionConfig, MosaicConfig, RunConfig, SimulationConfig, dump_config
+from galsurvey.config import DetectionConfig, MosaicConfig, PipelineConfig, RunConfig, dump_config
 from galsurvey.conventions import STAMP_CENTER, wrap_pa_difference
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
@@ -31,7 +31,7 @@ def _pipeline(tmp_path, **mosaic):
     """A pipeline YAML with small tiles, so a small mosaic has several."""
     # 64-px background boxes: with 128-px halos they keep the background of neighbouring tiles identical
     # near the borders (1.5 boxes), as the default 128-px boxes do with the default 256-px halo.
-    config = SimulationConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
+    config = PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
                               detection=DetectionConfig(background_box_px=64),
                               run=dataclasses.replace(RunConfig(), tile_size_px=TILE, halo_px=128,
                                                       max_sources_per_tile=512, baseline_fraction=0.05))
@@ -69,7 +69,7 @@ def dask_cluster():
 def scheduler_run(sky, dask_cluster):
     tmp, sim, pipeline = sky
     out = tmp / "run-scheduler"
-    status = main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
+    status = main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
                    str(pipeline), "--scheduler", dask_cluster, "--baseline", "sample", "--quiet"])
     assert status == 0
     return out
@@ -79,12 +79,12 @@ def test_catalog_matches_the_truth(sky, scheduler_run):
     _, sim, _ = sky
     catalog = pd.read_parquet(scheduler_run / "catalog.parquet")
     truth = pd.read_parquet(sim.truth_path)
-    result = mosaic_accuracy(catalog, truth, sim.nx, sim.ny)
+    result = mosaic_accuracy(catalog, truth, sim.nx, sim.ny, pixel_scale_arcsec=0.06)
     assert result["n_isolated"] >= 20
     assert result["completeness"] >= 0.98
     # Within 0.5 px: all but the odd galaxy blended with a neighbour fainter than the isolation cut.
     assert result["within_half_px"] >= 0.95
-    found = match_catalog(catalog, truth[isolated_galaxies(truth, sim.nx, sim.ny)])
+    found = match_catalog(catalog, truth[isolated_galaxies(truth, sim.nx, sim.ny, pixel_scale_arcsec=0.06)])
     single = found[found.matched & (found.flags_det.astype(int) & 8 == 0)]
     assert len(single) >= 10 and single.separation_px.max() < 0.5
     # The CNN on isolated mosaic galaxies: roughly as on stamps (loose bounds for a handful of objects).
@@ -108,7 +108,8 @@ def test_stars_are_classified_and_get_no_galaxy_parameters(sky, scheduler_run):
     called = stars[stars.class_det == "star"]
     assert (called.flags_det.astype(int) & 256 != 0).all() and called.cnn_mag_det.isna().all()
     assert called.cnn_bt_det.isna().all() and called.fit_status_det.isna().all()
-    galaxies = match_catalog(catalog, truth[isolated_galaxies(truth, sim.nx, sim.ny) & (truth.re > 0.15)])
+    isolated = isolated_galaxies(truth, sim.nx, sim.ny, pixel_scale_arcsec=0.06)
+    galaxies = match_catalog(catalog, truth[isolated & (truth.re > 0.15)])
     galaxies = galaxies[galaxies.matched]
     # Resolved galaxies are galaxies; the odd bright one whose deblended core looks like the PSF is not.
     assert len(galaxies) >= 10 and (galaxies.class_det != "star").mean() >= 0.9
@@ -171,7 +172,7 @@ def test_galsurvey_measure_reads_the_cutouts(scheduler_run, tmp_path):
 def test_same_input_same_catalog_on_a_local_cluster(sky, scheduler_run):
     tmp, sim, pipeline = sky
     out = tmp / "run-local"
-    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
+    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
                  str(pipeline), "--workers", "2", "--baseline", "sample", "--quiet"]) == 0
     _assert_same_catalog(scheduler_run, out)
     assert (out / "report.html").exists() and (out / "report" / "detections.png").exists()
@@ -187,7 +188,7 @@ def test_galaxy_across_a_tile_border_appears_once(tmp_path):
         x0, y0 = TILE - 1 - STAMP_CENTER, 128 - STAMP_CENTER  # centre at x = 255.7, astride the border at 255.5
         hdul[0].data[y0:y0 + 128, x0:x0 + 128] += stamp.astype(np.float32)
     out = tmp_path / "run"
-    assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "1",
+    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "1",
                  "--quiet"]) == 0
     catalog = pd.read_parquet(out / "catalog.parquet")
     near = catalog[np.hypot(catalog.x - 255.7, catalog.y - 128.2) < 20]
@@ -235,7 +236,7 @@ def test_background_is_identical_where_tiles_overlap(sky):
 
 def test_refuses_a_non_empty_outdir_and_resumes_a_finished_run(sky, scheduler_run, capsys):
     tmp, sim, pipeline = sky
-    args = ["run", str(sim.path), "-o", str(scheduler_run), "--weight", str(sim.noise_map_path), "--pipeline",
+    args = ["run", str(sim.path), "-o", str(scheduler_run), "--weight", str(sim.noise_map_path), "--config",
             str(pipeline), "--workers", "1", "--baseline", "sample", "--quiet"]
     before = pd.read_parquet(scheduler_run / "catalog.parquet")
     assert main(args) == 2
@@ -276,7 +277,7 @@ def test_job_script_for_a_batch_cluster(tmp_path):
     pipeline = tmp_path / "cluster.yaml"
     pipeline.write_text("cluster:\n  cores: 4\n  processes: 2\n  memory: 8GB\n  walltime: '02:00:00'\n"
                         "  job_script_prologue: ['source /opt/venv/bin/activate']\n")
-    result = subprocess.run([sys.executable, "-m", "galsurvey.cli", "run", "any.fits", "--pipeline", str(pipeline),
+    result = subprocess.run([sys.executable, "-m", "galsurvey.cli", "run", "any.fits", "--config", str(pipeline),
                              "--cluster", "slurm", "--dry-run"], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     script = result.stdout
@@ -304,6 +305,6 @@ def test_run_on_a_real_slurm_cluster(sky, scheduler_run):
     slurm_pipeline = tmp / "slurm.yaml"
     slurm_pipeline.write_text(yaml.safe_dump(config))
     out = tmp / "run-slurm"
-    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--pipeline",
+    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
                  str(slurm_pipeline), "--cluster", "slurm", "--baseline", "sample", "--quiet"]) == 0
     _assert_same_catalog(scheduler_run, out)

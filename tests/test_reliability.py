@@ -17,7 +17,7 @@ from astropy.io import fits
 from conftest import dask_processes
 
 from galsurvey.cli import main
-from galsurvey.config import DetectionConfig, MosaicConfig, RunConfig, SimulationConfig, dump_config
+from galsurvey.config import DetectionConfig, MosaicConfig, PipelineConfig, RunConfig, dump_config
 from galsurvey.conventions import STAMP_CENTER
 from galsurvey.sim.mosaic import simulate_mosaic
 from galsurvey.sim.stamps import render_stamp
@@ -27,7 +27,7 @@ TILE = 256
 
 def _write_pipeline(path, *, run=None, **mosaic):
     run = {"tile_size_px": TILE, "halo_px": 128, "max_sources_per_tile": 512, **(run or {})}
-    config = SimulationConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
+    config = PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
                               detection=DetectionConfig(background_box_px=64),  # small tiles, small boxes
                               run=dataclasses.replace(RunConfig(), **run))
     path.write_text(dump_config(config))
@@ -52,7 +52,7 @@ def sixteen_tiles(tmp_path_factory):
     sim = simulate_mosaic(tmp / "sky.fits", 1024, 1024, seed=23, config=config, workers=2, progress=False)
     reference = tmp / "reference"
     t0 = time.perf_counter()
-    assert main(["run", str(sim.path), "-o", str(reference), "--pipeline", str(pipeline), "--workers", "2",
+    assert main(["run", str(sim.path), "-o", str(reference), "--config", str(pipeline), "--workers", "2",
                  "--quiet"]) == 0
     return tmp, sim, pipeline, pd.read_parquet(reference / "catalog.parquet"), time.perf_counter() - t0
 
@@ -126,7 +126,7 @@ def _bad_inputs(tmp_path, sim):
         ([no_wcs], "has no celestial WCS"),
         ([big_pixels], "does not match the model's"),
         ([bad_zp], "not a number"),
-        ([m, "--zeropoint", "abc"], "--zeropoint"),
+        ([m, "--zero-point", "abc"], "--zero-point"),
         ([m, "--weight", small_weight], "128x128 pixels but the mosaic"),
         ([m, "--psf", even_psf], "must have odd sizes"),
         ([m, "--psf", negative_psf], "negative pixels"),
@@ -151,9 +151,9 @@ def test_bad_inputs_give_one_line_and_no_output(small, tmp_path, capsys):
 def test_bad_input_on_the_command_line_exits_2(small, tmp_path):
     """The console script itself (a subprocess): usage errors and bad files are one line, exit 2."""
     _, sim, _ = small
-    proc = _galsurvey("run", sim.path, "--zeropoint", "abc", "-o", tmp_path / "out")
+    proc = _galsurvey("run", sim.path, "--zero-point", "abc", "-o", tmp_path / "out")
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 2 and len(err.strip().splitlines()) == 1 and "--zeropoint" in err
+    assert proc.returncode == 2 and len(err.strip().splitlines()) == 1 and "--zero-point" in err
     assert not (tmp_path / "out").exists()
 
 
@@ -178,7 +178,7 @@ def test_integer_image_with_bscale_and_nan_borders(small, tmp_path):
     fits.PrimaryHDU(data.astype(">f8"), header).writeto(float64)
     for image in (path, float64):
         out = tmp_path / f"run-{image.stem}"
-        assert main(["run", str(image), "-o", str(out), "--pipeline", str(pipeline), "--workers", "1", "--quiet"]) == 0
+        assert main(["run", str(image), "-o", str(out), "--config", str(pipeline), "--workers", "1", "--quiet"]) == 0
     a = pd.read_parquet(tmp_path / "run-ints" / "catalog.parquet")
     b = pd.read_parquet(tmp_path / "run-f64" / "catalog.parquet")
     assert len(a) >= 3 and len(a) == len(b)
@@ -196,7 +196,7 @@ def test_zero_sources_give_an_empty_catalog_with_the_full_schema(tmp_path):
                                        faint_density_per_arcmin2=0.0, star_density_per_arcmin2=0.0)
     sim = simulate_mosaic(tmp_path / "empty.fits", 512, 256, seed=4, config=config, workers=1, progress=False)
     out = tmp_path / "run"
-    assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "1", "--quiet"]) == 0
+    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "1", "--quiet"]) == 0
     catalog = pd.read_parquet(out / "catalog.parquet")
     assert len(catalog) == 0 and list(catalog.columns) == [c.name for c in catalog_schema()]
     assert (out / "report.html").exists()
@@ -213,7 +213,7 @@ def test_a_huge_bright_galaxy_across_tiles(tmp_path):
     with fits.open(sim.path, mode="update") as hdul:
         hdul[0].data += galaxy.astype(np.float32)
     out = tmp_path / "run"
-    assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "2", "--quiet"]) == 0
+    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "2", "--quiet"]) == 0
     catalog = pd.read_parquet(out / "catalog.parquet")
     centre = catalog[np.hypot(catalog.x - 384.3, catalog.y - 384.1) < 3]
     assert len(centre) == 1  # once, although its light spans all nine tiles
@@ -233,7 +233,7 @@ def test_a_failing_tile_is_reported_and_the_others_finish(tmp_path, sixteen_tile
     pipeline, _ = _write_pipeline(tmp_path / "p.yaml", galaxy_density_per_arcmin2=40.0,
                                   run={"max_sources_per_tile": limit, "cutout_chunk": 2})
     out = tmp_path / "run"
-    status = main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "2", "--quiet"])
+    status = main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "2", "--quiet"])
     err = capsys.readouterr().err
     assert status == 3, err
     failed = set(per_tile[per_tile > limit].index)
@@ -254,7 +254,7 @@ def test_a_runaway_fit_is_stopped_and_flagged(small, tmp_path):
                                   run={"fit_time_limit_s": 0.001})
     out = tmp_path / "run"
     t0 = time.perf_counter()
-    assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "1",
+    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "1",
                  "--baseline", "all", "--quiet"]) == 0
     catalog = pd.read_parquet(out / "catalog.parquet")
     galaxies = catalog[catalog["class"] != "star"]  # stars are never fitted
@@ -271,7 +271,7 @@ def test_a_runaway_fit_is_stopped_and_flagged(small, tmp_path):
 def test_resume_after_sigkill_gives_the_same_catalog(sixteen_tiles):
     tmp, sim, pipeline, reference, seconds = sixteen_tiles
     out = tmp / "killed"
-    proc = _galsurvey("run", sim.path, "-o", out, "--pipeline", pipeline, "--workers", "2", "--quiet",
+    proc = _galsurvey("run", sim.path, "-o", out, "--config", pipeline, "--workers", "2", "--quiet",
                       start_new_session=True)
     deadline = time.time() + 120
     while not (out / "run.json").exists() and time.time() < deadline:
@@ -284,7 +284,7 @@ def test_resume_after_sigkill_gives_the_same_catalog(sixteen_tiles):
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and its worker processes, at once
         proc.wait()
     print(f"killed {delay:.1f} s after run.json appeared, with {_completed_tiles(out)} of 16 tiles done")
-    assert main(["run", str(sim.path), "-o", str(out), "--pipeline", str(pipeline), "--workers", "2", "--resume",
+    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "2", "--resume",
                  "--quiet"]) == 0
     pd.testing.assert_frame_equal(pd.read_parquet(out / "catalog.parquet"), reference)
     assert not list((out / "catalog.parquet").glob(".*"))  # no partial part left
@@ -294,7 +294,7 @@ def test_a_worker_killed_mid_run_changes_nothing(sixteen_tiles):
     tmp, sim, pipeline, reference, _ = sixteen_tiles
     out = tmp / "worker-killed"
     with dask_processes(2) as (address, procs):
-        run = _galsurvey("run", sim.path, "-o", out, "--pipeline", pipeline, "--scheduler", address, "--quiet")
+        run = _galsurvey("run", sim.path, "-o", out, "--config", pipeline, "--scheduler", address, "--quiet")
         deadline = time.time() + 120
         while _completed_tiles(out) < 2 and run.poll() is None and time.time() < deadline:
             time.sleep(0.05)

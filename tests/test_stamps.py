@@ -57,10 +57,10 @@ def test_stamp_flux_gives_back_the_magnitude(config):
     p = {"mag": 20.0, "re": 0.2, "n": 1.0, "q": 0.6, "pa": 40.0, "dx": 0.2, "dy": -0.3}
     image = render_stamp("sersic", p, config, rng=None)
     # A compact exponential loses < 1e-4 of its light outside 128 px: 0.002 mag tolerance.
-    assert flux_to_mag(image.sum(), config.instrument.zero_point_ab) == pytest.approx(20.0, abs=0.002)
+    assert flux_to_mag(image.sum(), config.instrument.zero_point) == pytest.approx(20.0, abs=0.002)
     noisy = render_stamp("sersic", p, config, rng=np.random.default_rng(0))
     # Background noise (rms 0.0046 e-/s, correlated) on 16384 px: ~2 e-/s on a 100 e-/s galaxy.
-    assert flux_to_mag(noisy.sum(), config.instrument.zero_point_ab) == pytest.approx(20.0, abs=0.05)
+    assert flux_to_mag(noisy.sum(), config.instrument.zero_point) == pytest.approx(20.0, abs=0.05)
 
 
 def test_moments_give_back_q_pa_and_centre_of_a_bright_elongated_galaxy(config):
@@ -108,9 +108,9 @@ def _half_light_in_disk_ellipses(p):
 
 
 def test_bad_arguments(tmp_path, sersic_set):
-    with pytest.raises(InputError, match="--n must be a positive number of stamps, got -1"):
+    with pytest.raises(InputError, match="n must be a positive number of stamps, got -1"):
         simulate_stamps(tmp_path / "x", -1, seed=1)
-    with pytest.raises(InputError, match="--model must be one of"):
+    with pytest.raises(InputError, match="model must be one of"):
         simulate_stamps(tmp_path / "x", 1, seed=1, model="spiral")
     with pytest.raises(OutputExistsError, match="already exists"):
         simulate_stamps(sersic_set, 1, seed=1)

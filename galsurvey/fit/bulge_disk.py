@@ -16,11 +16,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..conventions import imfit_to_sersic, mag_to_flux, sersic_to_imfit, wrap_pa
-from ..sim.psf import remove_pixel_response
-from .sersic import FitData, ImfitSettings, _errors, best_fit, finish_fit, fit_summary, moment_guess, run_imfit
+from ..conventions import bulge_disk_total_re, imfit_to_sersic, mag_to_flux, sersic_to_imfit, wrap_pa
+from ..psf_image import remove_pixel_response
+from .imfit import (
+    FitData,
+    ImfitSettings,
+    best_fit,
+    failed_result,
+    finish_fit,
+    fit_summary,
+    moment_guess,
+    run_imfit,
+    sersic_errors,
+)
 
-__all__ = ["BULGE_DISK_KEYS", "BulgeDiskFitSettings", "bulge_disk_start", "fit_bulge_disk"]
+__all__ = ["BULGE_DISK_KEYS", "BulgeDiskFitSettings", "bulge_disk_start", "failed_bulge_disk", "fit_bulge_disk"]
 
 #: Parameters of a bulge + disk result; each also has an ``_err``.
 BULGE_DISK_KEYS = ("mag", "bt", "bulge_mag", "bulge_re", "bulge_n", "bulge_q", "bulge_pa", "disk_mag", "disk_re",
@@ -39,9 +49,9 @@ class BulgeDiskFitSettings(ImfitSettings):
     """The disk's Sérsic index (exponential), as in the simulation priors."""
 
 
-def _failed(**extra) -> dict:
-    result = {f"{k}{s}": np.nan for k in BULGE_DISK_KEYS for s in ("", "_err")}
-    return {**result, "chi2nu": np.nan, "bic": np.nan, "status": "failed", **extra}
+def failed_bulge_disk(**extra) -> dict:
+    """A bulge + disk result with every parameter and error NaN and status ``failed``."""
+    return failed_result(BULGE_DISK_KEYS, **extra)
 
 
 def bulge_disk_start(single: dict, bt: float = 0.4) -> dict:
@@ -91,8 +101,6 @@ def _model(start: dict, settings: BulgeDiskFitSettings, zero_point: float, scale
 
 def _total_re_and_error(ours: dict, errs: dict) -> tuple[float, float]:
     """Total half-light radius and its error, by finite differences in B/T and the component radii and n."""
-    from ..sim.profiles import bulge_disk_total_re
-
     base = bulge_disk_total_re(ours)
     var = 0.0
     for key in ("bt", "bulge_re", "disk_re", "bulge_n"):
@@ -114,7 +122,7 @@ def _results(values: list, errors, zero_point: float, scale: float) -> dict:
         raw = {"X0": values[0], "Y0": values[1], **dict(zip(_IMFIT_NAMES, values[2 + 5 * i:7 + 5 * i], strict=True))}
         raw_err = dict(zip(_IMFIT_NAMES, errors[2 + 5 * i:7 + 5 * i], strict=True))
         ours = imfit_to_sersic(raw, zero_point=zero_point, pixel_scale_arcsec=scale)
-        comp_err = _errors(raw, raw_err, zero_point, scale)
+        comp_err = sersic_errors(raw, raw_err, zero_point, scale)
         out.update({f"{c}_mag": ours["mag"], f"{c}_re": ours["re_arcsec"], f"{c}_n": ours["n"], f"{c}_q": ours["q"],
                     f"{c}_pa": float(wrap_pa(ours["pa_deg"])), f"{c}_mag_err": comp_err["mag"],
                     f"{c}_re_err": comp_err["re"], f"{c}_n_err": comp_err["n"], f"{c}_q_err": comp_err["q"],
@@ -134,7 +142,7 @@ def _results(values: list, errors, zero_point: float, scale: float) -> dict:
 
 
 def _run_imfit(clean, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
-    result = _failed(chi2nu=np.inf)
+    result = failed_bulge_disk(chi2nu=np.inf)
     try:
         fit, fitter = run_imfit(_model(start, settings, zero_point, scale), clean, sigma, bad, psf, settings.ftol)
     except Exception as exc:  # noqa: BLE001 - a failed fit is a result, not a crash

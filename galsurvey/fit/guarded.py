@@ -18,6 +18,8 @@ import subprocess
 import sys
 import time
 
+from .dispatch import fit_or_fail, model_functions
+
 __all__ = ["GuardedFitter", "shared_fitter"]
 
 _HEADER = struct.Struct("<Q")
@@ -59,11 +61,16 @@ class GuardedFitter:
 
     def fit(self, image, model: str = "sersic", **kwargs) -> dict:
         """``fit_sersic(image, **kwargs)`` (or ``fit_bulge_disk`` for ``model="bulge_disk"``); a fit over the
-        limit gives status ``timed_out`` and NaN parameters."""
-        from .sersic import model_functions
+        limit gives status ``timed_out`` and NaN parameters.
 
+        Parameters
+        ----------
+        image : (S, S) array, e-/s
+        model : {"sersic", "bulge_disk"}
+        **kwargs
+            Those of the model's fit function (``psf``, ``background_rms``, ``zero_point``, ...).
+        """
         _, failed = model_functions(model)
-
         if self._proc is None or self._proc.poll() is not None:
             self.close()
             self._start()
@@ -114,8 +121,6 @@ def shared_fitter(time_limit_s: float) -> GuardedFitter:
 
 def _serve(results_fd: int) -> None:
     """The child's loop: read (image, kwargs), fit, write the result, until stdin closes."""
-    from .sersic import fit_or_fail
-
     stdin = sys.stdin.buffer.fileno()
     with os.fdopen(results_fd, "wb") as out:
         out.write(b"R")

@@ -1,6 +1,11 @@
-"""The survey catalog: its versioned schema and the writer that enforces it.
+"""The catalog contract: every column and flag bit of galsurvey's tables, and the writer that enforces it.
 
-The schema is defined here, once. ``python -m galsurvey.io.catalog`` writes its two
+Every column (name, unit, description, Arrow type) and every flag bit of both tables that
+galsurvey writes is defined here, once: the ``measure`` table of a stamp set
+(:func:`measure_schema`) and the survey catalog of ``galsurvey run`` (:func:`catalog_schema`:
+the detection columns, then the ``measure`` columns, then ``flags``). The flag bits are
+:class:`CnnFlag` (``cnn_flags``) and :class:`CatalogFlag` (``flags``), with the text the docs
+use in :data:`CNN_FLAGS` and :data:`CATALOG_FLAGS`. ``python -m galsurvey.io.catalog`` writes its two
 published forms, ``catalogs/galsurvey-catalog-v{N}.yaml`` (the contract for consumers:
 every column with its Arrow type, unit and description, and the flag bits) and
 ``docs/catalog.md``; a test keeps both equal to what this module generates.
@@ -12,6 +17,7 @@ skip hidden files, so they never see a partial part).
 
 from __future__ import annotations
 
+import enum
 import os
 import sys
 from pathlib import Path
@@ -19,32 +25,86 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from ..conventions import CLASSES, SERSIC_PARAMETERS
 from .tables import Column, write_table
 
-__all__ = ["CATALOG_FLAGS", "SCHEMA_NAME", "SCHEMA_VERSION", "catalog_schema", "part_name", "schema_markdown",
-           "schema_yaml", "write_catalog_part"]
+__all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_DISK", "ID_SHIFT", "NO_GALAXY",
+           "RANGE_MARGIN_MAG", "SCHEMA_NAME", "SCHEMA_VERSION", "CatalogFlag", "CnnFlag", "catalog_schema",
+           "galaxy_rows", "measure_schema", "part_name", "schema_markdown", "schema_yaml", "write_catalog_part"]
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
 SCHEMA_VERSION = 2
 
-#: Bits of the ``flags`` column.
+#: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
+ID_SHIFT = 20
+#: Margin around the model's training magnitudes before :attr:`CatalogFlag.RANGE`, mag.
+RANGE_MARGIN_MAG = 0.5
+#: A bulge + disk fit is preferred over the single Sérsic (``fit_class``) when it lowers the BIC by more.
+DELTA_BIC_BULGE_DISK = 10.0
+
+
+class CnnFlag(enum.IntFlag):
+    """Bits of ``cnn_flags`` (the CNN stage's own flags, in ``measure`` tables and the catalog)."""
+
+    NAN_PIXELS = 1
+    EMPTY = 2
+    STAR = 4
+
+
+class CatalogFlag(enum.IntFlag):
+    """Bits of the catalog's ``flags`` column."""
+
+    EDGE = 1
+    BAD = 2
+    NEIGHBOURS = 4
+    DEBLENDED = 8
+    NOT_DEBLENDED = 16
+    CUT = 32
+    RANGE = 64
+    TIMEOUT = 128
+    STAR = 256
+
+
+#: What each ``cnn_flags`` bit means (the text of the docs and the schema file).
+CNN_FLAGS = {
+    CnnFlag.NAN_PIXELS: "stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu)",
+    CnnFlag.EMPTY: "stamp has no finite pixel: no CNN parameters",
+    CnnFlag.STAR: "classified as a star (class = star): no galaxy parameters, no classical fit",
+}
+#: ``cnn_flags`` bits of the stamps that get no galaxy parameters and no classical fit.
+NO_GALAXY = CnnFlag.EMPTY | CnnFlag.STAR
+
+#: What each ``flags`` bit means.
 CATALOG_FLAGS = {
-    1: "cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked)",
-    2: "cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid",
-    4: "neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them)",
-    8: "deblended from a larger segment",
-    16: "segment larger than detection.deblend_max_area_px: not deblended",
-    32: "segment touches the edge of the region read for its tile (larger than the halo): may be cut",
-    64: "mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on "
-        "(its parameters are extrapolations)",
-    128: "a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)",
-    256: "classified as a star (class = star): no galaxy parameters, not fitted",
+    CatalogFlag.EDGE: "cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked)",
+    CatalogFlag.BAD: "cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid",
+    CatalogFlag.NEIGHBOURS: "neighbouring segments were masked in the cutout (the CNN saw noise there; the fit "
+                            "ignored them)",
+    CatalogFlag.DEBLENDED: "deblended from a larger segment",
+    CatalogFlag.NOT_DEBLENDED: "segment larger than detection.deblend_max_area_px: not deblended",
+    CatalogFlag.CUT: "segment touches the edge of the region read for its tile (larger than the halo): may be cut",
+    CatalogFlag.RANGE: f"mag_kron more than {RANGE_MARGIN_MAG:g} mag outside sersic.mag_range, the magnitudes the "
+                       f"CNN was trained on (its parameters are extrapolations)",
+    CatalogFlag.TIMEOUT: "a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)",
+    CatalogFlag.STAR: "classified as a star (class = star): no galaxy parameters, not fitted",
 }
 
+
+def galaxy_rows(cnn_flags) -> np.ndarray:
+    """Indices of the stamps with galaxy parameters (not empty, not classified as stars): the ones fitted.
+
+    Parameters
+    ----------
+    cnn_flags : (N,) int array
+        The ``cnn_flags`` column.
+    """
+    return np.flatnonzero((np.asarray(cnn_flags) & NO_GALAXY) == 0)
+
+
 _DETECTION = [
-    Column("object_id", "", "identifier, unique in the catalog: tile_id * 2**20 + rank of the source in its tile "
-           "(sorted by y, then x)", "int64"),
+    Column("object_id", "", f"identifier, unique in the catalog: tile_id * 2**{ID_SHIFT} + rank of the source in its "
+           f"tile (sorted by y, then x)", "int64"),
     Column("tile_id", "", "tile that owns the source (its core holds the centroid)", "int32"),
     Column("cutout_index", "", "index of the source's cutout along the arrays of cutouts.zarr", "int64"),
     Column("x", "pixel", "windowed centroid column in the full mosaic, 0-based (pixel centres are integers)",
@@ -69,14 +129,81 @@ _DETECTION = [
     Column("background_rms", "electron/s", "median background rms per pixel in the cutout", "float64"),
 ]
 
+_UNITS = dict(zip(SERSIC_PARAMETERS, ("mag(AB)", "arcsec", "", "", "deg"), strict=True))
+_WHAT = {"mag": "total magnitude", "re": "semi-major half-light radius", "n": "Sérsic index",
+         "q": "axis ratio b/a", "pa": "position angle from +y, counter-clockwise"}
+
+
+def _method_columns(prefix: str, who: str) -> list[Column]:
+    cols = []
+    for p in _UNITS:
+        cols.append(Column(f"{prefix}_{p}", _UNITS[p], f"{who}: {_WHAT[p]}"))
+        cols.append(Column(f"{prefix}_{p}_err", _UNITS[p], f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
+    cols.append(Column(f"{prefix}_chi2nu", "", f"{who}: reduced chi² of the PSF-convolved model against the stamp"))
+    return cols
+
+
+_BULGE_DISK = (
+    ("bd_mag", "mag(AB)", "total magnitude of the bulge + disk model"),
+    ("bt", "", "bulge-to-total flux ratio B/T"),
+    ("bulge_mag", "mag(AB)", "bulge magnitude (inf where B/T = 0)"),
+    ("bulge_re", "arcsec", "bulge semi-major half-light radius"),
+    ("bulge_n", "", "bulge Sérsic index (the bulge is the component with n > 1)"),
+    ("bulge_q", "", "bulge axis ratio b/a"),
+    ("disk_mag", "mag(AB)", "disk magnitude (inf where B/T = 1)"),
+    ("disk_re", "arcsec", "disk (n = 1) semi-major half-light radius"),
+    ("disk_q", "", "disk axis ratio b/a"),
+    ("disk_pa", "deg", "disk position angle from +y, counter-clockwise"),
+    ("total_re", "arcsec", "semi-major half-light radius of the summed light, in ellipses of the disk's q and PA"),
+)
+#: The bulge + disk parameters of a ``measure`` table or catalog (each also with ``_err``), without prefix.
+BULGE_DISK_COLUMNS = tuple(name for name, _, _ in _BULGE_DISK)
+
+
+def _bulge_disk_columns(prefix: str, who: str) -> list[Column]:
+    cols = []
+    for name, unit, what in _BULGE_DISK:
+        cols.append(Column(f"{prefix}_{name}", unit, f"{who}: {what}"))
+        cols.append(Column(f"{prefix}_{name}_err", unit, f"{who}: 1-sigma uncertainty of {prefix}_{name}"))
+    return cols
+
+
+def measure_schema(baseline: bool) -> list[Column]:
+    """Columns of a ``measure`` table, in order (without their Arrow types, which follow the data).
+
+    Parameters
+    ----------
+    baseline : bool
+        Include the classical fits' ``fit_*`` columns.
+    """
+    flags = "; ".join(f"{bit} = {text}" for bit, text in CNN_FLAGS.items())
+    cols = [Column("stamp_index", "", "index of the stamp in the input"), *_method_columns("cnn", "CNN"),
+            *_bulge_disk_columns("cnn", "bulge + disk CNN"),
+            Column("class", "", "CNN classification: star, sersic (one component) or bulge_disk; says which "
+                   "model's columns to trust"),
+            *[Column(f"p_{c}", "", f"CNN probability that the source is {c} (the three sum to 1)") for c in CLASSES],
+            Column("cnn_flags", "", f"bit flags: {flags}")]
+    if baseline:
+        cols += [*_method_columns("fit", "classical Sérsic fit (pyimfit)"),
+                 Column("fit_status", "", "converged, hit_bound, failed or timed_out"),
+                 Column("fit_time_s", "s", "wall time of this fit on one core"),
+                 *_bulge_disk_columns("fit", "classical bulge + disk fit (pyimfit)"),
+                 Column("fit_bd_chi2nu", "", "classical bulge + disk fit: reduced chi²"),
+                 Column("fit_bd_status", "", "bulge + disk fit: converged, hit_bound, failed or timed_out"),
+                 Column("fit_bd_time_s", "s", "wall time of the bulge + disk fit on one core"),
+                 Column("fit_delta_bic", "", "BIC of the Sérsic fit minus BIC of the bulge + disk fit "
+                        "(> 0 favours bulge + disk)"),
+                 Column("fit_class", "", f"the fits' choice: bulge_disk where fit_delta_bic > "
+                        f"{DELTA_BIC_BULGE_DISK:g}, else sersic")]
+    return cols
+
+
 _FIT_TYPES = {"fit_status": "string", "fit_bd_status": "string", "fit_class": "string", "class": "string",
               "cnn_flags": "int32", "stamp_index": "int64"}
 
 
 def catalog_schema() -> list[Column]:
     """Every column of the catalog, in order, with type, unit and description."""
-    from ..measure import measure_schema
-
     measured = [c.with_dtype(_FIT_TYPES.get(c.name, "float64")) for c in measure_schema(baseline=True)
                 if c.name != "stamp_index"]
     for c in measured:
@@ -87,6 +214,7 @@ def catalog_schema() -> list[Column]:
 
 
 def part_name(tile_index: int) -> str:
+    """File name of a tile's catalog part in ``catalog.parquet/``."""
     return f"part-{tile_index:05d}.parquet"
 
 
@@ -149,8 +277,6 @@ def schema_markdown() -> str:
         lines.append(f"| `{c.name}` | {c.dtype} | {c.unit or '–'} | {c.description.replace('|', '/')} |")
     lines += ["", "## Flags", "", "`flags` is the sum of these bits:", "", "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CATALOG_FLAGS.items()]
-    from ..measure import CNN_FLAGS
-
     lines += ["", "`cnn_flags`:", "", "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CNN_FLAGS.items()]
     return "\n".join(lines) + "\n"

@@ -24,7 +24,7 @@ from astropy.wcs.utils import proj_plane_pixel_scales
 
 from ..errors import InputError
 
-__all__ = ["ZERO_POINT_KEYS", "MosaicImage", "open_mosaic", "pixel_scale_arcsec", "zero_point"]
+__all__ = ["ZERO_POINT_KEYS", "MosaicImage", "noise_map_rms", "open_mosaic", "pixel_scale_arcsec", "zero_point"]
 
 _BITPIX = {8: "u1", 16: ">i2", 32: ">i4", 64: ">i8", -32: ">f4", -64: ">f8"}
 ZERO_POINT_KEYS = ("PHOTZP", "MAGZERO", "MAGZPT", "ZEROPNT")
@@ -117,7 +117,8 @@ def _choose_hdu(hdul, path: Path, hdu: int | str | None):
     for i, h in enumerate(hdul):
         if isinstance(h, fits.PrimaryHDU | fits.ImageHDU | fits.CompImageHDU) and h.header.get("NAXIS", 0) >= 2:
             return i, h
-    raise InputError(f"{path} has no image HDU (only tables or empty HDUs); give a FITS image, or --hdu")
+    raise InputError(f"{path} has no image HDU (only tables or empty HDUs); give a FITS image, or hdu",
+                     arguments=("hdu",))
 
 
 def open_mosaic(path: str | os.PathLike, *, hdu: int | str | None = None, what: str = "mosaic") -> MosaicImage:
@@ -147,7 +148,7 @@ def open_mosaic(path: str | os.PathLike, *, hdu: int | str | None = None, what: 
     shape = [header.get(f"{'Z' if compressed else ''}NAXIS{i}", 0) for i in range(1, naxis + 1)]
     if naxis != 2:
         raise InputError(f"{what} {path} HDU {index} is {naxis}-D ({' x '.join(map(str, shape))}); "
-                         f"give a 2-D image (one plane of a cube, e.g. with --hdu or by slicing it)")
+                         f"give a 2-D image (one plane of a cube, e.g. with hdu or by slicing it)", arguments=("hdu",))
     nx, ny = shape
     bitpix = header.get("ZBITPIX" if compressed else "BITPIX")
     if bitpix not in _BITPIX:
@@ -181,6 +182,22 @@ def pixel_scale_arcsec(image: MosaicImage) -> float:
     return float(np.sqrt(scales[0] * scales[1]))
 
 
+def noise_map_rms(values: np.ndarray, kind: str) -> np.ndarray:
+    """The background rms (float32, e-/s) of a section of a noise map: ``kind`` ``"weight"`` (inverse variance)
+    or ``"rms"``. NaN where the map has no usable value (not finite, or not positive).
+
+    Parameters
+    ----------
+    values : (H, W) array
+        A section of the map, as :meth:`MosaicImage.read` gives it.
+    kind : {"weight", "rms"}
+    """
+    good = np.isfinite(values) & (values > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rms = np.where(good, 1.0 / np.sqrt(values) if kind == "weight" else values, np.nan)
+    return rms.astype(np.float32)
+
+
 def zero_point(image: MosaicImage, given: float | None) -> float:
     """The AB zero point: ``given`` if not None, else the header's PHOTZP, MAGZERO, MAGZPT or ZEROPNT.
 
@@ -194,16 +211,18 @@ def zero_point(image: MosaicImage, given: float | None) -> float:
         key = next((k for k in ZERO_POINT_KEYS if k in header), None)
         if key is None:
             raise InputError(f"{image.path} has none of {', '.join(ZERO_POINT_KEYS)} in its header; "
-                             f"give the AB zero point with --zeropoint")
+                             f"give the AB zero point with zero_point", arguments=("zero_point",))
         given = header[key]
         source = f"{image.path} header {key}"
     else:
-        source = "--zeropoint"
+        source = "zero_point"
     try:
         value = float(given)
     except (TypeError, ValueError):
-        raise InputError(f"zero point from {source} is {given!r}, not a number; give --zeropoint") from None
+        raise InputError(f"zero point from {source} is {given!r}, not a number; give zero_point",
+                         arguments=("zero_point",)) from None
     if not np.isfinite(value) or not 5 < value < 45:
-        raise InputError(f"zero point from {source} is {value}; expected an AB zero point between 5 and 45")
+        raise InputError(f"zero point from {source} is {value}; expected an AB zero point between 5 and 45",
+                         arguments=("zero_point",))
     return value
 

@@ -52,12 +52,13 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
     """
     path = Path(path)
     if path.exists() and not overwrite:
-        raise OutputExistsError(f"{path} already exists; choose another output or pass --overwrite")
+        raise OutputExistsError(f"{path} already exists; choose another output or pass overwrite",
+                                arguments=("overwrite",))
     if path.exists():
         allowed = replaceable(path) if replaceable is not None else (path.is_file() and not directory)
         if not allowed:
             raise OutputExistsError(f"{path} exists and is not a galsurvey product of this kind; "
-                                    f"--overwrite will not replace it: choose another output")
+                                    f"overwrite will not replace it: choose another output", arguments=("overwrite",))
     if not path.parent.is_dir():
         raise InputError(f"cannot write {path}: directory {path.parent} does not exist")
     partial = path.with_name(f".{path.name}.partial")

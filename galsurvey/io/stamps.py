@@ -85,7 +85,7 @@ class StampSet:
         return float(self.attrs["instrument"]["pixel_scale_arcsec"])
 
     @property
-    def zero_point_ab(self) -> float:
+    def zero_point(self) -> float:
         return float(self.attrs["instrument"]["zero_point_ab"])
 
     def truth(self):

@@ -158,10 +158,11 @@ class ModelSet:
         sersic = Predictor.load(sersic_dir, bf16=bf16)
         bulge_disk = Predictor.load(bulge_disk_dir if bulge_disk_dir is not None
                                     else shipped_model_dir(SHIPPED_BULGE_DISK_MODEL), bf16=bf16)
-        for predictor, name, option in ((sersic, "sersic", "--model"), (bulge_disk, "bulge_disk", "--bd-model")):
+        for predictor, name, argument in ((sersic, "sersic", "sersic_dir"),
+                                          (bulge_disk, "bulge_disk", "bulge_disk_dir")):
             if predictor.task.name != name:
-                raise InputError(f"the model given with {option} is a {predictor.task.name} model; "
-                                 f"give a {name} model")
+                raise InputError(f"the model given with {argument} is a {predictor.task.name} model; "
+                                 f"give a {name} model", arguments=(argument,))
         if not np.isclose(sersic.pixel_scale_arcsec, bulge_disk.pixel_scale_arcsec) or \
                 sersic.stamp_size != bulge_disk.stamp_size:
             raise InputError("the single-Sérsic and bulge + disk models were trained for different stamps; "
@@ -170,9 +171,11 @@ class ModelSet:
 
     @property
     def cards(self) -> dict:
+        """The model cards, by task name."""
         return {"sersic": self.sersic.card, "bulge_disk": self.bulge_disk.card}
 
     def check_stamps(self, shape, pixel_scale_arcsec) -> None:
+        """Refuse stamps the models were not trained for (see :meth:`Predictor.check_stamps`)."""
         self.sersic.check_stamps(shape, pixel_scale_arcsec)
 
     @torch.inference_mode()

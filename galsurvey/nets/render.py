@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from scipy.special import gamma, gammaincinv
 
-from ..sim.psf import remove_pixel_response
+from ..psf_image import remove_pixel_response
 
 __all__ = ["chi2nu", "render_sersic"]
 

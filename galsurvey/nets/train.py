@@ -25,7 +25,7 @@ from tqdm import tqdm
 from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
-from ..evaluate import parameter_errors, scaled_sigma
+from ..evaluate.metrics import parameter_errors, scaled_sigma
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from .architectures import build_network
@@ -251,7 +251,8 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     out_dir, base_dir = Path(out_dir), Path(base_dir)
     checkpoint_path = out_dir / CHECKPOINT
     if not resume and out_dir.exists() and any((out_dir / f).exists() for f in (CHECKPOINT, WEIGHTS)):
-        raise OutputExistsError(f"{out_dir} already holds a model or checkpoint; pass --resume or choose another -o")
+        raise OutputExistsError(f"{out_dir} already holds a model or checkpoint; pass resume or choose another out_dir",
+                                arguments=("resume", "out_dir"))
     set_threads(config.threads)
     bf16 = use_bf16(config.bf16)
     torch.manual_seed(config.seed)

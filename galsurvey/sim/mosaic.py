@@ -22,8 +22,8 @@ import numpy as np
 from astropy.io import fits
 
 from .. import __version__
-from ..config import SimulationConfig
-from ..conventions import mag_to_flux
+from ..config import PipelineConfig
+from ..conventions import bulge_disk_total_re, mag_to_flux
 from ..errors import InputError
 from ..io.fits import MosaicWriter, mosaic_wcs, wcs_header
 from ..io.outputs import atomic_output
@@ -31,7 +31,7 @@ from ..io.tables import Column, write_table
 from ..parallel import compute
 from .noise import NoiseField, add_source_poisson, noise_field
 from .priors import draw_bulge_disk, log_uniform, n_values
-from .profiles import bulge_disk_profile, bulge_disk_total_re, sersic_profile
+from .profiles import bulge_disk_profile, sersic_profile
 from .psf import build_psf
 from .stamps import _component
 
@@ -83,7 +83,7 @@ def _poisson_count(rng, density, area):
     return int(rng.poisson(density * area))
 
 
-def draw_objects(nx: int, ny: int, seed: int, config: SimulationConfig) -> dict[str, np.ndarray]:
+def draw_objects(nx: int, ny: int, seed: int, config: PipelineConfig) -> dict[str, np.ndarray]:
     """The objects of a mosaic: a dict of equal-length arrays with the truth-schema columns.
 
     Missing values are NaN. Positions are uniform over the mosaic.
@@ -130,7 +130,7 @@ def draw_objects(nx: int, ny: int, seed: int, config: SimulationConfig) -> dict[
         cols["re"][bd_index] = [bulge_disk_total_re({k: v[i] for k, v in bd.items()}) for i in range(len(bd_index))]
         types[bd_index] = "bulge_disk"
     cols["type"] = types
-    cols["flux"] = mag_to_flux(cols["mag"], inst.zero_point_ab)
+    cols["flux"] = mag_to_flux(cols["mag"], inst.zero_point)
     cols["render_radius"] = _render_radius(cols, types, config)
     wcs = mosaic_wcs(nx, ny, ra_deg=mos.ra_center_deg, dec_deg=mos.dec_center_deg,
                      pixel_scale_arcsec=inst.pixel_scale_arcsec)
@@ -149,8 +149,8 @@ def _render_radius(cols, types, config) -> np.ndarray:
     return np.clip(radius, 8, config.mosaic.max_render_radius_px).astype(np.int64)
 
 
-def _object_profile(obj: dict, config: SimulationConfig):
-    zp = config.instrument.zero_point_ab
+def _object_profile(obj: dict, config: PipelineConfig):
+    zp = config.instrument.zero_point
     if obj["type"] == "sersic":
         return sersic_profile(mag=obj["mag"], re_arcsec=obj["re"], n=obj["n"], q=obj["q"], pa_deg=obj["pa"],
                               zero_point=zp)
@@ -174,7 +174,7 @@ def _white_noise(seed: int, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
 
 
 def _render_block(writer: MosaicWriter, x0: int, y0: int, x1: int, y1: int, objects: dict,
-                  config: SimulationConfig, noise: NoiseField, seed: int) -> None:
+                  config: PipelineConfig, noise: NoiseField, seed: int) -> None:
     import galsim
 
     inst = config.instrument
@@ -212,12 +212,12 @@ def _blocks(nx: int, ny: int, size: int):
             yield x0, y0, min(x0 + size, nx), min(y0 + size, ny)
 
 
-def _header(config: SimulationConfig, nx: int, ny: int, seed: int, rms: float) -> fits.Header:
+def _header(config: PipelineConfig, nx: int, ny: int, seed: int, rms: float) -> fits.Header:
     inst, mos = config.instrument, config.mosaic
     header = wcs_header(mosaic_wcs(nx, ny, ra_deg=mos.ra_center_deg, dec_deg=mos.dec_center_deg,
                                    pixel_scale_arcsec=inst.pixel_scale_arcsec))
     header["BUNIT"] = ("ELECTRONS/S", "pixel unit")
-    header["PHOTZP"] = (inst.zero_point_ab, "AB mag of 1 e-/s")
+    header["PHOTZP"] = (inst.zero_point, "AB mag of 1 e-/s")
     header["PIXSCALE"] = (inst.pixel_scale_arcsec, "arcsec/pixel")
     header["EXPTIME"] = (config.noise.exposure_time_s, "effective exposure time (s) of the source noise")
     header["BKGRMS"] = (rms, "per-pixel rms of the background noise, e-/s")
@@ -232,7 +232,7 @@ def _sibling(path: Path, suffix: str) -> Path:
     return path.with_name(f"{stem}{suffix}")
 
 
-def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, config: SimulationConfig | None = None,
+def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, config: PipelineConfig | None = None,
                     noise_map: str | None = None, workers: int | None = None, overwrite: bool = False,
                     progress: bool = True) -> MosaicSimulation:
     """Simulate a CANDELS-like mosaic ``out`` (FITS) and its truth catalog.
@@ -248,15 +248,16 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
     OutputExistsError
         If an output exists and ``overwrite`` is False.
     """
-    config = config or SimulationConfig()
+    config = config or PipelineConfig()
     out = Path(out)
-    for name, side in (("NX", nx), ("NY", ny)):
+    for name, side in (("nx", nx), ("ny", ny)):
         if not isinstance(side, int) or not 64 <= side <= MAX_SIDE:
-            raise InputError(f"--size {name} must be an integer number of pixels in 64..{MAX_SIDE}, got {side}")
+            raise InputError(f"{name} must be an integer number of pixels in 64..{MAX_SIDE}, got {side}",
+                             arguments=(name,))
     if not isinstance(seed, int) or seed < 0:
-        raise InputError(f"--seed must be a non-negative integer, got {seed}")
+        raise InputError(f"seed must be a non-negative integer, got {seed}", arguments=("seed",))
     if noise_map not in (None, "rms", "weight"):
-        raise InputError(f"--noise-map must be rms or weight, got {noise_map!r}")
+        raise InputError(f"noise_map must be rms or weight, got {noise_map!r}", arguments=("noise_map",))
     workers = workers or len(os.sched_getaffinity(0))
     build_psf(config.instrument)  # validates a user PSF before any work
     noise = noise_field(config.noise, config.instrument)

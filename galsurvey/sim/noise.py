@@ -109,7 +109,7 @@ def background_rms(noise: NoiseModel, instrument: Instrument) -> float:
     r = noise.correlation_radius_px
     cp = pairs.shape[0] // 2
     variance_factor = float(np.sum(pairs[cp - r:cp + r + 1, cp - r:cp + r + 1] * rho))
-    sigma_aperture = mag_to_flux(noise.depth_5sigma_ab, instrument.zero_point_ab) * aperture_fraction / 5.0
+    sigma_aperture = mag_to_flux(noise.depth_5sigma_ab, instrument.zero_point) * aperture_fraction / 5.0
     return float(sigma_aperture / np.sqrt(variance_factor))
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from ..config import Instrument
 from ..io.fits import read_psf_image
 
-__all__ = ["Psf", "build_psf", "measure_fwhm_arcsec", "remove_pixel_response"]
+__all__ = ["Psf", "build_psf", "measure_fwhm_arcsec"]
 
 #: Oversampling of the default PSF's internal image relative to the mosaic pixel.
 _OVERSAMPLE = 2
@@ -66,21 +66,6 @@ def measure_fwhm_arcsec(image: np.ndarray, pixel_scale_arcsec: float) -> float:
     fine = ii.drawImage(nx=10 * image.shape[1] + 1, ny=10 * image.shape[0] + 1,
                         scale=pixel_scale_arcsec / 10, method="no_pixel")
     return float(fine.calculateFWHM())
-
-
-def remove_pixel_response(psf: np.ndarray) -> np.ndarray:
-    """An effective (pixel-convolved) PSF image with its pixel response taken out to second order.
-
-    Renderers that integrate the model over pixels themselves (Imfit, the torch renderer)
-    would otherwise count the pixel twice. A box pixel multiplies the spectrum by
-    sinc ≈ 1 − k²/24 per axis, so convolving with δ − ∇²/24 (a 3×3 stencil) removes it.
-    Returned as float64 with sum 1.
-    """
-    from scipy.signal import convolve2d
-
-    stencil = np.array([[0.0, -1.0, 0.0], [-1.0, 28.0, -1.0], [0.0, -1.0, 0.0]]) / 24.0
-    out = convolve2d(np.asarray(psf, dtype=np.float64), stencil, mode="same")
-    return out / out.sum()
 
 
 def _circular_taper(size: int, start: float = 0.6) -> np.ndarray:

@@ -16,8 +16,8 @@ import dask
 import numpy as np
 
 from .. import __version__
-from ..config import SimulationConfig
-from ..conventions import STAMP_CENTER, STAMP_SIZE, mag_to_flux
+from ..config import PipelineConfig
+from ..conventions import STAMP_CENTER, STAMP_SIZE, bulge_disk_total_re, mag_to_flux
 from ..errors import InputError
 from ..io.outputs import atomic_output
 from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, is_stamp_store, write_stamps
@@ -25,7 +25,7 @@ from ..io.tables import Column, write_table
 from ..parallel import compute
 from .noise import add_source_poisson, noise_field
 from .priors import draw_bulge_disk, draw_sersic, draw_star
-from .profiles import bulge_disk_profile, bulge_disk_total_re, sersic_profile
+from .profiles import bulge_disk_profile, sersic_profile
 from .psf import build_psf
 
 __all__ = ["MODELS", "StampSimulation", "render_stamp", "simulate_stamps", "truth_schema"]
@@ -96,7 +96,7 @@ def _profile(model: str, p: dict, zero_point: float):
     return bulge_disk_profile(p, zero_point)
 
 
-def render_stamp(model: str, params: dict, config: SimulationConfig, rng: np.random.Generator | None,
+def render_stamp(model: str, params: dict, config: PipelineConfig, rng: np.random.Generator | None,
                  size: int = STAMP_SIZE) -> np.ndarray:
     """One stamp (size, size) float64, e-/s: the PSF-convolved model, plus noise if ``rng``.
 
@@ -106,7 +106,7 @@ def render_stamp(model: str, params: dict, config: SimulationConfig, rng: np.ran
 
     inst = config.instrument
     psf = build_psf(inst)
-    galaxy = galsim.Convolve(_profile(model, params, inst.zero_point_ab), psf.profile)
+    galaxy = galsim.Convolve(_profile(model, params, inst.zero_point), psf.profile)
     # GalSim puts an even image's true centre on a pixel corner (63.5 for 128 px, 0-based).
     offset = (STAMP_CENTER - (size - 1) / 2 + params["dx"], STAMP_CENTER - (size - 1) / 2 + params["dy"])
     image = galaxy.drawImage(nx=size, ny=size, scale=inst.pixel_scale_arcsec, method=psf.draw_method,
@@ -121,7 +121,7 @@ def _stamp_rng(seed: int, index: int) -> np.random.Generator:
     return np.random.default_rng([seed, 1, index])
 
 
-def _render_chunk(directory: str, start: int, model: str, params: dict, config: SimulationConfig,
+def _render_chunk(directory: str, start: int, model: str, params: dict, config: PipelineConfig,
                   seed: int) -> None:
     n = len(params["mag"])
     images = np.empty((n, STAMP_SIZE, STAMP_SIZE), dtype=np.float32)
@@ -131,7 +131,7 @@ def _render_chunk(directory: str, start: int, model: str, params: dict, config: 
     write_stamps(directory, start, images)
 
 
-def draw_parameters(model: str, n: int, seed: int, config: SimulationConfig) -> dict[str, np.ndarray]:
+def draw_parameters(model: str, n: int, seed: int, config: PipelineConfig) -> dict[str, np.ndarray]:
     """All parameters of a stamp set, from its seed alone."""
     rng = np.random.default_rng([seed, 0])
     if model == "sersic":
@@ -144,7 +144,7 @@ def draw_parameters(model: str, n: int, seed: int, config: SimulationConfig) -> 
 
 
 def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "sersic",
-                    config: SimulationConfig | None = None, workers: int | None = None, chunk: int = 64,
+                    config: PipelineConfig | None = None, workers: int | None = None, chunk: int = 64,
                     overwrite: bool = False, progress: bool = True) -> StampSimulation:
     """Simulate ``n`` stamps into the stamp store directory ``out``.
 
@@ -157,7 +157,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
     seed : int
         Seed of everything random; the same seed gives the same store.
     model : {"sersic", "bulge-disk", "star"}
-    config : SimulationConfig, optional
+    config : PipelineConfig, optional
         Instrument, noise and priors; default CANDELS-Wide F160W.
     workers : int, optional
         Processes to render in (default: all cores).
@@ -177,13 +177,13 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
     """
     from astropy.io import fits
 
-    config = config or SimulationConfig()
+    config = config or PipelineConfig()
     if not isinstance(n, int) or n < 1:
-        raise InputError(f"--n must be a positive number of stamps, got {n}")
+        raise InputError(f"n must be a positive number of stamps, got {n}", arguments=("n",))
     if not isinstance(seed, int) or seed < 0:
-        raise InputError(f"--seed must be a non-negative integer, got {seed}")
+        raise InputError(f"seed must be a non-negative integer, got {seed}", arguments=("seed",))
     if model not in MODELS:
-        raise InputError(f"--model must be one of {', '.join(MODELS)}, got {model!r}")
+        raise InputError(f"model must be one of {', '.join(MODELS)}, got {model!r}", arguments=("model",))
     if not 1 <= chunk <= 4096:
         raise InputError(f"chunk must be 1..4096 stamps, got {chunk}")
     workers = workers or len(os.sched_getaffinity(0))
@@ -202,7 +202,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
             "stamp_center": STAMP_CENTER,
             "unit": "electron/s",
             "instrument": {"name": inst.name, "pixel_scale_arcsec": inst.pixel_scale_arcsec,
-                           "zero_point_ab": inst.zero_point_ab, "psf_source": psf.source,
+                           "zero_point_ab": inst.zero_point, "psf_source": psf.source,
                            "psf_fwhm_arcsec": psf.fwhm_arcsec},
             "noise": {"background_rms": rms, "exposure_time_s": config.noise.exposure_time_s,
                       "depth_5sigma_ab": config.noise.depth_5sigma_ab, "correlated": config.noise.correlated},
@@ -219,7 +219,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
         compute(tasks, workers, progress)
         truth = {"stamp_index": np.arange(n), "model": np.full(n, model),
                  **{k: v for k, v in params.items() if k not in ("dx", "dy")},
-                 "flux": mag_to_flux(params["mag"], inst.zero_point_ab),
+                 "flux": mag_to_flux(params["mag"], inst.zero_point),
                  "x": STAMP_CENTER + params["dx"], "y": STAMP_CENTER + params["dy"],
                  "background_rms": np.full(n, rms)}
         write_table(truth, tmp / TRUTH_NAME, schema=truth_schema(model),

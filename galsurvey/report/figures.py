@@ -1,22 +1,19 @@
-"""The HTML report of a run: ``OUTDIR/report.html`` with PNG figures in ``OUTDIR/report/``.
-
-Figures: the detections over a block-averaged image of the mosaic, the distributions of
-the CNN parameters, the CNN against the classical fit for the fitted objects, and a
-gallery of cutouts with the CNN's PSF-convolved model and the residual. Everything is
-read back from the run's outputs (catalog, cutouts, run.json), so the report can be
-remade at any time.
-"""
+"""The figures of a run's report, each drawn from the run's outputs into a PNG file."""
 
 from __future__ import annotations
 
-import html
-import json
 import warnings
 from pathlib import Path
 
 import numpy as np
+import zarr
 
-__all__ = ["write_report"]
+from ..conventions import mag_to_flux
+from ..io.mosaic import open_mosaic
+from ..moments import weighted_centroids
+from ..nets.render import render_sersic
+
+__all__ = ["figure_baseline", "figure_distributions", "figure_gallery", "figure_overview"]
 
 OVERVIEW_PX = 1200
 GALLERY = 8
@@ -24,8 +21,6 @@ GALLERY = 8
 
 def _overview(run: dict, max_px: int = OVERVIEW_PX) -> tuple[np.ndarray, int]:
     """The mosaic block-averaged to at most ``max_px`` a side, read band by band; and the factor."""
-    from .io.mosaic import open_mosaic
-
     m = run["input"]["mosaic"]
     image = open_mosaic(m["path"], hdu=m["hdu"])
     f = max(1, -(-max(image.nx, image.ny) // max_px))
@@ -39,7 +34,7 @@ def _overview(run: dict, max_px: int = OVERVIEW_PX) -> tuple[np.ndarray, int]:
     return out, f
 
 
-def _figure_overview(run, cat, path: Path) -> None:
+def figure_overview(run, cat, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     image, f = _overview(run)
@@ -56,7 +51,7 @@ def _figure_overview(run, cat, path: Path) -> None:
     plt.close(fig)
 
 
-def _figure_distributions(cat, path: Path) -> None:
+def figure_distributions(cat, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     keys = [("mag_kron", "Kron magnitude (AB)"), ("cnn_mag", "CNN magnitude (AB)"), ("cnn_re", "CNN Re (arcsec)"),
@@ -74,7 +69,7 @@ def _figure_distributions(cat, path: Path) -> None:
     plt.close(fig)
 
 
-def _figure_baseline(cat, path: Path) -> bool:
+def figure_baseline(cat, path: Path) -> bool:
     import matplotlib.pyplot as plt
 
     fitted = cat[cat.fit_status.notna() & cat.fit_mag.notna()]
@@ -98,13 +93,8 @@ def _figure_baseline(cat, path: Path) -> bool:
     return True
 
 
-def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
+def figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
     import matplotlib.pyplot as plt
-    import zarr
-
-    from .conventions import mag_to_flux
-    from .moments import weighted_centroids
-    from .nets.render import render_sersic
 
     good = cat[cat.cnn_mag.notna() & (cat["flags"] == 0)].sort_values("cnn_mag")
     if good.empty:
@@ -137,51 +127,3 @@ def _figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return True
-
-
-def write_report(outdir) -> Path:
-    """Write ``OUTDIR/report.html`` and its figures from a finished run; returns the HTML path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import pandas as pd
-
-    outdir = Path(outdir)
-    run = json.loads((outdir / "run.json").read_text())
-    manifest = json.loads((outdir / "manifest.json").read_text())
-    columns = ["x", "y", "mag_kron", "cutout_index", "flags", "fit_status", "class",
-               *[f"{m}_{p}" for m in ("cnn", "fit") for p in ("mag", "re", "n", "q", "pa")]]
-    cat = pd.read_parquet(outdir / "catalog.parquet", columns=columns)
-    figdir = outdir / "report"
-    figdir.mkdir(exist_ok=True)
-    figures = []
-    if len(cat):
-        _figure_overview(run, cat, figdir / "detections.png")
-        figures.append(("detections.png", "Detections over the mosaic"))
-        _figure_distributions(cat, figdir / "distributions.png")
-        figures.append(("distributions.png", "Distributions of the detection and CNN parameters"))
-        if _figure_baseline(cat, figdir / "cnn_vs_fit.png"):
-            figures.append(("cnn_vs_fit.png", "CNN against the classical fit"))
-        if _figure_gallery(outdir, cat, run, figdir / "gallery.png"):
-            figures.append(("gallery.png", "Cutouts, CNN models and residuals (unflagged objects, bright to faint)"))
-    seconds = [e["seconds"] for e in manifest["completed"].values()]
-    stage_totals = {s: sum(d[s] for d in seconds) for s in (seconds[0] if seconds else {})}
-    m = run["input"]["mosaic"]
-    rows = [("mosaic", f"{m['path']} (HDU {m['hdu']}, {m['nx']} x {m['ny']} px)"),
-            ("objects", f"{len(cat)}"),
-            ("classes", ", ".join(f"{k} {v}" for k, v in cat["class"].value_counts().items())),
-            ("fitted (classical baseline)", f"{int(cat.fit_status.notna().sum())}"),
-            ("tiles", f"{manifest['n_tiles']}"), ("model", f"{run['model']} (sha256 {run['model_sha256'][:12]}…)"),
-            ("bulge + disk model", f"{run['bd_model']} (sha256 {run['bd_model_sha256'][:12]}…)"),
-            ("galsurvey", run["galsurvey_version"]),
-            ("task time per stage (s, summed over tiles)",
-             ", ".join(f"{k} {v:.1f}" for k, v in stage_totals.items()))]
-    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
-    figs = "".join(f'<h2>{html.escape(t)}</h2><img src="report/{f}" alt="{html.escape(t)}">' for f, t in figures)
-    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>galsurvey run report</title>"
-            f"<style>body{{font-family:sans-serif;max-width:1200px;margin:auto}}img{{max-width:100%}}"
-            f"th{{text-align:left;padding-right:1em}}</style></head><body><h1>galsurvey run report</h1>"
-            f"<table>{body}</table>{figs}</body></html>")
-    path = outdir / "report.html"
-    path.write_text(page)
-    return path

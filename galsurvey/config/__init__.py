@@ -1,0 +1,44 @@
+"""Frozen, documented configuration of every galsurvey stage, and its YAML form.
+
+Each stage has one frozen dataclass whose fields carry their unit in the name and are
+checked on construction (:class:`~galsurvey.errors.ConfigError` names the field and the
+allowed range):
+
+- :mod:`.instrument`: :class:`Instrument` (pixel scale, zero point, PSF), :class:`NoiseModel`;
+- :mod:`.simulation`: the simulators' priors and :class:`MosaicConfig`;
+- :mod:`.survey`: :class:`DetectionConfig`, :class:`RunConfig`, :class:`ClusterConfig` and
+  :class:`PipelineConfig`, the whole pipeline's configuration, one section per stage;
+- :mod:`.training`: :class:`TrainingConfig`;
+- :mod:`.loader`: the one YAML loader. The files in ``pipelines/`` are these dataclasses
+  serialized: ``load_config(path)`` reads one, ``dump_config(config)`` writes one back, and
+  the two round-trip.
+
+Defaults are HST WFC3/IR F160W in CANDELS-Wide mosaics.
+"""
+
+from .instrument import DEPTH_PRESETS, Instrument, NoiseModel
+from .loader import config_from_dict, dump_config, load_config, load_training_config
+from .simulation import GALSIM_N_RANGE, BulgeDiskPriors, MosaicConfig, SersicPriors, StarPriors
+from .survey import BASELINE_MODES, ClusterConfig, DetectionConfig, PipelineConfig, RunConfig
+from .training import TrainingConfig
+
+__all__ = [
+    "BASELINE_MODES",
+    "DEPTH_PRESETS",
+    "GALSIM_N_RANGE",
+    "BulgeDiskPriors",
+    "ClusterConfig",
+    "DetectionConfig",
+    "Instrument",
+    "MosaicConfig",
+    "NoiseModel",
+    "PipelineConfig",
+    "RunConfig",
+    "SersicPriors",
+    "StarPriors",
+    "TrainingConfig",
+    "config_from_dict",
+    "dump_config",
+    "load_config",
+    "load_training_config",
+]

@@ -1,0 +1,122 @@
+"""The error definitions shared by evaluation and training: what "error", "bias", "dispersion", "outlier" and
+"coverage" mean for each kind of parameter, and the per-magnitude-bin statistics.
+
+Errors per kind of parameter (``ERRORS``): magnitude, axis ratio and B/T absolute (pred −
+true), radius and Sérsic index relative (pred / true − 1), position angle absolute and
+wrapped to [−90°, 90°). In each 1-mag bin of true (total) magnitude: bias = median error,
+dispersion = 68th percentile of |error − median|, outlier fraction = share of |error|
+above ``OUTLIER``. A single-Sérsic truth table is evaluated on ``mag, re, n, q, pa``
+(``SERSIC_EVALUATED``); a bulge + disk one on ``BULGE_DISK_EVALUATED`` (each component's
+parameters only where it holds at least ``COMPONENT_MIN_FRACTION`` of the light).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from ..conventions import SERSIC_PARAMETERS, wrap_pa_difference
+
+__all__ = ["BULGE_DISK_EVALUATED", "COMPONENT_MIN_FRACTION", "ERRORS", "MAG_BINS", "OUTLIER", "PA_Q_MAX",
+           "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "error_stats", "parameter_errors",
+           "scaled_sigma"]
+
+PARAMETERS = SERSIC_PARAMETERS
+ERRORS = {"mag": "Δmag", "re": "Δre/re", "n": "Δn/n", "q": "Δq", "pa": "ΔPA [deg]", "bt": "ΔB/T"}
+#: Outlier thresholds on |error|, per kind of parameter.
+OUTLIER = {"mag": 0.5, "re": 0.5, "n": 0.5, "q": 0.2, "pa": 30.0, "bt": 0.2}
+#: PA errors are counted only where the shape is measurable (q_true <= this).
+PA_Q_MAX = 0.8
+MAG_BINS = (18.0, 19.0, 20.0, 21.0, 22.0, 23.0)
+#: A bulge (disk) parameter is evaluated only where the true B/T (1 - B/T) is at least this.
+COMPONENT_MIN_FRACTION = 0.2
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    """One evaluated parameter: the measure column ``<method>_<name>`` against the truth column ``truth``."""
+
+    name: str
+    truth: str
+    kind: str
+    where: str = ""
+    select: Callable | None = None  # truth table -> bool array of the rows evaluated
+
+    def rows(self, truth: pd.DataFrame) -> np.ndarray:
+        """Which rows of the truth table this parameter is evaluated on."""
+        return np.ones(len(truth), bool) if self.select is None else np.asarray(self.select(truth), bool)
+
+
+SERSIC_EVALUATED = tuple(
+    Evaluated(p, p, p, *((f"q ≤ {PA_Q_MAX}", lambda t: t.q <= PA_Q_MAX) if p == "pa" else ()))
+    for p in PARAMETERS)
+
+
+def _bulge(t):
+    return t.bt >= COMPONENT_MIN_FRACTION
+
+
+def _disk(t):
+    return t.bt <= 1.0 - COMPONENT_MIN_FRACTION
+
+
+_B, _D = f"B/T ≥ {COMPONENT_MIN_FRACTION}", f"B/T ≤ {1 - COMPONENT_MIN_FRACTION:g}"
+BULGE_DISK_EVALUATED = (
+    Evaluated("bd_mag", "mag", "mag"),
+    Evaluated("bt", "bt", "bt"),
+    Evaluated("bulge_mag", "bulge_mag", "mag", _B, _bulge),
+    Evaluated("bulge_re", "bulge_re", "re", _B, _bulge),
+    Evaluated("bulge_n", "bulge_n", "n", _B, _bulge),
+    Evaluated("bulge_q", "bulge_q", "q", _B, _bulge),
+    Evaluated("disk_mag", "disk_mag", "mag", _D, _disk),
+    Evaluated("disk_re", "disk_re", "re", _D, _disk),
+    Evaluated("disk_q", "disk_q", "q", _D, _disk),
+    Evaluated("disk_pa", "disk_pa", "pa", f"{_D}, disk q ≤ {PA_Q_MAX}", lambda t: _disk(t) & (t.disk_q <= PA_Q_MAX)),
+    Evaluated("total_re", "total_re", "re"),
+)
+
+
+def parameter_errors(pred, true, parameter: str) -> np.ndarray:
+    """Errors of one parameter in the documented sense (relative for radii and indices); arrays or Series.
+
+    A component's parameter (``bulge_re``, ``disk_pa``, ...) is treated as its kind (``re``, ``pa``).
+    """
+    p, t = np.asarray(pred, dtype=float), np.asarray(true, dtype=float)
+    kind = parameter.rsplit("_", 1)[-1]
+    if kind in ("re", "n"):
+        return p / t - 1.0
+    if kind == "pa":
+        return wrap_pa_difference(p - t)
+    return p - t
+
+
+def scaled_sigma(sigma, true, parameter: str) -> np.ndarray:
+    """A 1-sigma error in the units of :func:`parameter_errors` (relative for radii and indices)."""
+    return sigma / true if parameter.rsplit("_", 1)[-1] in ("re", "n") else sigma
+
+
+def error_stats(err: np.ndarray, kind: str) -> dict:
+    """Statistics of the finite errors; ``missing`` counts the non-finite (null) measurements."""
+    finite = np.isfinite(err)
+    missing = int(np.count_nonzero(~finite))
+    err = err[finite]
+    if len(err) == 0:
+        return {"n": 0, "bias": np.nan, "dispersion": np.nan, "outliers": np.nan, "missing": missing}
+    med = float(np.median(err))
+    return {"n": int(len(err)), "bias": med, "dispersion": float(np.percentile(np.abs(err - med), 68)),
+            "outliers": float(np.mean(np.abs(err) > OUTLIER[kind])), "missing": missing}
+
+
+def binned_stats(result: dict, key: str, pred, truth: pd.DataFrame, spec: Evaluated) -> tuple[np.ndarray, np.ndarray]:
+    """Fill ``result["overall"][key]`` and ``result["per_bin"][f"{key}_{lo}-{hi}"]`` (bins of true magnitude)
+    with the error statistics of ``pred`` against ``truth``; returns the errors and the rows used."""
+    err = parameter_errors(pred, truth[spec.truth], spec.kind)
+    use = spec.rows(truth)
+    result["overall"][key] = error_stats(err[use], spec.kind)
+    for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
+        sel = use & truth.mag.between(lo, hi, inclusive="left").to_numpy()
+        result["per_bin"][f"{key}_{lo:g}-{hi:g}"] = error_stats(err[sel], spec.kind)
+    return err, use

@@ -1,0 +1,111 @@
+"""A survey run's catalog against the truth of its simulated mosaic: matching, completeness, positions and the
+CNN's errors on isolated galaxies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+from .metrics import SERSIC_EVALUATED, binned_stats
+
+__all__ = ["isolated_galaxies", "match_catalog", "mosaic_accuracy"]
+
+
+def isolated_galaxies(truth: pd.DataFrame, nx: int, ny: int, *, pixel_scale_arcsec: float,
+                      separation_px: float = 40.0, size_factor: float = 3.0, neighbour_mag: float = 25.0,
+                      edge_px: float = 64.0) -> np.ndarray:
+    """Single-Sérsic truth galaxies of the measurement range (``population == "main"``) that are isolated.
+
+    Isolated: no other object brighter than ``neighbour_mag`` closer than ``separation_px`` or
+    than ``size_factor`` times the sum of the two half-light radii, and at least ``edge_px``
+    from the mosaic's edges.
+
+    Parameters
+    ----------
+    truth : DataFrame
+        The mosaic's truth catalog (``x, y`` in pixels, ``re`` in arcsec, ``mag``, ``type``,
+        ``population``).
+    nx, ny : int
+        The mosaic's size, pixels.
+    pixel_scale_arcsec : float
+        The mosaic's pixel scale (turns ``re`` into pixels).
+
+    Returns
+    -------
+    (N,) bool array
+    """
+    xy = truth[["x", "y"]].to_numpy()
+    re_px = np.nan_to_num(truth.re.to_numpy(float)) / pixel_scale_arcsec
+    visible = (truth.mag < neighbour_mag).to_numpy()
+    crowded = np.zeros(len(truth), bool)
+    others, others_re = xy[visible], re_px[visible]
+    for k in range(len(truth)):
+        d = np.hypot(*(others - xy[k]).T)
+        limit = np.maximum(separation_px, size_factor * (re_px[k] + others_re))
+        crowded[k] = np.count_nonzero(d < limit) > int(visible[k])  # an object does not crowd itself
+    inside = ((truth.x >= edge_px) & (truth.x < nx - edge_px) & (truth.y >= edge_px) & (truth.y < ny - edge_px))
+    return ((truth.type == "sersic") & (truth.population == "main") & inside).to_numpy() & ~crowded
+
+
+def match_catalog(catalog: pd.DataFrame, truth: pd.DataFrame, radius_px: float = 2.0) -> pd.DataFrame:
+    """``truth`` with the columns of its nearest detection within ``radius_px`` (suffix ``_det``).
+
+    A detection matches at most one truth object (the nearest); ``matched`` and
+    ``separation_px`` say what was found.
+
+    Parameters
+    ----------
+    catalog, truth : DataFrame
+        Both with ``x, y`` in the same pixel frame.
+    radius_px : float
+    """
+    out = truth.reset_index(drop=True).copy()
+    out["matched"], out["separation_px"], out["det_row"] = False, np.nan, -1
+    if len(catalog) and len(truth):
+        d, i = cKDTree(catalog[["x", "y"]].to_numpy()).query(out[["x", "y"]].to_numpy(), distance_upper_bound=radius_px)
+        ok = np.isfinite(d)
+        # Keep the nearest truth per detection.
+        order = np.argsort(np.where(ok, d, np.inf), kind="stable")
+        taken = set()
+        for k in order[: int(ok.sum())]:
+            if i[k] not in taken:
+                taken.add(i[k])
+                out.loc[k, ["matched", "separation_px", "det_row"]] = True, d[k], i[k]
+    det = catalog.reset_index(drop=True).add_suffix("_det")
+    rows = out.det_row.to_numpy()
+    joined = det.reindex(np.where(rows >= 0, rows, -1)).reset_index(drop=True) if len(det) else None
+    if joined is not None:
+        joined.loc[rows < 0] = np.nan
+        out = pd.concat([out, joined], axis=1)
+    return out
+
+
+def mosaic_accuracy(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int, *,
+                    pixel_scale_arcsec: float) -> dict:
+    """Completeness, positions and CNN errors for the isolated measurement-range galaxies of a mosaic.
+
+    Parameters
+    ----------
+    catalog : DataFrame
+        The run's catalog.
+    truth : DataFrame
+        The mosaic's truth catalog.
+    nx, ny : int
+        The mosaic's size, pixels.
+    pixel_scale_arcsec : float
+        The mosaic's pixel scale.
+    """
+    sample = truth[isolated_galaxies(truth, nx, ny, pixel_scale_arcsec=pixel_scale_arcsec)]
+    m = match_catalog(catalog, sample)
+    found = m[m.matched]
+    result = {"n_isolated": int(len(sample)), "completeness": float(m.matched.mean()) if len(m) else np.nan,
+              "position_offset_p99_px": float(np.percentile(found.separation_px, 99)) if len(found) else np.nan,
+              "position_offset_max_px": float(found.separation_px.max()) if len(found) else np.nan,
+              "within_half_px": float((found.separation_px < 0.5).mean()) if len(found) else np.nan,
+              "overall": {}, "per_bin": {}}
+    for spec in SERSIC_EVALUATED:
+        if f"cnn_{spec.name}_det" not in found:
+            continue
+        binned_stats(result, f"cnn_{spec.name}", found[f"cnn_{spec.name}_det"], found, spec)
+    return result

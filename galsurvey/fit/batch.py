@@ -1,0 +1,49 @@
+"""Many classical fits at once: stamps spread over parallel Dask processes, one Imfit thread each."""
+
+from __future__ import annotations
+
+import os
+from functools import partial
+
+import dask
+import numpy as np
+
+from ..parallel import compute
+from .dispatch import fit_or_fail
+from .guarded import shared_fitter
+
+__all__ = ["fit_stamps"]
+
+
+def _fit_chunk(images, masks, starts, rms, kwargs, model, time_limit_s):
+    if time_limit_s is None:
+        fit = partial(fit_or_fail, model)
+    else:
+        fit = partial(shared_fitter(time_limit_s).fit, model=model)
+    return [fit(img, mask=m, start=s, background_rms=float(r), **kwargs)
+            for img, m, s, r in zip(images, masks, starts, rms, strict=True)]
+
+
+def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s=None, masks=None,
+               starts=None, workers: int | None = None, chunk: int = 8, progress: bool = False,
+               model: str = "sersic", time_limit_s: float | None = None) -> list[dict]:
+    """Fit many stamps in parallel Dask processes (one Imfit thread each); results in input order.
+
+    ``background_rms`` is a scalar or one value per stamp, ``masks`` None or one (S, S) bool
+    array per stamp, ``starts`` None or one start dict (or None, for moments) per stamp;
+    ``model`` is ``sersic`` (:func:`~galsurvey.fit.sersic.fit_sersic`) or ``bulge_disk``
+    (:func:`~galsurvey.fit.bulge_disk.fit_bulge_disk`). With ``time_limit_s`` each fit runs in a
+    :class:`~galsurvey.fit.guarded.GuardedFitter` and one that runs longer is stopped (status
+    ``timed_out``).
+    """
+    n = len(images)
+    rms = np.broadcast_to(np.asarray(background_rms, dtype=float), (n,))
+    masks = [None] * n if masks is None else masks
+    starts = [None] * n if starts is None else list(starts)
+    kwargs = {"psf": np.asarray(psf, dtype=float), "zero_point": zero_point, "pixel_scale_arcsec": pixel_scale_arcsec,
+              "exposure_time_s": exposure_time_s}
+    tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
+                                      starts[i:i + chunk], rms[i:i + chunk], kwargs, model, time_limit_s)
+             for i in range(0, n, chunk)]
+    parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress)
+    return [r for part in parts for r in part]

@@ -1,0 +1,162 @@
+"""What the single-Sérsic and the bulge + disk fits share: Imfit's settings and call, the stamp prepared
+for it, starts from image moments, restarts, and the result of a failed fit.
+
+Not a fit of its own: :mod:`.sersic` and :mod:`.bulge_disk` build their models on this.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..conventions import STAMP_CENTER, flux_to_mag, imfit_to_sersic
+from ..moments import image_moments
+
+__all__ = ["FIT_STATUSES", "FitData", "ImfitSettings", "best_fit", "failed_result", "finish_fit", "fit_summary",
+           "moment_guess", "run_imfit", "sersic_errors"]
+
+#: ``timed_out`` comes from :class:`~galsurvey.fit.guarded.GuardedFitter` (a fit stopped at its time limit).
+FIT_STATUSES = ("converged", "hit_bound", "failed", "timed_out")
+
+
+@dataclass(frozen=True)
+class ImfitSettings:
+    """Bounds and options shared by the single-Sérsic and the bulge + disk fits."""
+
+    q_min: float = 0.05
+    """Smallest axis ratio of a component (largest ellipticity 1 - q_min)."""
+    re_range_px: tuple[float, float] = (0.2, 400.0)
+    """Bounds of a component's semi-major half-light radius, pixels."""
+    center_box_px: float = 4.0
+    """The centre may move this far from its start, pixels per axis."""
+    ftol: float = 1e-8
+    """Imfit's relative tolerance on chi² for convergence."""
+    min_region_px: int = 48
+    """Smallest side of the square region around the centre that is fitted, pixels."""
+    restart_chi2nu: float = 1.5
+    """A fit with a larger reduced chi² is retried from two other starts (single Sérsic: n = 4 and n = 1;
+    bulge + disk: B/T = 0.8 and 0.15)."""
+
+
+def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
+                 pixel_scale_arcsec: float, mask: np.ndarray | None = None) -> dict:
+    """Starting parameters from image moments around the stamp centre (our conventions)."""
+    c = float(STAMP_CENTER)
+    m = image_moments(image, mask=mask, radius_px=40, center=(c, c), threshold=2.0 * background_rms, psf=psf)
+    ny, nx = image.shape
+    yy, xx = np.mgrid[:ny, :nx]
+    window = (xx - c) ** 2 + (yy - c) ** 2 <= 40**2
+    if mask is not None:
+        window &= ~mask
+    flux = float(np.nansum(image[window]))
+    if not np.isfinite(m.x) or not flux > 0:
+        return {"x": c, "y": c, "mag": zero_point - 2.5 * np.log10(max(flux, 1e-3)), "re": 3 * pixel_scale_arcsec,
+                "n": 1.5, "q": 0.7, "pa": 0.0}
+    q = float(np.clip(m.q, 0.1, 0.95))
+    # A Gaussian has semi-major Re = 1.177 sigma_major; sigma_px is the geometric mean.
+    re_px = max(1.177 * m.sigma_px / np.sqrt(q), 0.6)
+    return {"x": float(np.clip(m.x, c - 3, c + 3)), "y": float(np.clip(m.y, c - 3, c + 3)),
+            "mag": float(flux_to_mag(flux, zero_point)), "re": re_px * pixel_scale_arcsec, "n": 1.5, "q": q,
+            "pa": float(m.pa_deg)}
+
+
+def sersic_errors(values: dict, errs: dict, zero_point: float, scale: float) -> dict:
+    """1-sigma errors in our parameters from Imfit's, propagated to first order (no covariances)."""
+    out = {"re": errs["r_e"] * scale, "n": errs["n"], "q": errs["ell"], "pa": errs["PA"]}
+    # d mag from I_e, r_e, n, ell by finite differences of the total-flux formula.
+    base = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=scale)["mag"]
+    var = 0.0
+    for key in ("I_e", "r_e", "n", "ell"):
+        step = max(abs(values[key]) * 1e-4, 1e-8)
+        shifted = dict(values, **{key: values[key] + step})
+        dmag = (imfit_to_sersic(shifted, zero_point=zero_point, pixel_scale_arcsec=scale)["mag"] - base) / step
+        var += (dmag * errs[key]) ** 2
+    out["mag"] = float(np.sqrt(var))
+    return out
+
+
+def best_fit(run, start: dict, alternatives: list[dict], restart_chi2nu: float) -> dict:
+    """``run(start)``; if its reduced chi² is above ``restart_chi2nu`` (or not finite), ``run`` each of the
+    ``alternatives`` too and keep the result with the lowest chi²."""
+    best = run(start)
+    if not best["chi2nu"] <= restart_chi2nu:
+        for alternative in alternatives:
+            trial = run(alternative)
+            if trial["chi2nu"] < best["chi2nu"] or not np.isfinite(best["chi2nu"]):
+                best = trial
+    return best
+
+
+def finish_fit(best: dict, *, corner: int, start: dict, region_px: int, t0: float) -> dict:
+    """A fit result in stamp coordinates, with its first start, region size and wall time (since ``t0``)."""
+    best["x"] += corner
+    best["y"] += corner
+    if not np.isfinite(best["chi2nu"]):
+        best["chi2nu"] = np.nan
+    best["start"] = start
+    best["region_px"] = region_px
+    best["time_s"] = time.perf_counter() - t0
+    return best
+
+
+@dataclass(frozen=True)
+class FitData:
+    """A stamp ready for Imfit: bad pixels (non-finite or masked) zeroed and flagged, per-pixel sigma."""
+
+    clean: np.ndarray
+    sigma: np.ndarray
+    bad: np.ndarray
+
+    @classmethod
+    def prepare(cls, image, *, mask, background_rms, exposure_time_s) -> FitData:
+        image = np.asarray(image, dtype=np.float64)
+        bad = ~np.isfinite(image)
+        if mask is not None:
+            bad |= np.asarray(mask, dtype=bool)
+        clean = np.where(bad, 0.0, image)
+        var = np.full(image.shape, float(background_rms) ** 2)
+        if exposure_time_s:
+            var = var + np.clip(clean, 0.0, None) / exposure_time_s
+        return cls(clean, np.sqrt(var), bad)
+
+    def region(self, re_px: float, min_region_px: int):
+        """``clean, sigma, bad`` of the centred square that holds the galaxy, and its corner offset (px).
+
+        The square is ~8 Re plus 20 px across, at least ``min_region_px``: the cost of each
+        model evaluation grows with the area.
+        """
+        half = _region_half_size(re_px, self.clean.shape[0], min_region_px)
+        c = self.clean.shape[0] // 2
+        cut = (slice(c - half, c + half), slice(c - half, c + half))
+        return self.clean[cut], self.sigma[cut], self.bad[cut], c - half
+
+
+def failed_result(parameters, **extra) -> dict:
+    """A result with every one of ``parameters`` and its error NaN and status ``failed`` (``extra`` added)."""
+    result = {f"{p}{s}": np.nan for p in parameters for s in ("", "_err")}
+    return {**result, "chi2nu": np.nan, "bic": np.nan, "status": "failed", **extra}
+
+
+def _region_half_size(re_px: float, size: int, minimum: int) -> int:
+    """Half the side of the fitted square: 4 Re plus 10 pixels of PSF and sky, within [minimum/2, size/2]."""
+    return int(np.clip(np.ceil(4.0 * re_px + 10.0), minimum // 2, size // 2))
+
+
+def run_imfit(model, image, sigma, bad, psf, ftol: float):
+    """Imfit's Levenberg–Marquardt on one model description (one thread); returns (fit result, fitter)."""
+    import pyimfit
+
+    fitter = pyimfit.Imfit(model, psf=psf, maxThreads=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        fit = fitter.fit(image, error=sigma, mask=bad.astype(np.int32), solver="LM", ftol=ftol)
+    return fit, fitter
+
+
+def fit_summary(fit, fitter) -> dict:
+    """``chi2nu``, ``bic`` and ``status`` (converged, hit_bound: a parameter pegged at a bound, failed) of a fit."""
+    status = "failed" if not fit.fitConverged else "hit_bound" if fitter.nPegged > 0 else "converged"
+    return {"chi2nu": float(fit.fitStatReduced), "bic": float(fitter.BIC), "status": status}

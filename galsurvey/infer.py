@@ -1,0 +1,93 @@
+"""The CNN stage: stamps in, the CNN columns out, for ``measure`` and the survey pipeline alike.
+
+:func:`infer` runs the model set (:class:`~galsurvey.nets.predict.ModelSet`: single Sérsic,
+bulge + disk and the class) on a :class:`~galsurvey.io.stamp_inputs.StampInput` in batches,
+renders each stamp's single-Sérsic answer with the PSF for the model-consistency check
+``cnn_chi2nu``, and sets ``cnn_flags``; stars and empty stamps get no galaxy parameters.
+The columns are those of :func:`~galsurvey.io.catalog.measure_schema`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .conventions import CLASSES, SERSIC_PARAMETERS, mag_to_flux
+from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, CnnFlag, measure_schema
+from .io.stamp_inputs import StampInput
+from .moments import weighted_centroids
+from .nets.render import chi2nu, render_sersic
+
+__all__ = ["Inference", "infer"]
+
+
+@dataclass(frozen=True)
+class Inference:
+    """The CNN columns of a set of stamps and the wall time they took.
+
+    Attributes
+    ----------
+    columns : dict of (N,) arrays
+        ``cnn_*`` (both models, with ``_err``), ``cnn_chi2nu``, ``class``, ``p_*`` and
+        ``cnn_flags``, in the names of :func:`~galsurvey.io.catalog.measure_schema`.
+    seconds : float
+        Wall time of the inference and the consistency check, s.
+    """
+
+    columns: dict
+    seconds: float
+
+
+def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
+    """Both CNNs' parameters and errors, the class, flags and cnn_chi2nu of every stamp, in batches.
+
+    Parameters
+    ----------
+    models : ModelSet
+        The networks (:meth:`galsurvey.nets.predict.ModelSet.load`).
+    stamps : StampInput
+        The stamps with their pixel scale, zero point, PSF, background rms and masks.
+    batch_size : int
+        Stamps per forward pass.
+
+    Returns
+    -------
+    Inference
+    """
+    n = stamps.images.shape[0]
+    columns: dict[str, list] = {}
+    t0 = time.perf_counter()
+    for i in range(0, n, batch_size):
+        images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
+        pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
+        s = images.shape[-1]
+        # The CNN does not predict the centre: the model sits at the light's weighted centroid.
+        x, y = weighted_centroids(images)
+        rendered = render_sersic(x=x, y=y,
+                                 flux=mag_to_flux(pred["mag"], stamps.zero_point),
+                                 re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
+                                 pa_deg=pred["pa"], psf=stamps.psf, size=s)
+        chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
+                      exposure_time_s=stamps.exposure_time_s,
+                      mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
+        flags = (np.where(pred["nan_fraction"] > 0, CnnFlag.NAN_PIXELS, 0)
+                 | np.where(pred["nan_fraction"] >= 1, CnnFlag.EMPTY, 0)
+                 | np.where(pred["class"] == "star", CnnFlag.STAR, 0))
+        no_galaxy = (flags & NO_GALAXY) != 0
+        pred["chi2nu"] = chi2
+        for key in (*[f"{p}{e}" for p in SERSIC_PARAMETERS for e in ("", "_err")], "chi2nu",
+                    *[f"{p}{e}" for p in BULGE_DISK_COLUMNS for e in ("", "_err")]):
+            columns.setdefault(f"cnn_{key}", []).append(np.where(no_galaxy, np.nan, pred[key]))
+        unusable = (flags & CnnFlag.EMPTY) != 0
+        columns.setdefault("class", []).append(np.where(unusable, None, pred["class"]))
+        for c in CLASSES:
+            columns.setdefault(f"p_{c}", []).append(np.where(unusable, np.nan, pred[f"p_{c}"]))
+        columns.setdefault("cnn_flags", []).append(flags.astype(np.int32))
+    seconds = time.perf_counter() - t0
+    if n == 0:
+        return Inference({c.name: np.zeros(0, object if c.name == "class" else np.int32 if c.name == "cnn_flags"
+                                           else float)
+                          for c in measure_schema(baseline=False) if c.name != "stamp_index"}, seconds)
+    return Inference({k: np.concatenate(v) for k, v in columns.items()}, seconds)

@@ -1,0 +1,153 @@
+"""The inputs of a run: every file and option checked before anything is written (:func:`prepare_inputs`),
+and a tile's pixels read from them (:func:`read_tile`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..config import PipelineConfig
+from ..conventions import STAMP_SIZE
+from ..errors import InputError
+from ..io.fits import read_psf_image
+from ..io.mosaic import MosaicImage, noise_map_rms, open_mosaic, pixel_scale_arcsec
+from ..io.mosaic import zero_point as mosaic_zero_point
+from ..nets.predict import ModelSet
+
+__all__ = ["RunInputs", "prepare_inputs", "read_tile"]
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """Everything a tile task needs: checked inputs, configuration and where to write (picklable).
+
+    Attributes
+    ----------
+    mosaic : MosaicImage
+    noise_map : MosaicImage or None
+        The weight or rms map, when one was given.
+    noise_kind : {"rms", "weight"} or None
+    psf : (P, P) float array
+        The effective PSF in force, sum 1.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    pixel_scale_arcsec : float
+    exposure_time_s : float or None
+        From the mosaic's EXPTIME, for the source Poisson term.
+    config : PipelineConfig
+    model_dir, bd_model_dir : str or None
+        The models (None: the shipped ones).
+    outdir : pathlib.Path
+    provenance : dict
+        What run.json and every catalog part record (inputs, configuration, models).
+    """
+
+    mosaic: MosaicImage
+    noise_map: MosaicImage | None
+    noise_kind: str | None  # "rms" or "weight"
+    psf: np.ndarray
+    zero_point: float
+    pixel_scale_arcsec: float
+    exposure_time_s: float | None
+    config: PipelineConfig
+    model_dir: str | None
+    bd_model_dir: str | None
+    outdir: Path
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def slots_per_tile(self) -> int:
+        """Cutout slots reserved for each tile in cutouts.zarr."""
+        return self.config.run.max_sources_per_tile
+
+
+def _file_identity(path: Path) -> dict:
+    st = path.stat()
+    return {"path": str(path.resolve()), "bytes": st.st_size, "mtime_ns": st.st_mtime_ns}
+
+
+def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None, hdu=None,
+                   config: PipelineConfig | None = None, model_dir=None, bd_model_dir=None) -> RunInputs:
+    """Open and check every input of a run; nothing is written.
+
+    Parameters are those of :func:`galsurvey.pipeline.run`.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it.
+    """
+    config = config or PipelineConfig()
+    if weight is not None and rms is not None:
+        raise InputError("give either weight or rms, not both", arguments=("weight", "rms"))
+    mosaic = open_mosaic(mosaic_path, hdu=hdu)
+    scale = pixel_scale_arcsec(mosaic)
+    if not mosaic.has_finite_pixels():
+        raise InputError(f"{mosaic.path} HDU {mosaic.hdu} has no finite pixel (all NaN or infinite); "
+                         f"check the file or choose another HDU with hdu", arguments=("hdu",))
+    zp = mosaic_zero_point(mosaic, zero_point)
+    noise_map, kind = None, None
+    if weight is not None or rms is not None:
+        kind = "weight" if weight is not None else "rms"
+        noise_map = open_mosaic(weight if weight is not None else rms, what=f"{kind} map")
+        if (noise_map.nx, noise_map.ny) != (mosaic.nx, mosaic.ny):
+            raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
+                             f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
+    models = ModelSet.load(model_dir, bd_model_dir)
+    try:
+        models.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
+    except InputError as exc:
+        raise InputError(f"{mosaic.path}: {exc}", arguments=exc.arguments) from None
+    if psf is not None:
+        psf_image = read_psf_image(psf)
+    else:
+        if not np.isclose(scale, config.instrument.pixel_scale_arcsec, rtol=1e-3):
+            raise InputError(f"{mosaic.path} has {scale:.4f}″ pixels but the configured PSF is for "
+                             f"{config.instrument.pixel_scale_arcsec}″; give psf", arguments=("psf",))
+        from ..sim.psf import build_psf  # the instrument's PSF model (GalSim) only where no PSF file was given
+
+        psf_image = build_psf(config.instrument).image
+    header = mosaic.fits_header()
+    exptime = header.get("EXPTIME")
+    exptime = float(exptime) if isinstance(exptime, int | float) and exptime > 0 else None
+    det, run_cfg = config.detection, config.run
+    box = det.background_box_px
+    if run_cfg.tile_size_px % box or run_cfg.halo_px % box:
+        raise InputError(f"run.tile_size_px ({run_cfg.tile_size_px}) and run.halo_px ({run_cfg.halo_px}) must be "
+                         f"multiples of detection.background_box_px ({box})")
+    provenance = {
+        "galsurvey_version": __version__,
+        "input": {"mosaic": {**_file_identity(mosaic.path), "hdu": mosaic.hdu, "nx": mosaic.nx, "ny": mosaic.ny},
+                  "noise_map": None if noise_map is None else {**_file_identity(noise_map.path), "kind": kind},
+                  "psf": "configured model" if psf is None else _file_identity(Path(psf)),
+                  "zero_point": zp, "pixel_scale_arcsec": scale, "exposure_time_s": exptime},
+        "model": models.sersic.card["name"], "model_sha256": models.sersic.card["sha256"],
+        "bd_model": models.bulge_disk.card["name"], "bd_model_sha256": models.bulge_disk.card["sha256"],
+        "config": config.to_dict(),
+    }
+    return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, config,
+                     None if model_dir is None else str(model_dir),
+                     None if bd_model_dir is None else str(bd_model_dir), Path(outdir), provenance)
+
+
+def read_tile(tile, inputs: RunInputs):
+    """Pixels, bad-pixel mask and (when a map was given) rms of a tile's read region.
+
+    Returns
+    -------
+    data : (H, W) float array, e-/s
+    bad : (H, W) bool array
+        Non-finite pixels, and pixels where the noise map has no usable value.
+    map_rms : (H, W) float32 array or None
+    """
+    box = tile.read_box
+    data = inputs.mosaic.read(*box)
+    bad = ~np.isfinite(data)
+    map_rms = None
+    if inputs.noise_map is not None:
+        map_rms = noise_map_rms(inputs.noise_map.read(*box), inputs.noise_kind)
+        bad |= ~np.isfinite(map_rms)
+    return data, bad, map_rms

@@ -1,0 +1,187 @@
+"""The tile task: the whole chain for the sources one tile owns, from its pixels to its catalog part.
+
+Read the tile's section (core + halo), background, detection and deblending, cutouts into
+``cutouts.zarr``, the CNN stage (:func:`galsurvey.infer.infer`), the classical baseline fits
+and the catalog part. Runs in a Dask worker; everything it needs travels in
+:class:`~galsurvey.pipeline.inputs.RunInputs`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cutouts import extract_cutouts
+from ..detect.segment import background_maps, detect
+from ..detect.tiles import Tile
+from ..errors import GalSurveyError
+from ..fit.dispatch import baseline_sample, fit_columns
+from ..fit.guarded import shared_fitter
+from ..infer import infer
+from ..io.catalog import ID_SHIFT, CnnFlag, galaxy_rows, part_name, write_catalog_part
+from ..io.cutouts import fill_masked, write_cutouts
+from ..io.outputs import sha256_file
+from ..io.stamp_inputs import StampInput
+from ..nets.device import set_threads
+from ..nets.predict import ModelSet
+from .columns import catalog_flags, detection_columns
+from .inputs import RunInputs, read_tile
+
+__all__ = ["TileError", "TileSummary", "process_tile"]
+
+
+class TileError(GalSurveyError):
+    """A tile that cannot be processed (the message names the tile and the reason)."""
+
+
+@dataclass(frozen=True)
+class TileSummary:
+    """What a tile task did: the manifest's entry for the tile.
+
+    Attributes
+    ----------
+    tile : int
+        The tile's index.
+    n_objects : int
+        Sources the tile owns (rows of its part).
+    part : str
+        File name of its catalog part.
+    sha256 : str
+        Checksum of the part (resume trusts a part only if it matches).
+    n_fitted : int
+        Objects with a classical fit.
+    seconds : dict
+        Wall time per stage: read, detect, cutouts, cnn, fit, write.
+    """
+
+    tile: int
+    n_objects: int
+    part: str
+    sha256: str
+    n_fitted: int
+    seconds: dict
+
+
+_MODELS: dict = {}
+
+
+def _models(model_dir, bd_model_dir):
+    """The CNNs, loaded once per worker process."""
+    if (model_dir, bd_model_dir) not in _MODELS:
+        _MODELS[model_dir, bd_model_dir] = ModelSet.load(model_dir, bd_model_dir)
+    return _MODELS[model_dir, bd_model_dir]
+
+
+def _worker_threads() -> int:
+    """Cores of the Dask worker running this task (its thread count), else this process's cores."""
+    try:
+        from distributed import get_worker
+
+        return get_worker().state.nthreads
+    except ValueError:
+        return len(os.sched_getaffinity(0))
+
+
+def process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
+    """Detect, cut out, measure and fit the sources a tile owns; write its cutouts and catalog part.
+
+    Parameters
+    ----------
+    tile : Tile
+    inputs : RunInputs
+
+    Returns
+    -------
+    TileSummary
+
+    Raises
+    ------
+    TileError
+        If the tile holds more sources than ``run.max_sources_per_tile``.
+    """
+    cfg = inputs.config
+    t = {"start": time.perf_counter()}
+    data, bad, map_rms = read_tile(tile, inputs)
+    rx0, ry0, rx1, ry1 = tile.read_box
+    t["read"] = time.perf_counter()
+    bkg, bkg_rms = background_maps(data, bad, (rx0, ry0), cfg.detection)
+    rms = map_rms if map_rms is not None else bkg_rms
+    bad |= ~np.isfinite(rms)
+    image = np.where(bad, np.nan, data - bkg).astype(np.float32)
+    core = (tile.x0 - rx0, tile.y0 - ry0, tile.x1 - rx0, tile.y1 - ry0)
+    det = detect(image, rms, bad, cfg.detection, inputs.exposure_time_s, core=core,
+                 keep=lambda x, y: tile.owns(x + rx0, y + ry0) & np.isfinite(x) & np.isfinite(y))
+    t["detect"] = time.perf_counter()
+
+    table = det.table
+    x = table["x"] + rx0 if table else np.zeros(0)
+    y = table["y"] + ry0 if table else np.zeros(0)
+    order = np.lexsort((x, y))  # rank in the tile: by y, then x
+    n = len(order)
+    if n > inputs.slots_per_tile:
+        raise TileError(f"{tile.name} has {n} sources, more than run.max_sources_per_tile = "
+                        f"{inputs.slots_per_tile}; raise it or lower run.tile_size_px")
+    object_ids = (np.int64(tile.index) << ID_SHIFT) + np.arange(n, dtype=np.int64)
+    x, y = x[order], y[order]
+    rows = {k: np.asarray(v)[order] for k, v in table.items() if k != "bbox"} if n else {}
+    bboxes = [table["bbox"][i] for i in order] if n else []
+    cutouts = extract_cutouts(image, rms, bad, det.segmentation, rows.get("label", np.zeros(0, int)), x, y,
+                              (rx0, ry0), (tile.ny, tile.nx))
+    first_slot = tile.index * inputs.slots_per_tile
+    write_cutouts(inputs.outdir / "cutouts.zarr", first_slot, cutouts, object_ids)
+    t["cutouts"] = time.perf_counter()
+
+    columns = _cnn_columns(cutouts, object_ids, inputs)
+    t["cnn"] = time.perf_counter()
+    columns.update(_fit_columns(cutouts, object_ids, columns, inputs))
+    t["fit"] = time.perf_counter()
+
+    columns.update(detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot))
+    columns["flags"] = catalog_flags(rows, bboxes, cutouts, data.shape, tile, columns, cfg.sersic.mag_range)
+    part = inputs.outdir / "catalog.parquet" / part_name(tile.index)
+    write_catalog_part(columns, part, {**inputs.provenance, "tile": _tile_meta(tile)})
+    t["write"] = time.perf_counter()
+    stages = ("read", "detect", "cutouts", "cnn", "fit", "write")
+    previous = ["start", *stages[:-1]]
+    return TileSummary(tile.index, n, part.name, sha256_file(part),
+                       int(np.count_nonzero(columns["fit_status"] != None)),  # noqa: E711
+                       {s: round(t[s] - t[p], 4) for s, p in zip(stages, previous, strict=True)})
+
+
+def _tile_meta(tile) -> dict:
+    return {"index": tile.index, "core": [tile.x0, tile.y0, tile.x1, tile.y1], "read": list(tile.read_box)}
+
+
+def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
+    set_threads(_worker_threads())
+    stamps = StampInput(fill_masked(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
+                        inputs.psf, cutouts.background_rms, inputs.exposure_time_s, str(inputs.mosaic.path),
+                        masks=cutouts.masks != 0)
+    models = _models(inputs.model_dir, inputs.bd_model_dir)
+    return infer(models, stamps, batch_size=inputs.config.run.batch_size).columns
+
+
+def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
+    """The fit_* columns: both classical fits for the galaxies in the baseline (not the stars), null for the
+    others."""
+    run_cfg = inputs.config.run
+    chosen = baseline_sample(object_ids, run_cfg.baseline, run_cfg.baseline_fraction, run_cfg.baseline_seed)
+    galaxy = np.zeros(len(object_ids), bool)
+    galaxy[galaxy_rows(cnn["cnn_flags"])] = True
+    fittable = galaxy & np.isfinite(cutouts.background_rms)
+    rows = np.flatnonzero(chosen & fittable)
+    fits = {"sersic": [], "bulge_disk": []}
+    for k in rows:
+        for model, results in fits.items():
+            results.append(shared_fitter(run_cfg.fit_time_limit_s).fit(
+                cutouts.images[k], model=model, mask=cutouts.masks[k] != 0, psf=inputs.psf,
+                background_rms=float(cutouts.background_rms[k]), zero_point=inputs.zero_point,
+                pixel_scale_arcsec=inputs.pixel_scale_arcsec, exposure_time_s=inputs.exposure_time_s))
+    cols = fit_columns(fits["sersic"], fits["bulge_disk"], len(object_ids), rows)
+    # Chosen galaxies that cannot be fitted (an empty stamp, no noise estimate) are failed fits; stars are not fitted.
+    unfittable = np.flatnonzero(chosen & ~fittable & ((cnn["cnn_flags"] & CnnFlag.STAR) == 0))
+    cols["fit_status"][unfittable] = cols["fit_bd_status"][unfittable] = "failed"
+    return cols

@@ -1,0 +1,26 @@
+"""Operations on pixel-sampled PSF images that measuring needs, without GalSim.
+
+The fitters and the torch renderer import this (not :mod:`galsurvey.sim.psf`), so that
+measuring real data never loads the simulator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["remove_pixel_response"]
+
+
+def remove_pixel_response(psf: np.ndarray) -> np.ndarray:
+    """An effective (pixel-convolved) PSF image with its pixel response taken out to second order.
+
+    Renderers that integrate the model over pixels themselves (Imfit, the torch renderer)
+    would otherwise count the pixel twice. A box pixel multiplies the spectrum by
+    sinc ≈ 1 − k²/24 per axis, so convolving with δ − ∇²/24 (a 3×3 stencil) removes it.
+    Returned as float64 with sum 1.
+    """
+    from scipy.signal import convolve2d
+
+    stencil = np.array([[0.0, -1.0, 0.0], [-1.0, 28.0, -1.0], [0.0, -1.0, 0.0]]) / 24.0
+    out = convolve2d(np.asarray(psf, dtype=np.float64), stencil, mode="same")
+    return out / out.sum()
