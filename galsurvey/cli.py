@@ -303,7 +303,19 @@ def _message(exc: GalSurveyError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``galsurvey`` console script; returns the exit status."""
+    """Entry point of the ``galsurvey`` console script; returns the exit status.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The command-line arguments, without the program name (default: ``sys.argv[1:]``).
+
+    Returns
+    -------
+    int
+        0 on success, the command's own status, 2 for a usage or galsurvey error (printed to
+        stderr) or 130 if aborted.
+    """
     try:
         # Outside standalone mode click returns (not raises) the status of ctx.exit(n) / Exit(n).
         status = cli.main(args=argv, prog_name="galsurvey", standalone_mode=False)

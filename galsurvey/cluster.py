@@ -35,7 +35,20 @@ def _jobqueue_class(kind: str):
 
 
 def batch_cluster(kind: str, config: ClusterConfig):
-    """A dask-jobqueue cluster (no jobs submitted yet) built from the ``cluster:`` section."""
+    """A dask-jobqueue cluster (no jobs submitted yet) built from the ``cluster:`` section.
+
+    Parameters
+    ----------
+    kind : {"slurm", "pbs"}
+        The batch system.
+    config : ClusterConfig
+        The ``cluster:`` section of the pipeline configuration.
+
+    Raises
+    ------
+    InputError
+        For an unknown ``kind``, or if dask-jobqueue is not installed.
+    """
     cls = _jobqueue_class(kind)
     kwargs = dict(cores=config.cores, processes=config.processes, memory=config.memory, walltime=config.walltime,
                   job_extra_directives=list(config.job_extra_directives),
@@ -50,7 +63,20 @@ def batch_cluster(kind: str, config: ClusterConfig):
 
 
 def job_script(kind: str, config: ClusterConfig) -> str:
-    """The batch script each worker job would run (``galsurvey run --cluster X --dry-run``)."""
+    """The batch script each worker job would run (``galsurvey run --cluster X --dry-run``).
+
+    Parameters
+    ----------
+    kind : {"slurm", "pbs"}
+        The batch system.
+    config : ClusterConfig
+        The ``cluster:`` section of the pipeline configuration.
+
+    Raises
+    ------
+    InputError
+        As :func:`batch_cluster`.
+    """
     cluster = batch_cluster(kind, config)
     try:
         return cluster.job_script()
@@ -61,7 +87,32 @@ def job_script(kind: str, config: ClusterConfig) -> str:
 @contextlib.contextmanager
 def connect(*, scheduler: str | None = None, cluster: str | None = None, workers: int | None = None,
             config: ClusterConfig | None = None, echo=print):
-    """A :class:`distributed.Client` for the run; the cluster it started (if any) is closed afterwards."""
+    """A :class:`distributed.Client` for the run; the cluster it started (if any) is closed afterwards.
+
+    Parameters
+    ----------
+    scheduler : str, optional
+        Address of a running Dask scheduler, e.g. ``"tcp://host:port"``.
+    cluster : {"slurm", "pbs"}, optional
+        Submit ``config.jobs`` batch jobs of Dask workers instead (not with ``scheduler``).
+    workers : int, optional
+        Worker processes of the local cluster used when neither is given (default: all cores).
+    config : ClusterConfig, optional
+        The batch jobs' settings (default: ``ClusterConfig()``).
+    echo : callable
+        Where to say what cluster is used and its dashboard.
+
+    Yields
+    ------
+    distributed.Client
+        Connected, with at least one worker for a scheduler or batch cluster.
+
+    Raises
+    ------
+    InputError
+        If both ``scheduler`` and ``cluster`` are given, the scheduler cannot be reached, or the
+        batch cluster cannot be built (see :func:`batch_cluster`).
+    """
     from distributed import Client, LocalCluster
 
     config = config or ClusterConfig()

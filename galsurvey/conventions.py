@@ -55,34 +55,94 @@ CLASSES = ("star", "sersic", "bulge_disk")
 
 
 def mag_to_flux(mag, zero_point: float):
-    """Total flux in e-/s of an AB magnitude ``mag`` for the given zero point."""
+    """Total flux in e-/s of an AB magnitude ``mag`` for the given zero point.
+
+    Parameters
+    ----------
+    mag : float or array
+        AB magnitude(s) of the total flux.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+
+    Returns
+    -------
+    float or array
+        The flux in e-/s, of ``mag``'s shape.
+    """
     return 10.0 ** (-0.4 * (np.asarray(mag, dtype=float) - zero_point))
 
 
 def flux_to_mag(flux, zero_point: float):
-    """AB magnitude of a flux in e-/s; NaN where the flux is not positive."""
+    """AB magnitude of a flux in e-/s; NaN where the flux is not positive.
+
+    Parameters
+    ----------
+    flux : float or array
+        Total flux(es), e-/s.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+
+    Returns
+    -------
+    ndarray
+        The AB magnitude(s), of ``flux``'s shape (0-d for a scalar).
+    """
     flux = np.asarray(flux, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(flux > 0, zero_point - 2.5 * np.log10(flux), np.nan)
 
 
 def wrap_pa(pa_deg):
-    """Position angle(s) wrapped into [0, 180) degrees."""
+    """Position angle(s) wrapped into [0, 180) degrees.
+
+    Parameters
+    ----------
+    pa_deg : float or array
+        Position angle(s), degrees (any range).
+    """
     return np.mod(np.asarray(pa_deg, dtype=float), 180.0)
 
 
 def wrap_pa_difference(dpa_deg):
-    """A difference of position angles wrapped into [-90, 90) degrees."""
+    """A difference of position angles wrapped into [-90, 90) degrees.
+
+    Parameters
+    ----------
+    dpa_deg : float or array
+        Difference(s) of position angles, degrees (any range).
+    """
     return np.mod(np.asarray(dpa_deg, dtype=float) + 90.0, 180.0) - 90.0
 
 
 def pa_to_galsim_beta_deg(pa_deg):
-    """GalSim ``beta`` (degrees, counter-clockwise from +x) of our ``pa`` (from +y)."""
+    """GalSim ``beta`` (degrees, counter-clockwise from +x) of our ``pa`` (from +y).
+
+    Parameters
+    ----------
+    pa_deg : float or array
+        Position angle(s), degrees counter-clockwise from +y.
+
+    Returns
+    -------
+    float or array
+        ``beta`` in [0, 180) degrees.
+    """
     return wrap_pa(np.asarray(pa_deg, dtype=float) + 90.0)
 
 
 def galsim_beta_deg_to_pa(beta_deg):
-    """Our ``pa`` of a GalSim ``beta`` or photutils-style angle from +x, in degrees."""
+    """Our ``pa`` of a GalSim ``beta`` or photutils-style angle from +x, in degrees.
+
+    Parameters
+    ----------
+    beta_deg : float or array
+        Angle(s), degrees counter-clockwise from +x.
+
+    Returns
+    -------
+    float or array
+        ``pa`` in [0, 180) degrees, counter-clockwise from +y.
+    """
     return wrap_pa(np.asarray(beta_deg, dtype=float) - 90.0)
 
 
@@ -91,12 +151,28 @@ photutils_orientation_to_pa = galsim_beta_deg_to_pa
 
 
 def re_circularized(re_semimajor_arcsec, q):
-    """Circularized half-light radius ``re * sqrt(q)`` (GalSim's ``half_light_radius``)."""
+    """Circularized half-light radius ``re * sqrt(q)`` (GalSim's ``half_light_radius``).
+
+    Parameters
+    ----------
+    re_semimajor_arcsec : float or array
+        Semi-major-axis half-light radius, arcsec.
+    q : float or array
+        Axis ratio b/a.
+    """
     return np.asarray(re_semimajor_arcsec, dtype=float) * np.sqrt(q)
 
 
 def re_semimajor(re_circularized_arcsec, q):
-    """Semi-major-axis half-light radius from the circularized one."""
+    """Semi-major-axis half-light radius from the circularized one.
+
+    Parameters
+    ----------
+    re_circularized_arcsec : float or array
+        Circularized half-light radius ``re * sqrt(q)``, arcsec.
+    q : float or array
+        Axis ratio b/a.
+    """
     return np.asarray(re_circularized_arcsec, dtype=float) / np.sqrt(q)
 
 
@@ -106,6 +182,25 @@ def sersic_to_imfit(*, x, y, mag, re_arcsec, n, q, pa_deg, zero_point, pixel_sca
     Returns a dict with Imfit's names: ``X0, Y0`` (1-based pixels), ``PA`` (degrees from +y,
     the same as ours), ``ell = 1 - q``, ``n``, ``r_e`` (semi-major, pixels) and ``I_e``
     (surface brightness at ``r_e`` in e-/s/pixel, so the total flux gives ``mag``).
+
+    Parameters
+    ----------
+    x, y : float
+        Centre, 0-based pixels.
+    mag : float
+        AB magnitude of the total flux.
+    re_arcsec : float
+        Semi-major-axis half-light radius, arcsec.
+    n : float
+        Sérsic index.
+    q : float
+        Axis ratio b/a.
+    pa_deg : float
+        Position angle, degrees counter-clockwise from +y.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    pixel_scale_arcsec : float
+        Pixel scale, arcsec/pixel.
     """
     from scipy.special import gamma, gammaincinv
 
@@ -126,7 +221,23 @@ def sersic_to_imfit(*, x, y, mag, re_arcsec, n, q, pa_deg, zero_point, pixel_sca
 
 
 def imfit_to_sersic(params: dict, *, zero_point, pixel_scale_arcsec):
-    """Inverse of :func:`sersic_to_imfit`: our ``x, y, mag, re_arcsec, n, q, pa_deg``."""
+    """Inverse of :func:`sersic_to_imfit`: our ``x, y, mag, re_arcsec, n, q, pa_deg``.
+
+    Parameters
+    ----------
+    params : dict
+        Imfit ``Sersic`` parameters ``X0, Y0, PA, ell, n, I_e, r_e`` (as :func:`sersic_to_imfit` returns).
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    pixel_scale_arcsec : float
+        Pixel scale, arcsec/pixel.
+
+    Returns
+    -------
+    dict
+        ``x, y`` (0-based pixels), ``mag`` (AB), ``re_arcsec`` (semi-major), ``n``, ``q`` and ``pa_deg``
+        (in [0, 180), from +y).
+    """
     from scipy.special import gamma, gammaincinv
 
     q = 1.0 - params["ell"]
@@ -176,6 +287,12 @@ def bulge_disk_total_re(p: dict) -> float:
 
     Defined as the semi-major axis of the ellipse, with the disk's axis ratio and position
     angle, that holds half of the total (unconvolved, untruncated) light.
+
+    Parameters
+    ----------
+    p : dict
+        Bulge + disk parameters: ``bt`` (bulge-to-total flux ratio) and, for ``c`` in bulge, disk,
+        ``{c}_re`` (semi-major, arcsec), ``{c}_n``, ``{c}_q`` and ``{c}_pa`` (degrees from +y).
     """
     from scipy.optimize import brentq
 

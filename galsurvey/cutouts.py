@@ -26,6 +26,32 @@ def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segment
     (0, 0) is mosaic pixel ``origin``; ``labels`` are the sources' own segment labels.
     Parts of a stamp beyond the read region must be beyond the mosaic (the halo covers the
     rest) and are padded: NaN image, ``OUTSIDE`` mask.
+
+    Parameters
+    ----------
+    image : (H, W) float32 array, e-/s
+        Background-subtracted read region, NaN where bad.
+    rms : (H, W) float32 array, e-/s
+        Background rms of each pixel (the stamps' noise maps).
+    bad : (H, W) bool array
+        Unusable pixels (``BAD`` in the mask, NaN in the stamp).
+    segmentation : (H, W) int array
+        Segment labels of the read region, 0 = background; other sources' segments are masked ``NEIGHBOUR``.
+    labels : (N,) int array
+        Each source's own segment label.
+    x, y : (N,) float arrays
+        Centroids, 0-based mosaic pixels.
+    origin : (int, int)
+        Mosaic ``(x0, y0)`` of the read region's pixel (0, 0).
+    mosaic_shape : (int, int)
+        ``(ny, nx)`` of the whole mosaic.
+    size : int
+        Side of the stamps, pixels.
+
+    Returns
+    -------
+    Cutouts
+        ``(N, size, size)`` images, masks and noise maps, and the ``(N, 2)`` mosaic origins of the stamps.
     """
     n = len(labels)
     half = size // 2

@@ -108,6 +108,22 @@ def weighted_centroids(images: np.ndarray, *, sigma_px: float = 3.0, iterations:
     stamp's centre pixel, and keeps the result within ``max_shift_px`` of it. Only the
     pixels within ``max_shift_px + 3 sigma_px`` of the centre are read. NaN pixels count as
     0; a stamp with no positive light gives the centre pixel.
+
+    Parameters
+    ----------
+    images : (N, S, S) float array, e-/s
+        Background-subtracted stamps (any flux unit does: only ratios matter).
+    sigma_px : float
+        Sigma of the Gaussian window, pixels.
+    iterations : int
+        Number of re-centrings of the window.
+    max_shift_px : float
+        Largest offset of a centroid from the centre pixel, pixels, per axis.
+
+    Returns
+    -------
+    x, y : (N,) float arrays
+        Centroids, 0-based stamp pixels.
     """
     images = np.asarray(images)
     n, ny, nx = images.shape

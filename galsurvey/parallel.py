@@ -12,7 +12,22 @@ __all__ = ["compute"]
 
 
 def compute(tasks, workers: int, progress: bool) -> tuple:
-    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar; their results."""
+    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar; their results.
+
+    Parameters
+    ----------
+    tasks : iterable of dask.delayed
+        The tasks to compute.
+    workers : int
+        Worker processes (1: a single thread of this process).
+    progress : bool
+        Show a Dask progress bar.
+
+    Returns
+    -------
+    tuple
+        The tasks' results, in the order of ``tasks``.
+    """
     from dask.diagnostics import ProgressBar
 
     scheduler = "threads" if workers == 1 else "processes"

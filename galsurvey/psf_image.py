@@ -18,6 +18,16 @@ def remove_pixel_response(psf: np.ndarray) -> np.ndarray:
     would otherwise count the pixel twice. A box pixel multiplies the spectrum by
     sinc ≈ 1 − k²/24 per axis, so convolving with δ − ∇²/24 (a 3×3 stencil) removes it.
     Returned as float64 with sum 1.
+
+    Parameters
+    ----------
+    psf : (P, P) float array
+        The effective PSF image at the data's pixel scale (any normalization).
+
+    Returns
+    -------
+    (P, P) float64 array
+        The pixel-deconvolved PSF, sum 1.
     """
     from scipy.signal import convolve2d
 

@@ -11,7 +11,24 @@ __all__ = ["check_positive", "check_range"]
 
 
 def check_range(name, value, lo=-math.inf, hi=math.inf, *, strict_lo=False):
-    """Check that ``value`` is a (min, max) pair with lo <= min < max <= hi."""
+    """Check that ``value`` is a (min, max) pair with lo <= min < max <= hi.
+
+    Parameters
+    ----------
+    name : str
+        The field's dotted name for the error, e.g. ``"sersic.mag_range"``.
+    value : sequence of 2 numbers
+        The (min, max) pair to check.
+    lo, hi : float
+        The allowed bounds (default: unbounded).
+    strict_lo : bool
+        Require lo < min instead of lo <= min.
+
+    Raises
+    ------
+    ConfigError
+        If ``value`` is not a pair of numbers or is out of range.
+    """
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError):
@@ -22,6 +39,20 @@ def check_range(name, value, lo=-math.inf, hi=math.inf, *, strict_lo=False):
 
 
 def check_positive(name, value):
+    """Check that ``value`` is a finite positive number.
+
+    Parameters
+    ----------
+    name : str
+        The field's dotted name for the error.
+    value : int or float
+        The value to check.
+
+    Raises
+    ------
+    ConfigError
+        If ``value`` is not a finite number > 0.
+    """
     if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
         raise ConfigError(name, value, "expected a positive number")
 

@@ -46,7 +46,18 @@ def _build_section(cls, section: str, values) -> object:
 
 
 def config_from_dict(data: dict) -> PipelineConfig:
-    """Build a :class:`PipelineConfig` from a nested dict; unknown sections are refused."""
+    """Build a :class:`PipelineConfig` from a nested dict; unknown sections are refused.
+
+    Parameters
+    ----------
+    data : dict or None
+        ``{section: {field: value}}`` as in a pipeline YAML file; None or a missing section gives its defaults.
+
+    Raises
+    ------
+    ConfigError
+        If ``data`` is not a mapping, or a section or field is unknown or out of range.
+    """
     sections = {f.name: f for f in dataclasses.fields(PipelineConfig)}
     data = data or {}
     if not isinstance(data, dict):
@@ -63,6 +74,11 @@ def config_from_dict(data: dict) -> PipelineConfig:
 
 def load_config(path: str | Path | None = None) -> PipelineConfig:
     """Read a pipeline YAML file; ``None`` gives the built-in defaults (CANDELS-Wide F160W).
+
+    Parameters
+    ----------
+    path : path-like, optional
+        The pipeline YAML file (e.g. ``pipelines/*.yaml``).
 
     Raises
     ------
@@ -107,13 +123,31 @@ _Dumper.add_representer(list, lambda d, v: d.represent_sequence("tag:yaml.org,20
 
 
 def dump_config(config: PipelineConfig) -> str:
-    """YAML text of a configuration; ``load_config`` of it gives the same object back."""
+    """YAML text of a configuration; ``load_config`` of it gives the same object back.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+        The configuration to write.
+    """
     return yaml.dump(config.to_dict(), Dumper=_Dumper, sort_keys=False, default_flow_style=False,
                      allow_unicode=True)
 
 
 def load_training_config(path: str | Path) -> tuple[TrainingConfig, Path]:
     """Read the ``training:`` section of a YAML file; returns it and the file's directory.
+
+    Parameters
+    ----------
+    path : path-like
+        A YAML file with a single ``training:`` section.
+
+    Returns
+    -------
+    TrainingConfig
+        The section (its defaults if empty).
+    Path
+        The file's directory (relative paths of the section are read from there).
 
     Raises
     ------

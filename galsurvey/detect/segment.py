@@ -33,6 +33,27 @@ def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
     so that the boxes fall on the mosaic's grid (only the last row and column of boxes, at
     the mosaic's edge, may be partial). Boxes with too few usable pixels take the nearest
     good box's values.
+
+    Parameters
+    ----------
+    data : (H, W) float array, e-/s
+        The tile's read region of the mosaic.
+    bad : (H, W) bool array
+        Pixels left out of the statistics.
+    origin : (int, int)
+        Mosaic ``(x0, y0)`` of ``data``'s pixel (0, 0).
+    config : DetectionConfig
+        Its ``background_box_px`` and ``background_filter_size`` are used.
+
+    Returns
+    -------
+    background, rms : (H, W) float32 arrays, e-/s
+        Zero and NaN everywhere if no box has usable pixels.
+
+    Raises
+    ------
+    ValueError
+        If ``origin`` is not a multiple of the box size.
     """
     box = config.background_box_px
     if origin[0] % box or origin[1] % box:

@@ -44,7 +44,18 @@ class Tile:
         return max(self.x0 - h, 0), max(self.y0 - h, 0), min(self.x1 + h, self.nx), min(self.y1 + h, self.ny)
 
     def owns(self, x, y) -> np.ndarray:
-        """True for centroids (mosaic pixels) inside this tile's core."""
+        """True for centroids (mosaic pixels) inside this tile's core.
+
+        Parameters
+        ----------
+        x, y : float or array
+            Centroids, 0-based mosaic pixels; those a hair outside the mosaic count as on its edge.
+
+        Returns
+        -------
+        bool array
+            Of the shape of ``x`` and ``y``.
+        """
         ix, iy = np.floor(np.asarray(x) + 0.5), np.floor(np.asarray(y) + 0.5)
         # Centroids a hair outside the mosaic belong to the edge tiles.
         ix, iy = np.clip(ix, 0, self.nx - 1), np.clip(iy, 0, self.ny - 1)
@@ -52,7 +63,17 @@ class Tile:
 
 
 def make_tiles(nx: int, ny: int, size: int, halo: int) -> list[Tile]:
-    """The tiles covering an ``nx`` x ``ny`` mosaic, row by row from (0, 0)."""
+    """The tiles covering an ``nx`` x ``ny`` mosaic, row by row from (0, 0).
+
+    Parameters
+    ----------
+    nx, ny : int
+        Width and height of the mosaic, pixels.
+    size : int
+        Side of the tiles' cores, pixels (the last column and row may be smaller).
+    halo : int
+        Pixels read around each core, on every side (clipped to the mosaic).
+    """
     tiles = []
     for y0 in range(0, ny, size):
         for x0 in range(0, nx, size):

@@ -34,6 +34,19 @@ def evaluate_classes(pairs, out_dir) -> dict:
     Each truth table's ``model`` column gives the true class. Writes ``classes.json`` and
     ``classes.md`` into ``out_dir``.
 
+    Parameters
+    ----------
+    pairs : iterable of (path-like, path-like)
+        ``(galsurvey measure table, truth table of its stamp store)`` Parquet files, joined on ``stamp_index``.
+    out_dir : path-like
+        Directory of the report (created if missing).
+
+    Returns
+    -------
+    dict
+        What ``classes.json`` holds: ``n``, ``classes``, ``confusion``, ``star_vs_galaxy`` and
+        ``sersic_vs_bulge_disk``.
+
     Raises
     ------
     InputError
@@ -94,7 +107,13 @@ def evaluate_classes(pairs, out_dir) -> dict:
 
 
 def classes_markdown(result: dict) -> str:
-    """The classifier's tables as Markdown."""
+    """The classifier's tables as Markdown.
+
+    Parameters
+    ----------
+    result : dict
+        The scores, as :func:`evaluate_classes` returns them.
+    """
     classes = result["classes"]
     lines = ["Confusion matrix (rows: true class, columns: CNN class; counts, all magnitudes):", "",
              "| true \\ CNN | " + " | ".join(classes) + " |", "|---|" + "---|" * len(classes)]

@@ -46,7 +46,17 @@ class Evaluated:
     select: Callable | None = None  # truth table -> bool array of the rows evaluated
 
     def rows(self, truth: pd.DataFrame) -> np.ndarray:
-        """Which rows of the truth table this parameter is evaluated on."""
+        """Which rows of the truth table this parameter is evaluated on.
+
+        Parameters
+        ----------
+        truth : pandas.DataFrame
+            The truth table (or a measure table merged with it), N rows.
+
+        Returns
+        -------
+        (N,) bool array
+        """
         return np.ones(len(truth), bool) if self.select is None else np.asarray(self.select(truth), bool)
 
 
@@ -83,6 +93,18 @@ def parameter_errors(pred, true, parameter: str) -> np.ndarray:
     """Errors of one parameter in the documented sense (relative for radii and indices); arrays or Series.
 
     A component's parameter (``bulge_re``, ``disk_pa``, ...) is treated as its kind (``re``, ``pa``).
+
+    Parameters
+    ----------
+    pred, true : (N,) array or Series
+        Measured and true values, in the table's units (AB mag, arcsec, degrees from +y, ...).
+    parameter : str
+        The parameter or its kind; the part after the last ``_`` picks the definition.
+
+    Returns
+    -------
+    (N,) float array
+        pred - true; pred / true - 1 for ``re`` and ``n``; wrapped to [-90, 90) degrees for ``pa``.
     """
     p, t = np.asarray(pred, dtype=float), np.asarray(true, dtype=float)
     kind = parameter.rsplit("_", 1)[-1]
@@ -94,12 +116,36 @@ def parameter_errors(pred, true, parameter: str) -> np.ndarray:
 
 
 def scaled_sigma(sigma, true, parameter: str) -> np.ndarray:
-    """A 1-sigma error in the units of :func:`parameter_errors` (relative for radii and indices)."""
+    """A 1-sigma error in the units of :func:`parameter_errors` (relative for radii and indices).
+
+    Parameters
+    ----------
+    sigma : (N,) float array
+        1-sigma uncertainties, in the parameter's units.
+    true : (N,) float array
+        True values (divide ``sigma`` for radii and indices).
+    parameter : str
+        The parameter or its kind, as for :func:`parameter_errors`.
+    """
     return sigma / true if parameter.rsplit("_", 1)[-1] in ("re", "n") else sigma
 
 
 def error_stats(err: np.ndarray, kind: str) -> dict:
-    """Statistics of the finite errors; ``missing`` counts the non-finite (null) measurements."""
+    """Statistics of the finite errors; ``missing`` counts the non-finite (null) measurements.
+
+    Parameters
+    ----------
+    err : (N,) float array
+        Errors as :func:`parameter_errors` gives them.
+    kind : str
+        Kind of parameter, a key of ``OUTLIER`` (``mag``, ``re``, ``n``, ``q``, ``pa``, ``bt``).
+
+    Returns
+    -------
+    dict
+        ``n``, ``bias`` (median), ``dispersion`` (68th percentile of |err - median|), ``outliers`` (share of
+        |err| above ``OUTLIER[kind]``) and ``missing``; NaN statistics where no error is finite.
+    """
     finite = np.isfinite(err)
     missing = int(np.count_nonzero(~finite))
     err = err[finite]
@@ -112,7 +158,28 @@ def error_stats(err: np.ndarray, kind: str) -> dict:
 
 def binned_stats(result: dict, key: str, pred, truth: pd.DataFrame, spec: Evaluated) -> tuple[np.ndarray, np.ndarray]:
     """Fill ``result["overall"][key]`` and ``result["per_bin"][f"{key}_{lo}-{hi}"]`` (bins of true magnitude)
-    with the error statistics of ``pred`` against ``truth``; returns the errors and the rows used."""
+    with the error statistics of ``pred`` against ``truth``; returns the errors and the rows used.
+
+    Parameters
+    ----------
+    result : dict
+        Holds the ``overall`` and ``per_bin`` dicts to fill (changed in place).
+    key : str
+        Name of the statistics, e.g. ``"cnn_re"``.
+    pred : (N,) array or Series
+        Measured values, row for row with ``truth``.
+    truth : pandas.DataFrame
+        N rows with the true ``mag`` (AB) and the ``spec.truth`` column.
+    spec : Evaluated
+        The parameter: its truth column, kind and rows evaluated.
+
+    Returns
+    -------
+    err : (N,) float array
+        Errors of every row (:func:`parameter_errors`).
+    use : (N,) bool array
+        The rows evaluated (``spec.rows(truth)``).
+    """
     err = parameter_errors(pred, truth[spec.truth], spec.kind)
     use = spec.rows(truth)
     result["overall"][key] = error_stats(err[use], spec.kind)

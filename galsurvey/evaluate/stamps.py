@@ -34,6 +34,22 @@ __all__ = ["evaluate", "markdown_report", "plot_bulge_disk", "plot_error_bins"]
 def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict:
     """Compare a ``measure`` table with the truth table of the same stamps; write the report into ``out_dir``.
 
+    Parameters
+    ----------
+    pred_path : path-like
+        The ``galsurvey measure`` Parquet table.
+    truth_path : path-like
+        The truth Parquet table of the stamp store (single Sérsic or bulge + disk), joined on ``stamp_index``.
+    out_dir : path-like
+        Directory of ``metrics.json``, ``metrics.md`` and the figures (created if missing).
+    make_plots : bool
+        Also write the PNG figures.
+
+    Returns
+    -------
+    dict
+        What ``metrics.json`` holds: per-bin and overall statistics, coverage and speed.
+
     Raises
     ------
     InputError
@@ -94,7 +110,13 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict
 
 
 def markdown_report(result: dict) -> str:
-    """The per-bin table (method side by side), coverage and speed as Markdown."""
+    """The per-bin table (method side by side), coverage and speed as Markdown.
+
+    Parameters
+    ----------
+    result : dict
+        The metrics, as :func:`evaluate` returns them.
+    """
     methods = result["methods"]
     params = result.get("parameters") or [{"name": p, "kind": p, "where": ""} for p in PARAMETERS]
     kinds = dict.fromkeys(q["kind"] for q in params)
@@ -142,7 +164,19 @@ _TITLES = {"fit": "classical fit (pyimfit)", "cnn": "CNN"}
 
 
 def plot_error_bins(data: pd.DataFrame, methods: list[str], out_dir: Path, specs=SERSIC_EVALUATED) -> None:
-    """Fig. 2 style: mean and scatter of the error per magnitude bin; fit left, CNN right."""
+    """Fig. 2 style: mean and scatter of the error per magnitude bin; fit left, CNN right.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        The measure table merged with the truth: ``mag``, the truth columns and ``<method>_<name>`` columns.
+    methods : list of str
+        ``"fit"`` and/or ``"cnn"``, one column of panels each.
+    out_dir : Path
+        Where ``error_vs_mag.png`` is written.
+    specs : tuple of Evaluated
+        The parameters, one row of panels each.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -178,7 +212,18 @@ def plot_error_bins(data: pd.DataFrame, methods: list[str], out_dir: Path, specs
 
 
 def plot_bulge_disk(data: pd.DataFrame, methods: list[str], out_dir: Path) -> None:
-    """Fig. 3 style: true against predicted bulge flux and B/T, per method, coloured by true magnitude."""
+    """Fig. 3 style: true against predicted bulge flux and B/T, per method, coloured by true magnitude.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        The measure table merged with a bulge + disk truth: ``mag``, ``bulge_mag``, ``bt`` and
+        ``<method>_bulge_mag``, ``<method>_bt`` columns.
+    methods : list of str
+        ``"fit"`` and/or ``"cnn"``, one column of panels each.
+    out_dir : Path
+        Where ``bulge_disk_true_vs_predicted.png`` is written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")

@@ -35,6 +35,38 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     (:func:`~galsurvey.fit.bulge_disk.fit_bulge_disk`). With ``time_limit_s`` each fit runs in a
     :class:`~galsurvey.fit.guarded.GuardedFitter` and one that runs longer is stopped (status
     ``timed_out``).
+
+    Parameters
+    ----------
+    images : (N, S, S) array, e-/s
+        The stamps (sent to the workers as float32).
+    psf : (P, P) array
+        Effective (pixel-convolved) PSF at the stamps' pixel scale, the same for every stamp.
+    background_rms : float or (N,) array
+        Per-pixel background rms, e-/s.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    pixel_scale_arcsec : float
+    exposure_time_s : float, optional
+        For the source Poisson term of the per-pixel sigma (None: background only).
+    masks : sequence of N (S, S) bool arrays or None, optional
+        True for pixels to ignore; a None entry masks nothing.
+    starts : sequence of N dict or None, optional
+        Starting values in our conventions (the model's ``start``); None: from moments.
+    workers : int, optional
+        Dask processes (threads when 1; default: the CPUs this process may use).
+    chunk : int
+        Stamps per Dask task.
+    progress : bool
+        Show a Dask progress bar.
+    model : {"sersic", "bulge_disk"}
+    time_limit_s : float, optional
+        Wall-time limit of one fit, s (None: no limit, no child process).
+
+    Returns
+    -------
+    list of dict
+        One result per stamp, as the model's fit function returns it (``failed`` on an error).
     """
     n = len(images)
     rms = np.broadcast_to(np.asarray(background_rms, dtype=float), (n,))

@@ -59,6 +59,20 @@ def bulge_disk_start(single: dict, bt: float = 0.4) -> dict:
 
     The bulge gets a third of the radius and n = 3, the disk 1.2 times the radius; both the
     guess's axis ratio (the bulge rounder) and PA.
+
+    Parameters
+    ----------
+    single : dict
+        ``x, y`` (0-based pixels), ``mag`` (AB), ``re`` (semi-major, arcsec), ``q`` and ``pa`` (degrees from +y),
+        e.g. from :func:`~galsurvey.fit.imfit.moment_guess`; other keys are ignored.
+    bt : float
+        Bulge-to-total flux ratio of the start.
+
+    Returns
+    -------
+    dict
+        ``x, y, mag, bt, bulge_re, bulge_n, bulge_q, bulge_pa, disk_re, disk_q, disk_pa``, the ``start`` of
+        :func:`fit_bulge_disk`.
     """
     return {"x": single["x"], "y": single["y"], "mag": single["mag"], "bt": bt,
             "bulge_re": 0.35 * single["re"], "bulge_n": 3.0, "bulge_q": float(min(single["q"] + 0.2, 0.95)),

@@ -21,13 +21,36 @@ FITTERS = {"sersic": (fit_sersic, failed_sersic), "bulge_disk": (fit_bulge_disk,
 
 
 def model_functions(model: str):
-    """``(fit, failed)`` of ``model`` (``sersic`` or ``bulge_disk``): its one-stamp fit and its all-NaN result."""
+    """``(fit, failed)`` of ``model`` (``sersic`` or ``bulge_disk``): its one-stamp fit and its all-NaN result.
+
+    Parameters
+    ----------
+    model : {"sersic", "bulge_disk"}
+
+    Raises
+    ------
+    KeyError
+        For another ``model``.
+    """
     return FITTERS[model]
 
 
 def fit_or_fail(model: str, image, **kwargs) -> dict:
     """The fit of ``model`` (``sersic`` or ``bulge_disk``) of one stamp, but an unexpected error in one fit is that
-    fit's ``failed`` status, not the run's end; ``kwargs`` are those of the model's fit function."""
+    fit's ``failed`` status, not the run's end; ``kwargs`` are those of the model's fit function.
+
+    Parameters
+    ----------
+    model : {"sersic", "bulge_disk"}
+    image : (S, S) array, e-/s
+    **kwargs
+        Those of the model's fit function (``psf``, ``background_rms``, ``zero_point``, ...).
+
+    Returns
+    -------
+    dict
+        The fit's result, or the model's all-NaN result with ``error`` and ``time_s`` (s) after an exception.
+    """
     fit, failed = model_functions(model)
     t0 = time.perf_counter()
     try:

@@ -113,7 +113,13 @@ _SHARED: dict = {}
 
 def shared_fitter(time_limit_s: float) -> GuardedFitter:
     """One :class:`GuardedFitter` per process and time limit, kept for the process's life (a Dask worker's
-    fits reuse one child instead of starting a Python for every task)."""
+    fits reuse one child instead of starting a Python for every task).
+
+    Parameters
+    ----------
+    time_limit_s : float
+        Wall-time limit of one fit, s.
+    """
     if time_limit_s not in _SHARED:
         _SHARED[time_limit_s] = GuardedFitter(time_limit_s)
     return _SHARED[time_limit_s]

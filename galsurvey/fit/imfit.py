@@ -43,7 +43,29 @@ class ImfitSettings:
 
 def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
                  pixel_scale_arcsec: float, mask: np.ndarray | None = None) -> dict:
-    """Starting parameters from image moments around the stamp centre (our conventions)."""
+    """Starting parameters from image moments around the stamp centre (our conventions).
+
+    Parameters
+    ----------
+    image : (S, S) array, e-/s
+        The stamp, centred on pixel ``(STAMP_CENTER, STAMP_CENTER)``, bad pixels zeroed.
+    psf : (P, P) array
+        Effective PSF at the image's pixel scale; its second moments are subtracted from the galaxy's.
+    background_rms : float
+        Per-pixel background rms, e-/s; pixels above 2 rms make the moments.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    pixel_scale_arcsec : float
+    mask : (S, S) bool array, optional
+        True for pixels to ignore.
+
+    Returns
+    -------
+    dict
+        ``x, y`` (0-based pixels, within 3 px of the centre), ``mag`` (AB, flux within 40 px), ``re`` (semi-major,
+        arcsec), ``n`` (1.5), ``q`` and ``pa`` (degrees from +y); fixed defaults (centre, 3 px, q = 0.7)
+        where the moments fail.
+    """
     c = float(STAMP_CENTER)
     m = image_moments(image, mask=mask, radius_px=40, center=(c, c), threshold=2.0 * background_rms, psf=psf)
     ny, nx = image.shape
@@ -64,7 +86,25 @@ def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, z
 
 
 def sersic_errors(values: dict, errs: dict, zero_point: float, scale: float) -> dict:
-    """1-sigma errors in our parameters from Imfit's, propagated to first order (no covariances)."""
+    """1-sigma errors in our parameters from Imfit's, propagated to first order (no covariances).
+
+    Parameters
+    ----------
+    values : dict
+        Imfit's ``Sersic`` parameters of one component: ``X0, Y0`` (1-based pixels), ``PA``, ``ell``, ``n``, ``I_e``
+        (e-/s/pixel), ``r_e`` (pixels).
+    errs : dict
+        Imfit's formal errors of ``PA, ell, n, I_e, r_e``, same units.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    scale : float
+        Pixel scale, arcsec/pixel.
+
+    Returns
+    -------
+    dict
+        Errors of ``mag`` (AB), ``re`` (arcsec), ``n``, ``q`` (that of ``ell``) and ``pa`` (degrees).
+    """
     out = {"re": errs["r_e"] * scale, "n": errs["n"], "q": errs["ell"], "pa": errs["PA"]}
     # d mag from I_e, r_e, n, ell by finite differences of the total-flux formula.
     base = imfit_to_sersic(values, zero_point=zero_point, pixel_scale_arcsec=scale)["mag"]
@@ -80,7 +120,19 @@ def sersic_errors(values: dict, errs: dict, zero_point: float, scale: float) -> 
 
 def best_fit(run, start: dict, alternatives: list[dict], restart_chi2nu: float) -> dict:
     """``run(start)``; if its reduced chi² is above ``restart_chi2nu`` (or not finite), ``run`` each of the
-    ``alternatives`` too and keep the result with the lowest chi²."""
+    ``alternatives`` too and keep the result with the lowest chi².
+
+    Parameters
+    ----------
+    run : callable
+        ``run(start) -> dict``: one fit from a start, a result with ``chi2nu`` (inf when it failed).
+    start : dict
+        The first start.
+    alternatives : list of dict
+        The other starts, tried in order.
+    restart_chi2nu : float
+        Reduced chi² above which the alternatives are tried.
+    """
     best = run(start)
     if not best["chi2nu"] <= restart_chi2nu:
         for alternative in alternatives:
@@ -91,7 +143,21 @@ def best_fit(run, start: dict, alternatives: list[dict], restart_chi2nu: float) 
 
 
 def finish_fit(best: dict, *, corner: int, start: dict, region_px: int, t0: float) -> dict:
-    """A fit result in stamp coordinates, with its first start, region size and wall time (since ``t0``)."""
+    """A fit result in stamp coordinates, with its first start, region size and wall time (since ``t0``).
+
+    Parameters
+    ----------
+    best : dict
+        The chosen result, ``x, y`` in region pixels; changed in place and returned (non-finite ``chi2nu`` to NaN).
+    corner : int
+        Offset of the fitted region in the stamp, pixels (added to ``x`` and ``y``).
+    start : dict
+        The first start, in stamp coordinates, kept as ``start``.
+    region_px : int
+        Side of the fitted square, pixels.
+    t0 : float
+        ``time.perf_counter()`` when the fit began.
+    """
     best["x"] += corner
     best["y"] += corner
     if not np.isfinite(best["chi2nu"]):
@@ -112,6 +178,18 @@ class FitData:
 
     @classmethod
     def prepare(cls, image, *, mask, background_rms, exposure_time_s) -> FitData:
+        """The stamp ``image`` ready for Imfit.
+
+        Parameters
+        ----------
+        image : (S, S) array, e-/s
+        mask : (S, S) bool array or None
+            True for pixels to ignore (besides the non-finite ones).
+        background_rms : float
+            Per-pixel background rms, e-/s.
+        exposure_time_s : float or None
+            Adds the source Poisson term ``max(image, 0) / exposure_time_s`` to the variance (None or 0: none).
+        """
         image = np.asarray(image, dtype=np.float64)
         bad = ~np.isfinite(image)
         if mask is not None:
@@ -127,6 +205,20 @@ class FitData:
 
         The square is ~8 Re plus 20 px across, at least ``min_region_px``: the cost of each
         model evaluation grows with the area.
+
+        Parameters
+        ----------
+        re_px : float
+            Semi-major half-light radius of the galaxy, pixels.
+        min_region_px : int
+            Smallest side of the square, pixels (never more than the stamp).
+
+        Returns
+        -------
+        clean, sigma, bad : (R, R) arrays
+            Views of the stamp's ``clean``, ``sigma`` and ``bad`` on the region.
+        corner : int
+            Stamp pixel of the region's first row and column (the same on both axes).
         """
         half = _region_half_size(re_px, self.clean.shape[0], min_region_px)
         c = self.clean.shape[0] // 2
@@ -135,7 +227,15 @@ class FitData:
 
 
 def failed_result(parameters, **extra) -> dict:
-    """A result with every one of ``parameters`` and its error NaN and status ``failed`` (``extra`` added)."""
+    """A result with every one of ``parameters`` and its error NaN and status ``failed`` (``extra`` added).
+
+    Parameters
+    ----------
+    parameters : iterable of str
+        Names of the parameters (each also gets ``<name>_err``).
+    **extra
+        Further keys (``error``, ``time_s``, ...); they override the defaults, e.g. ``status="timed_out"``.
+    """
     result = {f"{p}{s}": np.nan for p in parameters for s in ("", "_err")}
     return {**result, "chi2nu": np.nan, "bic": np.nan, "status": "failed", **extra}
 
@@ -146,7 +246,23 @@ def _region_half_size(re_px: float, size: int, minimum: int) -> int:
 
 
 def run_imfit(model, image, sigma, bad, psf, ftol: float):
-    """Imfit's Levenberg–Marquardt on one model description (one thread); returns (fit result, fitter)."""
+    """Imfit's Levenberg–Marquardt on one model description (one thread); returns (fit result, fitter).
+
+    Parameters
+    ----------
+    model : pyimfit.SimpleModelDescription
+        Starting values and bounds in Imfit's conventions (1-based pixels, PA from +y, ell = 1 - q).
+    image : (R, R) float64 array, e-/s
+        The region fitted, bad pixels zeroed.
+    sigma : (R, R) array, e-/s
+        Per-pixel sigma.
+    bad : (R, R) bool array
+        True for pixels Imfit ignores.
+    psf : (P, P) array
+        PSF without its pixel response (Imfit integrates over pixels itself).
+    ftol : float
+        Imfit's relative tolerance on chi² for convergence.
+    """
     import pyimfit
 
     fitter = pyimfit.Imfit(model, psf=psf, maxThreads=1)
@@ -157,6 +273,14 @@ def run_imfit(model, image, sigma, bad, psf, ftol: float):
 
 
 def fit_summary(fit, fitter) -> dict:
-    """``chi2nu``, ``bic`` and ``status`` (converged, hit_bound: a parameter pegged at a bound, failed) of a fit."""
+    """``chi2nu``, ``bic`` and ``status`` (converged, hit_bound: a parameter pegged at a bound, failed) of a fit.
+
+    Parameters
+    ----------
+    fit : pyimfit.FitResult
+        The fit result of :func:`run_imfit`.
+    fitter : pyimfit.Imfit
+        The fitter that made it.
+    """
     status = "failed" if not fit.fitConverged else "hit_bound" if fitter.nPegged > 0 else "converged"
     return {"chi2nu": float(fit.fitStatReduced), "bic": float(fitter.BIC), "status": status}

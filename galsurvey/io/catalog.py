@@ -214,12 +214,27 @@ def catalog_schema() -> list[Column]:
 
 
 def part_name(tile_index: int) -> str:
-    """File name of a tile's catalog part in ``catalog.parquet/``."""
+    """File name of a tile's catalog part in ``catalog.parquet/``.
+
+    Parameters
+    ----------
+    tile_index : int
+        The tile's index (its ``tile_id``), zero-padded to 5 digits in the name.
+    """
     return f"part-{tile_index:05d}.parquet"
 
 
 def write_catalog_part(columns: dict[str, np.ndarray], path: str | os.PathLike, metadata: dict) -> None:
     """Write one tile's rows, cast to the schema's types (NaN as null), atomically.
+
+    Parameters
+    ----------
+    columns : dict of str to (N,) array
+        Every column of :func:`catalog_schema`, one row per source of the tile.
+    path : path-like
+        The part to write, ``catalog.parquet/`` + :func:`part_name`.
+    metadata : dict
+        File-level provenance (JSON-serializable values), stored with ``schema`` and ``schema_version``.
 
     Raises
     ------

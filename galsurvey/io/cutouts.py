@@ -60,7 +60,20 @@ class Cutouts:
 def fill_masked(cutouts: Cutouts, seeds: np.ndarray) -> np.ndarray:
     """The stamps with every masked pixel (neighbour, bad, outside) replaced by Gaussian noise of the stamp's
     median background rms; each stamp's noise is seeded by its ``seeds`` entry (the object id), so it is
-    reproducible. This is what the CNN sees."""
+    reproducible. This is what the CNN sees.
+
+    Parameters
+    ----------
+    cutouts : Cutouts
+        The stamps, their masks and noise maps.
+    seeds : (N,) int array
+        One seed per stamp (the object ids).
+
+    Returns
+    -------
+    (N, S, S) float32 array, e-/s
+        A copy of ``cutouts.images``; pixels with a zero mask keep their values.
+    """
     out = cutouts.images.copy()
     for k, seed in enumerate(seeds):
         masked = cutouts.masks[k] != 0
@@ -77,6 +90,23 @@ def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, sl
 
     The stamp arrays have chunks of ``chunk`` slots; ``object_id`` and ``origin`` one chunk
     per tile (``slots_per_tile``), so listing the used slots reads one chunk per tile.
+
+    Parameters
+    ----------
+    path : path-like
+        The ``cutouts.zarr`` directory to create (it must not exist).
+    n_slots : int
+        Number of slots: tiles times ``slots_per_tile``.
+    chunk : int
+        Slots per chunk of the stamp arrays; should divide ``slots_per_tile`` so tiles share no chunk.
+    slots_per_tile : int
+        Slots reserved for each tile (``run.max_sources_per_tile``).
+    psf : (P, P) array
+        Effective (pixel-convolved) PSF at the mosaic pixel scale, sum 1.
+    attrs : dict
+        Group attributes (``pixel_scale_arcsec``, ``zero_point_ab``, ``exposure_time_s``, ...), JSON-serializable.
+    size : int
+        Side of a stamp, pixels.
     """
     group = zarr.open_group(path, mode="w-", zarr_format=3)
     group.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION,
@@ -100,7 +130,24 @@ def create_cutout_store(path: str | os.PathLike, *, n_slots: int, chunk: int, sl
 
 
 def write_cutouts(path: str | os.PathLike, start: int, cutouts: Cutouts, object_ids: np.ndarray) -> None:
-    """Write one tile's cutouts at its first slot ``start`` (aligned; the tile owns the chunks it writes)."""
+    """Write one tile's cutouts at its first slot ``start`` (aligned; the tile owns the chunks it writes).
+
+    Parameters
+    ----------
+    path : path-like
+        The ``cutouts.zarr`` of the run.
+    start : int
+        The tile's first slot, ``tile_index * slots_per_tile``.
+    cutouts : Cutouts
+        The tile's N cutouts, in object_id order.
+    object_ids : (N,) int64 array
+        Their catalog ids, written last (a slot with an id is complete).
+
+    Raises
+    ------
+    ValueError
+        If ``start`` is not a multiple of the stamp arrays' chunk.
+    """
     group = zarr.open_group(path, mode="r+")
     chunk = group["images"].chunks[0]
     if start % chunk:
@@ -144,6 +191,10 @@ class CutoutStore:
 def open_cutouts(path: str | os.PathLike) -> CutoutStore:
     """Open ``cutouts.zarr`` (or the run directory holding it).
 
+    Parameters
+    ----------
+    path : path-like
+
     Raises
     ------
     InputError
@@ -156,7 +207,12 @@ def open_cutouts(path: str | os.PathLike) -> CutoutStore:
 
 
 def is_cutout_store(path: str | os.PathLike) -> bool:
-    """True if ``path`` is a cutout store (or a run directory holding one)."""
+    """True if ``path`` is a cutout store (or a run directory holding one).
+
+    Parameters
+    ----------
+    path : path-like
+    """
     try:
         open_cutouts(path)
     except InputError:

@@ -30,6 +30,16 @@ def read_psf_image(path: str | os.PathLike) -> np.ndarray:
     pixel below -5% of the peak; it is returned as float64 normalized to sum 1. The file
     is only read.
 
+    Parameters
+    ----------
+    path : path-like
+        A FITS file; the first HDU with data is used.
+
+    Returns
+    -------
+    (P, P) float64 array
+        The PSF image, sum 1.
+
     Raises
     ------
     InputError
@@ -69,6 +79,14 @@ def mosaic_wcs(nx: int, ny: int, *, ra_deg: float, dec_deg: float, pixel_scale_a
 
     The CD matrix is ``[[-s, 0], [0, s]]`` with ``s`` the pixel scale in degrees, so RA grows
     towards -x (east left) and Dec towards +y (north up).
+
+    Parameters
+    ----------
+    nx, ny : int
+        Width and height of the mosaic, pixels.
+    ra_deg, dec_deg : float
+        Sky position of the mosaic centre (ICRS), degrees.
+    pixel_scale_arcsec : float
     """
     wcs = WCS(naxis=2)
     wcs.wcs.ctype = ["RA---TAN", "DEC--TAN"]
@@ -81,7 +99,13 @@ def mosaic_wcs(nx: int, ny: int, *, ra_deg: float, dec_deg: float, pixel_scale_a
 
 
 def wcs_header(wcs: WCS) -> fits.Header:
-    """FITS cards of a celestial WCS with the CD matrix written as CDi_j (astropy writes PC + CDELT)."""
+    """FITS cards of a celestial WCS with the CD matrix written as CDi_j (astropy writes PC + CDELT).
+
+    Parameters
+    ----------
+    wcs : astropy.wcs.WCS
+        A 2-D celestial WCS with a CD matrix, e.g. from :func:`mosaic_wcs`.
+    """
     header = fits.Header()
     for i, key in enumerate(("1", "2")):
         header[f"CTYPE{key}"] = wcs.wcs.ctype[i]
@@ -131,7 +155,20 @@ class MosaicWriter:
             fh.truncate(total)
 
     def write(self, block: np.ndarray, x0: int, y0: int) -> None:
-        """Write ``block`` (2-D) with its [0, 0] pixel at mosaic pixel (x0, y0), 0-based."""
+        """Write ``block`` (2-D) with its [0, 0] pixel at mosaic pixel (x0, y0), 0-based.
+
+        Parameters
+        ----------
+        block : (h, w) array
+            The pixels, written as big-endian float32.
+        x0, y0 : int
+            Column and row of the mosaic that the block's [0, 0] pixel goes to.
+
+        Raises
+        ------
+        ValueError
+            If the block does not lie wholly inside the mosaic.
+        """
         block = np.asarray(block, dtype=">f4")
         h, w = block.shape
         if x0 < 0 or y0 < 0 or x0 + w > self.nx or y0 + h > self.ny:

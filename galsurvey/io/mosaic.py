@@ -70,7 +70,13 @@ class MosaicImage:
             return WCS(self.fits_header(), naxis=2)
 
     def has_finite_pixels(self, rows_per_read: int = 256) -> bool:
-        """True if any pixel is finite: every 32nd row first, then (if need be) the whole image, in bands."""
+        """True if any pixel is finite: every 32nd row first, then (if need be) the whole image, in bands.
+
+        Parameters
+        ----------
+        rows_per_read : int
+            Rows per band of the full scan.
+        """
         for y in range(0, self.ny, 32):
             if np.isfinite(self.read(0, y, self.nx, y + 1)).any():
                 return True
@@ -78,7 +84,25 @@ class MosaicImage:
                    for y in range(0, self.ny, rows_per_read))
 
     def read(self, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-        """Pixels [y0:y1, x0:x1] (0-based, clipped to the image) as native float32; BLANK is NaN."""
+        """Pixels [y0:y1, x0:x1] (0-based, clipped to the image) as native float32; BLANK is NaN.
+
+        Parameters
+        ----------
+        x0, y0 : int
+            First column and row, included.
+        x1, y1 : int
+            Last column and row, excluded.
+
+        Returns
+        -------
+        (y1 - y0, x1 - x0) float32 array
+            In the image's unit (BSCALE and BZERO applied), smaller where the box leaves the image.
+
+        Raises
+        ------
+        InputError
+            If the file is truncated before the rows read.
+        """
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, self.nx), min(y1, self.ny)
         if x1 <= x0 or y1 <= y0:
             return np.zeros((max(y1 - y0, 0), max(x1 - x0, 0)), np.float32)
@@ -123,6 +147,14 @@ def _choose_hdu(hdul, path: Path, hdu: int | str | None):
 
 def open_mosaic(path: str | os.PathLike, *, hdu: int | str | None = None, what: str = "mosaic") -> MosaicImage:
     """Open and check the 2-D image of a FITS file (the first image HDU, or ``hdu``).
+
+    Parameters
+    ----------
+    path : path-like
+    hdu : int or str, optional
+        Index or name of the HDU (default: the first image HDU with at least 2 axes).
+    what : str
+        What the file is (``"mosaic"``, ``"weight map"``, ...), for the error messages.
 
     Raises
     ------
@@ -169,6 +201,10 @@ def open_mosaic(path: str | os.PathLike, *, hdu: int | str | None = None, what: 
 def pixel_scale_arcsec(image: MosaicImage) -> float:
     """Pixel scale from the celestial WCS (geometric mean of the two axes), arcsec.
 
+    Parameters
+    ----------
+    image : MosaicImage
+
     Raises
     ------
     InputError
@@ -200,6 +236,12 @@ def noise_map_rms(values: np.ndarray, kind: str) -> np.ndarray:
 
 def zero_point(image: MosaicImage, given: float | None) -> float:
     """The AB zero point: ``given`` if not None, else the header's PHOTZP, MAGZERO, MAGZPT or ZEROPNT.
+
+    Parameters
+    ----------
+    image : MosaicImage
+    given : float or None
+        A zero point given by the user (AB magnitude of 1 e-/s), checked the same way.
 
     Raises
     ------

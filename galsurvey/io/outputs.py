@@ -85,7 +85,13 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
 
 
 def sha256_file(path: str | os.PathLike) -> str:
-    """Hex SHA-256 of a file's contents."""
+    """Hex SHA-256 of a file's contents.
+
+    Parameters
+    ----------
+    path : path-like
+        The file, read in 1 MiB blocks.
+    """
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

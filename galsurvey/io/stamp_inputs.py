@@ -56,7 +56,13 @@ class StampInput:
     masks: np.ndarray | None = None
 
     def head(self, n: int) -> StampInput:
-        """The first ``n`` stamps."""
+        """The first ``n`` stamps.
+
+        Parameters
+        ----------
+        n : int
+            How many stamps to keep (images, rms and masks); the rest is unchanged.
+        """
         return dataclasses.replace(self, images=self.images[:n], background_rms=self.background_rms[:n],
                                    masks=None if self.masks is None else self.masks[:n])
 

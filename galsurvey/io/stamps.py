@@ -35,7 +35,22 @@ PSF_NAME = "psf.fits"
 
 def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_size: int, chunk: int,
                        psf: np.ndarray, attrs: dict) -> None:
-    """Create the Zarr group with its ``images`` array (all NaN until written) and ``psf``."""
+    """Create the Zarr group with its ``images`` array (all NaN until written) and ``psf``.
+
+    Parameters
+    ----------
+    directory : path-like
+        The stamp-store directory; ``stamps.zarr`` is created in it (it must not exist).
+    n_stamps : int
+    stamp_size : int
+        Side of a stamp, pixels.
+    chunk : int
+        Stamps per chunk of ``images``.
+    psf : (P, P) array
+        Effective (pixel-convolved) PSF at the stamp pixel scale, sum 1.
+    attrs : dict
+        Group attributes (instrument, noise, provenance), JSON-serializable; see docs/stamp-store.md.
+    """
     group = zarr.open_group(Path(directory) / ZARR_NAME, mode="w-", zarr_format=3)
     group.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, **attrs})
     images = group.create_array(
@@ -49,7 +64,22 @@ def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_siz
 
 
 def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray) -> None:
-    """Write ``images`` at ``start`` along the stamp axis; ``start`` must be chunk-aligned."""
+    """Write ``images`` at ``start`` along the stamp axis; ``start`` must be chunk-aligned.
+
+    Parameters
+    ----------
+    directory : path-like
+        The stamp-store directory.
+    start : int
+        Index of the first stamp written.
+    images : (M, S, S) float32 array, e-/s
+        Whole chunks of stamps (the last one may end at the store's end).
+
+    Raises
+    ------
+    ValueError
+        If the region does not start and end on chunk boundaries.
+    """
     array = zarr.open_array(Path(directory) / ZARR_NAME / "images", mode="r+")
     chunk = array.chunks[0]
     if start % chunk or (len(images) % chunk and start + len(images) != array.shape[0]):
@@ -102,6 +132,19 @@ def open_format_group(path: str | os.PathLike, zarr_name: str, fmt: str, *, what
     """Open the galsurvey Zarr group ``zarr_name`` (given itself, or the directory holding it) read-only,
     checking its ``format`` attribute is ``fmt``; returns the group's path and the group.
 
+    Parameters
+    ----------
+    path : path-like
+        The group, or the directory holding it.
+    zarr_name : str
+        The group's directory name (``stamps.zarr``, ``cutouts.zarr``).
+    fmt : str
+        The expected ``format`` attribute.
+    what : str
+        What the store is, for the error messages.
+    make_with : str
+        The command that makes one, for the error messages.
+
     Raises
     ------
     InputError
@@ -120,7 +163,13 @@ def open_format_group(path: str | os.PathLike, zarr_name: str, fmt: str, *, what
 
 
 def is_stamp_store(path: str | os.PathLike) -> bool:
-    """True if ``path`` is a stamp-store directory written by galsurvey."""
+    """True if ``path`` is a stamp-store directory written by galsurvey.
+
+    Parameters
+    ----------
+    path : path-like
+        The store's directory (not its ``stamps.zarr``).
+    """
     try:
         open_stamps(path)
     except InputError:
@@ -130,6 +179,10 @@ def is_stamp_store(path: str | os.PathLike) -> bool:
 
 def open_stamps(path: str | os.PathLike) -> StampSet:
     """Open a stamp store: its directory, or its ``stamps.zarr`` inside it.
+
+    Parameters
+    ----------
+    path : path-like
 
     Raises
     ------

@@ -32,6 +32,13 @@ class Column:
         self.name, self.unit, self.description, self.dtype = name, unit, description, dtype
 
     def with_dtype(self, dtype: str) -> Column:
+        """A copy of this column with the Arrow type ``dtype``.
+
+        Parameters
+        ----------
+        dtype : str
+            An Arrow type name (``"float64"``, ``"int32"``, ``"string"``, ...).
+        """
         return Column(self.name, self.unit, self.description, dtype)
 
     def __repr__(self):
@@ -46,6 +53,19 @@ def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, s
 
     The file is written under a temporary name beside ``path`` and renamed into place, so a
     reader never sees a partial file.
+
+    Parameters
+    ----------
+    columns : mapping of str to (N,) array
+        One array per column of ``schema``, all of the same length.
+    path : path-like
+        The Parquet file to write.
+    schema : list of Column
+        The columns, in order, with their units, descriptions and (optional) Arrow types.
+    metadata : mapping, optional
+        File-level metadata (provenance); each value is stored as JSON.
+    nan_as_null : bool
+        Write NaN and None as nulls.
 
     Raises
     ------
@@ -78,7 +98,13 @@ def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, s
 
 
 def read_table_metadata(path: str | os.PathLike) -> dict[str, object]:
-    """The file-level metadata written by :func:`write_table`, decoded from JSON."""
+    """The file-level metadata written by :func:`write_table`, decoded from JSON.
+
+    Parameters
+    ----------
+    path : path-like
+        A Parquet file; its ``pandas`` key is left out, a value that is not JSON is returned as text.
+    """
     meta = pq.read_schema(path).metadata or {}
     out = {}
     for key, value in meta.items():

@@ -54,6 +54,18 @@ class GalNet(nn.Module):
                                   nn.Linear(256, n_outputs))
 
     def forward(self, x):
+        """Network outputs of a batch of stretched stamps.
+
+        Parameters
+        ----------
+        x : (N, 1, 128, 128) float32 tensor
+            Stamps through :func:`~galsurvey.nets.targets.preprocess` (asinh-stretched e-/s).
+
+        Returns
+        -------
+        (N, n_outputs) tensor
+            Means, log-variances and class logits, laid out as in :mod:`galsurvey.nets.targets`.
+        """
         return self.head(self.features(x))
 
 
@@ -81,6 +93,18 @@ class PaperNet(nn.Module):
                                   nn.Linear(256, n_outputs))
 
     def forward(self, x):
+        """Network outputs of a batch of stretched stamps.
+
+        Parameters
+        ----------
+        x : (N, 1, 128, 128) float32 tensor
+            Stamps through :func:`~galsurvey.nets.targets.preprocess` (asinh-stretched e-/s).
+
+        Returns
+        -------
+        (N, n_outputs) tensor
+            Means, log-variances and class logits, laid out as in :mod:`galsurvey.nets.targets`.
+        """
         return self.head(self.features(x))
 
 
@@ -88,7 +112,25 @@ ARCHITECTURES = {"galnet": GalNet, "paper": PaperNet}
 
 
 def build_network(name: str, **kwargs) -> nn.Module:
-    """The network ``name`` (``galnet`` or ``paper``), initialized (lazy layers materialized)."""
+    """The network ``name`` (``galnet`` or ``paper``), initialized (lazy layers materialized).
+
+    Parameters
+    ----------
+    name : {"galnet", "paper"}
+        Key of :data:`ARCHITECTURES`; the model card's ``architecture``.
+    **kwargs
+        Passed to the class: ``width, stem_stride, n_outputs`` (galnet), ``dropout, n_outputs`` (paper).
+
+    Returns
+    -------
+    torch.nn.Module
+        The network in eval mode, for (N, 1, 128, 128) input.
+
+    Raises
+    ------
+    InputError
+        If ``name`` is not a known architecture.
+    """
     if name not in ARCHITECTURES:
         from ..errors import InputError
 

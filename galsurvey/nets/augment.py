@@ -21,6 +21,26 @@ def dihedral(images: torch.Tensor, pa_deg: torch.Tensor, transpose: torch.Tensor
     """Apply per-stamp transpose / flip_x / flip_y (bool tensors of shape (N,)) to (N, 1, H, W).
 
     Returns the transformed images and position angles (degrees, [0, 180)).
+
+    Parameters
+    ----------
+    images : (N, 1, H, W) float tensor
+        Stamps (any units; training passes the stretched network input); H = W for a transpose.
+    pa_deg : (N,) float tensor
+        Position angles, degrees counter-clockwise from +y.
+    transpose : (N,) bool tensor
+        Swap x and y of these stamps (first).
+    flip_x : (N,) bool tensor
+        Reverse the columns of these stamps (after the transpose).
+    flip_y : (N,) bool tensor
+        Reverse the rows of these stamps (last).
+
+    Returns
+    -------
+    images : (N, 1, H, W) tensor
+        A transformed copy; the inputs are not changed.
+    pa_deg : (N,) tensor
+        The matching position angles, degrees in [0, 180).
     """
     out = images.clone()
     pa = pa_deg.clone()

@@ -27,12 +27,34 @@ def use_bf16(setting: str) -> bool:
 
 
 def autocast(enabled: bool):
-    """bf16 autocast on the CPU, or a no-op context."""
+    """bf16 autocast on the CPU, or a no-op context.
+
+    Parameters
+    ----------
+    enabled : bool
+        Run the block under bf16 autocast; False gives a context that changes nothing.
+
+    Returns
+    -------
+    torch.autocast
+        The context manager.
+    """
     return torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled)
 
 
 def set_threads(threads: int = 0) -> int:
-    """Set torch's intra-op threads (0 = the cores this process may use); returns the count."""
+    """Set torch's intra-op threads (0 = the cores this process may use); returns the count.
+
+    Parameters
+    ----------
+    threads : int
+        Number of threads; 0 uses the cores of this process's CPU affinity.
+
+    Returns
+    -------
+    int
+        The number of threads set.
+    """
     n = threads or len(os.sched_getaffinity(0))
     torch.set_num_threads(n)
     return n

@@ -32,7 +32,13 @@ SHIPPED_BULGE_DISK_MODEL = "bulge_disk"
 
 
 def shipped_model_dir(name: str = SHIPPED_MODEL) -> Path:
-    """Directory of a model shipped with the package."""
+    """Directory of a model shipped with the package.
+
+    Parameters
+    ----------
+    name : str
+        The model: :data:`SHIPPED_MODEL` (``"sersic"``) or :data:`SHIPPED_BULGE_DISK_MODEL` (``"bulge_disk"``).
+    """
     return Path(str(resources.files("galsurvey.nets") / "weights" / name))
 
 
@@ -61,6 +67,13 @@ class Predictor:
     @classmethod
     def load(cls, model_dir: str | os.PathLike | None = None, *, bf16: bool | None = None) -> Predictor:
         """Load a model directory (``model.pt`` + ``model_card.json``); default: the shipped model.
+
+        Parameters
+        ----------
+        model_dir : path-like, optional
+            A directory made by ``galsurvey train`` (default: the shipped single-Sérsic model).
+        bf16 : bool, optional
+            Run under bf16 autocast (default: where the CPU has bf16 matrix units).
 
         Raises
         ------
@@ -95,6 +108,13 @@ class Predictor:
     def check_stamps(self, shape: tuple[int, ...], pixel_scale_arcsec: float | None) -> None:
         """Refuse stamps whose size or pixel scale differ from the model card's.
 
+        Parameters
+        ----------
+        shape : tuple of int
+            Shape of the stamps array, which must be (N, S, S) with the card's ``stamp_size`` S.
+        pixel_scale_arcsec : float or None
+            Pixel scale of the stamps, arcsec/pixel; must match the card's to 0.1% (None: not checked).
+
         Raises
         ------
         InputError
@@ -124,7 +144,20 @@ class Predictor:
 
     @torch.inference_mode()
     def predict_preprocessed(self, x: torch.Tensor, *, batch_size: int = 512) -> dict:
-        """:meth:`predict` of stamps already through :func:`~galsurvey.nets.targets.preprocess`."""
+        """:meth:`predict` of stamps already through :func:`~galsurvey.nets.targets.preprocess`.
+
+        Parameters
+        ----------
+        x : (N, 1, S, S) float32 tensor
+            Stretched stamps (asinh of e-/s), NaN already set to 0; not checked against the card.
+        batch_size : int
+            Stamps per forward pass.
+
+        Returns
+        -------
+        dict of (N,) arrays
+            The keys of :meth:`predict` without ``nan_fraction``.
+        """
         task = self.task
         outs = []
         for i in range(0, len(x), batch_size):
@@ -149,6 +182,15 @@ class ModelSet:
     @classmethod
     def load(cls, sersic_dir=None, bulge_disk_dir=None, *, bf16: bool | None = None) -> ModelSet:
         """Load two model directories (default: the shipped models); see :meth:`Predictor.load`.
+
+        Parameters
+        ----------
+        sersic_dir : path-like, optional
+            A single-Sérsic model directory (default: the shipped one).
+        bulge_disk_dir : path-like, optional
+            A bulge + disk model directory with its class head (default: the shipped one).
+        bf16 : bool, optional
+            Run both under bf16 autocast (default: where the CPU has bf16 matrix units).
 
         Raises
         ------
@@ -175,14 +217,46 @@ class ModelSet:
         return {"sersic": self.sersic.card, "bulge_disk": self.bulge_disk.card}
 
     def check_stamps(self, shape, pixel_scale_arcsec) -> None:
-        """Refuse stamps the models were not trained for (see :meth:`Predictor.check_stamps`)."""
+        """Refuse stamps the models were not trained for (see :meth:`Predictor.check_stamps`).
+
+        Parameters
+        ----------
+        shape : tuple of int
+            Shape of the stamps array, (N, S, S).
+        pixel_scale_arcsec : float or None
+            Pixel scale of the stamps, arcsec/pixel (None: not checked).
+
+        Raises
+        ------
+        InputError
+            If the stamp size or pixel scale differ from the models'.
+        """
         self.sersic.check_stamps(shape, pixel_scale_arcsec)
 
     @torch.inference_mode()
     def predict(self, images, *, pixel_scale_arcsec: float | None = None, batch_size: int = 512) -> dict:
         """Both models' results: the single-Sérsic keys as in :meth:`Predictor.predict`, the bulge + disk
         keys prefixed ``bd_`` where they clash (``bd_mag``), the class probabilities ``p_<class>`` and
-        ``class`` (the most probable), and ``nan_fraction``."""
+        ``class`` (the most probable), and ``nan_fraction``.
+
+        Parameters
+        ----------
+        images : (N, S, S) float array, e-/s
+            Stamps centred on the sources; NaN pixels are predicted as 0 and counted in ``nan_fraction``.
+        pixel_scale_arcsec : float, optional
+            Pixel scale of the stamps, arcsec/pixel, checked against the model cards (None: not checked).
+        batch_size : int
+            Stamps per forward pass.
+
+        Returns
+        -------
+        dict of (N,) arrays
+
+        Raises
+        ------
+        InputError
+            If the stamp size or pixel scale differ from the models'.
+        """
         images = np.asarray(images, dtype=np.float32)
         self.check_stamps(images.shape, pixel_scale_arcsec)
         x = preprocess(images)

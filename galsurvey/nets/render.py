@@ -122,6 +122,25 @@ def chi2nu(images, models, *, background_rms, exposure_time_s=None, mask=None, n
     only with an exposure time). Non-finite pixels and ``mask`` (True = ignore) are left out.
     Correlated noise leaves the expectation at 1 for a correct model (each pixel's marginal
     variance is right), though its scatter is wider than for white noise.
+
+    Parameters
+    ----------
+    images : (N, S, S) float array, e-/s
+        The stamps.
+    models : (N, S, S) float array or tensor, e-/s
+        The models to compare with (e.g. from :func:`render_sersic`).
+    background_rms : float or (N,) float array, e-/s
+        Per-pixel rms of the background noise, one for all stamps or one per stamp.
+    exposure_time_s : float, optional
+        Effective exposure time for the source Poisson variance, s (None: background only).
+    mask : (N, S, S) bool array, optional
+        Pixels to leave out (True = ignore).
+    n_params : int
+        Free parameters of the model, taken from the good-pixel count for the degrees of freedom (at least 1).
+
+    Returns
+    -------
+    (N,) float64 array
     """
     images = torch.as_tensor(np.asarray(images, dtype=np.float32))
     models = torch.as_tensor(models, dtype=torch.float32)

@@ -52,14 +52,38 @@ _Q = (0.5, 0.18)
 
 
 def preprocess(images) -> torch.Tensor:
-    """(N, H, W) images in e-/s -> (N, 1, H, W) float32 network input; NaN become 0."""
+    """(N, H, W) images in e-/s -> (N, 1, H, W) float32 network input; NaN become 0.
+
+    Parameters
+    ----------
+    images : (N, H, W) float array, e-/s
+        Stamps; non-finite pixels are set to 0 before the ``asinh(image / ASINH_SCALE)`` stretch.
+
+    Returns
+    -------
+    (N, 1, H, W) float32 tensor
+    """
     x = torch.as_tensor(np.asarray(images, dtype=np.float32))
     x = torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
     return torch.asinh(x / ASINH_SCALE).unsqueeze(1)
 
 
 def encode(mag, re, n, q, pa) -> np.ndarray:
-    """(N, 6) float32 normalized targets of parameters in our conventions."""
+    """(N, 6) float32 normalized targets of parameters in our conventions.
+
+    Parameters
+    ----------
+    mag : (N,) float array
+        Total AB magnitude.
+    re : (N,) float array, arcsec
+        Semi-major half-light radius (> 0).
+    n : (N,) float array
+        Sérsic index (> 0).
+    q : (N,) float array
+        Axis ratio b/a.
+    pa : (N,) float array, degrees
+        Position angle, counter-clockwise from +y.
+    """
     two_pa = np.deg2rad(2.0 * np.asarray(pa, dtype=float))
     return np.stack([
         (np.asarray(mag) - _MAG[0]) / _MAG[1],
@@ -101,7 +125,20 @@ def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = Non
 
 
 def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
-    """Softmax of (N, K) class logits divided by the calibration temperature."""
+    """Softmax of (N, K) class logits divided by the calibration temperature.
+
+    Parameters
+    ----------
+    logits : (N, K) float array
+        The class head's outputs, in the order of the task's ``classes``.
+    temperature : float
+        Calibration temperature (the model card's ``class_temperature``); 1 leaves the logits as they are.
+
+    Returns
+    -------
+    (N, K) float64 array
+        Class probabilities; each row sums to 1.
+    """
     z = np.asarray(logits, dtype=np.float64) / temperature
     z = np.exp(z - z.max(axis=1, keepdims=True))
     return z / z.sum(axis=1, keepdims=True)
@@ -121,7 +158,17 @@ _MAG_PER_LN = 2.5 / np.log(10.0)
 
 
 def encode_sersic(truth) -> np.ndarray:
-    """:func:`encode` of the columns of a single-Sérsic truth table."""
+    """:func:`encode` of the columns of a single-Sérsic truth table.
+
+    Parameters
+    ----------
+    truth : DataFrame or dict of (N,) arrays
+        Columns ``mag, re, n, q, pa`` in our conventions (:func:`~galsurvey.sim.stamps.truth_schema`).
+
+    Returns
+    -------
+    (N, 6) float32 array
+    """
     return encode(truth["mag"], truth["re"], truth["n"], truth["q"], truth["pa"])
 
 
@@ -140,6 +187,12 @@ def encode_bulge_disk(truth) -> np.ndarray:
         9  sin 2 disk_pa
 
     The disk n is fixed by the priors (1) and not predicted.
+
+    Parameters
+    ----------
+    truth : DataFrame or dict of (N,) arrays
+        Columns ``mag, bt, bulge_re, bulge_n, bulge_q, disk_re, disk_q, total_re, disk_pa`` (radii semi-major,
+        arcsec; PA degrees from +y), as in :func:`~galsurvey.sim.stamps.truth_schema` of ``bulge-disk``.
     """
     two_pa = np.deg2rad(2.0 * np.asarray(truth["disk_pa"], dtype=float))
     col = {k: np.asarray(truth[k], dtype=float) for k in
@@ -170,6 +223,21 @@ def decode_bulge_disk(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict |
     ``disk_mag = mag - 2.5 log10(1 - bt)``, their errors propagated from those of mag and
     B/T (as independent). q values are clipped to [0.05, 1]. ``sigma_scale`` multiplies
     the errors, as for :func:`decode`.
+
+    Parameters
+    ----------
+    mean : (N, 10) float array
+        Predicted normalized targets (layout of :func:`encode_bulge_disk`).
+    log_var : (N, 10) float array
+        Their predicted log-variances.
+    sigma_scale : dict of str to float, optional
+        Error factor per parameter of ``BULGE_DISK_PREDICTED`` (the model card's ``sigma_scale``); others ignored.
+
+    Returns
+    -------
+    dict of (N,) float64 arrays
+        ``mag, bt, bulge_re, bulge_n, bulge_q, disk_re, disk_q, total_re, disk_pa, bulge_mag, disk_mag`` (AB mag,
+        semi-major arcsec, degrees from +y), each with its ``_err``.
     """
     mean = np.asarray(mean, dtype=np.float64)
     sigma = np.exp(0.5 * np.asarray(log_var, dtype=np.float64))

@@ -81,6 +81,28 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
 
     For a task with a class head, the first ``n_class`` stamps of each of ``class_stores``
     join them, labelled by their stores' model and without regression targets.
+
+    Parameters
+    ----------
+    store : path-like
+        A stamp store of the task's ``stamp_model``.
+    n : int
+        Stamps to read from ``store`` (0 = all).
+    task : Task
+        What the network learns (default: the single-Sérsic task).
+    class_stores : sequence of path-like
+        Star or sersic stamp stores for the class head only (same pixel scale and zero point).
+    n_class : int
+        Stamps to read from each class store (0 = all).
+
+    Returns
+    -------
+    TrainingSet
+
+    Raises
+    ------
+    InputError
+        If a store holds the wrong model, or a class store a different pixel scale or zero point.
     """
     stamps = open_stamps(store)
     if stamps.attrs.get("model") != task.stamp_model:
@@ -111,7 +133,20 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
 
 
 def gaussian_nll(output: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
-    """Mean Gaussian negative log-likelihood (without the constant) of (N, 2T) outputs (means, log-variances)."""
+    """Mean Gaussian negative log-likelihood (without the constant) of (N, 2T) outputs (means, log-variances).
+
+    Parameters
+    ----------
+    output : (N, 2T) float tensor
+        Network outputs: means, then log-variances (clamped to [-12, 6]); further columns are ignored.
+    targets : (N, T) float tensor
+        Normalized targets (:func:`~galsurvey.nets.targets.encode`), all finite.
+
+    Returns
+    -------
+    0-d float32 tensor
+        The mean over stamps and targets.
+    """
     t = targets.shape[1]
     mean = output[:, :t].float()
     log_var = output[:, t:2 * t].float().clamp(*_LOG_VAR_RANGE)
@@ -120,7 +155,29 @@ def gaussian_nll(output: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
 
 def task_loss(output: torch.Tensor, targets: torch.Tensor, has_targets: torch.Tensor, labels: torch.Tensor,
               task: Task, class_weights: torch.Tensor | None = None, class_loss_weight: float = 1.0) -> torch.Tensor:
-    """Gaussian NLL over the stamps with targets, plus the weighted cross-entropy of the class head."""
+    """Gaussian NLL over the stamps with targets, plus the weighted cross-entropy of the class head.
+
+    Parameters
+    ----------
+    output : (N, n_outputs) float tensor
+        Network outputs: means, log-variances and class logits.
+    targets : (N, T) float tensor
+        Normalized targets (NaN for class-only stamps).
+    has_targets : (N,) bool tensor
+        Stamps with regression targets.
+    labels : (N,) int64 tensor
+        Class indices of the stamps (used only for a task with classes).
+    task : Task
+        Gives T and whether there is a class head.
+    class_weights : (K,) float tensor, optional
+        Per-class weights of the cross-entropy (None: equal).
+    class_loss_weight : float
+        Weight of the cross-entropy beside the Gaussian NLL.
+
+    Returns
+    -------
+    0-d float32 tensor
+    """
     loss = output.new_zeros((), dtype=torch.float32)
     if has_targets.any():
         loss = loss + gaussian_nll(output[has_targets, :2 * task.n_targets], targets[has_targets])
@@ -240,6 +297,26 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
 
     ``epochs_this_run`` stops after that many epochs (for batch jobs with a wall-time
     limit; continue with ``resume=True``) and then returns None.
+
+    Parameters
+    ----------
+    config : TrainingConfig
+        Task, stores, architecture, optimizer, epochs and seed.
+    out_dir : path-like
+        Directory for ``checkpoint.pt``, ``model.pt`` and ``model_card.json`` (created if missing).
+    base_dir : path-like
+        Directory that the config's store paths are relative to.
+    resume : bool
+        Continue from ``out_dir/checkpoint.pt`` if there is one (made with the same config).
+    progress : bool
+        Show a progress bar per epoch and print each epoch's validation metrics.
+    epochs_this_run : int, optional
+        Stop after this many epochs of this call (None: train to ``config.epochs``).
+
+    Returns
+    -------
+    TrainResult or None
+        None when stopped by ``epochs_this_run`` before the last epoch.
 
     Raises
     ------

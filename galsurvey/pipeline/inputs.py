@@ -136,6 +136,13 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
 def read_tile(tile, inputs: RunInputs):
     """Pixels, bad-pixel mask and (when a map was given) rms of a tile's read region.
 
+    Parameters
+    ----------
+    tile : Tile
+        The tile; its ``read_box`` (core + halo) is read.
+    inputs : RunInputs
+        The run's mosaic and noise map.
+
     Returns
     -------
     data : (H, W) float array, e-/s

@@ -35,6 +35,17 @@ def _overview(run: dict, max_px: int = OVERVIEW_PX) -> tuple[np.ndarray, int]:
 
 
 def figure_overview(run, cat, path: Path) -> None:
+    """The detections, as circles, over the mosaic block-averaged to at most ``OVERVIEW_PX`` a side.
+
+    Parameters
+    ----------
+    run : dict
+        The run's run.json (its ``input.mosaic`` path and HDU are read).
+    cat : pandas.DataFrame
+        The catalog, with the centroids ``x, y`` (0-based mosaic pixels).
+    path : Path
+        The PNG file to write.
+    """
     import matplotlib.pyplot as plt
 
     image, f = _overview(run)
@@ -52,6 +63,15 @@ def figure_overview(run, cat, path: Path) -> None:
 
 
 def figure_distributions(cat, path: Path) -> None:
+    """Histograms of the Kron magnitude and the CNN's ``mag, re`` (log), ``n, q, pa`` over the catalog.
+
+    Parameters
+    ----------
+    cat : pandas.DataFrame
+        The catalog, with the ``mag_kron`` and ``cnn_*`` columns.
+    path : Path
+        The PNG file to write.
+    """
     import matplotlib.pyplot as plt
 
     keys = [("mag_kron", "Kron magnitude (AB)"), ("cnn_mag", "CNN magnitude (AB)"), ("cnn_re", "CNN Re (arcsec)"),
@@ -70,6 +90,20 @@ def figure_distributions(cat, path: Path) -> None:
 
 
 def figure_baseline(cat, path: Path) -> bool:
+    """The CNN's ``mag, re, n, q`` against the classical fit's, for the fitted objects.
+
+    Parameters
+    ----------
+    cat : pandas.DataFrame
+        The catalog, with ``fit_status`` and the ``cnn_*`` and ``fit_*`` columns.
+    path : Path
+        The PNG file to write.
+
+    Returns
+    -------
+    bool
+        False (and nothing written) if no object has a classical fit.
+    """
     import matplotlib.pyplot as plt
 
     fitted = cat[cat.fit_status.notna() & cat.fit_mag.notna()]
@@ -94,6 +128,25 @@ def figure_baseline(cat, path: Path) -> bool:
 
 
 def figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
+    """Cutouts of up to ``GALLERY`` unflagged objects, bright to faint, with the CNN's PSF-convolved model and
+    the residual.
+
+    Parameters
+    ----------
+    outdir : Path
+        The run's output directory (its cutouts.zarr is read).
+    cat : pandas.DataFrame
+        The catalog, with ``flags``, ``cutout_index`` and the ``cnn_*`` columns.
+    run : dict
+        The run's run.json (its zero point and pixel scale are read).
+    path : Path
+        The PNG file to write.
+
+    Returns
+    -------
+    bool
+        False (and nothing written) if no unflagged object has a CNN magnitude.
+    """
     import matplotlib.pyplot as plt
 
     good = cat[cat.cnn_mag.notna() & (cat["flags"] == 0)].sort_values("cnn_mag")

@@ -19,7 +19,14 @@ __all__ = ["write_report"]
 
 
 def write_report(outdir) -> Path:
-    """Write ``OUTDIR/report.html`` and its figures from a finished run; returns the HTML path."""
+    """Write ``OUTDIR/report.html`` and its figures from a finished run; returns the HTML path.
+
+    Parameters
+    ----------
+    outdir : path-like
+        The run's output directory (catalog.parquet, cutouts.zarr, run.json, manifest.json); the figures go
+        into its ``report/`` folder.
+    """
     import matplotlib
 
     matplotlib.use("Agg")

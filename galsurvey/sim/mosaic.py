@@ -87,6 +87,21 @@ def draw_objects(nx: int, ny: int, seed: int, config: PipelineConfig) -> dict[st
     """The objects of a mosaic: a dict of equal-length arrays with the truth-schema columns.
 
     Missing values are NaN. Positions are uniform over the mosaic.
+
+    Parameters
+    ----------
+    nx, ny : int
+        Mosaic size, pixels.
+    seed : int
+        Simulation seed; the same seed and config give the same objects.
+    config : PipelineConfig
+        Instrument, priors (sersic, bulge_disk) and mosaic densities.
+
+    Returns
+    -------
+    dict of (M,) arrays
+        The columns of :func:`mosaic_truth_schema` (``x, y`` 0-based pixels, ``re`` semi-major arcsec, ``pa``
+        degrees from +y).
     """
     rng = np.random.default_rng([seed, 0])
     inst, mos, ser = config.instrument, config.mosaic, config.sersic
@@ -240,6 +255,29 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
     Writes ``out`` (float32 e-/s, TAN WCS north up east left, BUNIT, PHOTZP), the truth
     catalog ``<stem>_truth.parquet`` beside it and, with ``noise_map`` ``"rms"`` or
     ``"weight"``, ``<stem>_rms.fits`` or ``<stem>_wht.fits`` (inverse variance).
+
+    Parameters
+    ----------
+    out : path-like
+        The FITS mosaic to write.
+    nx, ny : int
+        Mosaic size, pixels, each in 64..200000.
+    seed : int
+        Seed of everything random (>= 0); the same seed gives the same mosaic.
+    config : PipelineConfig, optional
+        Instrument, noise, priors and mosaic layout (default: CANDELS-Wide F160W).
+    noise_map : {None, "rms", "weight"}
+        Also write a constant rms (e-/s) or weight (inverse variance) map.
+    workers : int, optional
+        Processes to render in (default: all cores).
+    overwrite : bool
+        Replace existing outputs.
+    progress : bool
+        Show a progress bar on stderr.
+
+    Returns
+    -------
+    MosaicSimulation
 
     Raises
     ------

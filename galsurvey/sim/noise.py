@@ -35,6 +35,11 @@ def correlation_function(noise: NoiseModel) -> np.ndarray:
     """Correlation coefficients rho(dy, dx) of neighbouring pixels, shape (2R+1, 2R+1).
 
     The centre is 1. With ``noise.correlated`` False it is a lone 1 (white noise).
+
+    Parameters
+    ----------
+    noise : NoiseModel
+        Gives ``correlated`` and R = ``correlation_radius_px``.
     """
     r = noise.correlation_radius_px
     rho = np.zeros((2 * r + 1, 2 * r + 1))
@@ -55,6 +60,15 @@ def correlation_kernel(noise: NoiseModel) -> np.ndarray:
 
     k is the inverse FFT of the square root of the power spectrum of rho, so white noise of
     unit variance convolved with k has unit variance and correlations rho.
+
+    Parameters
+    ----------
+    noise : NoiseModel
+        Gives ``correlated`` and R = ``correlation_radius_px``.
+
+    Returns
+    -------
+    (2R+1, 2R+1) float64 array
     """
     rho = correlation_function(noise)
     r = noise.correlation_radius_px
@@ -72,7 +86,18 @@ def correlation_kernel(noise: NoiseModel) -> np.ndarray:
 
 
 def realized_correlation(noise: NoiseModel) -> np.ndarray:
-    """The correlation coefficients that :func:`correlation_kernel` actually produces."""
+    """The correlation coefficients that :func:`correlation_kernel` actually produces.
+
+    Parameters
+    ----------
+    noise : NoiseModel
+        Gives ``correlated`` and R = ``correlation_radius_px``.
+
+    Returns
+    -------
+    (2R+1, 2R+1) float64 array
+        rho(dy, dx), 1 at the centre.
+    """
     k = correlation_kernel(noise)
     acf = fftconvolve(k, k[::-1, ::-1], mode="full")
     r = noise.correlation_radius_px
@@ -88,6 +113,18 @@ def background_rms(noise: NoiseModel, instrument: Instrument) -> float:
     aperture of radius ``depth_aperture_radius_arcsec``: its aperture flux (total flux times
     the aperture fraction of the effective PSF) is 5 times the rms of the noise summed over
     the aperture pixels, correlations included.
+
+    Parameters
+    ----------
+    noise : NoiseModel
+        Depth, its aperture radius and the correlations.
+    instrument : Instrument
+        Zero point, pixel scale and PSF (:func:`~galsurvey.sim.psf.build_psf`).
+
+    Raises
+    ------
+    ConfigError
+        If the depth aperture does not fit inside the PSF image.
     """
     from .psf import build_psf
 
@@ -133,18 +170,51 @@ class NoiseField:
         """Correlated noise (e-/s) from unit white noise with a ``margin`` on every side.
 
         ``white`` has shape (ny + 2m, nx + 2m); the result has shape (ny, nx).
+
+        Parameters
+        ----------
+        white : (ny + 2m, nx + 2m) float array
+            Unit-variance white noise, m = ``margin`` pixels wider than the result on every side.
+
+        Returns
+        -------
+        (ny, nx) float64 array, e-/s
         """
         return self.sigma * fftconvolve(white, self.kernel, mode="valid")
 
     def draw(self, shape: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-        """A fresh (ny, nx) float64 realization."""
+        """A fresh (ny, nx) float64 realization.
+
+        Parameters
+        ----------
+        shape : (int, int)
+            (ny, nx) of the result, pixels.
+        rng : numpy.random.Generator
+            Source of the white noise.
+
+        Returns
+        -------
+        (ny, nx) float64 array, e-/s
+        """
         m = self.margin
         white = rng.standard_normal((shape[0] + 2 * m, shape[1] + 2 * m))
         return self.from_white(white)
 
 
 def noise_field(noise: NoiseModel, instrument: Instrument) -> NoiseField:
-    """The background noise field of a noise model, at the rms its depth implies."""
+    """The background noise field of a noise model, at the rms its depth implies.
+
+    Parameters
+    ----------
+    noise : NoiseModel
+        Depth and correlations.
+    instrument : Instrument
+        Zero point, pixel scale and PSF that set the rms (:func:`background_rms`).
+
+    Returns
+    -------
+    NoiseField
+    """
     return NoiseField(noise, background_rms(noise, instrument))
 
 
@@ -152,6 +222,20 @@ def add_source_poisson(model: np.ndarray, exposure_time_s: float, rng: np.random
     """Poisson noise of the source electrons: returns ``Poisson(model * t) / t`` (e-/s).
 
     Negative model values (none for galaxies) are treated as zero.
+
+    Parameters
+    ----------
+    model : float array, e-/s
+        Noiseless model image, any shape.
+    exposure_time_s : float
+        Effective exposure time, s.
+    rng : numpy.random.Generator
+        Source of the Poisson draws.
+
+    Returns
+    -------
+    float64 array, e-/s
+        The model with source noise (not the noise alone), shaped like ``model``.
     """
     counts = np.clip(model, 0.0, None) * exposure_time_s
     return rng.poisson(counts).astype(np.float64) / exposure_time_s

@@ -15,12 +15,40 @@ __all__ = ["draw_bulge_disk", "draw_sersic", "draw_star", "log_uniform", "n_valu
 
 
 def log_uniform(rng: np.random.Generator, lo: float, hi: float, size: int) -> np.ndarray:
-    """Log-uniform draws in [lo, hi)."""
+    """Log-uniform draws in [lo, hi).
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    lo, hi : float
+        Bounds, 0 < lo <= hi.
+    size : int
+        Number of draws.
+
+    Returns
+    -------
+    (size,) float64 array
+    """
     return np.exp(rng.uniform(np.log(lo), np.log(hi), size))
 
 
 def n_values(rng: np.random.Generator, n_range, grid_size: int, size: int) -> np.ndarray:
-    """Sérsic indices uniform over ``n_range``: on a grid of ``grid_size`` values, or continuous if 0."""
+    """Sérsic indices uniform over ``n_range``: on a grid of ``grid_size`` values, or continuous if 0.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+    n_range : (float, float)
+        Smallest and largest n.
+    grid_size : int
+        Number of evenly spaced values over ``n_range``, ends included (0 = continuous).
+    size : int
+        Number of draws.
+
+    Returns
+    -------
+    (size,) float64 array
+    """
     if grid_size == 0:
         return rng.uniform(n_range[0], n_range[1], size)
     grid = np.linspace(n_range[0], n_range[1], grid_size)
@@ -32,7 +60,21 @@ def _jitter(rng, jitter, size):
 
 
 def draw_sersic(priors: SersicPriors, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Single-Sérsic parameters: ``mag, re, n, q, pa`` and centre offsets ``dx, dy`` (pixels)."""
+    """Single-Sérsic parameters: ``mag, re, n, q, pa`` and centre offsets ``dx, dy`` (pixels).
+
+    Parameters
+    ----------
+    priors : SersicPriors
+        Ranges of the parameters and the centre jitter.
+    size : int
+        Number of galaxies.
+    rng : numpy.random.Generator
+
+    Returns
+    -------
+    dict of (size,) float64 arrays
+        ``mag`` AB, ``re`` semi-major arcsec, ``n``, ``q`` = b/a, ``pa`` degrees from +y in [0, 180), ``dx, dy``.
+    """
     mag = rng.uniform(*priors.mag_range, size)
     re = log_uniform(rng, *priors.re_range_arcsec, size)
     q = rng.uniform(*priors.q_range, size)
@@ -48,6 +90,14 @@ def draw_bulge_disk(priors: BulgeDiskPriors, size: int, rng: np.random.Generator
     Returns ``mag`` (total), ``bt``, ``bulge_mag, bulge_re, bulge_n, bulge_q, bulge_pa``,
     ``disk_mag, disk_re, disk_n, disk_q, disk_pa`` and ``dx, dy``. A component with zero
     flux (B/T = 0 or 1) has an infinite magnitude.
+
+    Parameters
+    ----------
+    priors : BulgeDiskPriors
+        Ranges of the parameters, the disk n and the centre jitter.
+    size : int
+        Number of galaxies.
+    rng : numpy.random.Generator
     """
     mag = rng.uniform(*priors.total_mag_range, size)
     bt = rng.uniform(*priors.bt_range, size)
@@ -71,7 +121,16 @@ def draw_bulge_disk(priors: BulgeDiskPriors, size: int, rng: np.random.Generator
 
 
 def draw_star(priors: StarPriors, size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Star parameters: ``mag`` and centre offsets ``dx, dy`` (pixels)."""
+    """Star parameters: ``mag`` and centre offsets ``dx, dy`` (pixels).
+
+    Parameters
+    ----------
+    priors : StarPriors
+        Magnitude range and centre jitter.
+    size : int
+        Number of stars.
+    rng : numpy.random.Generator
+    """
     mag = rng.uniform(*priors.mag_range, size)
     dx, dy = _jitter(rng, priors.center_jitter_px, size)
     return {"mag": mag, "dx": dx, "dy": dy}

@@ -61,6 +61,13 @@ def measure_fwhm_arcsec(image: np.ndarray, pixel_scale_arcsec: float) -> float:
 
     The image is interpolated (GalSim's Quintic) onto a grid 10 times finer and the FWHM is
     read off the radial profile at half the peak (``galsim.Image.calculateFWHM``).
+
+    Parameters
+    ----------
+    image : (P, P) float array
+        The PSF image (any normalization), centred on its middle pixel.
+    pixel_scale_arcsec : float
+        Its pixel scale, arcsec/pixel.
     """
     ii = galsim.InterpolatedImage(galsim.ImageD(np.asarray(image, dtype=float), scale=pixel_scale_arcsec))
     fine = ii.drawImage(nx=10 * image.shape[1] + 1, ny=10 * image.shape[0] + 1,
@@ -89,6 +96,15 @@ def build_psf(instrument: Instrument) -> Psf:
     held as an interpolated image sampled at half the pixel scale over
     ``psf_size_px`` pixels, which makes FFT rendering ~5x faster than the analytic
     profile while matching it to better than 1e-3 of the peak.
+
+    Parameters
+    ----------
+    instrument : Instrument
+        Pixel scale, ``psf_file`` or the optical model's parameters, and ``psf_size_px``.
+
+    Returns
+    -------
+    Psf
 
     Raises
     ------

@@ -62,7 +62,17 @@ def _component(prefix: str, what: str) -> list[Column]:
 
 
 def truth_schema(model: str) -> list[Column]:
-    """Columns of the truth table of a stamp set of ``model``."""
+    """Columns of the truth table of a stamp set of ``model``.
+
+    Parameters
+    ----------
+    model : {"sersic", "bulge-disk", "star"}
+        The stamp set's model; any other value gives the bulge + disk columns.
+
+    Returns
+    -------
+    list of Column
+    """
     if model == "sersic":
         return _COMMON + _SERSIC + _POSITION
     if model == "star":
@@ -101,6 +111,19 @@ def render_stamp(model: str, params: dict, config: PipelineConfig, rng: np.rando
     """One stamp (size, size) float64, e-/s: the PSF-convolved model, plus noise if ``rng``.
 
     The model centre is at pixel ``(STAMP_CENTER + dx, STAMP_CENTER + dy)`` (0-based).
+
+    Parameters
+    ----------
+    model : {"sersic", "bulge-disk", "star"}
+    params : dict of float
+        One object's values of the keys of :func:`~galsurvey.sim.priors.draw_sersic`, ``draw_bulge_disk`` or
+        ``draw_star`` for ``model``, including the centre offsets ``dx, dy`` (pixels).
+    config : PipelineConfig
+        Instrument (pixel scale, zero point, PSF) and noise.
+    rng : numpy.random.Generator or None
+        Source of the source Poisson and background noise (None: the noiseless model).
+    size : int
+        Stamp side, pixels.
     """
     import galsim
 
