@@ -1,15 +1,13 @@
-"""Shared fixtures: small configurations and seeded skies made with galsurvey.sim."""
+"""Shared fixtures: small configurations and seeded skies and stamp sets made with galsurvey.sim, each made once
+per session and shared by the modules that need it."""
 
-import contextlib
 import dataclasses
-import socket
-import subprocess
-import sys
-import time
 
 import pytest
 
 from galsurvey.config import MosaicConfig, PipelineConfig
+from galsurvey.measure import measure
+from galsurvey.sim.stamps import simulate_stamps
 
 
 @pytest.fixture(scope="session")
@@ -22,42 +20,27 @@ def config():
 def small_mosaic_config():
     """Small blocks (so a 512-px mosaic spans several) and a dense sky."""
     return PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256,
-                                                       galaxy_density_per_arcmin2=60.0,
-                                                       star_density_per_arcmin2=40.0))
+                                                     galaxy_density_per_arcmin2=60.0,
+                                                     star_density_per_arcmin2=40.0))
 
 
-@contextlib.contextmanager
-def dask_processes(n_workers: int = 2):
-    """A real ``dask scheduler`` and ``n_workers`` ``dask worker`` processes (with nannies) on 127.0.0.1.
+@pytest.fixture(scope="session")
+def mixed_stores(tmp_path_factory):
+    """Small stamp stores of every kind: bulge + disk, stars and single Sérsics, each with a validation store."""
+    base = tmp_path_factory.mktemp("mixed")
+    for name, model, n, seed in (("bd", "bulge-disk", 64, 31), ("bd_val", "bulge-disk", 16, 32),
+                                 ("star", "star", 32, 33), ("star_val", "star", 16, 34),
+                                 ("sersic", "sersic", 32, 35), ("sersic_val", "sersic", 16, 36)):
+        simulate_stamps(base / name, n, seed=seed, model=model, workers=2, chunk=32, progress=False)
+    return base
 
-    Yields the scheduler address and the processes (scheduler first), once every worker has connected.
-    """
-    from distributed import Client
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    address = f"tcp://127.0.0.1:{port}"
-    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-                               "--port", str(port), "--no-dashboard"], **quiet)]
-    worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--no-dashboard",
-              "--host", "127.0.0.1"]
-    procs += [subprocess.Popen(worker, **quiet) for _ in range(n_workers)]
-    try:
-        deadline = time.time() + 60
-        while True:
-            try:
-                with Client(address, timeout="5s") as client:
-                    client.wait_for_workers(n_workers, timeout=max(deadline - time.time(), 1))
-                break
-            except OSError:
-                if time.time() > deadline:
-                    raise
-                time.sleep(0.5)
-        yield address, procs
-    finally:
-        for p in procs[::-1]:
-            p.terminate()
-        for p in procs:
-            p.wait(timeout=30)
+@pytest.fixture(scope="session")
+def measured(mixed_stores, tmp_path_factory):
+    """Shipped models and both fits on 3 bulge + disk, 3 single-Sérsic and 3 star stamps."""
+    out = tmp_path_factory.mktemp("measured")
+    tables = {}
+    for name in ("bd_val", "sersic_val", "star_val"):
+        tables[name] = out / f"{name}.parquet"
+        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=2, progress=False)
+    return tables

@@ -79,6 +79,7 @@ def test_existing_output_is_not_touched(tmp_path):
     assert out.read_bytes() == before
 
 
+@pytest.mark.e2e
 def test_simulate_stamps_and_demo_end_to_end(tmp_path):
     result = galsurvey("simulate", "stamps", str(tmp_path / "set"), "--n", "3", "--seed", "9", "--workers", "1",
                        "--quiet", "--depth", "deep")
@@ -96,6 +97,7 @@ def test_simulate_stamps_and_demo_end_to_end(tmp_path):
     _assert_one_line_error(galsurvey("demo", "-o", "elsewhere", "--quiet", cwd=tmp_path), "is not a galsurvey demo")
 
 
+@pytest.mark.e2e
 def test_measure_and_evaluate_commands(tmp_path):
     assert galsurvey("simulate", "stamps", str(tmp_path / "s"), "--n", "2", "--seed", "3", "--workers", "1",
                      "--quiet").returncode == 0

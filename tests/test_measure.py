@@ -1,11 +1,11 @@
-"""``measure`` and ``evaluate`` with the shipped model, on stamps simulated here."""
+"""``measure`` with the shipped models (and the classical fits), on stamps simulated here."""
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 from astropy.io import fits
 
-from galsurvey.conventions import wrap_pa_difference
 from galsurvey.errors import InputError
 from galsurvey.evaluate import evaluate
 from galsurvey.io.tables import read_table_metadata
@@ -13,38 +13,7 @@ from galsurvey.measure import measure
 from galsurvey.nets.predict import Predictor
 from galsurvey.sim.stamps import render_stamp, simulate_stamps
 
-BRIGHT = {"mag": 19.0, "re": 0.4, "n": 2.0, "q": 0.4, "pa": 60.0, "dx": 0.1, "dy": -0.2}
-
-
-@pytest.fixture(scope="module")
-def predictor():
-    return Predictor.load()
-
-
-def test_shipped_model_card(predictor):
-    card = predictor.card
-    assert card["stamp_size"] == 128 and card["pixel_scale_arcsec"] == 0.06
-    assert card["data"]["train"]["n"] == 24000 and card["data"]["val"]["n"] == 6000
-    assert len(card["sha256"]) == 64
-
-
-def test_shipped_model_predicts_a_bright_galaxy(predictor, config):
-    image = render_stamp("sersic", BRIGHT, config, rng=np.random.default_rng(3))
-    p = predictor.predict(image[None], pixel_scale_arcsec=0.06)
-    # Tolerances ~3x the validation dispersion of the shipped model at 19 mag (docs/results.md).
-    assert p["mag"][0] == pytest.approx(19.0, abs=0.1)
-    assert p["re"][0] == pytest.approx(0.4, rel=0.15)
-    assert p["n"][0] == pytest.approx(2.0, rel=0.3)
-    assert p["q"][0] == pytest.approx(0.4, abs=0.06)
-    assert abs(wrap_pa_difference(p["pa"][0] - 60.0)) < 6.0
-    assert all(p[f"{k}_err"][0] > 0 for k in ("mag", "re", "n", "q", "pa"))
-
-
-def test_wrong_size_and_pixel_scale_are_refused(predictor):
-    with pytest.raises(InputError, match=r"stamps of shape \(64, 64\) do not match the model's 128x128"):
-        predictor.predict(np.zeros((2, 64, 64)))
-    with pytest.raises(InputError, match=r"pixel scale 0.03″ does not match the model's 0.06″"):
-        predictor.predict(np.zeros((1, 128, 128)), pixel_scale_arcsec=0.03)
+from helpers import BRIGHT
 
 
 @pytest.fixture(scope="module")
@@ -54,22 +23,22 @@ def small_set(tmp_path_factory):
     return out
 
 
-def test_measure_store_with_baseline_and_evaluate(small_set, tmp_path):
-    out = tmp_path / "pred.parquet"
-    result = measure(small_set, out, baseline=True, workers=2, progress=False)
-    assert result.n_stamps == 6 and result.fit_seconds > 0
+@pytest.mark.e2e
+def test_measure_store_with_baseline_and_evaluate(measured, mixed_stores, tmp_path):
+    out = measured["sersic_val"]  # the first 3 stamps of a single-Sérsic store, with both classical fits
     table = pq.read_table(out)
     units = {f.name: f.metadata[b"unit"].decode() for f in table.schema}
     assert units["cnn_re"] == "arcsec" and units["fit_pa"] == "deg" and units["fit_time_s"] == "s"
     df = table.to_pandas()
-    assert list(df.stamp_index) == list(range(6))
+    assert list(df.stamp_index) == list(range(3))
     assert set(df.fit_status) <= {"converged", "hit_bound", "failed"}
     assert np.all(np.isfinite(df.cnn_chi2nu)) and (df.cnn_flags == 0).all()
     meta = read_table_metadata(out)
+    assert meta["n_stamps"] == 3 and meta["fit_seconds"] > 0
     assert meta["model_sha256"] == Predictor.load().card["sha256"] and meta["cnn_seconds_per_stamp"] > 0
-    report = evaluate(out, small_set / "truth.parquet", tmp_path / "eval")
-    assert report["n"] == 6 and report["methods"] == ["fit", "cnn"]
-    assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 6 (6 with both methods).")
+    report = evaluate(out, mixed_stores / "sersic_val" / "truth.parquet", tmp_path / "eval")
+    assert report["n"] == 3 and report["methods"] == ["fit", "cnn"]
+    assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 3 (3 with both methods).")
     assert (tmp_path / "eval" / "error_vs_mag.png").stat().st_size > 10_000
 
 
@@ -106,6 +75,7 @@ def test_measure_bad_inputs(tmp_path):
     assert not (tmp_path / "x.parquet").exists()
 
 
+@pytest.mark.e2e
 def test_fit_started_from_the_cnn(small_set, tmp_path):
     out = tmp_path / "cnn-init.parquet"
     measure(small_set, out, baseline=True, fit_init="cnn", workers=2, progress=False)
@@ -120,6 +90,7 @@ def test_fit_started_from_the_cnn(small_set, tmp_path):
         measure(small_set, tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
 
 
+@pytest.mark.e2e
 def test_fits_over_the_time_limit_are_stopped(small_set, tmp_path):
     out = tmp_path / "limited.parquet"
     measure(small_set, out, baseline=True, first=2, fit_time_limit_s=0.05, workers=1, progress=False)
@@ -129,3 +100,17 @@ def test_fits_over_the_time_limit_are_stopped(small_set, tmp_path):
     assert read_table_metadata(out)["fit_time_limit_s"] == 0.05
     with pytest.raises(InputError, match="fit_time_limit_s must be a positive"):
         measure(small_set, tmp_path / "x.parquet", baseline=True, fit_time_limit_s=0, progress=False)
+
+
+@pytest.mark.e2e
+def test_measure_gives_both_models_and_keeps_stars_out_of_the_fits(measured):
+    stars = pd.read_parquet(measured["star_val"])
+    called_star = stars["class"] == "star"
+    assert called_star.all()  # 18-23 mag stars, well above the noise
+    assert stars.cnn_mag.isna().all() and stars.cnn_bt.isna().all() and stars.fit_status.isna().all()
+    assert ((stars.cnn_flags & 4) != 0).all()
+    galaxies = pd.read_parquet(measured["bd_val"])
+    assert (galaxies["class"] != "star").all()
+    assert galaxies[["cnn_bt", "cnn_bulge_re", "fit_bt", "fit_total_re", "fit_delta_bic"]].notna().all().all()
+    assert set(galaxies.fit_class) <= {"sersic", "bulge_disk"}
+    assert set(galaxies.fit_bd_status) <= {"converged", "hit_bound", "failed"}

@@ -1,12 +1,14 @@
+"""Configuration: the pipeline files, validation of every field, the YAML round trip."""
+
 import dataclasses
 from pathlib import Path
 
 import pytest
 
-from galsurvey.config import PipelineConfig, SersicPriors, config_from_dict, dump_config, load_config
+from galsurvey.config import PipelineConfig, SersicPriors, TrainingConfig, config_from_dict, dump_config, load_config
 from galsurvey.errors import ConfigError, InputError
 
-PIPELINES = Path(__file__).parents[1] / "pipelines"
+PIPELINES = Path(__file__).resolve().parents[2] / "pipelines"
 
 
 def test_default_pipeline_file_is_the_builtin_default():
@@ -58,3 +60,10 @@ def test_unreadable_or_invalid_yaml(tmp_path):
 def test_configs_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         PipelineConfig().noise.depth_5sigma_ab = 20.0
+
+
+def test_training_config_refuses_class_stores_for_the_sersic_task():
+    with pytest.raises(ConfigError, match="class head"):
+        TrainingConfig(class_train_stores=("stars",), class_val_stores=("stars_val",))
+    with pytest.raises(ConfigError, match="validation stores"):
+        TrainingConfig(task="bulge_disk", class_train_stores=("stars",))

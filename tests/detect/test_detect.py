@@ -8,6 +8,7 @@ from astropy.stats import sigma_clipped_stats
 from galsurvey.config import DetectionConfig, PipelineConfig
 from galsurvey.conventions import STAMP_CENTER
 from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, windowed_centroids
+from galsurvey.detect.tiles import make_tiles
 from galsurvey.sim.stamps import render_stamp
 
 
@@ -43,3 +44,13 @@ def test_detect_finds_a_rendered_galaxy_where_it_is():
     assert abs(det.table["y"][k] - (STAMP_CENTER - 0.3)) < 0.05
     # Kron flux close to the total (the stamp background is noise only).
     assert abs(-2.5 * np.log10(det.table["kron_flux"][k]) + 25.9463 - 20.0) < 0.15
+
+
+def test_owner_rule_partitions_the_mosaic():
+    tiles = make_tiles(1000, 700, 256, 128)
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-0.5, 999.5, 20000), rng.uniform(-0.5, 699.5, 20000)
+    x[:4], y[:4] = [255.4999, 255.5, -0.5, 999.49], [0.0, 0.0, 699.49, 300.0]  # on and near the borders
+    owners = np.sum([t.owns(x, y) for t in tiles], axis=0)
+    assert np.all(owners == 1)
+    assert tiles[0].owns(255.4999, 0.0) and tiles[1].owns(255.5, 0.0)

@@ -1,9 +1,6 @@
 """``galsurvey run`` end to end on small simulated mosaics, on real Dask clusters."""
 
-import dataclasses
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pandas as pd
@@ -13,49 +10,24 @@ import pytest
 import yaml
 import zarr
 from astropy.io import fits
-from conftest import dask_processes
 
 from galsurvey.cli import main
-from galsurvey.config import DetectionConfig, MosaicConfig, PipelineConfig, RunConfig, dump_config
+from galsurvey.config import DetectionConfig
 from galsurvey.conventions import STAMP_CENTER, wrap_pa_difference
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
-from galsurvey.io.catalog import SCHEMA_VERSION, catalog_schema
+from galsurvey.io.catalog import SCHEMA_VERSION, CatalogFlag, catalog_schema
 from galsurvey.sim.mosaic import simulate_mosaic
 from galsurvey.sim.stamps import render_stamp
 
-TILE = 256
+from helpers import BULGE_DISK, TILE, dask_processes, pipeline_yaml
 
-
-def _pipeline(tmp_path, **mosaic):
-    """A pipeline YAML with small tiles, so a small mosaic has several."""
-    # 64-px background boxes: with 128-px halos they keep the background of neighbouring tiles identical
-    # near the borders (1.5 boxes), as the default 128-px boxes do with the default 256-px halo.
-    config = PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
-                              detection=DetectionConfig(background_box_px=64),
-                              run=dataclasses.replace(RunConfig(), tile_size_px=TILE, halo_px=128,
-                                                      max_sources_per_tile=512, baseline_fraction=0.05))
-    path = tmp_path / "pipeline.yaml"
-    path.write_text(dump_config(config))
-    return path, config
-
-
-@pytest.fixture(scope="module")
-def sky(tmp_path_factory):
-    """A 1024x1024 mosaic (16 tiles) with a weight map."""
-    tmp = tmp_path_factory.mktemp("sky")
-    pipeline, config = _pipeline(tmp, galaxy_density_per_arcmin2=80.0, faint_density_per_arcmin2=30.0,
-                                 star_density_per_arcmin2=12.0)
-    sim = simulate_mosaic(tmp / "sky.fits", 1024, 1024, seed=11, config=config, noise_map="weight", workers=2,
-                          progress=False)
-    return tmp, sim, pipeline
+pytestmark = pytest.mark.e2e
 
 
 def _assert_same_catalog(a, b):
-    """The catalogs of two run directories are equal, row for row (fit wall times aside)."""
-    times = ["fit_time_s", "fit_bd_time_s"]
-    pd.testing.assert_frame_equal(pd.read_parquet(a / "catalog.parquet").drop(columns=times),
-                                  pd.read_parquet(b / "catalog.parquet").drop(columns=times))
+    """The catalogs of two run directories are equal, row for row."""
+    pd.testing.assert_frame_equal(pd.read_parquet(a / "catalog.parquet"), pd.read_parquet(b / "catalog.parquet"))
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +42,7 @@ def scheduler_run(sky, dask_cluster):
     tmp, sim, pipeline = sky
     out = tmp / "run-scheduler"
     status = main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
-                   str(pipeline), "--scheduler", dask_cluster, "--baseline", "sample", "--quiet"])
+                   str(pipeline), "--scheduler", dask_cluster, "--baseline", "none", "--quiet"])
     assert status == 0
     return out
 
@@ -114,10 +86,6 @@ def test_stars_are_classified_and_get_no_galaxy_parameters(sky, scheduler_run):
     # Resolved galaxies are galaxies; the odd bright one whose deblended core looks like the PSF is not.
     assert len(galaxies) >= 10 and (galaxies.class_det != "star").mean() >= 0.9
     assert galaxies[galaxies.class_det != "star"].cnn_total_re_det.notna().all()
-    fitted = catalog[catalog.fit_status.notna()]
-    assert len(fitted) and fitted.fit_bd_status.notna().all()
-    # The fits' own model choice wherever both fits gave a BIC (not where one timed out).
-    assert fitted.fit_class.notna().any() and (fitted.fit_class.notna() == fitted.fit_delta_bic.notna()).all()
 
 
 def test_schema_units_and_provenance(scheduler_run):
@@ -136,11 +104,9 @@ def test_schema_units_and_provenance(scheduler_run):
     assert meta["schema_version"] == SCHEMA_VERSION and meta["galsurvey_version"]
     assert len(meta["model_sha256"]) == 64 and meta["input"]["mosaic"]["path"].endswith("sky.fits")
     assert meta["config"]["run"]["tile_size_px"] == TILE
-    # The dataset reads whole with pyarrow.dataset too; the baseline sample left fit_* null elsewhere.
+    # The dataset reads whole with pyarrow.dataset too; without a baseline every fit_* is null.
     table = ds.dataset(scheduler_run / "catalog.parquet").to_table().to_pandas()
-    fitted = table.fit_status.notna()
-    assert 0 < fitted.sum() < len(table)
-    assert table.loc[~fitted, "fit_mag"].isna().all() and table.loc[fitted, "fit_mag"].notna().mean() > 0.8
+    assert len(table) > 100 and table.fit_status.isna().all() and table.fit_mag.isna().all()
 
 
 def test_cutouts_are_centred_and_readable_with_zarr(scheduler_run):
@@ -169,18 +135,46 @@ def test_galsurvey_measure_reads_the_cutouts(scheduler_run, tmp_path):
     np.testing.assert_allclose(measured.cnn_re, catalog.cnn_re, rtol=0.02)
 
 
-def test_same_input_same_catalog_on_a_local_cluster(sky, scheduler_run):
-    tmp, sim, pipeline = sky
-    out = tmp / "run-local"
-    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
-                 str(pipeline), "--workers", "2", "--baseline", "sample", "--quiet"]) == 0
+def test_same_input_same_catalog_on_a_local_cluster(scheduler_run, local_run):
+    out, _ = local_run
     _assert_same_catalog(scheduler_run, out)
     assert (out / "report.html").exists() and (out / "report" / "detections.png").exists()
 
 
+def test_the_baseline_fits_the_galaxies_and_not_the_stars(tmp_path):
+    """Both classical fits and their model choice for every galaxy (``--baseline all``), none for a star."""
+    pipeline, config = pipeline_yaml(tmp_path / "pipeline.yaml", galaxy_density_per_arcmin2=0.0,
+                                     faint_density_per_arcmin2=0.0, star_density_per_arcmin2=0.0)
+    sim = simulate_mosaic(tmp_path / "three.fits", 512, 256, seed=6, config=config, workers=1, progress=False)
+    objects = [("sersic", {"mag": 19.0, "re": 0.3, "n": 1.5, "q": 0.6, "pa": 40.0}, (128.3, 128.2)),
+               ("bulge-disk", BULGE_DISK, (384.1, 90.4)),
+               ("star", {"mag": 19.0}, (384.4, 180.3))]
+    with fits.open(sim.path, mode="update") as hdul:
+        for model, params, (x, y) in objects:
+            cx, cy = int(np.floor(x + 0.5)), int(np.floor(y + 0.5))
+            stamp = render_stamp(model, {**params, "dx": x - cx, "dy": y - cy}, config, rng=None)
+            hdul[0].data[cy - STAMP_CENTER:cy + STAMP_CENTER, cx - STAMP_CENTER:cx + STAMP_CENTER] += stamp
+    out = tmp_path / "run"
+    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "2",
+                 "--baseline", "all", "--quiet"]) == 0
+    catalog = pd.read_parquet(out / "catalog.parquet")
+    rows = [catalog[np.hypot(catalog.x - x, catalog.y - y) < 1.0] for _, _, (x, y) in objects]
+    assert [len(r) for r in rows] == [1, 1, 1]
+    galaxies, star = pd.concat(rows[:2]), rows[2].iloc[0]
+    assert (galaxies["class"] != "star").all()
+    assert set(galaxies.fit_status) <= {"converged", "hit_bound"} and set(galaxies.fit_bd_status) <= {
+        "converged", "hit_bound"}
+    assert galaxies[["fit_mag", "fit_re", "fit_bt", "fit_total_re", "fit_delta_bic"]].notna().all().all()
+    assert set(galaxies.fit_class) <= {"sersic", "bulge_disk"}
+    true_mag = [params["mag"] for _, params, _ in objects[:2]]
+    assert np.allclose(galaxies.fit_mag, true_mag, atol=0.2) and np.allclose(galaxies.fit_bd_mag, true_mag, atol=0.2)
+    assert star["class"] == "star" and star["flags"] & CatalogFlag.STAR
+    assert pd.isna(star.fit_status) and pd.isna(star.fit_mag) and pd.isna(star.cnn_mag)
+
+
 def test_galaxy_across_a_tile_border_appears_once(tmp_path):
-    pipeline, config = _pipeline(tmp_path, galaxy_density_per_arcmin2=0.0, faint_density_per_arcmin2=0.0,
-                                 star_density_per_arcmin2=0.0)
+    pipeline, config = pipeline_yaml(tmp_path / "pipeline.yaml", galaxy_density_per_arcmin2=0.0,
+                                     faint_density_per_arcmin2=0.0, star_density_per_arcmin2=0.0)
     sim = simulate_mosaic(tmp_path / "empty.fits", 512, 256, seed=3, config=config, workers=1, progress=False)
     truth = {"mag": 19.5, "re": 0.5, "n": 1.5, "q": 0.6, "pa": 60.0, "dx": 0.7, "dy": 0.2}
     stamp = render_stamp("sersic", truth, config, rng=None)
@@ -200,16 +194,6 @@ def test_galaxy_across_a_tile_border_appears_once(tmp_path):
     # Position angles from +y, counter-clockwise, for the detection moments and the CNN alike.
     assert abs(wrap_pa_difference(row.det_pa - truth["pa"])) < 5
     assert abs(wrap_pa_difference(row.cnn_pa - truth["pa"])) < 5
-
-
-def test_owner_rule_partitions_the_mosaic():
-    tiles = make_tiles(1000, 700, 256, 128)
-    rng = np.random.default_rng(0)
-    x, y = rng.uniform(-0.5, 999.5, 20000), rng.uniform(-0.5, 699.5, 20000)
-    x[:4], y[:4] = [255.4999, 255.5, -0.5, 999.49], [0.0, 0.0, 699.49, 300.0]  # on and near the borders
-    owners = np.sum([t.owns(x, y) for t in tiles], axis=0)
-    assert np.all(owners == 1)
-    assert tiles[0].owns(255.4999, 0.0) and tiles[1].owns(255.5, 0.0)
 
 
 def test_background_is_identical_where_tiles_overlap(sky):
@@ -237,53 +221,13 @@ def test_background_is_identical_where_tiles_overlap(sky):
 def test_refuses_a_non_empty_outdir_and_resumes_a_finished_run(sky, scheduler_run, capsys):
     tmp, sim, pipeline = sky
     args = ["run", str(sim.path), "-o", str(scheduler_run), "--weight", str(sim.noise_map_path), "--config",
-            str(pipeline), "--workers", "1", "--baseline", "sample", "--quiet"]
+            str(pipeline), "--workers", "1", "--baseline", "none", "--quiet"]
     before = pd.read_parquet(scheduler_run / "catalog.parquet")
     assert main(args) == 2
     assert "--resume" in capsys.readouterr().err
     assert main([*args, "--resume"]) == 0
     assert "16 from the previous run" in capsys.readouterr().out
     pd.testing.assert_frame_equal(before, pd.read_parquet(scheduler_run / "catalog.parquet"))
-
-
-def test_match_catalog_pairs_each_detection_once():
-    truth = pd.DataFrame({"x": [10.0, 10.5, 50.0], "y": [10.0, 10.0, 50.0]})
-    catalog = pd.DataFrame({"x": [10.4, 80.0], "y": [10.0, 80.0], "cnn_mag": [20.0, 21.0]})
-    m = match_catalog(catalog, truth)
-    assert m.matched.tolist() == [False, True, False]
-    assert m.cnn_mag_det[1] == 20.0 and np.isnan(m.cnn_mag_det[0])
-
-
-def test_published_schema_is_what_the_writer_enforces():
-    from pathlib import Path
-
-    from galsurvey.io.catalog import published_paths
-
-    root = Path(__file__).resolve().parents[1]
-    for path, text in published_paths(root).items():
-        assert path.read_text() == text, f"{path} is stale: run python -m galsurvey.io.catalog"
-
-
-def test_catalog_part_refuses_missing_columns(tmp_path):
-    from galsurvey.io.catalog import write_catalog_part
-
-    with pytest.raises(KeyError, match="lacks schema columns"):
-        write_catalog_part({"object_id": np.zeros(1, np.int64)}, tmp_path / "part.parquet", {})
-    assert not list(tmp_path.iterdir())
-
-
-def test_job_script_for_a_batch_cluster(tmp_path):
-    pytest.importorskip("dask_jobqueue")
-    pipeline = tmp_path / "cluster.yaml"
-    pipeline.write_text("cluster:\n  cores: 4\n  processes: 2\n  memory: 8GB\n  walltime: '02:00:00'\n"
-                        "  job_script_prologue: ['source /opt/venv/bin/activate']\n")
-    result = subprocess.run([sys.executable, "-m", "galsurvey.cli", "run", "any.fits", "--config", str(pipeline),
-                             "--cluster", "slurm", "--dry-run"], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    script = result.stdout
-    for line in ("#SBATCH --cpus-per-task=4", "#SBATCH --mem=8G", "#SBATCH -t 02:00:00",
-                 "source /opt/venv/bin/activate", "--nworkers 2", "--nthreads 2"):
-        assert line in script, script
 
 
 def _slurm_available() -> bool:
@@ -295,8 +239,8 @@ def _slurm_available() -> bool:
 
 @pytest.mark.skipif(not _slurm_available() and not __import__("os").environ.get("GALSURVEY_REQUIRE_SLURM"),
                     reason="no SLURM here (.ci/run starts a single-node one with .ci/slurm-up.sh)")
-def test_run_on_a_real_slurm_cluster(sky, scheduler_run):
-    """Dask workers started as SLURM batch jobs (dask-jobqueue) give the same catalog."""
+def test_run_on_a_real_slurm_cluster(sky, local_run):
+    """Dask workers started as SLURM batch jobs (dask-jobqueue) give the same catalog as a local cluster."""
     tmp, sim, pipeline = sky
     config = yaml.safe_load(pipeline.read_text())
     config["cluster"].update(jobs=2, cores=1, processes=1, memory="3GB", walltime="00:20:00",
@@ -306,5 +250,5 @@ def test_run_on_a_real_slurm_cluster(sky, scheduler_run):
     slurm_pipeline.write_text(yaml.safe_dump(config))
     out = tmp / "run-slurm"
     assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
-                 str(slurm_pipeline), "--cluster", "slurm", "--baseline", "sample", "--quiet"]) == 0
-    _assert_same_catalog(scheduler_run, out)
+                 str(slurm_pipeline), "--cluster", "slurm", "--baseline", "none", "--quiet"]) == 0
+    _assert_same_catalog(local_run[0], out)

@@ -1,6 +1,5 @@
 """Faults, resume, bad input: a run survives them, or refuses cleanly, and never leaves half a catalog."""
 
-import dataclasses
 import json
 import os
 import random
@@ -14,47 +13,34 @@ import pandas as pd
 import psutil
 import pytest
 from astropy.io import fits
-from conftest import dask_processes
 
 from galsurvey.cli import main
-from galsurvey.config import DetectionConfig, MosaicConfig, PipelineConfig, RunConfig, dump_config
 from galsurvey.conventions import STAMP_CENTER
 from galsurvey.sim.mosaic import simulate_mosaic
 from galsurvey.sim.stamps import render_stamp
 
-TILE = 256
+from helpers import dask_processes, pipeline_yaml
 
-
-def _write_pipeline(path, *, run=None, **mosaic):
-    run = {"tile_size_px": TILE, "halo_px": 128, "max_sources_per_tile": 512, **(run or {})}
-    config = PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
-                              detection=DetectionConfig(background_box_px=64),  # small tiles, small boxes
-                              run=dataclasses.replace(RunConfig(), **run))
-    path.write_text(dump_config(config))
-    return path, config
+pytestmark = pytest.mark.e2e
 
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
     """A 256x256 mosaic (one tile) with a weight map, and its pipeline."""
     tmp = tmp_path_factory.mktemp("small")
-    pipeline, config = _write_pipeline(tmp / "pipeline.yaml", galaxy_density_per_arcmin2=60.0)
+    pipeline, config = pipeline_yaml(tmp / "pipeline.yaml", galaxy_density_per_arcmin2=60.0)
     sim = simulate_mosaic(tmp / "small.fits", 256, 256, seed=21, config=config, noise_map="weight", workers=1,
                           progress=False)
     return tmp, sim, pipeline
 
 
 @pytest.fixture(scope="module")
-def sixteen_tiles(tmp_path_factory):
-    """A 1024x1024 mosaic (16 tiles), its pipeline, and the catalog of an undisturbed run."""
-    tmp = tmp_path_factory.mktemp("sixteen")
-    pipeline, config = _write_pipeline(tmp / "pipeline.yaml", galaxy_density_per_arcmin2=40.0)
-    sim = simulate_mosaic(tmp / "sky.fits", 1024, 1024, seed=23, config=config, workers=2, progress=False)
-    reference = tmp / "reference"
-    t0 = time.perf_counter()
-    assert main(["run", str(sim.path), "-o", str(reference), "--config", str(pipeline), "--workers", "2",
-                 "--quiet"]) == 0
-    return tmp, sim, pipeline, pd.read_parquet(reference / "catalog.parquet"), time.perf_counter() - t0
+def sixteen_tiles(sky, local_run):
+    """The pipeline tests' 1024x1024 sky (16 tiles, a weight map), its pipeline, and the catalog and wall time of
+    its undisturbed run on a local cluster."""
+    tmp, sim, pipeline = sky
+    reference, seconds = local_run
+    return tmp, sim, pipeline, pd.read_parquet(reference / "catalog.parquet"), seconds
 
 
 def _galsurvey(*args, **kwargs):
@@ -192,7 +178,7 @@ def test_integer_image_with_bscale_and_nan_borders(small, tmp_path):
 def test_zero_sources_give_an_empty_catalog_with_the_full_schema(tmp_path):
     from galsurvey.io.catalog import catalog_schema
 
-    pipeline, config = _write_pipeline(tmp_path / "p.yaml", galaxy_density_per_arcmin2=0.0,
+    pipeline, config = pipeline_yaml(tmp_path / "p.yaml", galaxy_density_per_arcmin2=0.0,
                                        faint_density_per_arcmin2=0.0, star_density_per_arcmin2=0.0)
     sim = simulate_mosaic(tmp_path / "empty.fits", 512, 256, seed=4, config=config, workers=1, progress=False)
     out = tmp_path / "run"
@@ -203,7 +189,7 @@ def test_zero_sources_give_an_empty_catalog_with_the_full_schema(tmp_path):
 
 
 def test_a_huge_bright_galaxy_across_tiles(tmp_path):
-    pipeline, config = _write_pipeline(tmp_path / "p.yaml", galaxy_density_per_arcmin2=0.0,
+    pipeline, config = pipeline_yaml(tmp_path / "p.yaml", galaxy_density_per_arcmin2=0.0,
                                        faint_density_per_arcmin2=0.0, star_density_per_arcmin2=0.0)
     sim = simulate_mosaic(tmp_path / "huge.fits", 768, 768, seed=5, config=config, workers=1, progress=False)
     # Centred at (384.3, 384.1): render_stamp puts the centre at (STAMP_CENTER + dx, STAMP_CENTER + dy).
@@ -228,12 +214,12 @@ def test_a_huge_bright_galaxy_across_tiles(tmp_path):
 def test_a_failing_tile_is_reported_and_the_others_finish(tmp_path, sixteen_tiles, capsys):
     _, sim, _, reference, _ = sixteen_tiles
     per_tile = reference.groupby("tile_id").size()
-    limit = 6  # tiles with more sources than this fail: a deterministic, per-tile error
+    limit = int(per_tile.median())  # tiles with more sources than this fail: a deterministic, per-tile error
     assert (per_tile > limit).any() and (per_tile <= limit).any()
-    pipeline, _ = _write_pipeline(tmp_path / "p.yaml", galaxy_density_per_arcmin2=40.0,
-                                  run={"max_sources_per_tile": limit, "cutout_chunk": 2})
+    pipeline, _ = pipeline_yaml(tmp_path / "p.yaml", run={"max_sources_per_tile": limit, "cutout_chunk": 1})
     out = tmp_path / "run"
-    status = main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "2", "--quiet"])
+    status = main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
+                   str(pipeline), "--workers", "2", "--quiet"])
     err = capsys.readouterr().err
     assert status == 3, err
     failed = set(per_tile[per_tile > limit].index)
@@ -250,7 +236,7 @@ def test_a_failing_tile_is_reported_and_the_others_finish(tmp_path, sixteen_tile
 
 def test_a_runaway_fit_is_stopped_and_flagged(small, tmp_path):
     tmp, sim, _ = small
-    pipeline, _ = _write_pipeline(tmp_path / "p.yaml", galaxy_density_per_arcmin2=60.0,
+    pipeline, _ = pipeline_yaml(tmp_path / "p.yaml", galaxy_density_per_arcmin2=60.0,
                                   run={"fit_time_limit_s": 0.001})
     out = tmp_path / "run"
     t0 = time.perf_counter()
@@ -271,21 +257,24 @@ def test_a_runaway_fit_is_stopped_and_flagged(small, tmp_path):
 def test_resume_after_sigkill_gives_the_same_catalog(sixteen_tiles):
     tmp, sim, pipeline, reference, seconds = sixteen_tiles
     out = tmp / "killed"
-    proc = _galsurvey("run", sim.path, "-o", out, "--config", pipeline, "--workers", "2", "--quiet",
-                      start_new_session=True)
+    proc = _galsurvey("run", sim.path, "-o", out, "--weight", sim.noise_map_path, "--config", pipeline, "--workers",
+                      "2", "--quiet", start_new_session=True)
     deadline = time.time() + 120
     while not (out / "run.json").exists() and time.time() < deadline:
         time.sleep(0.02)
     # A random moment of the run: while the cluster starts, tiles run, parts and the manifest are written.
-    delay = random.uniform(0.0, 0.9 * seconds)
+    # Seeded and printed, so that a failure can be replayed: GALSURVEY_KILL_SEED=<seed> pytest -k sigkill -s
+    seed = int(os.environ.get("GALSURVEY_KILL_SEED", random.SystemRandom().randrange(2**32)))
+    delay = random.Random(seed).uniform(0.0, 0.9 * seconds)
+    print(f"GALSURVEY_KILL_SEED={seed}: kill {delay:.1f} s after run.json appears")
     try:
         proc.wait(timeout=delay)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and its worker processes, at once
         proc.wait()
     print(f"killed {delay:.1f} s after run.json appeared, with {_completed_tiles(out)} of 16 tiles done")
-    assert main(["run", str(sim.path), "-o", str(out), "--config", str(pipeline), "--workers", "2", "--resume",
-                 "--quiet"]) == 0
+    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config", str(pipeline),
+                 "--workers", "2", "--resume", "--quiet"]) == 0
     pd.testing.assert_frame_equal(pd.read_parquet(out / "catalog.parquet"), reference)
     assert not list((out / "catalog.parquet").glob(".*"))  # no partial part left
 
@@ -294,7 +283,8 @@ def test_a_worker_killed_mid_run_changes_nothing(sixteen_tiles):
     tmp, sim, pipeline, reference, _ = sixteen_tiles
     out = tmp / "worker-killed"
     with dask_processes(2) as (address, procs):
-        run = _galsurvey("run", sim.path, "-o", out, "--config", pipeline, "--scheduler", address, "--quiet")
+        run = _galsurvey("run", sim.path, "-o", out, "--weight", sim.noise_map_path, "--config", pipeline,
+                         "--scheduler", address, "--quiet")
         deadline = time.time() + 120
         while _completed_tiles(out) < 2 and run.poll() is None and time.time() < deadline:
             time.sleep(0.05)

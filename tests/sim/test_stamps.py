@@ -128,3 +128,14 @@ def test_overwrite_replaces_a_stamp_store_but_never_a_foreign_directory(tmp_path
     with pytest.raises(OutputExistsError, match="not a galsurvey product of this kind"):
         simulate_stamps(mine, 2, seed=1, workers=1, progress=False, overwrite=True)
     assert (mine / "notes.txt").read_text() == "precious"
+
+
+def test_star_stamps_are_the_psf_at_their_magnitude(tmp_path):
+    sim = simulate_stamps(tmp_path / "stars", 4, seed=3, model="star", workers=1, progress=False)
+    stamps = open_stamps(sim.path)
+    truth = stamps.truth()
+    assert list(truth.columns) == ["stamp_index", "model", "mag", "flux", "x", "y", "background_rms"]
+    assert (truth.model == "star").all() and truth.mag.between(18, 23).all()
+    images = np.asarray(stamps.images[:])
+    # Noise (rms 0.0046 per pixel over 16384 pixels) adds ~0.6 e-/s to the sum.
+    np.testing.assert_allclose(images.sum(axis=(1, 2)), mag_to_flux(truth.mag, 25.9463), atol=2.0, rtol=0.01)

@@ -1,0 +1,79 @@
+"""What several test modules share: the galaxies they render, a real Dask cluster, small pipeline files."""
+
+import contextlib
+import dataclasses
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from galsurvey.config import DetectionConfig, MosaicConfig, PipelineConfig, RunConfig, dump_config
+
+#: A bright single-Sérsic galaxy for the classical fit.
+TRUE_SERSIC = {"mag": 19.0, "re": 0.45, "n": 2.5, "q": 0.45, "pa": 135.0, "dx": 0.3, "dy": -0.2}
+#: A bright single-Sérsic galaxy for the CNN.
+BRIGHT = {"mag": 19.0, "re": 0.4, "n": 2.0, "q": 0.4, "pa": 60.0, "dx": 0.1, "dy": -0.2}
+#: A bright exponential disk.
+SINGLE = {"mag": 18.5, "re": 0.6, "n": 1.0, "q": 0.5, "pa": 100.0, "dx": 0.0, "dy": 0.0}
+#: A bright bulge + disk galaxy.
+BULGE_DISK = {"mag": 18.5, "bt": 0.4, "bulge_re": 0.25, "bulge_n": 4.0, "bulge_q": 0.8, "bulge_pa": 32.0,
+              "disk_re": 0.8, "disk_n": 1.0, "disk_q": 0.45, "disk_pa": 30.0, "dx": 0.2, "dy": -0.3}
+BULGE_DISK["bulge_mag"] = BULGE_DISK["mag"] - 2.5 * np.log10(BULGE_DISK["bt"])
+BULGE_DISK["disk_mag"] = BULGE_DISK["mag"] - 2.5 * np.log10(1 - BULGE_DISK["bt"])
+
+#: Tile side of the pipeline tests' small mosaics, pixels.
+TILE = 256
+
+
+def pipeline_yaml(path, *, run=None, **mosaic):
+    """A pipeline YAML at ``path`` with small tiles (so a small mosaic has several) and ``mosaic`` densities.
+
+    64-px background boxes: with 128-px halos they keep the background of neighbouring tiles
+    identical near the borders (1.5 boxes), as the default 128-px boxes do with the default
+    256-px halo. Returns the path and the configuration.
+    """
+    run = {"tile_size_px": TILE, "halo_px": 128, "max_sources_per_tile": 512, **(run or {})}
+    config = PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
+                            detection=DetectionConfig(background_box_px=64),
+                            run=dataclasses.replace(RunConfig(), **run))
+    path.write_text(dump_config(config))
+    return path, config
+
+
+@contextlib.contextmanager
+def dask_processes(n_workers: int = 2):
+    """A real ``dask scheduler`` and ``n_workers`` ``dask worker`` processes (with nannies) on 127.0.0.1.
+
+    Yields the scheduler address and the processes (scheduler first), once every worker has connected.
+    """
+    from distributed import Client
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    address = f"tcp://127.0.0.1:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", str(port), "--no-dashboard"], **quiet)]
+    worker = [sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1", "--no-dashboard",
+              "--host", "127.0.0.1"]
+    procs += [subprocess.Popen(worker, **quiet) for _ in range(n_workers)]
+    try:
+        deadline = time.time() + 60
+        while True:
+            try:
+                with Client(address, timeout="5s") as client:
+                    client.wait_for_workers(n_workers, timeout=max(deadline - time.time(), 1))
+                break
+            except OSError:
+                if time.time() > deadline:
+                    raise
+                time.sleep(0.5)
+        yield address, procs
+    finally:
+        for p in procs[::-1]:
+            p.terminate()
+        for p in procs:
+            p.wait(timeout=30)

@@ -1,0 +1,63 @@
+"""The shipped models: their cards, a bright galaxy, a star, refusals of stamps they were not trained for."""
+
+import numpy as np
+import pytest
+
+from galsurvey.conventions import wrap_pa_difference
+from galsurvey.errors import InputError
+from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
+from galsurvey.nets.targets import TASKS
+from galsurvey.sim.stamps import render_stamp
+
+from helpers import BRIGHT, BULGE_DISK, SINGLE
+
+
+@pytest.fixture(scope="module")
+def predictor():
+    return Predictor.load()
+
+
+def test_shipped_model_card(predictor):
+    card = predictor.card
+    assert card["stamp_size"] == 128 and card["pixel_scale_arcsec"] == 0.06
+    assert card["data"]["train"]["n"] == 24000 and card["data"]["val"]["n"] == 6000
+    assert len(card["sha256"]) == 64
+
+
+def test_shipped_model_predicts_a_bright_galaxy(predictor, config):
+    image = render_stamp("sersic", BRIGHT, config, rng=np.random.default_rng(3))
+    p = predictor.predict(image[None], pixel_scale_arcsec=0.06)
+    # Tolerances ~3x the validation dispersion of the shipped model at 19 mag (docs/results.md).
+    assert p["mag"][0] == pytest.approx(19.0, abs=0.1)
+    assert p["re"][0] == pytest.approx(0.4, rel=0.15)
+    assert p["n"][0] == pytest.approx(2.0, rel=0.3)
+    assert p["q"][0] == pytest.approx(0.4, abs=0.06)
+    assert abs(wrap_pa_difference(p["pa"][0] - 60.0)) < 6.0
+    assert all(p[f"{k}_err"][0] > 0 for k in ("mag", "re", "n", "q", "pa"))
+
+
+def test_wrong_size_and_pixel_scale_are_refused(predictor):
+    with pytest.raises(InputError, match=r"stamps of shape \(64, 64\) do not match the model's 128x128"):
+        predictor.predict(np.zeros((2, 64, 64)))
+    with pytest.raises(InputError, match=r"pixel scale 0.03″ does not match the model's 0.06″"):
+        predictor.predict(np.zeros((1, 128, 128)), pixel_scale_arcsec=0.03)
+
+
+def test_shipped_classifier_separates_a_bright_star_from_a_bright_galaxy(config):
+    models = ModelSet.load()
+    rng = np.random.default_rng(5)
+    star = render_stamp("star", {"mag": 19.0, "dx": 0.2, "dy": -0.1}, config, rng)
+    galaxy = render_stamp("sersic", {**SINGLE, "mag": 19.0, "re": 0.4, "n": 2.0}, config, rng)
+    two = render_stamp("bulge-disk", BULGE_DISK, config, rng)
+    pred = models.predict(np.stack([star, galaxy, two]), pixel_scale_arcsec=0.06)
+    assert list(pred["class"][:2]) == ["star", "sersic"]
+    assert pred["p_star"][0] > 0.95 and pred["p_star"][1] < 0.05 and pred["p_star"][2] < 0.05
+    assert pred["class"][2] == "bulge_disk"
+    assert pred["bt"][2] == pytest.approx(BULGE_DISK["bt"], abs=0.15)
+
+
+def test_shipped_bulge_disk_card():
+    card = Predictor.load(shipped_model_dir("bulge_disk")).card
+    assert card["task"] == "bulge_disk" and card["data"]["train"]["n"] == 24000
+    assert card["data"]["val"]["n"] == 6000 and card["training_seconds"] < 3600
+    assert set(card["sigma_scale"]) == set(TASKS["bulge_disk"].parameters)
