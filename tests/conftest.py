@@ -1,5 +1,10 @@
 """Shared fixtures: small configurations and seeded skies and stamp sets made with galsurvey.sim, each made once
-per session and shared by the modules that need it."""
+per session and shared by the modules that need it.
+
+The suite runs on two pytest-xdist workers (``addopts`` in pyproject.toml). Tests that use one
+of the expensive session fixtures are grouped (``xdist_group``), so that each fixture is made
+on one worker only, once.
+"""
 
 import dataclasses
 
@@ -8,6 +13,18 @@ import pytest
 from galsurvey.config import MosaicConfig, PipelineConfig
 from galsurvey.measure import measure
 from galsurvey.sim.stamps import simulate_stamps
+
+
+#: The expensive session fixtures and the xdist group of the tests that use them.
+_GROUPS = {"sky": "sky", "local_run": "sky", "scheduler_run": "sky", "sixteen_tiles": "sky",
+           "mixed_stores": "mixed", "measured": "mixed"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        groups = {_GROUPS[name] for name in item.fixturenames if name in _GROUPS}
+        if groups:
+            item.add_marker(pytest.mark.xdist_group(min(groups)))
 
 
 @pytest.fixture(scope="session")
@@ -37,10 +54,11 @@ def mixed_stores(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def measured(mixed_stores, tmp_path_factory):
-    """Shipped models and both fits on 3 bulge + disk, 3 single-Sérsic and 3 star stamps."""
+    """Shipped models and both fits, started from the CNN, on 3 bulge + disk, 3 single-Sérsic and 3 star stamps."""
     out = tmp_path_factory.mktemp("measured")
     tables = {}
     for name in ("bd_val", "sersic_val", "star_val"):
         tables[name] = out / f"{name}.parquet"
-        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=2, progress=False)
+        measure(mixed_stores / name, tables[name], baseline=True, fit_init="cnn", first=3, workers=2,
+                progress=False)
     return tables

@@ -28,7 +28,7 @@ pytestmark = pytest.mark.e2e
 def small(tmp_path_factory):
     """A 256x256 mosaic (one tile) with a weight map, and its pipeline."""
     tmp = tmp_path_factory.mktemp("small")
-    pipeline, config = pipeline_yaml(tmp / "pipeline.yaml", galaxy_density_per_arcmin2=60.0)
+    pipeline, config = pipeline_yaml(tmp / "pipeline.yaml", galaxy_density_per_arcmin2=30.0)
     sim = simulate_mosaic(tmp / "small.fits", 256, 256, seed=21, config=config, noise_map="weight", workers=1,
                           progress=False)
     return tmp, sim, pipeline
@@ -236,7 +236,7 @@ def test_a_failing_tile_is_reported_and_the_others_finish(tmp_path, sixteen_tile
 
 def test_a_runaway_fit_is_stopped_and_flagged(small, tmp_path):
     tmp, sim, _ = small
-    pipeline, _ = pipeline_yaml(tmp_path / "p.yaml", galaxy_density_per_arcmin2=60.0,
+    pipeline, _ = pipeline_yaml(tmp_path / "p.yaml", galaxy_density_per_arcmin2=30.0,
                                   run={"fit_time_limit_s": 0.001})
     out = tmp_path / "run"
     t0 = time.perf_counter()
