@@ -14,7 +14,6 @@ from galsurvey.config import MosaicConfig, PipelineConfig
 from galsurvey.measure import measure
 from galsurvey.sim.stamps import simulate_stamps
 
-
 #: The expensive session fixtures and the xdist group of the tests that use them.
 _GROUPS = {"sky": "sky", "local_run": "sky", "scheduler_run": "sky", "sixteen_tiles": "sky",
            "mixed_stores": "mixed", "measured": "mixed"}
