@@ -53,11 +53,10 @@ def mixed_stores(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def measured(mixed_stores, tmp_path_factory):
-    """Shipped models and both fits, started from the CNN, on 3 bulge + disk, 3 single-Sérsic and 3 star stamps."""
+    """Shipped models and both fits on 3 bulge + disk, 3 single-Sérsic and 3 star stamps."""
     out = tmp_path_factory.mktemp("measured")
     tables = {}
     for name in ("bd_val", "sersic_val", "star_val"):
         tables[name] = out / f"{name}.parquet"
-        measure(mixed_stores / name, tables[name], baseline=True, fit_init="cnn", first=3, workers=2,
-                progress=False)
+        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=2, progress=False)
     return tables

@@ -19,7 +19,7 @@ from helpers import BRIGHT
 @pytest.fixture(scope="module")
 def small_set(tmp_path_factory):
     out = tmp_path_factory.mktemp("measure") / "set"
-    simulate_stamps(out, 2, seed=21, workers=1, progress=False)
+    simulate_stamps(out, 6, seed=21, workers=1, progress=False)
     return out
 
 
@@ -76,24 +76,24 @@ def test_measure_bad_inputs(tmp_path):
 
 
 @pytest.mark.e2e
-def test_fit_started_from_the_cnn(measured, mixed_stores, tmp_path):
-    out = measured["sersic_val"]  # the fixture's fits start from the CNN's answer
+def test_fit_started_from_the_cnn(small_set, tmp_path):
+    out = tmp_path / "cnn-init.parquet"
+    measure(small_set, out, baseline=True, fit_init="cnn", workers=2, progress=False)
     df = pq.read_table(out).to_pandas()
-    truth = pq.read_table(mixed_stores / "sersic_val" / "truth.parquet").to_pandas().iloc[:len(df)]
+    truth = pq.read_table(small_set / "truth.parquet").to_pandas()
     converged = df.fit_status == "converged"
-    assert converged.sum() >= 2
+    assert converged.sum() >= 4
     # Started near the answer, the fit lands on the truth within the S/N of these stamps.
     assert np.all(np.abs(df.fit_mag[converged] - truth.mag[converged]) < 0.3)
     assert read_table_metadata(out)["fit_init"] == "cnn"
     with pytest.raises(InputError, match="fit_init must be moments or cnn"):
-        measure(mixed_stores / "sersic_val", tmp_path / "x.parquet", baseline=True, fit_init="truth",
-                progress=False)
+        measure(small_set, tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
 
 
 @pytest.mark.e2e
 def test_fits_over_the_time_limit_are_stopped(small_set, tmp_path):
     out = tmp_path / "limited.parquet"
-    measure(small_set, out, baseline=True, fit_time_limit_s=0.05, workers=1, progress=False)
+    measure(small_set, out, baseline=True, first=2, fit_time_limit_s=0.05, workers=1, progress=False)
     df = pq.read_table(out).to_pandas()
     assert list(df.fit_status) == ["timed_out"] * 2 and list(df.fit_bd_status) == ["timed_out"] * 2
     assert df.fit_mag.isna().all() and df.cnn_mag.notna().all()
