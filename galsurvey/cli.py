@@ -22,7 +22,8 @@ __all__ = ["cli", "main", "run_main"]
 #: The command-line spelling of the library arguments that error messages name (GalSurveyError.arguments).
 _OPTION_OF_ARGUMENT = {
     "bd_model_dir": "--bd-model", "bulge_disk_dir": "--bd-model", "cluster": "--cluster", "fit_init": "--fit-init",
-    "fit_time_limit_s": "--fit-time-limit", "first": "--first", "hdu": "--hdu", "model": "--model",
+    "fit_time_limit_s": "--fit-time-limit", "first": "--first", "force_domain": "--force-domain", "hdu": "--hdu",
+    "model": "--model",
     "model_dir": "--model", "sersic_dir": "--model", "n": "--n", "noise_map": "--noise-map", "nx": "--size NX",
     "ny": "--size NY", "out_dir": "-o", "outdir": "--outdir", "overwrite": "--overwrite",
     "pixel_scale_arcsec": "--pixel-scale", "psf": "--psf", "psf_path": "--psf", "resume": "--resume",
@@ -38,6 +39,9 @@ _WORKERS = click.option("--workers", type=click.IntRange(min=1), default=None,
 _OVERWRITE = click.option("--overwrite", is_flag=True,
                           help="Replace existing outputs (once the new ones are complete).")
 _QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
+_FORCE_DOMAIN = click.option("--force-domain", is_flag=True,
+                             help="Measure data whose PSF or noise lies far outside what the models were trained on "
+                                  "(refused otherwise); every object is flagged.")
 
 
 def _resolve_config(config_path: Path | None, depth: str | None) -> PipelineConfig:
@@ -160,18 +164,19 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
 @click.option("--bd-model", "bd_model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Bulge + disk model directory, with the class head (default: the shipped one).")
 @_CONFIG
+@_FORCE_DOMAIN
 @_WORKERS
 @_OVERWRITE
 @_QUIET
 def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit_s, psf_path, pixel_scale_arcsec,
-                zero_point, model_dir, bd_model_dir, config_path, workers, overwrite, quiet):
+                zero_point, model_dir, bd_model_dir, config_path, force_domain, workers, overwrite, quiet):
     """Measure the stamps in STAMPS (a stamp store, a run's cutouts.zarr, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
     result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
                      zero_point=zero_point, config=load_config(config_path), model_dir=model_dir,
                      bd_model_dir=bd_model_dir, fit_init=fit_init, first=first, fit_time_limit_s=fit_time_limit_s,
-                     workers=workers, overwrite=overwrite, progress=not quiet)
+                     force_domain=force_domain, workers=workers, overwrite=overwrite, progress=not quiet)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
     if result.fit_seconds is not None:
@@ -233,9 +238,10 @@ def _hdu(value: str | None):
               help="Worker processes of the local cluster (default: all cores).")
 @click.option("--resume", is_flag=True, help="Continue a run in OUTDIR: only unfinished tiles are processed.")
 @click.option("--overwrite", is_flag=True, help="Delete the previous run in OUTDIR first (only a galsurvey run).")
+@_FORCE_DOMAIN
 @_QUIET
 def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_path, scheduler, cluster, dry_run,
-            workers, resume, overwrite, quiet):
+            workers, resume, overwrite, force_domain, quiet):
     """Detect, measure and fit every source of MOSAIC into a Parquet catalog (see docs/pipeline.md).
 
     Exit status: 0 complete, 2 bad input, 3 incomplete (some tiles failed: fix and rerun with --resume).
@@ -255,7 +261,7 @@ def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_
     result = run(mosaic, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=_hdu(hdu),
                  baseline=baseline, config=load_config(config_path), scheduler=scheduler, cluster=cluster,
                  workers=workers,
-                 resume=resume, overwrite=overwrite, progress=not quiet, echo=click.echo)
+                 resume=resume, overwrite=overwrite, force_domain=force_domain, progress=not quiet, echo=click.echo)
     done = result.n_tiles - len(result.failed)
     click.echo(f"{result.n_objects} objects in {done}/{result.n_tiles} tiles"
                + (f" ({result.skipped} from the previous run)" if result.skipped else "")

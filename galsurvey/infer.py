@@ -3,7 +3,9 @@
 :func:`infer` runs the model set (:class:`~galsurvey.nets.predict.ModelSet`: single Sérsic,
 bulge + disk and the class) on a :class:`~galsurvey.io.stamp_inputs.StampInput` in batches,
 renders each stamp's single-Sérsic answer with the PSF for the model-consistency check
-``cnn_chi2nu``, and sets ``cnn_flags``; stars and empty stamps get no galaxy parameters.
+``cnn_chi2nu``, and sets ``cnn_flags``; stars and empty stamps get no galaxy parameters, and
+stamps whose noise or PSF lie outside the models' training domain
+(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``.
 The columns are those of :func:`~galsurvey.io.catalog.measure_schema`.
 """
 
@@ -19,6 +21,7 @@ from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, CnnFlag, measure_schema
 from .io.stamp_inputs import StampInput
 from .moments import weighted_centroids
 from .nets.render import chi2nu, render_sersic
+from .psf_image import psf_fwhm_arcsec
 
 __all__ = ["Inference", "infer"]
 
@@ -59,6 +62,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
     n = stamps.images.shape[0]
     columns: dict[str, list] = {}
     t0 = time.perf_counter()
+    inside = models.domain.inside(stamps.background_rms, psf_fwhm_arcsec(stamps.psf, stamps.pixel_scale_arcsec))
     for i in range(0, n, batch_size):
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
         pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
@@ -72,9 +76,11 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
         chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
                       exposure_time_s=stamps.exposure_time_s,
                       mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
+        empty = pred["nan_fraction"] >= 1
         flags = (np.where(pred["nan_fraction"] > 0, CnnFlag.NAN_PIXELS, 0)
-                 | np.where(pred["nan_fraction"] >= 1, CnnFlag.EMPTY, 0)
-                 | np.where(pred["class"] == "star", CnnFlag.STAR, 0))
+                 | np.where(empty, CnnFlag.EMPTY, 0)
+                 | np.where(pred["class"] == "star", CnnFlag.STAR, 0)
+                 | np.where(inside[i:i + batch_size] | empty, 0, CnnFlag.DOMAIN))  # an empty stamp has no numbers
         no_galaxy = (flags & NO_GALAXY) != 0
         pred["chi2nu"] = chi2
         for key in (*[f"{p}{e}" for p in SERSIC_PARAMETERS for e in ("", "_err")], "chi2nu",

@@ -49,7 +49,8 @@ class MeasureResult:
 def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
             zero_point=None, config: PipelineConfig | None = None, model_dir=None, bd_model_dir=None,
             fit_init: str = "moments", first: int | None = None, fit_time_limit_s: float | None = 60.0,
-            workers: int | None = None, overwrite: bool = False, progress: bool = True) -> MeasureResult:
+            force_domain: bool = False, workers: int | None = None, overwrite: bool = False,
+            progress: bool = True) -> MeasureResult:
     """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
     into the Parquet table ``out_path``.
 
@@ -73,6 +74,9 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         Measure only the first ``first`` stamps.
     fit_time_limit_s : float or None
         A classical fit longer than this is stopped and reported ``timed_out`` (None: no limit).
+    force_domain : bool
+        Measure stamps wholly outside the models' training domain (PSF, noise) instead of refusing them;
+        they are flagged either way.
     workers : int, optional
         Processes for the fits and threads for the CNN (default: all cores).
     overwrite : bool
@@ -83,7 +87,8 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     Raises
     ------
     InputError
-        For bad inputs, or stamps the models were not trained for (size, pixel scale).
+        For bad inputs, or stamps the models were not trained for (size, pixel scale; PSF or noise far outside
+        their training domain, unless ``force_domain``).
     """
     if fit_init not in ("moments", "cnn"):
         raise InputError(f"fit_init must be moments or cnn, got {fit_init!r}", arguments=("fit_init",))
@@ -97,11 +102,12 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point,
                              instrument=(config or PipelineConfig()).instrument, model_dir=model_dir,
                              bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
-                             fit_time_limit_s=fit_time_limit_s, workers=workers, progress=progress)
+                             fit_time_limit_s=fit_time_limit_s, force_domain=force_domain, workers=workers,
+                             progress=progress)
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
-                  instrument, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, workers,
+                  instrument, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, force_domain, workers,
                   progress) -> MeasureResult:
     stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
                               zero_point=zero_point, instrument=instrument)
@@ -109,6 +115,7 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
         stamps = stamps.head(first)
     models = ModelSet.load(model_dir, bd_model_dir)
     models.check_stamps(tuple(stamps.images.shape), stamps.pixel_scale_arcsec)
+    models.check_domain(stamps.psf, stamps.pixel_scale_arcsec, stamps.background_rms, force=force_domain)
     set_threads(workers or 0)
     inference = infer(models, stamps)
     columns, cnn_seconds = inference.columns, inference.seconds
@@ -137,7 +144,7 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
             "fit_seconds": fit_seconds,
             "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),
             "fit_init": fit_init if baseline else None, "fit_time_limit_s": fit_time_limit_s if baseline else None,
-            "workers": workers or len(os.sched_getaffinity(0)),
+            "workers": workers or len(os.sched_getaffinity(0)), "training_domain": models.domain.to_dict(),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
     write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)
     return MeasureResult(out_path, n, cnn_seconds, fit_seconds)

@@ -34,7 +34,7 @@ __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 #: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
 ID_SHIFT = 20
@@ -50,6 +50,7 @@ class CnnFlag(enum.IntFlag):
     NAN_PIXELS = 1
     EMPTY = 2
     STAR = 4
+    DOMAIN = 8
 
 
 class CatalogFlag(enum.IntFlag):
@@ -64,6 +65,7 @@ class CatalogFlag(enum.IntFlag):
     RANGE = 64
     TIMEOUT = 128
     STAR = 256
+    DOMAIN = 512
 
 
 #: What each ``cnn_flags`` bit means (the text of the docs and the schema file).
@@ -71,6 +73,8 @@ CNN_FLAGS = {
     CnnFlag.NAN_PIXELS: "stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu)",
     CnnFlag.EMPTY: "stamp has no finite pixel: no CNN parameters",
     CnnFlag.STAR: "classified as a star (class = star): no galaxy parameters, no classical fit",
+    CnnFlag.DOMAIN: "the stamp's noise or PSF lies outside the conditions the models were trained on (the model "
+                    "card's domain): the CNN's numbers and errors are extrapolations",
 }
 #: ``cnn_flags`` bits of the stamps that get no galaxy parameters and no classical fit.
 NO_GALAXY = CnnFlag.EMPTY | CnnFlag.STAR
@@ -88,6 +92,8 @@ CATALOG_FLAGS = {
                        f"CNN was trained on (its parameters are extrapolations)",
     CatalogFlag.TIMEOUT: "a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)",
     CatalogFlag.STAR: "classified as a star (class = star): no galaxy parameters, not fitted",
+    CatalogFlag.DOMAIN: "the cutout's noise or the PSF lies outside the conditions the models were trained on "
+                        "(cnn_flags 8): the CNN's numbers and errors are extrapolations",
 }
 
 
@@ -290,7 +296,10 @@ def schema_markdown() -> str:
     ]
     for c in catalog_schema():
         lines.append(f"| `{c.name}` | {c.dtype} | {c.unit or '–'} | {c.description.replace('|', '/')} |")
-    lines += ["", "## Flags", "", "`flags` is the sum of these bits:", "", "| bit | meaning |", "|---|---|"]
+    lines += ["", "## Flags", "", "`flags` is the sum of these bits (in Python `galsurvey.io.catalog.CatalogFlag`;",
+              "`cnn_flags` is `CnnFlag`). Test one with `(catalog.flags & 256) != 0`, or",
+              "`catalog.flags & int(CatalogFlag.STAR)`: pandas does not take the flag member itself.", "",
+              "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CATALOG_FLAGS.items()]
     lines += ["", "`cnn_flags`:", "", "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CNN_FLAGS.items()]

@@ -9,6 +9,7 @@ class probabilities). :class:`ModelSet` runs both on the same stamps, as ``measu
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import dataclass
@@ -19,8 +20,10 @@ import numpy as np
 import torch
 
 from ..errors import InputError
+from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network
 from .device import autocast, bf16_available
+from .domain import TrainingDomain
 from .targets import TASKS, Task, class_probabilities, preprocess
 
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "ModelSet", "Predictor", "shipped_model_dir"]
@@ -215,6 +218,39 @@ class ModelSet:
     def cards(self) -> dict:
         """The model cards, by task name."""
         return {"sersic": self.sersic.card, "bulge_disk": self.bulge_disk.card}
+
+    @functools.cached_property
+    def domain(self) -> TrainingDomain:
+        """Where both models were trained: the intersection of their cards' domains."""
+        a, b = (TrainingDomain.from_card(c) for c in (self.sersic.card, self.bulge_disk.card))
+        return TrainingDomain((max(a.background_rms[0], b.background_rms[0]), min(a.background_rms[1],
+                                                                                 b.background_rms[1])),
+                              (max(a.psf_fwhm_arcsec[0], b.psf_fwhm_arcsec[0]),
+                               min(a.psf_fwhm_arcsec[1], b.psf_fwhm_arcsec[1])), a.pixel_scale_arcsec)
+
+    def check_domain(self, psf, pixel_scale_arcsec: float, background_rms=(), *, force: bool = False) -> None:
+        """Refuse an input wholly outside the models' training domain (its PSF, or the typical noise of its
+        stamps, far from what they were trained on), unless ``force``.
+
+        Parameters
+        ----------
+        psf : (P, P) float array
+            The PSF in force.
+        pixel_scale_arcsec : float
+        background_rms : (N,) float array, optional
+            The stamps' background rms per pixel, e-/s, where known.
+        force : bool
+            Measure anyway (every stamp is then flagged out of the domain).
+
+        Raises
+        ------
+        InputError
+            Saying what lies outside, and what to do.
+        """
+        reason = self.domain.refusal(background_rms, psf_fwhm_arcsec(psf, pixel_scale_arcsec))
+        if reason is not None and not force:
+            raise InputError(f"{reason}; train models for these data (galsurvey train) or pass force_domain to "
+                             f"measure anyway, every object flagged", arguments=("force_domain",))
 
     def check_stamps(self, shape, pixel_scale_arcsec) -> None:
         """Refuse stamps the models were not trained for (see :meth:`Predictor.check_stamps`).

@@ -28,9 +28,11 @@ from ..errors import InputError, OutputExistsError
 from ..evaluate.metrics import parameter_errors, scaled_sigma
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
+from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network
 from .augment import dihedral
 from .device import autocast, set_threads, use_bf16
+from .domain import TrainingDomain
 from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
 
 __all__ = ["TrainResult", "gaussian_nll", "load_training_set", "task_loss", "train"]
@@ -62,6 +64,7 @@ class TrainingSet:
     pa: torch.Tensor
     attrs: dict
     class_stores: list = dataclasses.field(default_factory=list)  # model, seed and count of each class store
+    conditions: list = dataclasses.field(default_factory=list)  # noise and PSF of each store (_conditions)
 
 
 @dataclass(frozen=True)
@@ -114,7 +117,7 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
     parts_targets = [torch.from_numpy(task.encode(truth))]
     parts_pa = [torch.from_numpy(truth[task.pa_key].to_numpy(np.float32))]
     parts_labels = [torch.full((count,), CLASS_OF_STAMP_MODEL[task.stamp_model] if task.classes else -1)]
-    class_info = []
+    class_info, conditions = [], [_conditions(stamps)]
     for extra in class_stores:
         other = open_stamps(extra)
         model = other.attrs.get("model")
@@ -127,9 +130,17 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
         parts_pa.append(torch.full((k,), float("nan")))
         parts_labels.append(torch.full((k,), CLASS_OF_STAMP_MODEL[model]))
         class_info.append({"model": model, "seed": other.attrs["seed"], "n": k})
+        conditions.append(_conditions(other))
     targets = torch.cat(parts_targets)
     return TrainingSet(torch.cat(parts_images), targets, ~torch.isnan(targets[:, 0]), torch.cat(parts_labels).long(),
-                       torch.cat(parts_pa), stamps.attrs, class_info)
+                       torch.cat(parts_pa), stamps.attrs, class_info, conditions)
+
+
+def _conditions(stamps) -> dict:
+    """The noise and PSF a stamp store was made with (for the model card's training domain)."""
+    scale = stamps.attrs["instrument"]["pixel_scale_arcsec"]
+    return {"background_rms": float(stamps.attrs["noise"]["background_rms"]),
+            "psf_fwhm_arcsec": psf_fwhm_arcsec(stamps.psf, scale), "pixel_scale_arcsec": scale}
 
 
 def gaussian_nll(output: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
@@ -441,6 +452,10 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
         "data": {"train": {"seed": train_set.attrs["seed"], "n": int(train_set.has_targets.sum())},
                  "val": {"seed": val_set.attrs["seed"], "n": int(val_set.has_targets.sum())},
                  "class_train": train_set.class_stores, "class_val": val_set.class_stores},
+        "domain": TrainingDomain.from_training_set(
+            background_rms=[c["background_rms"] for c in train_set.conditions],
+            psf_fwhm_arcsec=[c["psf_fwhm_arcsec"] for c in train_set.conditions],
+            pixel_scale_arcsec=inst["pixel_scale_arcsec"]).to_dict(),
         "training_seconds": round(elapsed, 1),
         "sigma_scale": sigma_scale,
         "class_temperature": temperature,

@@ -16,7 +16,7 @@ Output directory::
     OUTDIR/
       run.json            inputs, resolved configuration, model, fingerprint (written first)
       manifest.json       finished and failed tiles (rewritten atomically as tiles finish)
-      catalog.parquet/    part-<tile>.parquet, schema catalogs/galsurvey-catalog-v2.yaml
+      catalog.parquet/    part-<tile>.parquet, schema catalogs/galsurvey-catalog-v3.yaml
       cutouts.zarr/       images, mask, noise, object_id, origin, psf (galsurvey/io/cutouts.py)
       report.html, report/*.png
 """

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..conventions import STAMP_SIZE, flux_to_mag, wrap_pa
-from ..io.catalog import RANGE_MARGIN_MAG, CatalogFlag
+from ..io.catalog import RANGE_MARGIN_MAG, CatalogFlag, CnnFlag
 from ..io.cutouts import BAD, NEIGHBOUR, OUTSIDE
 from .inputs import RunInputs
 
@@ -64,7 +64,7 @@ def catalog_flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int]
         Shape of the tile's read region.
     tile : Tile
     columns : dict of (N,) arrays
-        The catalog columns so far (``mag_kron``, ``fit_status``, ``fit_bd_status``, ``class``).
+        The catalog columns so far (``mag_kron``, ``fit_status``, ``fit_bd_status``, ``class``, ``cnn_flags``).
     mag_range : (float, float)
         The magnitudes the CNN was trained on.
     """
@@ -93,4 +93,5 @@ def catalog_flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int]
     flags |= np.where((columns["fit_status"] == "timed_out") | (columns["fit_bd_status"] == "timed_out"),
                       CatalogFlag.TIMEOUT, 0)
     flags |= np.where(columns["class"] == "star", CatalogFlag.STAR, 0)
+    flags |= np.where((columns["cnn_flags"] & CnnFlag.DOMAIN) != 0, CatalogFlag.DOMAIN, 0)
     return flags.astype(np.int32)

@@ -157,7 +157,7 @@ def _tiles_of(inputs: RunInputs) -> list[Tile]:
 
 def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None, hdu=None, baseline=None,
         config=None, scheduler=None, cluster=None, workers=None, resume=False, overwrite=False, model_dir=None,
-        bd_model_dir=None, progress=True, report=True, echo=print) -> RunResult:
+        bd_model_dir=None, force_domain=False, progress=True, report=True, echo=print) -> RunResult:
     """Run the survey pipeline on a mosaic (see :mod:`galsurvey.pipeline` and docs/pipeline.md).
 
     Parameters
@@ -189,6 +189,8 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
         Continue the run in ``outdir``, or replace it.
     model_dir, bd_model_dir : path-like, optional
         The models (default: the shipped ones).
+    force_domain : bool
+        Run although the PSF lies far outside the models' training domain (every object is flagged).
     progress : bool
         Show a progress bar.
     report : bool
@@ -211,7 +213,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
         config = config.replace(run=dataclasses.replace(config.run, baseline=baseline))
     outdir = Path(outdir)
     inputs = prepare_inputs(mosaic_path, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=hdu,
-                            config=config, model_dir=model_dir, bd_model_dir=bd_model_dir)
+                            config=config, model_dir=model_dir, bd_model_dir=bd_model_dir, force_domain=force_domain)
     t0 = time.perf_counter()
     manifest = _claim_outdir(outdir, inputs, resume=resume, overwrite=overwrite)
     tiles = _tiles_of(inputs)

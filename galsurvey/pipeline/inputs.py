@@ -70,7 +70,8 @@ def _file_identity(path: Path) -> dict:
 
 
 def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None, hdu=None,
-                   config: PipelineConfig | None = None, model_dir=None, bd_model_dir=None) -> RunInputs:
+                   config: PipelineConfig | None = None, model_dir=None, bd_model_dir=None,
+                   force_domain: bool = False) -> RunInputs:
     """Open and check every input of a run; nothing is written.
 
     Parameters are those of :func:`galsurvey.pipeline.run`.
@@ -110,6 +111,10 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         from ..sim.psf import build_psf  # the instrument's PSF model (GalSim) only where no PSF file was given
 
         psf_image = build_psf(config.instrument).image
+    try:
+        models.check_domain(psf_image, scale, force=force_domain)
+    except InputError as exc:
+        raise InputError(f"{mosaic.path}: {exc}", arguments=exc.arguments) from None
     header = mosaic.fits_header()
     exptime = header.get("EXPTIME")
     exptime = float(exptime) if isinstance(exptime, int | float) and exptime > 0 else None

@@ -102,6 +102,8 @@ def _bad_inputs(tmp_path, sim):
     even_psf = _psf_file(tmp_path, "even_psf.fits", np.ones((10, 10)))
     negative_psf = _psf_file(tmp_path, "negative_psf.fits", np.pad(psf, 1, constant_values=-0.2 * psf.max()))
     zero_psf = _psf_file(tmp_path, "zero_psf.fits", np.zeros((11, 11)))
+    yy, xx = np.mgrid[:41, :41] - 20
+    wide_psf = _psf_file(tmp_path, "wide_psf.fits", np.exp(-(xx**2 + yy**2) / (2 * 3.2**2)))  # FWHM 0.45″
     m = sim.path
     return [
         ([not_fits], "is not a readable FITS file"),
@@ -117,6 +119,7 @@ def _bad_inputs(tmp_path, sim):
         ([m, "--psf", even_psf], "must have odd sizes"),
         ([m, "--psf", negative_psf], "negative pixels"),
         ([m, "--psf", zero_psf], "positive sum"),
+        ([m, "--psf", wide_psf], "train models for these data (galsurvey train) or pass --force-domain"),
         ([tmp_path / "missing.fits"], "does not exist"),
     ]
 

@@ -1,0 +1,175 @@
+"""Where a model's training ends: the conditions it was trained on, and whether a stamp lies inside them.
+
+A CNN is right only for the noise and the PSF it was trained on (docs/results.md: at 1.45×
+the training noise its magnitudes are biased by +0.04 to +0.08 mag and ±1σ holds 22% of the
+truths; with a PSF 5.6% narrower its Sérsic indices are biased by +7%). The model card
+records its :class:`TrainingDomain`; :func:`galsurvey.infer.infer` flags every stamp outside
+it (``cnn_flags`` bit :attr:`~galsurvey.io.catalog.CnnFlag.DOMAIN`), and an input wholly
+outside it (:meth:`TrainingDomain.refusal`) is refused unless the user forces it.
+
+A card written by ``galsurvey train`` holds the domain of its training set (``domain``).
+Cards made before that hold the single noise level and PSF they were trained on; their
+domain is that condition within the tolerances below, with the PSF's FWHM measured by
+:func:`~galsurvey.psf_image.psf_fwhm_arcsec` on the instrument's PSF model (rebuilt with
+GalSim, once). ``python -m galsurvey.nets.domain MODEL_DIR`` writes it into such a card;
+the shipped cards hold it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..psf_image import psf_fwhm_arcsec
+
+__all__ = ["NOISE_TOLERANCE", "PSF_TOLERANCE", "REFUSE_NOISE_FACTOR", "REFUSE_PSF_FACTOR", "TrainingDomain",
+           "write_card_domain"]
+
+#: A model trained at one noise level is trusted within this relative distance of it.
+NOISE_TOLERANCE = 0.10
+#: A model trained with one PSF is trusted for PSFs whose FWHM lies within this relative distance of its own.
+PSF_TOLERANCE = 0.02
+#: An input whose PSF FWHM is this many times wider (or narrower) than the trained range is refused.
+REFUSE_PSF_FACTOR = 2.0
+#: An input whose typical noise is this many times above (or below) the trained range is refused.
+REFUSE_NOISE_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class TrainingDomain:
+    """The conditions a model was trained on, as ranges.
+
+    Attributes
+    ----------
+    background_rms : (float, float)
+        Background rms per pixel of the training stamps, e-/s.
+    psf_fwhm_arcsec : (float, float)
+        FWHM of the training PSFs, arcsec (measured by :func:`~galsurvey.psf_image.psf_fwhm_arcsec`).
+    pixel_scale_arcsec : float
+    """
+
+    background_rms: tuple[float, float]
+    psf_fwhm_arcsec: tuple[float, float]
+    pixel_scale_arcsec: float
+
+    @classmethod
+    def from_training_set(cls, *, background_rms, psf_fwhm_arcsec, pixel_scale_arcsec: float) -> TrainingDomain:
+        """The domain of a training set: the range of its stamps' noise and PSF FWHMs, widened by the tolerances
+        (a set made at one condition is trusted as near it as a single-condition model).
+
+        Parameters
+        ----------
+        background_rms : array of float
+            Background rms per pixel of the training stamps (or of their stores), e-/s.
+        psf_fwhm_arcsec : array of float
+            FWHM of their PSFs, arcsec.
+        pixel_scale_arcsec : float
+        """
+        rms, fwhm = np.asarray(background_rms, float), np.asarray(psf_fwhm_arcsec, float)
+        return cls((float(rms.min() * (1 - NOISE_TOLERANCE)), float(rms.max() * (1 + NOISE_TOLERANCE))),
+                   (float(fwhm.min() * (1 - PSF_TOLERANCE)), float(fwhm.max() * (1 + PSF_TOLERANCE))),
+                   float(pixel_scale_arcsec))
+
+    @classmethod
+    def from_card(cls, card: dict) -> TrainingDomain:
+        """The domain a model card records, or, for a card without one, its single training condition.
+
+        Parameters
+        ----------
+        card : dict
+            A model card (``model_card.json``).
+        """
+        if "domain" in card:
+            d = card["domain"]
+            return cls(tuple(d["background_rms"]), tuple(d["psf_fwhm_arcsec"]), float(d["pixel_scale_arcsec"]))
+        from ..config import Instrument  # only for cards made before the domain was recorded
+
+        inst = card["instrument"]
+        if inst.get("psf_source", "model") != "model":
+            raise InputError(f"the model card of {card['name']} records neither its training domain nor a PSF "
+                             f"galsurvey can rebuild; retrain it with galsurvey train")
+        from ..sim.psf import build_psf  # the instrument's PSF model, rebuilt once to measure it
+
+        psf = build_psf(Instrument(pixel_scale_arcsec=inst["pixel_scale_arcsec"])).image
+        return cls.from_training_set(background_rms=[card["noise"]["background_rms"]],
+                                     psf_fwhm_arcsec=[psf_fwhm_arcsec(psf, inst["pixel_scale_arcsec"])],
+                                     pixel_scale_arcsec=inst["pixel_scale_arcsec"])
+
+    def to_dict(self) -> dict:
+        """The card's ``domain`` entry."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    def inside(self, background_rms, psf_fwhm_arcsec: float) -> np.ndarray:
+        """Which stamps lie inside the domain.
+
+        Parameters
+        ----------
+        background_rms : (N,) float array
+            Each stamp's background rms per pixel, e-/s (NaN: unknown, counted outside).
+        psf_fwhm_arcsec : float
+            FWHM of the stamps' PSF, arcsec.
+
+        Returns
+        -------
+        (N,) bool array
+        """
+        rms = np.asarray(background_rms, float)
+        lo, hi = self.background_rms
+        psf_ok = self.psf_fwhm_arcsec[0] <= psf_fwhm_arcsec <= self.psf_fwhm_arcsec[1]
+        with np.errstate(invalid="ignore"):
+            return (rms >= lo) & (rms <= hi) & psf_ok
+
+    def refusal(self, background_rms, psf_fwhm_arcsec: float) -> str | None:
+        """Why an input lies wholly outside the domain (its PSF, or the median noise of its stamps, beyond the
+        refusal factors), or None.
+
+        Parameters
+        ----------
+        background_rms : (N,) float array
+            The stamps' background rms per pixel, e-/s.
+        psf_fwhm_arcsec : float
+            FWHM of their PSF, arcsec.
+        """
+        (f_lo, f_hi), (r_lo, r_hi) = self.psf_fwhm_arcsec, self.background_rms
+        if not f_lo / REFUSE_PSF_FACTOR <= psf_fwhm_arcsec <= f_hi * REFUSE_PSF_FACTOR:
+            return (f"the PSF's FWHM is {psf_fwhm_arcsec:.3f}″ but the models were trained for "
+                    f"{f_lo:.3f}–{f_hi:.3f}″")
+        rms = np.asarray(background_rms, float)
+        median = float(np.nanmedian(rms)) if np.isfinite(rms).any() else np.nan
+        if np.isfinite(median) and not r_lo / REFUSE_NOISE_FACTOR <= median <= r_hi * REFUSE_NOISE_FACTOR:
+            return (f"the stamps' median background rms is {median:.4g} e-/s per pixel but the models were trained "
+                    f"for {r_lo:.4g}–{r_hi:.4g}")
+        return None
+
+
+def write_card_domain(model_dir) -> dict:
+    """Write the domain of a model card that has none (a model made before cards recorded it) into the card.
+
+    Parameters
+    ----------
+    model_dir : path-like
+        A model directory (``model.pt`` + ``model_card.json``).
+
+    Returns
+    -------
+    dict
+        The ``domain`` entry written.
+    """
+    import json
+    from pathlib import Path
+
+    path = Path(model_dir) / "model_card.json"
+    card = json.loads(path.read_text())
+    card.pop("domain", None)
+    card["domain"] = TrainingDomain.from_card(card).to_dict()
+    path.write_text(json.dumps(card, indent=2) + "\n")
+    return card["domain"]
+
+
+if __name__ == "__main__":  # python -m galsurvey.nets.domain MODEL_DIR ...
+    import sys
+
+    for directory in sys.argv[1:]:
+        print(directory, write_card_domain(directory))

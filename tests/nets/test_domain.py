@@ -1,0 +1,75 @@
+"""The models' training domain: the card records it, stamps outside it are flagged, inputs far outside are refused."""
+
+import dataclasses
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from astropy.io import fits
+
+from galsurvey.config import Instrument, NoiseModel, PipelineConfig
+from galsurvey.errors import InputError
+from galsurvey.io.catalog import CnnFlag
+from galsurvey.measure import measure
+from galsurvey.nets.domain import TrainingDomain
+from galsurvey.nets.predict import ModelSet, Predictor
+from galsurvey.psf_image import psf_fwhm_arcsec
+from galsurvey.sim.noise import noise_field
+from galsurvey.sim.psf import build_psf, measure_fwhm_arcsec
+from galsurvey.sim.stamps import render_stamp, simulate_stamps
+
+from helpers import BRIGHT
+
+
+def _gaussian_psf(fwhm_arcsec, size=41, scale=0.06):
+    sigma = fwhm_arcsec / 2.3548 / scale
+    yy, xx = np.mgrid[:size, :size] - size // 2
+    image = np.exp(-(xx**2 + yy**2) / (2 * sigma**2))
+    return image / image.sum()
+
+
+def test_psf_fwhm_without_galsim():
+    narrow, wide = (psf_fwhm_arcsec(_gaussian_psf(f), 0.06) for f in (0.2, 0.4))
+    assert narrow == pytest.approx(0.2, rel=0.03) and wide == pytest.approx(2 * narrow, rel=0.03)
+    psf = build_psf(Instrument()).image
+    assert psf_fwhm_arcsec(psf, 0.06) == pytest.approx(measure_fwhm_arcsec(psf, 0.06), rel=0.03)
+
+
+def test_the_shipped_domain_holds_the_training_condition_and_not_the_issues_examples():
+    domain = ModelSet.load().domain
+    assert domain == TrainingDomain.from_card(Predictor.load().card)
+    wide = noise_field(NoiseModel(), Instrument()).sigma
+    psf = psf_fwhm_arcsec(build_psf(Instrument()).image, 0.06)
+    assert domain.inside([wide], psf).all()
+    # 1.45x and 0.5x the Wide noise, and the 0.170-arcsec PSF of broadening 0.112 arcsec, are outside.
+    assert not domain.inside([1.45 * wide], psf).any() and not domain.inside([0.5 * wide], psf).any()
+    narrow = psf_fwhm_arcsec(build_psf(dataclasses.replace(Instrument(), broadening_fwhm_arcsec=0.112)).image, 0.06)
+    assert not domain.inside([wide], narrow).any()
+    assert domain.refusal([wide], psf) is None and domain.refusal([wide], narrow) is None
+    assert "FWHM is 0.450″" in domain.refusal([wide], 0.45)
+    assert "median background rms" in domain.refusal([4 * wide], psf)
+
+
+def test_stamps_at_another_depth_are_flagged(tmp_path):
+    deep = PipelineConfig(noise=NoiseModel(depth_5sigma_ab=27.7, exposure_time_s=9000.0))
+    simulate_stamps(tmp_path / "deep", 2, seed=4, config=deep, workers=1, progress=False)
+    measure(tmp_path / "deep", tmp_path / "deep.parquet", progress=False)
+    flags = pq.read_table(tmp_path / "deep.parquet").to_pandas().cnn_flags
+    assert ((flags & int(CnnFlag.DOMAIN)) != 0).all()
+
+
+def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
+    image = render_stamp("sersic", BRIGHT, config, rng=np.random.default_rng(2)).astype(np.float32)
+    path = tmp_path / "stamp.fits"
+    fits.PrimaryHDU(image, header=fits.Header({"PIXSCALE": 0.06, "PHOTZP": 25.9463})).writeto(path)
+    wide_psf = tmp_path / "wide_psf.fits"
+    fits.PrimaryHDU(_gaussian_psf(0.45)).writeto(wide_psf)
+    with pytest.raises(InputError, match="FWHM is 0.4.*train models for these data .galsurvey train. or pass "
+                                         "force_domain"):
+        measure(path, tmp_path / "x.parquet", psf_path=wide_psf, progress=False)
+    assert not (tmp_path / "x.parquet").exists()
+    measure(path, tmp_path / "forced.parquet", psf_path=wide_psf, force_domain=True, progress=False)
+    forced = pq.read_table(tmp_path / "forced.parquet").to_pandas()
+    assert (forced.cnn_flags & int(CnnFlag.DOMAIN) != 0).all() and forced.cnn_mag.notna().all()
+    measure(path, tmp_path / "own.parquet", progress=False)  # the instrument's own PSF: inside
+    assert (pq.read_table(tmp_path / "own.parquet").to_pandas().cnn_flags == 0).all()
