@@ -85,14 +85,15 @@ class TrainingDomain:
             d = card["domain"]
             return cls(tuple(d["background_rms"]), tuple(d["psf_fwhm_arcsec"]), float(d["pixel_scale_arcsec"]))
         from ..config import Instrument  # only for cards made before the domain was recorded
+        from ..sim.psf import build_psf, measure_fwhm_arcsec  # the PSF model, rebuilt once to measure it
 
         inst = card["instrument"]
-        if inst.get("psf_source", "model") != "model":
+        psf = build_psf(Instrument(pixel_scale_arcsec=inst["pixel_scale_arcsec"])).image
+        # The card keeps only the training PSF's FWHM (GalSim's measure): rebuild it only if it is the default model.
+        if inst.get("psf_source", "model") != "model" or not np.isclose(
+                measure_fwhm_arcsec(psf, inst["pixel_scale_arcsec"]), inst["psf_fwhm_arcsec"], rtol=1e-3):
             raise InputError(f"the model card of {card['name']} records neither its training domain nor a PSF "
                              f"galsurvey can rebuild; retrain it with galsurvey train")
-        from ..sim.psf import build_psf  # the instrument's PSF model, rebuilt once to measure it
-
-        psf = build_psf(Instrument(pixel_scale_arcsec=inst["pixel_scale_arcsec"])).image
         return cls.from_training_set(background_rms=[card["noise"]["background_rms"]],
                                      psf_fwhm_arcsec=[psf_fwhm_arcsec(psf, inst["pixel_scale_arcsec"])],
                                      pixel_scale_arcsec=inst["pixel_scale_arcsec"])

@@ -73,3 +73,13 @@ def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
     assert (forced.cnn_flags & int(CnnFlag.DOMAIN) != 0).all() and forced.cnn_mag.notna().all()
     measure(path, tmp_path / "own.parquet", progress=False)  # the instrument's own PSF: inside
     assert (pq.read_table(tmp_path / "own.parquet").to_pandas().cnn_flags == 0).all()
+
+
+def test_a_card_without_a_domain_gets_its_training_condition_or_a_refusal():
+    card = dict(Predictor.load().card)
+    recorded = TrainingDomain.from_card(card)
+    card.pop("domain")
+    assert TrainingDomain.from_card(card) == recorded  # rebuilt from the default PSF model and the noise
+    card["instrument"] = {**card["instrument"], "psf_fwhm_arcsec": 0.25}  # another PSF: cannot be rebuilt
+    with pytest.raises(InputError, match="records neither its training domain nor a PSF galsurvey can rebuild"):
+        TrainingDomain.from_card(card)
