@@ -297,8 +297,9 @@ def schema_markdown() -> str:
     for c in catalog_schema():
         lines.append(f"| `{c.name}` | {c.dtype} | {c.unit or '–'} | {c.description.replace('|', '/')} |")
     lines += ["", "## Flags", "", "`flags` is the sum of these bits (in Python `galsurvey.io.catalog.CatalogFlag`;",
-              "`cnn_flags` is `CnnFlag`). Test one with `(catalog.flags & 256) != 0`, or",
-              "`catalog.flags & int(CatalogFlag.STAR)`: pandas does not take the flag member itself.", "",
+              "`cnn_flags` is `CnnFlag`). In pandas test one with `(catalog[\"flags\"] & 256) != 0` or",
+              "`catalog[\"flags\"] & int(CatalogFlag.STAR)` (`catalog.flags` is pandas' own attribute, and",
+              "pandas does not take the flag member itself).", "",
               "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CATALOG_FLAGS.items()]
     lines += ["", "`cnn_flags`:", "", "| bit | meaning |", "|---|---|"]
