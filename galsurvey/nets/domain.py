@@ -98,6 +98,20 @@ class TrainingDomain:
                                      psf_fwhm_arcsec=[psf_fwhm_arcsec(psf, inst["pixel_scale_arcsec"])],
                                      pixel_scale_arcsec=inst["pixel_scale_arcsec"])
 
+    def intersection(self, other: TrainingDomain) -> TrainingDomain:
+        """The conditions both domains hold (for models used together).
+
+        Parameters
+        ----------
+        other : TrainingDomain
+            A domain at the same pixel scale.
+        """
+        def overlap(a, b):
+            return max(a[0], b[0]), min(a[1], b[1])
+
+        return TrainingDomain(overlap(self.background_rms, other.background_rms),
+                              overlap(self.psf_fwhm_arcsec, other.psf_fwhm_arcsec), self.pixel_scale_arcsec)
+
     def to_dict(self) -> dict:
         """The card's ``domain`` entry."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}

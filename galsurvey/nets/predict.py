@@ -222,11 +222,7 @@ class ModelSet:
     @functools.cached_property
     def domain(self) -> TrainingDomain:
         """Where both models were trained: the intersection of their cards' domains."""
-        a, b = (TrainingDomain.from_card(c) for c in (self.sersic.card, self.bulge_disk.card))
-        return TrainingDomain((max(a.background_rms[0], b.background_rms[0]), min(a.background_rms[1],
-                                                                                 b.background_rms[1])),
-                              (max(a.psf_fwhm_arcsec[0], b.psf_fwhm_arcsec[0]),
-                               min(a.psf_fwhm_arcsec[1], b.psf_fwhm_arcsec[1])), a.pixel_scale_arcsec)
+        return TrainingDomain.from_card(self.sersic.card).intersection(TrainingDomain.from_card(self.bulge_disk.card))
 
     def check_domain(self, psf, pixel_scale_arcsec: float, background_rms=(), *, force: bool = False) -> None:
         """Refuse an input wholly outside the models' training domain (its PSF, or the typical noise of its

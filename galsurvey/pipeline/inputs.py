@@ -3,6 +3,7 @@ and a tile's pixels read from them (:func:`read_tile`)."""
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,10 +99,8 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
             raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
                              f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
     models = ModelSet.load(model_dir, bd_model_dir)
-    try:
+    with _naming(mosaic.path):
         models.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
-    except InputError as exc:
-        raise InputError(f"{mosaic.path}: {exc}", arguments=exc.arguments) from None
     if psf is not None:
         psf_image = read_psf_image(psf)
     else:
@@ -111,10 +110,8 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         from ..sim.psf import build_psf  # the instrument's PSF model (GalSim) only where no PSF file was given
 
         psf_image = build_psf(config.instrument).image
-    try:
+    with _naming(mosaic.path):
         models.check_domain(psf_image, scale, force=force_domain)
-    except InputError as exc:
-        raise InputError(f"{mosaic.path}: {exc}", arguments=exc.arguments) from None
     header = mosaic.fits_header()
     exptime = header.get("EXPTIME")
     exptime = float(exptime) if isinstance(exptime, int | float) and exptime > 0 else None
@@ -136,6 +133,15 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
     return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, config,
                      None if model_dir is None else str(model_dir),
                      None if bd_model_dir is None else str(bd_model_dir), Path(outdir), provenance)
+
+
+@contextlib.contextmanager
+def _naming(path):
+    """An InputError raised inside names ``path`` first (the models' checks do not know the file)."""
+    try:
+        yield
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}", arguments=exc.arguments) from None
 
 
 def read_tile(tile, inputs: RunInputs):
