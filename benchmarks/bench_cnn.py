@@ -4,7 +4,8 @@
 
 1. Throughput of the CNN on --n stamps (preprocessing included, batches of 1024), bf16 and
    fp32, for the shipped single-Sérsic model, the shipped bulge + disk model with its class
-   head, the two together (``ModelSet``: the full model set, one preprocessing) and the
+   head, the two together (``ModelSet``: the two-model set, one preprocessing), the one-pass
+   survey model set (told the stamps' noise and PSF) and the
    paper's architecture (untrained weights: speed only); of the model-consistency check
    (torch render + chi²); and of all of it as ``galsurvey measure`` runs it.
 2. Renderer accuracy: for the first --n-render stamps of the store, the noiseless GalSim
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from common import machine
 
 
 def _rate(fn, n, repeat=3):
@@ -49,7 +51,7 @@ def main():
     from galsurvey.io.stamps import open_stamps
     from galsurvey.nets.architectures import build_network
     from galsurvey.nets.device import bf16_available, set_threads
-    from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
+    from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
     from galsurvey.nets.render import chi2nu, render_sersic
     from galsurvey.sim.stamps import render_stamp
 
@@ -57,21 +59,26 @@ def main():
     stamps = open_stamps(args.stamps)
     base = np.asarray(stamps.images[:min(len(stamps), args.n)])
     images = np.concatenate([base] * (-(-args.n // len(base))))[:args.n]
-    out = {"threads": threads, "bf16_available": bf16_available(), "n": args.n, "torch": torch.__version__}
+    out = {"machine": machine(), "threads": threads, "bf16_available": bf16_available(), "n": args.n,
+           "torch": torch.__version__}
+    conditions = Conditions(np.full(len(images), float(stamps.attrs["noise"]["background_rms"])), stamps.psf)
 
     few = images[:1024]
     for bf16 in (True, False):
         kind = "bf16" if bf16 else "fp32"
-        pred = Predictor.load(bf16=bf16)
+        pred = Predictor.load(shipped_model_dir("sersic"), bf16=bf16)
         bd = Predictor.load(shipped_model_dir("bulge_disk"), bf16=bf16)
         models = ModelSet(pred, bd)
+        one_pass = ModelSet.load(shipped_model_dir("survey"), bf16=bf16)
         paper = Predictor(build_network("paper").eval().to(memory_format=torch.channels_last), pred.card, bf16)
         for name, model, batch, sample in (("cnn", pred, 1024, images), ("bulge_disk", bd, 1024, images),
-                                           ("model_set", models, 1024, images), ("paper", paper, 256, few)):
+                                           ("model_set", models, 1024, images),
+                                           ("one_pass_set", one_pass, 1024, images), ("paper", paper, 256, few)):
+            given = conditions if model is one_pass else None
             out[f"{name}_{kind}_stamps_per_s"] = round(
-                _rate(lambda m=model, b=batch, x=sample: m.predict(x, batch_size=b), len(sample),
-                      repeat=3 if sample is images else 1), 1)
-    pred = Predictor.load()
+                _rate(lambda m=model, b=batch, x=sample, c=given: m.predict(x, batch_size=b, conditions=c),
+                      len(sample), repeat=3 if sample is images else 1), 1)
+    pred = Predictor.load(shipped_model_dir("sersic"))
     p = pred.predict(images)
     psf = stamps.psf
     rms = stamps.attrs["noise"]["background_rms"]
@@ -85,8 +92,11 @@ def main():
     out["chi2_check_stamps_per_s"] = round(_rate(check, args.n, repeat=1), 1)
     inp = read_stamp_input(args.stamps)
     t0 = time.perf_counter()
-    infer(ModelSet.load(), inp)
-    out["measure_cnn_and_chi2_stamps_per_s"] = round(len(stamps) / (time.perf_counter() - t0), 1)
+    infer(ModelSet.load(shipped_model_dir("sersic")), inp)
+    out["measure_cnn_and_chi2_two_model_set_stamps_per_s"] = round(len(stamps) / (time.perf_counter() - t0), 1)
+    t0 = time.perf_counter()
+    infer(ModelSet.load(shipped_model_dir("survey")), inp)
+    out["measure_cnn_and_chi2_one_pass_stamps_per_s"] = round(len(stamps) / (time.perf_counter() - t0), 1)
 
     config = PipelineConfig()
     truth = stamps.truth().iloc[:args.n_render]

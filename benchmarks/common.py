@@ -49,5 +49,18 @@ class PeakRSS:
 
 
 def machine() -> str:
-    return (f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+    """The CPU (model name from /proc/cpuinfo, AMX / AVX-512 flags), cores and memory of this machine."""
+    name, flags = platform.processor() or platform.machine(), set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name") and name in ("", platform.machine(), platform.processor()):
+                    name = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+                    break
+    except OSError:
+        pass
+    units = ", ".join(u for u, flag in (("AMX", "amx_bf16"), ("AVX-512", "avx512f")) if flag in flags) or "no AVX-512"
+    return (f"{name} ({units}{'' if 'amx_bf16' in flags else ', no AMX'}), {os.cpu_count()} cores, "
             f"{psutil.virtual_memory().total / 2**30:.0f} GiB")

@@ -27,7 +27,8 @@ _OPTION_OF_ARGUMENT = {
     "model_dir": "--model", "sersic_dir": "--model", "n": "--n", "noise_map": "--noise-map", "nx": "--size NX",
     "ny": "--size NY", "out_dir": "-o", "outdir": "--outdir", "overwrite": "--overwrite",
     "pixel_scale_arcsec": "--pixel-scale", "psf": "--psf", "psf_path": "--psf", "resume": "--resume",
-    "rms": "--rms", "scheduler": "--scheduler", "seed": "--seed", "weight": "--weight", "zero_point": "--zero-point",
+    "rms": "--rms", "background_rms": "--background-rms",
+    "scheduler": "--scheduler", "seed": "--seed", "weight": "--weight", "zero_point": "--zero-point",
 }
 
 _CONFIG = click.option("--config", "--pipeline", "config_path", type=click.Path(dir_okay=False, path_type=Path),
@@ -39,6 +40,11 @@ _WORKERS = click.option("--workers", type=click.IntRange(min=1), default=None,
 _OVERWRITE = click.option("--overwrite", is_flag=True,
                           help="Replace existing outputs (once the new ones are complete).")
 _QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
+_MODEL = click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+                      help="Model directory or shipped model name: 'survey' (the one-pass model trained across "
+                           "depths and PSFs), a single-Sérsic model (default: the shipped 'sersic').")
+_BD_MODEL = click.option("--bd-model", "bd_model_dir", type=click.Path(file_okay=False, path_type=Path),
+                         default=None, help="With a single-Sérsic --model: the bulge + disk model with the class head.")
 _FORCE_DOMAIN = click.option("--force-domain", is_flag=True,
                              help="Measure data whose PSF or noise lies far outside what the models were trained on "
                                   "(refused otherwise); every object is flagged.")
@@ -85,6 +91,24 @@ def simulate_stamps_cmd(out, n, seed, model, chunk, config_path, depth, workers,
                f"(background rms {result.background_rms:.5f} e-/s per pixel)")
 
 
+@simulate.command("cutouts")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--n", "n", type=int, required=True, help="Number of cutouts.")
+@click.option("--seed", type=int, required=True, help="Seed; the same seed and config give the same set.")
+@_CONFIG
+@_WORKERS
+@_OVERWRITE
+@_QUIET
+def simulate_cutouts_cmd(out, n, seed, config_path, workers, overwrite, quiet):
+    """Simulate N pipeline cutouts into the stamp-store directory OUT: simulated fields over the config's
+    range of noise levels and PSFs (its conditions section), cut out by the pipeline's own detection."""
+    from .sim.cutouts import simulate_cutouts
+
+    path = simulate_cutouts(out, n, seed, config=_resolve_config(config_path, None), workers=workers,
+                            overwrite=overwrite, progress=not quiet)
+    click.echo(f"wrote {n} cutouts to {path}")
+
+
 @simulate.command("mosaic")
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--size", nargs=2, type=int, required=True, metavar="NX NY", help="Mosaic size in pixels.")
@@ -127,13 +151,21 @@ def config_cmd(config_path, depth):
               help="Stop after this many epochs (continue later with --resume), e.g. within a job's wall time.")
 @_QUIET
 def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, quiet):
-    """Train the CNN described by CONFIG.yaml (pipelines/train_sersic.yaml, pipelines/train_bulge_disk.yaml)."""
-    from .config import load_training_config
+    """Train the CNN described by CONFIG.yaml (pipelines/train_survey.yaml: the shipped one-pass model set).
+
+    A survey-task file that asks for simulated sets (simulate_train, simulate_val) first simulates them with its
+    instrument, noise and conditions sections: pipelines/train_survey_ground.yaml trains for another instrument.
+    """
+    from .config import load_training_config, load_training_pipeline
     from .nets.train import train
 
     config, base = load_training_config(config_path)
     overrides = {k: v for k, v in (("epochs", epochs), ("n_train", n_train)) if v is not None}
     config = dataclasses.replace(config, **overrides)
+    if config.simulate_train or config.simulate_val:
+        from .sim.cutouts import simulate_training_sets
+
+        simulate_training_sets(config, base, load_training_pipeline(config_path), progress=not quiet)
     result = train(config, out_dir, base_dir=base, resume=resume, progress=not quiet, epochs_this_run=epochs_this_run)
     if result is None:
         click.echo(f"stopped after {epochs_this_run} epochs; continue with --resume (checkpoint in {out_dir})")
@@ -159,23 +191,26 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
               help="Pixel scale, arcsec (default: from the input).")
 @click.option("--zero-point", "--zeropoint", "zero_point", type=float, default=None,
               help="AB zero point (default: from the input).")
-@click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Single-Sérsic model directory (default: the shipped one).")
-@click.option("--bd-model", "bd_model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Bulge + disk model directory, with the class head (default: the shipped one).")
+@click.option("--background-rms", "background_rms", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Background rms per pixel of every stamp, e-/s (default: the store's, a FITS RMS/NOISE/ERR "
+                   "extension's, or estimated from each stamp's source-free pixels).")
+@_MODEL
+@_BD_MODEL
 @_CONFIG
 @_FORCE_DOMAIN
 @_WORKERS
 @_OVERWRITE
 @_QUIET
 def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit_s, psf_path, pixel_scale_arcsec,
-                zero_point, model_dir, bd_model_dir, config_path, force_domain, workers, overwrite, quiet):
+                zero_point, background_rms, model_dir, bd_model_dir, config_path, force_domain, workers, overwrite,
+                quiet):
     """Measure the stamps in STAMPS (a stamp store, a run's cutouts.zarr, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
     result = measure(stamps, out_path, baseline=baseline, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
-                     zero_point=zero_point, config=load_config(config_path), model_dir=model_dir,
-                     bd_model_dir=bd_model_dir, fit_init=fit_init, first=first, fit_time_limit_s=fit_time_limit_s,
+                     zero_point=zero_point, background_rms=background_rms, config=load_config(config_path),
+                     model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
+                     fit_time_limit_s=fit_time_limit_s,
                      force_domain=force_domain, workers=workers, overwrite=overwrite, progress=not quiet)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
@@ -190,11 +225,13 @@ def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit_s, p
               help="Truth table of the same stamps (truth.parquet of the stamp store).")
 @click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Directory for metrics.md, metrics.json and the figures.")
-def evaluate_cmd(pred, truth, out_dir):
+@click.option("--model", type=click.Choice(["sersic", "bulge-disk"]), default="sersic", show_default=True,
+              help="For a cutout set (stars, single Sérsics and bulge + disks): which objects to evaluate.")
+def evaluate_cmd(pred, truth, out_dir, model):
     """Bias, dispersion, outliers and coverage per magnitude bin, CNN beside the classical fit."""
     from .evaluate import evaluate
 
-    evaluate(pred, truth, out_dir)
+    evaluate(pred, truth, out_dir, model=model)
     click.echo(f"wrote {out_dir / 'metrics.md'}, {out_dir / 'metrics.json'} and the figures in {out_dir}")
 
 
@@ -238,10 +275,12 @@ def _hdu(value: str | None):
               help="Worker processes of the local cluster (default: all cores).")
 @click.option("--resume", is_flag=True, help="Continue a run in OUTDIR: only unfinished tiles are processed.")
 @click.option("--overwrite", is_flag=True, help="Delete the previous run in OUTDIR first (only a galsurvey run).")
+@_MODEL
+@_BD_MODEL
 @_FORCE_DOMAIN
 @_QUIET
 def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_path, scheduler, cluster, dry_run,
-            workers, resume, overwrite, force_domain, quiet):
+            workers, resume, overwrite, model_dir, bd_model_dir, force_domain, quiet):
     """Detect, measure and fit every source of MOSAIC into a Parquet catalog (see docs/pipeline.md).
 
     Exit status: 0 complete, 2 bad input, 3 incomplete (some tiles failed: fix and rerun with --resume).
@@ -260,8 +299,8 @@ def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_
         outdir = mosaic.with_name(f"{stem}_galsurvey")
     result = run(mosaic, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=_hdu(hdu),
                  baseline=baseline, config=load_config(config_path), scheduler=scheduler, cluster=cluster,
-                 workers=workers,
-                 resume=resume, overwrite=overwrite, force_domain=force_domain, progress=not quiet, echo=click.echo)
+                 workers=workers, resume=resume, overwrite=overwrite, model_dir=model_dir, bd_model_dir=bd_model_dir,
+                 force_domain=force_domain, progress=not quiet, echo=click.echo)
     done = result.n_tiles - len(result.failed)
     click.echo(f"{result.n_objects} objects in {done}/{result.n_tiles} tiles"
                + (f" ({result.skipped} from the previous run)" if result.skipped else "")

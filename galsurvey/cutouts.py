@@ -1,4 +1,8 @@
-"""Cutouts of detected sources: 128x128 stamps with neighbour, bad-pixel and outside masks.
+"""Sources of an image region and their cutouts: 128x128 stamps with neighbour, bad-pixel and outside masks.
+
+:func:`find_sources` is what the survey pipeline does to a tile's pixels before the CNN
+(background, detection, deblending, cutouts); the cutout-set simulator runs the same
+function on simulated fields, so that training cutouts are made exactly like survey ones.
 
 Each source gets a stamp centred on the pixel nearest its centroid (so the source sits
 within half a pixel of pixel (64, 64), as in training), background-subtracted, with a mask
@@ -9,12 +13,90 @@ their masked pixels that the CNN sees (:func:`~galsurvey.io.cutouts.fill_masked`
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .conventions import STAMP_SIZE
+from .detect.segment import background_maps, detect
 from .io.cutouts import BAD, NEIGHBOUR, OUTSIDE, Cutouts
 
-__all__ = ["extract_cutouts"]
+__all__ = ["Sources", "extract_cutouts", "find_sources"]
+
+
+@dataclass(frozen=True)
+class Sources:
+    """The sources of a read region, in tile order (by y, then x), with their cutouts.
+
+    Attributes
+    ----------
+    rows : dict of (N,) arrays
+        The detection table's columns (read-region pixels), without ``bbox``.
+    bboxes : list of N tuples
+        Each source's segment bounding box.
+    x, y : (N,) float arrays
+        Windowed centroids, 0-based mosaic pixels.
+    cutouts : Cutouts
+        Their stamps, masks and noise maps (before the noise fill of masked pixels).
+    """
+
+    rows: dict
+    bboxes: list
+    x: np.ndarray
+    y: np.ndarray
+    cutouts: Cutouts
+
+
+def find_sources(data, bad, map_rms, origin: tuple[int, int], mosaic_shape: tuple[int, int], detection,
+                 exposure_time_s: float | None, *, core=None, owns=None) -> Sources:
+    """Background, detection, deblending and cutouts of a read region: what the survey pipeline does to its
+    pixels before the CNN (also what :func:`galsurvey.sim.cutouts.simulate_cutouts` runs on simulated fields).
+
+    Parameters
+    ----------
+    data : (H, W) float array, e-/s
+        The read region; its pixel (0, 0) is mosaic pixel ``origin``.
+    bad : (H, W) bool array
+        Unusable pixels (changed in place: pixels without a finite noise are added).
+    map_rms : (H, W) float array or None
+        The rms from a weight or rms map; None: the measured background rms.
+    origin : (int, int)
+        Mosaic ``(x0, y0)`` of the region's pixel (0, 0).
+    mosaic_shape : (int, int)
+        ``(ny, nx)`` of the whole mosaic.
+    detection : DetectionConfig
+    exposure_time_s : float or None
+        For the source Poisson term of the detection's errors.
+    core : (x0, y0, x1, y1), optional
+        Only segments reaching into this box (region pixels) are deblended.
+    owns : callable, optional
+        ``owns(x, y)`` (mosaic pixels) -> bool array: the sources kept (default: all).
+
+    Returns
+    -------
+    Sources
+    """
+    rx0, ry0 = origin
+    bkg, bkg_rms = background_maps(data, bad, origin, detection)
+    rms = map_rms if map_rms is not None else bkg_rms
+    bad |= ~np.isfinite(rms)
+    image = np.where(bad, np.nan, data - bkg).astype(np.float32)
+
+    def keep(x, y):
+        inside = np.isfinite(x) & np.isfinite(y)
+        return inside if owns is None else owns(x + rx0, y + ry0) & inside
+
+    det = detect(image, rms, bad, detection, exposure_time_s, core=core, keep=keep)
+    table = det.table
+    x = table["x"] + rx0 if table else np.zeros(0)
+    y = table["y"] + ry0 if table else np.zeros(0)
+    order = np.lexsort((x, y))  # rank in the tile: by y, then x
+    x, y = x[order], y[order]
+    rows = {k: np.asarray(v)[order] for k, v in table.items() if k != "bbox"} if len(order) else {}
+    bboxes = [table["bbox"][i] for i in order] if len(order) else []
+    cutouts = extract_cutouts(image, rms, bad, det.segmentation, rows.get("label", np.zeros(0, int)), x, y,
+                              origin, mosaic_shape)
+    return Sources(rows, bboxes, x, y, cutouts)
 
 
 def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segmentation: np.ndarray,

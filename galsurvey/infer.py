@@ -20,8 +20,8 @@ from .conventions import CLASSES, SERSIC_PARAMETERS, mag_to_flux
 from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, CnnFlag, measure_schema
 from .io.stamp_inputs import StampInput
 from .moments import weighted_centroids
+from .nets.predict import Conditions
 from .nets.render import chi2nu, render_sersic
-from .psf_image import psf_fwhm_arcsec
 
 __all__ = ["Inference", "infer"]
 
@@ -43,6 +43,20 @@ class Inference:
     seconds: float
 
 
+def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice):
+    """The single-Sérsic answers rendered with each stamp's PSF, for ``cnn_chi2nu``."""
+    import torch
+
+    # The CNN does not predict the centre: the model sits at the light's weighted centroid.
+    x, y = weighted_centroids(images)
+    rendered = torch.zeros(images.shape, dtype=torch.float32)
+    for psf, k in stamps.psf_groups(rows):
+        rendered[k] = render_sersic(x=x[k], y=y[k], flux=mag_to_flux(pred["mag"][k], stamps.zero_point),
+                                    re_px=pred["re"][k] / stamps.pixel_scale_arcsec, n=pred["n"][k], q=pred["q"][k],
+                                    pa_deg=pred["pa"][k], psf=psf, size=images.shape[-1])
+    return rendered
+
+
 def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
     """Both CNNs' parameters and errors, the class, flags and cnn_chi2nu of every stamp, in batches.
 
@@ -62,17 +76,14 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
     n = stamps.images.shape[0]
     columns: dict[str, list] = {}
     t0 = time.perf_counter()
-    inside = models.domain.inside(stamps.background_rms, psf_fwhm_arcsec(stamps.psf, stamps.pixel_scale_arcsec))
+    conditions = Conditions(np.asarray(stamps.background_rms, float), stamps.psf, stamps.psf_index)
+    inside = models.domain.inside(stamps.background_rms, conditions.psf_fwhm_arcsec(stamps.pixel_scale_arcsec))
     for i in range(0, n, batch_size):
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
-        pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size)
-        s = images.shape[-1]
-        # The CNN does not predict the centre: the model sits at the light's weighted centroid.
-        x, y = weighted_centroids(images)
-        rendered = render_sersic(x=x, y=y,
-                                 flux=mag_to_flux(pred["mag"], stamps.zero_point),
-                                 re_px=pred["re"] / stamps.pixel_scale_arcsec, n=pred["n"], q=pred["q"],
-                                 pa_deg=pred["pa"], psf=stamps.psf, size=s)
+        rows = slice(i, i + len(images))
+        pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size,
+                              conditions=conditions[rows])
+        rendered = _render_predictions(images, pred, stamps, rows)
         chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
                       exposure_time_s=stamps.exposure_time_s,
                       mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])

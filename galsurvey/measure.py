@@ -47,7 +47,8 @@ class MeasureResult:
 
 
 def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
-            zero_point=None, config: PipelineConfig | None = None, model_dir=None, bd_model_dir=None,
+            zero_point=None, background_rms: float | None = None, config: PipelineConfig | None = None,
+            model_dir=None, bd_model_dir=None,
             fit_init: str = "moments", first: int | None = None, fit_time_limit_s: float | None = 60.0,
             force_domain: bool = False, workers: int | None = None, overwrite: bool = False,
             progress: bool = True) -> MeasureResult:
@@ -62,12 +63,15 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         The Parquet table to write (whole or not at all).
     baseline : bool
         Also run both classical fits (the ``fit_*`` columns).
-    psf_path, pixel_scale_arcsec, zero_point
-        Override what the input says (see :func:`~galsurvey.io.stamp_inputs.read_stamp_input`).
+    psf_path, pixel_scale_arcsec, zero_point, background_rms
+        Override what the input says (see :func:`~galsurvey.io.stamp_inputs.read_stamp_input`); without a
+        background rms from the store, a noise-map extension or ``background_rms``, each stamp's is estimated
+        from its source-free outer pixels.
     config : PipelineConfig, optional
         Its instrument gives the PSF of FITS input without ``psf_path`` (default: built-in).
     model_dir, bd_model_dir : path-like, optional
-        Single-Sérsic and bulge + disk model directories (default: the shipped ones).
+        A one-pass survey model (``bd_model_dir`` None), or single-Sérsic and bulge + disk model directories
+        (directories or shipped model names; default: the shipped ``sersic`` and ``bulge_disk``).
     fit_init : {"moments", "cnn"}
         Starting values of the classical fits.
     first : int, optional
@@ -100,17 +104,17 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
         return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point,
-                             instrument=(config or PipelineConfig()).instrument, model_dir=model_dir,
-                             bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
+                             background_rms=background_rms, instrument=(config or PipelineConfig()).instrument,
+                             model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
                              fit_time_limit_s=fit_time_limit_s, force_domain=force_domain, workers=workers,
                              progress=progress)
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
-                  instrument, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, force_domain, workers,
-                  progress) -> MeasureResult:
+                  background_rms, instrument, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, force_domain,
+                  workers, progress) -> MeasureResult:
     stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
-                              zero_point=zero_point, instrument=instrument)
+                              zero_point=zero_point, instrument=instrument, background_rms=background_rms)
     if first is not None:
         stamps = stamps.head(first)
     models = ModelSet.load(model_dir, bd_model_dir)
@@ -130,16 +134,18 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
         fits = {}
         for model in ("sersic", "bulge_disk"):
             starts = fit_starts(columns, model, rows) if fit_init == "cnn" else None
-            fits[model] = fit_stamps(images, psf=stamps.psf, background_rms=stamps.background_rms[rows],
+            fits[model] = [None] * len(rows)
+            for psf, k in stamps.psf_groups(rows):  # one PSF, or each field's
+                results = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
                                      zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                                     exposure_time_s=stamps.exposure_time_s, starts=starts, workers=workers,
+                                     exposure_time_s=stamps.exposure_time_s,
+                                     starts=None if starts is None else [starts[j] for j in k], workers=workers,
                                      progress=progress, model=model, time_limit_s=fit_time_limit_s)
+                for j, result in zip(k, results, strict=True):
+                    fits[model][j] = result
         fit_seconds = time.perf_counter() - t0
         columns.update(fit_columns(fits["sersic"], fits["bulge_disk"], n, rows))
-    cards = models.cards
-    meta = {"galsurvey_version": __version__, "input": stamps.source, "n_stamps": n,
-            "model": cards["sersic"]["name"], "model_sha256": cards["sersic"]["sha256"],
-            "bd_model": cards["bulge_disk"]["name"], "bd_model_sha256": cards["bulge_disk"]["sha256"],
+    meta = {"galsurvey_version": __version__, "input": stamps.source, "n_stamps": n, **models.provenance(),
             "cnn_seconds": cnn_seconds, "cnn_seconds_per_stamp": cnn_seconds / max(n, 1),
             "fit_seconds": fit_seconds,
             "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),

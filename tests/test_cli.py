@@ -112,3 +112,13 @@ def test_measure_and_evaluate_commands(tmp_path):
     assert (tmp_path / "ev" / "metrics.md").exists()
     _assert_one_line_error(galsurvey("measure", str(tmp_path / "nothing"), "-o", str(tmp_path / "q.parquet")),
                            "does not exist")
+
+
+def test_simulate_cutouts_refuses_bad_requests_with_one_line(tmp_path):
+    result = galsurvey("simulate", "cutouts", str(tmp_path / "x"), "--n", "0", "--seed", "1")
+    _assert_one_line_error(result, "--n")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("conditions:\n  psf_fwhm_range_arcsec: [0.05, 0.24]\n  moffat_fraction: 0\n")
+    result = galsurvey("simulate", "cutouts", str(tmp_path / "y"), "--n", "5", "--seed", "1", "--config", str(bad))
+    _assert_one_line_error(result, "reaches FWHMs")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

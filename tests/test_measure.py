@@ -10,7 +10,7 @@ from galsurvey.errors import InputError
 from galsurvey.evaluate import evaluate
 from galsurvey.io.tables import read_table_metadata
 from galsurvey.measure import measure
-from galsurvey.nets.predict import Predictor
+from galsurvey.nets.predict import ModelSet
 from galsurvey.sim.stamps import render_stamp, simulate_stamps
 
 from helpers import BRIGHT
@@ -35,7 +35,7 @@ def test_measure_store_with_baseline_and_evaluate(measured, mixed_stores, tmp_pa
     assert np.all(np.isfinite(df.cnn_chi2nu)) and (df.cnn_flags == 0).all()
     meta = read_table_metadata(out)
     assert meta["n_stamps"] == 3 and meta["fit_seconds"] > 0
-    assert meta["model_sha256"] == Predictor.load().card["sha256"] and meta["cnn_seconds_per_stamp"] > 0
+    assert meta["model_sha256"] == ModelSet.load().sersic.card["sha256"] and meta["cnn_seconds_per_stamp"] > 0
     report = evaluate(out, mixed_stores / "sersic_val" / "truth.parquet", tmp_path / "eval")
     assert report["n"] == 3 and report["methods"] == ["fit", "cnn"]
     assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 3 (3 with both methods).")

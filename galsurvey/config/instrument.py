@@ -8,15 +8,16 @@ from dataclasses import dataclass
 from ..errors import ConfigError
 from .checks import check_positive
 
-__all__ = ["DEPTH_PRESETS", "Instrument", "NoiseModel"]
+__all__ = ["DEPTH_PRESETS", "PSF_MODELS", "Instrument", "NoiseModel"]
+
+#: The PSF models :func:`galsurvey.sim.psf.build_psf` renders without a ``psf_file``.
+PSF_MODELS = ("optical", "moffat")
 
 #: Named CANDELS depths: 5-sigma point-source AB limit and a representative exposure time (s).
 DEPTH_PRESETS = {
     "wide": {"depth_5sigma_ab": 27.0, "exposure_time_s": 2100.0},
     "deep": {"depth_5sigma_ab": 27.7, "exposure_time_s": 9000.0},
 }
-
-
 
 @dataclass(frozen=True)
 class Instrument:
@@ -51,6 +52,13 @@ class Instrument:
     """Side of the pixel-sampled PSF image stored with stamps and used by fitters, pixels (odd)."""
     psf_file: str | None = None
     """A FITS image of the PSF at ``pixel_scale_arcsec`` (odd-sized, finite); replaces the model."""
+    psf_model: str = "optical"
+    """The PSF model without ``psf_file``: ``optical`` (the telescope's optics, broadened) or ``moffat``
+    (a Moffat profile, as of a ground-based seeing disk or a PSF unlike the optical model)."""
+    moffat_fwhm_arcsec: float = 0.18
+    """FWHM of the Moffat PSF model, arcsec (``psf_model: moffat``)."""
+    moffat_beta: float = 3.5
+    """Moffat index of the Moffat PSF model (2.5 = wide wings, 5 = nearly Gaussian)."""
 
     def __post_init__(self):
         for name in ("pixel_scale_arcsec", "wavelength_nm", "diameter_m", "broadening_fwhm_arcsec"):
@@ -63,6 +71,11 @@ class Instrument:
             raise ConfigError("instrument.strut_angle_deg", self.strut_angle_deg, "expected an angle in degrees")
         if self.psf_file is not None and not isinstance(self.psf_file, str):
             raise ConfigError("instrument.psf_file", self.psf_file, "expected a path to a FITS file")
+        if self.psf_model not in PSF_MODELS:
+            raise ConfigError("instrument.psf_model", self.psf_model, f"expected one of {', '.join(PSF_MODELS)}")
+        check_positive("instrument.moffat_fwhm_arcsec", self.moffat_fwhm_arcsec)
+        if not (isinstance(self.moffat_beta, int | float) and 1.5 <= self.moffat_beta <= 10):
+            raise ConfigError("instrument.moffat_beta", self.moffat_beta, "expected a Moffat index in [1.5, 10]")
         if not 0 <= self.obscuration < 1:
             raise ConfigError("instrument.obscuration", self.obscuration, "expected 0 <= obscuration < 1")
         if not (isinstance(self.psf_size_px, int) and self.psf_size_px >= 9 and self.psf_size_px % 2 == 1):

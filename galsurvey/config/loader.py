@@ -18,7 +18,7 @@ from ..errors import ConfigError, InputError
 from .survey import PipelineConfig
 from .training import TrainingConfig
 
-__all__ = ["config_from_dict", "dump_config", "load_config", "load_training_config"]
+__all__ = ["config_from_dict", "dump_config", "load_config", "load_training_config", "load_training_pipeline"]
 
 def _build_section(cls, section: str, values) -> object:
     if values is None:
@@ -137,10 +137,13 @@ def dump_config(config: PipelineConfig) -> str:
 def load_training_config(path: str | Path) -> tuple[TrainingConfig, Path]:
     """Read the ``training:`` section of a YAML file; returns it and the file's directory.
 
+    The file may also hold pipeline sections (instrument, noise, priors, conditions): what a ``survey``
+    task simulates its training sets with (:func:`load_training_pipeline`).
+
     Parameters
     ----------
     path : path-like
-        A YAML file with a single ``training:`` section.
+        A YAML file with a ``training:`` section.
 
     Returns
     -------
@@ -155,8 +158,35 @@ def load_training_config(path: str | Path) -> tuple[TrainingConfig, Path]:
         As :func:`load_config`.
     """
     path = Path(path)
-    data = _read_yaml(path, "training config") or {}
-    if not isinstance(data, dict) or set(data) - {"training"}:
-        raise ConfigError(f"{path}", sorted(data) if isinstance(data, dict) else data,
-                          "expected a single 'training:' section")
+    data = _training_file(path)
+    load_training_pipeline(path)  # the other sections are checked too
     return _build_section(TrainingConfig, "training", data.get("training")), path.parent
+
+
+def _training_file(path: Path) -> dict:
+    data = _read_yaml(path, "training config") or {}
+    if not isinstance(data, dict) or "training" not in data:
+        raise ConfigError(f"{path}", sorted(data) if isinstance(data, dict) else data,
+                          "expected a 'training:' section (and optionally pipeline sections)")
+    return data
+
+
+def load_training_pipeline(path: str | Path) -> PipelineConfig:
+    """The pipeline sections of a training file (instrument, noise, priors, conditions; defaults where absent).
+
+    Parameters
+    ----------
+    path : path-like
+        A YAML file with a ``training:`` section.
+
+    Raises
+    ------
+    InputError, ConfigError
+        As :func:`load_config`.
+    """
+    path = Path(path)
+    data = {k: v for k, v in _training_file(path).items() if k != "training"}
+    try:
+        return config_from_dict(data)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc.field}", exc.value, str(exc).split(": ", 1)[1]) from None

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from ..errors import ConfigError
 from .checks import check_range
 
-__all__ = ["GALSIM_N_RANGE", "BulgeDiskPriors", "MosaicConfig", "SersicPriors", "StarPriors"]
+__all__ = ["GALSIM_N_RANGE", "BulgeDiskPriors", "ConditionsConfig", "MosaicConfig", "SersicPriors", "StarPriors"]
 
 #: GalSim's supported range of the Sérsic index.
 GALSIM_N_RANGE = (0.3, 6.2)
@@ -189,3 +189,69 @@ class MosaicConfig:
             raise ConfigError("mosaic.max_render_radius_px", self.max_render_radius_px, "expected 16..2048")
 
 
+
+
+def _check_pair(name, value, lo, hi):
+    """A (min, max) pair with lo <= min <= max <= hi (min = max: one fixed condition)."""
+    if not (isinstance(value, tuple | list) and len(value) == 2
+            and all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+            and lo <= value[0] <= value[1] <= hi):
+        raise ConfigError(name, value, f"expected [min, max] with {lo} <= min <= max <= {hi}")
+
+
+@dataclass(frozen=True)
+class ConditionsConfig:
+    """The observing conditions ``galsurvey simulate cutouts`` draws, one per simulated field, and what the
+    fields hold.
+
+    Each field gets a background rms of ``noise_factor`` (log-uniform in ``noise_factor_range``) times the
+    ``noise`` section's (the exposure time scales as 1 / factor², so the source Poisson noise follows the
+    depth), and a PSF of FWHM uniform in ``psf_fwhm_range_arcsec``: the optical model with its broadening
+    set to give that FWHM or, for a ``moffat_fraction`` of the fields, a Moffat of index uniform in
+    ``moffat_beta_range``. FWHMs are those of :func:`galsurvey.psf_image.psf_fwhm_arcsec`. A field's
+    galaxies (single Sérsic and bulge + disk, the priors' sizes, n and q) have magnitudes uniform from
+    ``bright_mag`` to ``limit_below_depth_mag`` above the field's 5σ point-source depth; fainter galaxies
+    and stars sit among them.
+    """
+
+    noise_factor_range: tuple[float, float] = (0.4, 3.0)
+    """Background rms relative to the ``noise`` section's, drawn log-uniformly."""
+    psf_fwhm_range_arcsec: tuple[float, float] = (0.15, 0.24)
+    """PSF FWHM, arcsec, drawn uniformly."""
+    moffat_fraction: float = 0.25
+    """Fraction of the fields with a Moffat PSF instead of the optical model."""
+    moffat_beta_range: tuple[float, float] = (2.5, 5.0)
+    """Moffat index of those fields, drawn uniformly."""
+    field_size_px: int = 1024
+    """Side of each simulated field, pixels."""
+    galaxy_density_per_arcmin2: float = 40.0
+    """Galaxies in the measurement range per arcmin² (denser than the sky: more neighbours per field)."""
+    bulge_disk_fraction: float = 0.4
+    """Fraction of them drawn as bulge + disk."""
+    faint_density_per_arcmin2: float = 20.0
+    """Galaxies fainter than the faintest measured ones, per arcmin² (neighbours and blends)."""
+    star_density_per_arcmin2: float = 6.0
+    """Stars per arcmin²."""
+    bright_mag: float = 17.0
+    """Brightest galaxy and star, AB mag."""
+    limit_below_depth_mag: float = 1.5
+    """Faintest galaxy of a field: its 5σ point-source depth minus this, AB mag."""
+
+    def __post_init__(self):
+        _check_pair("conditions.noise_factor_range", self.noise_factor_range, 0.05, 20.0)
+        _check_pair("conditions.psf_fwhm_range_arcsec", self.psf_fwhm_range_arcsec, 0.01, 10.0)
+        _check_pair("conditions.moffat_beta_range", self.moffat_beta_range, 1.5, 10.0)
+        for name in ("moffat_fraction", "bulge_disk_fraction"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"conditions.{name}", getattr(self, name), "expected 0..1")
+        if not (isinstance(self.field_size_px, int) and 256 <= self.field_size_px <= 4096
+                and self.field_size_px % 128 == 0):
+            raise ConfigError("conditions.field_size_px", self.field_size_px,
+                              "expected a multiple of 128 in 256..4096")
+        for name in ("galaxy_density_per_arcmin2", "faint_density_per_arcmin2", "star_density_per_arcmin2"):
+            if not 0 <= getattr(self, name) <= 1e3:
+                raise ConfigError(f"conditions.{name}", getattr(self, name), "expected 0..1000 per arcmin²")
+        if not 10 <= self.bright_mag <= 30:
+            raise ConfigError("conditions.bright_mag", self.bright_mag, "expected an AB mag in [10, 30]")
+        if not 0 <= self.limit_below_depth_mag <= 10:
+            raise ConfigError("conditions.limit_below_depth_mag", self.limit_below_depth_mag, "expected 0..10 mag")

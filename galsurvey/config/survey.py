@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from ..errors import ConfigError
 from .checks import check_positive
 from .instrument import Instrument, NoiseModel
-from .simulation import BulgeDiskPriors, MosaicConfig, SersicPriors, StarPriors
+from .simulation import BulgeDiskPriors, ConditionsConfig, MosaicConfig, SersicPriors, StarPriors
 
 __all__ = ["BASELINE_MODES", "ClusterConfig", "DetectionConfig", "PipelineConfig", "RunConfig"]
 
@@ -163,6 +163,7 @@ class PipelineConfig:
     bulge_disk: BulgeDiskPriors = field(default_factory=BulgeDiskPriors)
     star: StarPriors = field(default_factory=StarPriors)
     mosaic: MosaicConfig = field(default_factory=MosaicConfig)
+    conditions: ConditionsConfig = field(default_factory=ConditionsConfig)
     detection: DetectionConfig = field(default_factory=DetectionConfig)
     run: RunConfig = field(default_factory=RunConfig)
     cluster: ClusterConfig = field(default_factory=ClusterConfig)

@@ -21,7 +21,8 @@ class TrainingConfig:
     """
 
     task: str = "sersic"
-    """``sersic`` (single-Sérsic parameters) or ``bulge_disk`` (bulge + disk parameters and the class head)."""
+    """``sersic`` (single-Sérsic parameters), ``bulge_disk`` (bulge + disk parameters and the class head) or
+    ``survey`` (the one-pass model of all three, told each stamp's noise and PSF, trained on cutout sets)."""
     train_store: str = "data/train"
     """Training stamp store (24,000 stamps in the paper's split)."""
     val_store: str = "data/val"
@@ -38,6 +39,13 @@ class TrainingConfig:
     """Use only the first n_class_train stamps of each class store (0 = all)."""
     n_class_val: int = 0
     """Use only the first n_class_val stamps of each class validation store (0 = all)."""
+    simulate_train: int = 0
+    """``survey`` task: cutouts to simulate into ``train_store`` if it does not exist (0: it must exist), with
+    the file's instrument, noise, priors and conditions sections (``galsurvey simulate cutouts``)."""
+    simulate_val: int = 0
+    """Likewise for ``val_store``."""
+    simulate_seed: int = 0
+    """Seed of the simulated training set; the validation set takes ``simulate_seed + 1``."""
     class_loss_weight: float = 1.0
     """Weight of the class head's cross-entropy beside the regression's Gaussian NLL."""
     architecture: str = "galnet"
@@ -66,16 +74,20 @@ class TrainingConfig:
     """Seed of initialization, shuffling and augmentation."""
 
     def __post_init__(self):
-        if self.task not in ("sersic", "bulge_disk"):
-            raise ConfigError("training.task", self.task, "expected sersic or bulge_disk")
+        if self.task not in ("sersic", "bulge_disk", "survey"):
+            raise ConfigError("training.task", self.task, "expected sersic, bulge_disk or survey")
+        if (self.task == "survey") != (self.architecture == "conditioned_galnet"):
+            raise ConfigError("training.architecture", self.architecture,
+                              "the survey task trains the conditioned_galnet architecture, and only it")
         if self.task == "sersic" and (self.class_train_stores or self.class_val_stores):
             raise ConfigError("training.class_train_stores", self.class_train_stores,
                               "only the bulge_disk task has a class head; remove them or set task: bulge_disk")
         if bool(self.class_train_stores) != bool(self.class_val_stores):
             raise ConfigError("training.class_val_stores", self.class_val_stores,
                               "give validation stores for the class head as well as training stores")
-        if self.architecture not in ("galnet", "paper"):
-            raise ConfigError("training.architecture", self.architecture, "expected galnet or paper")
+        if self.architecture not in ("galnet", "paper", "conditioned_galnet"):
+            raise ConfigError("training.architecture", self.architecture,
+                              "expected galnet, paper or conditioned_galnet")
         if self.optimizer not in ("adamw", "sgd"):
             raise ConfigError("training.optimizer", self.optimizer, "expected adamw or sgd")
         if self.bf16 not in ("auto", "on", "off"):
@@ -86,7 +98,12 @@ class TrainingConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1):
                 raise ConfigError(f"training.{name}", value, "expected a positive integer")
-        for name in ("n_train", "n_val", "n_class_train", "n_class_val", "threads", "seed"):
+        if (self.simulate_train or self.simulate_val) and self.task != "survey":
+            raise ConfigError("training.simulate_train", self.simulate_train,
+                              "only the survey task simulates its training sets; set task: survey or make the "
+                              "stores with galsurvey simulate stamps")
+        for name in ("n_train", "n_val", "n_class_train", "n_class_val", "threads", "seed", "simulate_train",
+                     "simulate_val", "simulate_seed"):
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 0):
                 raise ConfigError(f"training.{name}", value, "expected a non-negative integer")

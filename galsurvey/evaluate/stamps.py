@@ -31,7 +31,7 @@ from .metrics import (
 __all__ = ["evaluate", "markdown_report", "plot_bulge_disk", "plot_error_bins"]
 
 
-def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict:
+def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True, model: str = "sersic") -> dict:
     """Compare a ``measure`` table with the truth table of the same stamps; write the report into ``out_dir``.
 
     Parameters
@@ -44,6 +44,8 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict
         Directory of ``metrics.json``, ``metrics.md`` and the figures (created if missing).
     make_plots : bool
         Also write the PNG figures.
+    model : {"sersic", "bulge-disk"}
+        For the truth of a cutout set (a ``model`` column of several kinds): the objects evaluated.
 
     Returns
     -------
@@ -63,7 +65,12 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True) -> dict
         raise InputError(f"cannot read {pred_path} or {truth_path} as Parquet: {exc}") from None
     if "stamp_index" not in pred or "stamp_index" not in truth:
         raise InputError("both tables need a stamp_index column; give a 'galsurvey measure' table and a truth table")
-    specs = BULGE_DISK_EVALUATED if "bt" in truth else SERSIC_EVALUATED
+    if "model" in truth and truth["model"].nunique() > 1:  # a cutout set: evaluate one kind of object
+        truth = truth[truth["model"] == model]
+        pred = pred[pred.stamp_index.isin(truth.stamp_index)]
+        specs = BULGE_DISK_EVALUATED if model == "bulge-disk" else SERSIC_EVALUATED
+    else:
+        specs = BULGE_DISK_EVALUATED if "bt" in truth else SERSIC_EVALUATED
     missing = [s.truth for s in specs if s.truth not in truth]
     if missing:
         raise InputError(f"{truth_path} has no {', '.join(missing)} columns; give the truth table of a "

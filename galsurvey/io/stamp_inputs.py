@@ -34,8 +34,9 @@ class StampInput:
     pixel_scale_arcsec : float
     zero_point : float
         AB magnitude of 1 e-/s.
-    psf : (P, P) float array
-        The effective (pixel-convolved) PSF at the stamps' pixel scale, sum 1.
+    psf : (P, P) or (F, P, P) float array
+        The effective (pixel-convolved) PSF at the stamps' pixel scale, sum 1; or one per field
+        (a cutout set), each stamp's given by ``psf_index``.
     background_rms : (N,) float array, e-/s
         Background rms per pixel of each stamp.
     exposure_time_s : float or None
@@ -44,6 +45,8 @@ class StampInput:
         Where the stamps came from (a path), for provenance.
     masks : (N, S, S) bool array, optional
         True = pixel left out of ``cnn_chi2nu`` and the fits (e.g. neighbours).
+    psf_index : (N,) int array, optional
+        Each stamp's PSF along ``psf``'s first axis, with a (F, P, P) ``psf``.
     """
 
     images: object
@@ -54,6 +57,22 @@ class StampInput:
     exposure_time_s: float | None
     source: str
     masks: np.ndarray | None = None
+    psf_index: np.ndarray | None = None
+
+    def psf_groups(self, rows=slice(None)):
+        """``(psf, positions)`` for each PSF among the stamps ``rows``: positions index into ``rows``.
+
+        Parameters
+        ----------
+        rows : slice or int array
+            The stamps (default: all).
+        """
+        if self.psf_index is None:
+            yield self.psf, np.arange(len(np.asarray(self.background_rms)[rows]))
+            return
+        index = np.asarray(self.psf_index)[rows]
+        for k in np.unique(index):
+            yield self.psf[k], np.flatnonzero(index == k)
 
     def head(self, n: int) -> StampInput:
         """The first ``n`` stamps.
@@ -64,7 +83,8 @@ class StampInput:
             How many stamps to keep (images, rms and masks); the rest is unchanged.
         """
         return dataclasses.replace(self, images=self.images[:n], background_rms=self.background_rms[:n],
-                                   masks=None if self.masks is None else self.masks[:n])
+                                   masks=None if self.masks is None else self.masks[:n],
+                                   psf_index=None if self.psf_index is None else self.psf_index[:n])
 
 
 def _estimate_rms(images: np.ndarray) -> np.ndarray:
@@ -83,7 +103,7 @@ def _estimate_rms(images: np.ndarray) -> np.ndarray:
 
 
 def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point=None,
-                     instrument: Instrument | None = None) -> StampInput:
+                     instrument: Instrument | None = None, background_rms: float | None = None) -> StampInput:
     """Open the input of ``measure``: a stamp store, the cutouts.zarr of a run, a FITS cube or a 2-D FITS stamp.
 
     Parameters
@@ -95,6 +115,9 @@ def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point
         Override what the input says (and give them where a FITS file lacks them).
     instrument : Instrument, optional
         Whose PSF model FITS input without ``psf_path`` gets (default: the built-in F160W).
+    background_rms : float, optional
+        The stamps' background rms per pixel, e-/s (default: the store's, or else estimated from each stamp's
+        source-free outer pixels).
 
     Raises
     ------
@@ -109,15 +132,31 @@ def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point
         if is_cutout_store(path):
             return _read_cutouts(path, psf)
         stamps = open_stamps(path)
+        if stamps.psf.ndim == 3:
+            return _read_cutout_set(path, stamps, psf, pixel_scale_arcsec, zero_point, background_rms)
         noise = stamps.attrs.get("noise", {})
         n = len(stamps)
         rms = np.full(n, float(noise["background_rms"])) if "background_rms" in noise else None
+        if background_rms is not None:
+            rms = np.full(n, float(background_rms))
         return StampInput(stamps.images, pixel_scale_arcsec or stamps.pixel_scale_arcsec,
                           zero_point if zero_point is not None else stamps.zero_point,
                           psf if psf is not None else stamps.psf,
                           rms if rms is not None else _estimate_rms(np.asarray(stamps.images[:])),
                           noise.get("exposure_time_s"), str(path))
-    return _read_fits_stamps(path, psf, pixel_scale_arcsec, zero_point, instrument or Instrument())
+    return _read_fits_stamps(path, psf, pixel_scale_arcsec, zero_point, instrument or Instrument(), background_rms)
+
+
+def _read_cutout_set(path: Path, stamps, psf, pixel_scale_arcsec, zero_point, background_rms) -> StampInput:
+    """A simulated cutout set: each stamp with its field's PSF and the background rms the pipeline measured for
+    it (its fields' exposure times differ, so the source Poisson term is left out)."""
+    truth = stamps.truth()
+    n = len(stamps)
+    rms = np.full(n, float(background_rms)) if background_rms is not None else truth["background_rms"].to_numpy(float)
+    own_psfs = psf is None
+    return StampInput(stamps.images, pixel_scale_arcsec or stamps.pixel_scale_arcsec,
+                      zero_point if zero_point is not None else stamps.zero_point, stamps.psf if own_psfs else psf,
+                      rms, None, str(path), psf_index=truth["psf_index"].to_numpy(np.int64) if own_psfs else None)
 
 
 def _read_cutouts(path: Path, psf) -> StampInput:
@@ -130,20 +169,35 @@ def _read_cutouts(path: Path, psf) -> StampInput:
                       psf, cutouts.background_rms, attrs.get("exposure_time_s"), str(path), masks=cutouts.masks != 0)
 
 
-def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point, instrument: Instrument) -> StampInput:
+#: Names of a FITS extension holding the stamps' noise maps (rms per pixel, e-/s), in the order looked for.
+NOISE_HDU_NAMES = ("RMS", "NOISE", "ERR")
+
+
+def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point, instrument: Instrument,
+                      background_rms=None) -> StampInput:
+    noise_map = None
     try:
         with fits.open(path, memmap=False) as hdul:
-            hdu = next((h for h in hdul if h.data is not None), None)
+            hdu = next((h for h in hdul if h.data is not None and h.name not in NOISE_HDU_NAMES), None)
             if hdu is None:
                 raise InputError(f"{path} has no image data; give a FITS cube (N, 128, 128) or a 2-D stamp")
             data = np.asarray(hdu.data, dtype=np.float32)
             header = hdu.header
+            names = [h.name for h in hdul]
+            noise_hdu = next((name for name in NOISE_HDU_NAMES if name in names), None)
+            if noise_hdu is not None:
+                noise_map = np.asarray(hdul[noise_hdu].data, dtype=np.float32)
     except InputError:
         raise
     except (OSError, ValueError, TypeError) as exc:
         raise InputError(f"{path} is not a readable FITS file ({exc})") from None
     if data.ndim == 2:
         data = data[None]
+    if noise_map is not None:
+        noise_map = noise_map[None] if noise_map.ndim == 2 else noise_map
+        if noise_map.shape != data.shape:
+            raise InputError(f"{path}: the noise-map extension has shape {noise_map.shape}, the stamps "
+                             f"{data.shape}; give one rms map per stamp")
     if data.ndim != 3:
         raise InputError(f"{path} holds a {data.ndim}-D array; give a 2-D stamp or an (N, S, S) cube")
     if data.shape[1] != data.shape[2]:
@@ -177,4 +231,12 @@ def _read_fits_stamps(path: Path, psf, pixel_scale_arcsec, zero_point, instrumen
                              arguments=("psf_path",))
         psf = build_psf(instrument).image
     exptime = float(header["EXPTIME"]) if "EXPTIME" in header else None
-    return StampInput(data, pixel_scale_arcsec, zero_point, psf, _estimate_rms(data), exptime, str(path))
+    if background_rms is not None:
+        rms = np.full(len(data), float(background_rms))
+    elif noise_map is not None:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            rms = np.nanmedian(noise_map.reshape(len(data), -1), axis=1).astype(float)
+    else:
+        rms = _estimate_rms(data)
+    return StampInput(data, pixel_scale_arcsec, zero_point, psf, rms, exptime, str(path))

@@ -5,9 +5,10 @@ Layout (documented for users in docs/stamp-store.md)::
     OUT/
       stamps.zarr/        Zarr v3 group, attributes = instrument, noise, provenance
         images            (N, 128, 128) float32, e-/s, chunks of (chunk, 128, 128)
-        psf               (P, P) float64, effective PSF at the pixel scale, sum 1
+        psf               (P, P) float64, effective PSF at the pixel scale, sum 1;
+                          (F, P, P) in a cutout set: one PSF per field, truth ``psf_index``
       truth.parquet       one row per stamp, ``stamp_index`` = index along ``images``
-      psf.fits            the same PSF as a FITS image (for other tools)
+      psf.fits            the same PSF(s) as a FITS image (for other tools)
 
 Not for: mosaic cutouts of the survey pipeline (they have masks and noise maps).
 """
@@ -24,7 +25,7 @@ import zarr
 from ..errors import InputError
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "StampSet", "create_stamp_store", "is_stamp_store", "open_format_group",
-           "open_stamps", "write_stamps"]
+           "open_stamps", "write_psfs", "write_stamps"]
 
 FORMAT = "galsurvey.stamps"
 FORMAT_VERSION = 1
@@ -34,7 +35,7 @@ PSF_NAME = "psf.fits"
 
 
 def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_size: int, chunk: int,
-                       psf: np.ndarray, attrs: dict) -> None:
+                       psf: np.ndarray | None, attrs: dict) -> None:
     """Create the Zarr group with its ``images`` array (all NaN until written) and ``psf``.
 
     Parameters
@@ -46,8 +47,9 @@ def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_siz
         Side of a stamp, pixels.
     chunk : int
         Stamps per chunk of ``images``.
-    psf : (P, P) array
-        Effective (pixel-convolved) PSF at the stamp pixel scale, sum 1.
+    psf : (P, P) array or None
+        Effective (pixel-convolved) PSF at the stamp pixel scale, sum 1 (None: written later with
+        :func:`write_psfs`).
     attrs : dict
         Group attributes (instrument, noise, provenance), JSON-serializable; see docs/stamp-store.md.
     """
@@ -58,9 +60,26 @@ def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_siz
         dtype="float32", fill_value=np.nan, dimension_names=("stamp", "y", "x"),
     )
     images.attrs.update({"unit": "electron/s", "description": "background-subtracted stamps"})
-    p = group.create_array("psf", shape=psf.shape, dtype="float64", dimension_names=("y", "x"))
+    if psf is not None:
+        write_psfs(directory, psf)
+
+
+def write_psfs(directory: str | os.PathLike, psf: np.ndarray) -> None:
+    """Write the store's ``psf`` array: one (P, P) PSF, or (F, P, P), one per field of a cutout set.
+
+    Parameters
+    ----------
+    directory : path-like
+        The stamp-store directory.
+    psf : (P, P) or (F, P, P) float array
+        Effective (pixel-convolved) PSF(s) at the stamp pixel scale, each of sum 1.
+    """
+    group = zarr.open_group(Path(directory) / ZARR_NAME, mode="r+")
+    names = ("y", "x") if psf.ndim == 2 else ("field", "y", "x")
+    p = group.create_array("psf", shape=psf.shape, dtype="float64", dimension_names=names)
     p[...] = psf
-    p.attrs.update({"description": "effective (pixel-convolved) PSF at the stamp pixel scale, sum 1"})
+    p.attrs.update({"description": "effective (pixel-convolved) PSF at the stamp pixel scale, sum 1"
+                                   + ("" if psf.ndim == 2 else "; one per field, truth psf_index")})
 
 
 def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray) -> None:
@@ -95,7 +114,7 @@ class StampSet:
     ----------
     images : zarr.Array
         (N, S, S) float32, e-/s; index it to read (``images[i]``, ``images[a:b]``).
-    psf : (P, P) float64 array
+    psf : (P, P) float64 array, or (F, P, P) for a cutout set (one per field; truth ``psf_index``)
     attrs : dict
         Instrument, noise and provenance (see docs/stamp-store.md).
     truth_path : pathlib.Path or None

@@ -116,15 +116,15 @@ class TrainingDomain:
         """The card's ``domain`` entry."""
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 
-    def inside(self, background_rms, psf_fwhm_arcsec: float) -> np.ndarray:
+    def inside(self, background_rms, psf_fwhm_arcsec) -> np.ndarray:
         """Which stamps lie inside the domain.
 
         Parameters
         ----------
         background_rms : (N,) float array
             Each stamp's background rms per pixel, e-/s (NaN: unknown, counted outside).
-        psf_fwhm_arcsec : float
-            FWHM of the stamps' PSF, arcsec.
+        psf_fwhm_arcsec : float or (N,) float array
+            FWHM of the stamps' PSF, or of each stamp's, arcsec.
 
         Returns
         -------
@@ -132,7 +132,8 @@ class TrainingDomain:
         """
         rms = np.asarray(background_rms, float)
         lo, hi = self.background_rms
-        psf_ok = self.psf_fwhm_arcsec[0] <= psf_fwhm_arcsec <= self.psf_fwhm_arcsec[1]
+        fwhm = np.asarray(psf_fwhm_arcsec, float)
+        psf_ok = (fwhm >= self.psf_fwhm_arcsec[0]) & (fwhm <= self.psf_fwhm_arcsec[1])
         with np.errstate(invalid="ignore"):
             return (rms >= lo) & (rms <= hi) & psf_ok
 

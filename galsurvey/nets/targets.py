@@ -309,14 +309,57 @@ class Task:
     encode: Callable
     decode: Callable
     classes: tuple[str, ...] = ()
+    parts: tuple = ()
+    """For a one-pass task: its regression tasks, each ``(task, target offset, output offset)``."""
 
     @property
     def n_outputs(self) -> int:
         return 2 * self.n_targets + len(self.classes)
 
+    @property
+    def regression_parts(self) -> tuple:
+        """``(task, target offset, output offset)`` of each regression head: the task itself for a one-head
+        task. A head's means are ``output[:, o:o + T]`` and its log-variances ``output[:, o + T:o + 2T]``."""
+        return self.parts or ((self, 0, 0),)
+
+    @property
+    def class_offset(self) -> int:
+        """Index of the first class logit in the outputs."""
+        return sum(2 * part.n_targets for part, _, _ in self.regression_parts)
+
+
+def encode_survey(truth) -> np.ndarray:
+    """(N, 16) normalized targets of a cutout set: the single-Sérsic targets (columns 0-5) of its sersic
+    stamps and the bulge + disk targets (6-15) of its bulge-disk stamps, NaN elsewhere (and for stars).
+
+    Parameters
+    ----------
+    truth : DataFrame
+        A cutout set's truth table (``model`` and the parameter columns).
+    """
+    model = np.asarray(truth["model"])
+    out = np.full((len(model), 16), np.nan, np.float32)
+    for name, cols, encoder in (("sersic", slice(0, 6), encode_sersic), ("bulge-disk", slice(6, 16),
+                                                                          encode_bulge_disk)):
+        rows = np.flatnonzero(model == name)
+        if len(rows):
+            out[rows, cols] = encoder(truth.iloc[rows])
+    return out
+
+
+def _no_decode(mean, log_var, sigma_scale=None):
+    raise TypeError("a one-pass task is decoded head by head (Task.regression_parts)")
+
+
+_SERSIC_TASK = Task("sersic", "sersic", PARAMETERS, N_TARGETS, "pa", (4, 5), encode_sersic, decode)
+_BULGE_DISK_HEAD = Task("bulge_disk", "bulge-disk", BULGE_DISK_PREDICTED, 10, "disk_pa", (8, 9), encode_bulge_disk,
+                        decode_bulge_disk)
 
 TASKS = {
-    "sersic": Task("sersic", "sersic", PARAMETERS, N_TARGETS, "pa", (4, 5), encode_sersic, decode),
+    "sersic": _SERSIC_TASK,
     "bulge_disk": Task("bulge_disk", "bulge-disk", BULGE_DISK_PREDICTED, 10, "disk_pa", (8, 9),
                        encode_bulge_disk, decode_bulge_disk, CLASSES),
+    # One network, three heads: single Sérsic, bulge + disk and the class, trained on cutout sets.
+    "survey": Task("survey", "cutouts", PARAMETERS, 16, "pa", (4, 5), encode_survey, _no_decode, CLASSES,
+                   parts=((_SERSIC_TASK, 0, 0), (_BULGE_DISK_HEAD, 6, 12))),
 }

@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,8 +30,9 @@ from ..evaluate.metrics import parameter_errors, scaled_sigma
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from ..psf_image import psf_fwhm_arcsec
-from .architectures import build_network
+from .architectures import build_network, is_conditioned
 from .augment import dihedral
+from .conditions import cell_sigma_scale, condition_cells, condition_vectors
 from .device import autocast, set_threads, use_bf16
 from .domain import TrainingDomain
 from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
@@ -38,10 +40,17 @@ from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, pre
 __all__ = ["TrainResult", "gaussian_nll", "load_training_set", "task_loss", "train"]
 
 _DESCRIPTION = {
+    "survey": "one network told each stamp's noise and PSF: single-Sérsic parameters, bulge + disk parameters "
+              "and the class (star, sersic, bulge_disk), with 1-sigma uncertainties calibrated per noise and PSF",
     "sersic": "single-Sérsic parameters (mag, re, n, q, pa) with 1-sigma uncertainties",
     "bulge_disk": "bulge + disk parameters (total mag, B/T, bulge re, n, q, disk re, q, total re, disk PA) with "
                   "1-sigma uncertainties, and the class (star, sersic, bulge_disk) with calibrated probabilities",
 }
+#: Cells of the per-condition error calibration: ranges of background rms and of PSF FWHM.
+CALIBRATION_NOISE_BINS = 4
+CALIBRATION_FWHM_BINS = 3
+#: Fewest stamps of a head in a cell for the cell to get its own factors.
+MIN_CALIBRATION_STAMPS = 50
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "model.pt"
 CARD = "model_card.json"
@@ -65,6 +74,9 @@ class TrainingSet:
     attrs: dict
     class_stores: list = dataclasses.field(default_factory=list)  # model, seed and count of each class store
     conditions: list = dataclasses.field(default_factory=list)  # noise and PSF of each store (_conditions)
+    condition_vectors: torch.Tensor | None = None  # (N, N_CONDITIONS) for a conditioned network
+    background_rms: np.ndarray | None = None  # (N,) per stamp, e-/s (cutout sets)
+    psf_fwhm_arcsec: np.ndarray | None = None  # (N,) per stamp (cutout sets)
 
 
 @dataclass(frozen=True)
@@ -108,6 +120,8 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
         If a store holds the wrong model, or a class store a different pixel scale or zero point.
     """
     stamps = open_stamps(store)
+    if task.parts:
+        return _load_cutout_set(stamps, store, n, task)
     if stamps.attrs.get("model") != task.stamp_model:
         raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the {task.name} CNN trains on "
                          f"{task.stamp_model} stamps")
@@ -134,6 +148,26 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
     targets = torch.cat(parts_targets)
     return TrainingSet(torch.cat(parts_images), targets, ~torch.isnan(targets[:, 0]), torch.cat(parts_labels).long(),
                        torch.cat(parts_pa), stamps.attrs, class_info, conditions)
+
+
+def _load_cutout_set(stamps, store, n: int, task: Task) -> TrainingSet:
+    """A cutout set (``simulate cutouts``) for the one-pass task: every stamp trains the class head, its
+    model's regression head, and comes with its condition vector."""
+    if stamps.attrs.get("model") != task.stamp_model:
+        raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the {task.name} model trains on "
+                         f"cutout sets (galsurvey simulate cutouts)")
+    count = len(stamps) if n == 0 else min(n, len(stamps))
+    truth = stamps.truth().iloc[:count]
+    targets = torch.from_numpy(task.encode(truth))
+    labels = torch.tensor([CLASS_OF_STAMP_MODEL[m] for m in truth["model"]], dtype=torch.long)
+    scale = stamps.pixel_scale_arcsec
+    rms = truth["background_rms"].to_numpy(float)
+    psf_index = truth["psf_index"].to_numpy(np.int64)
+    vectors = condition_vectors(rms, stamps.psf, scale, psf_index)
+    has = torch.isfinite(targets).any(dim=1)
+    return TrainingSet(preprocess(stamps.images[:count]), targets, has, labels,
+                       torch.from_numpy(truth["pa"].to_numpy(np.float32)), stamps.attrs, [], [],
+                       torch.from_numpy(vectors), rms, truth["psf_fwhm_arcsec"].to_numpy(float))
 
 
 def _conditions(stamps) -> dict:
@@ -190,10 +224,13 @@ def task_loss(output: torch.Tensor, targets: torch.Tensor, has_targets: torch.Te
     0-d float32 tensor
     """
     loss = output.new_zeros((), dtype=torch.float32)
-    if has_targets.any():
-        loss = loss + gaussian_nll(output[has_targets, :2 * task.n_targets], targets[has_targets])
+    for part, t0, o0 in task.regression_parts:
+        rows = has_targets & torch.isfinite(targets[:, t0]) if task.parts else has_targets
+        if rows.any():
+            loss = loss + gaussian_nll(output[rows, o0:o0 + 2 * part.n_targets],
+                                       targets[rows, t0:t0 + part.n_targets])
     if task.classes:
-        logits = output[:, 2 * task.n_targets:].float()
+        logits = output[:, task.class_offset:].float()
         loss = loss + class_loss_weight * torch.nn.functional.cross_entropy(logits, labels, weight=class_weights)
     return loss
 
@@ -210,13 +247,16 @@ def _augment(images, targets, pa, task: Task, generator):
     images, pa = dihedral(images, pa, flips[0], flips[1], flips[2])
     targets = targets.clone()
     two_pa = torch.deg2rad(2.0 * pa)
-    i_cos, i_sin = task.pa_targets
-    targets[:, i_cos], targets[:, i_sin] = torch.cos(two_pa), torch.sin(two_pa)
+    for part, t0, _ in task.regression_parts:
+        i_cos, i_sin = (t0 + i for i in part.pa_targets)
+        rows = torch.isfinite(targets[:, i_cos])  # rows of another head keep their NaN
+        targets[rows, i_cos], targets[rows, i_sin] = torch.cos(two_pa[rows]), torch.sin(two_pa[rows])
     return images, targets
 
 
 def _architecture_kwargs(config: TrainingConfig, task: Task) -> dict:
-    kwargs = {"width": config.width, "stem_stride": config.stem_stride} if config.architecture == "galnet" else {}
+    galnets = ("galnet", "conditioned_galnet")
+    kwargs = {"width": config.width, "stem_stride": config.stem_stride} if config.architecture in galnets else {}
     if task.name != "sersic":  # the shipped single-Sérsic card predates n_outputs; its default is right
         kwargs["n_outputs"] = task.n_outputs
     return kwargs
@@ -237,37 +277,97 @@ def _optimizer(config: TrainingConfig, net, steps_total: int):
     return opt, sched
 
 
+def forward(net, images: torch.Tensor, conditions: torch.Tensor | None):
+    """The network's outputs for a batch, with its condition vectors if it takes them.
+
+    Parameters
+    ----------
+    net : torch.nn.Module
+    images : (N, 1, S, S) float32 tensor
+        Preprocessed stamps.
+    conditions : (N, N_CONDITIONS) float32 tensor or None
+        Their condition vectors (for a conditioned network).
+    """
+    images = images.contiguous(memory_format=torch.channels_last)
+    return net(images, conditions) if is_conditioned(net) else net(images)
+
+
 @torch.inference_mode()
-def evaluate_outputs(net, images: torch.Tensor, bf16: bool, batch: int = 512) -> torch.Tensor:
-    """Network outputs (N, 12) float32 for preprocessed images, in eval mode."""
+def evaluate_outputs(net, images: torch.Tensor, bf16: bool, batch: int = 512,
+                     conditions: torch.Tensor | None = None) -> torch.Tensor:
+    """Network outputs (N, n_outputs) float32 for preprocessed images, in eval mode."""
     net.eval()
     outs = []
     for i in range(0, len(images), batch):
         with autocast(bf16):
-            outs.append(net(images[i:i + batch].contiguous(memory_format=torch.channels_last)).float())
+            outs.append(forward(net, images[i:i + batch],
+                                None if conditions is None else conditions[i:i + batch]).float())
     return torch.cat(outs)
 
 
-def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task, sigma_scale: dict | None = None):
-    t = task.n_targets
-    has = data.has_targets.numpy()
-    out = outputs[has].numpy()
-    pred = task.decode(out[:, :t], np.clip(out[:, t:2 * t], *_LOG_VAR_RANGE), sigma_scale=sigma_scale)
-    targets = data.targets[has].numpy()
-    truth = task.decode(targets, np.zeros_like(targets))
-    for p in task.parameters:
-        yield p, parameter_errors(pred[p], truth[p], p), scaled_sigma(pred[f"{p}_err"], truth[p], p)
+def _metric_name(task: Task, part: Task, p: str) -> str:
+    """A validation metric's parameter name: ``mag``, or ``bulge_disk.mag`` for a one-pass task's heads."""
+    return f"{part.name}.{p}" if task.parts else p
 
 
-def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task) -> dict:
-    """Per-parameter factors that make the ±1σ intervals hold 68.27% of the (validation) truths."""
+def _errors_and_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task, sigma_scale: dict | None = None,
+                       rows_of: np.ndarray | None = None):
+    """Per parameter of each head: its name, errors and (scaled) sigmas over the stamps with its targets (and
+    in ``rows_of``, a boolean mask of stamps, when given). ``sigma_scale`` maps names to factors or arrays."""
+    for part, t0, o0 in task.regression_parts:
+        t = part.n_targets
+        has = data.has_targets.numpy() & np.isfinite(data.targets[:, t0].numpy())
+        if rows_of is not None:
+            has &= rows_of
+        if not has.any():
+            continue
+        out = outputs[has].numpy()
+        scale = None
+        if sigma_scale:  # a factor per parameter, or per stamp: keep the rows of this head
+            names = {p: _metric_name(task, part, p) for p in part.parameters}
+            scale = {p: np.asarray(sigma_scale[k])[has] if np.ndim(sigma_scale[k]) else sigma_scale[k]
+                     for p, k in names.items() if k in sigma_scale}
+        pred = part.decode(out[:, o0:o0 + t], np.clip(out[:, o0 + t:o0 + 2 * t], *_LOG_VAR_RANGE),
+                           sigma_scale=scale)
+        targets = data.targets[has, t0:t0 + t].numpy()
+        truth = part.decode(targets, np.zeros_like(targets))
+        for p in part.parameters:
+            yield (_metric_name(task, part, p), parameter_errors(pred[p], truth[p], p),
+                   scaled_sigma(pred[f"{p}_err"], truth[p], p))
+
+
+def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task, rows_of: np.ndarray | None = None
+                     ) -> dict:
+    """Per-parameter factors that make the ±1σ intervals hold 68.27% of the (validation) truths (of the
+    stamps in ``rows_of``, when given)."""
     return {p: float(np.quantile(np.abs(err) / sigma, 0.6827))
-            for p, err, sigma in _errors_and_sigmas(outputs, data, task)}
+            for p, err, sigma in _errors_and_sigmas(outputs, data, task, rows_of=rows_of)}
+
+
+def calibrate_sigmas_per_condition(outputs: torch.Tensor, data: TrainingSet, task: Task, overall: dict) -> dict:
+    """The error factors per cell of background rms and PSF FWHM: the model card's ``sigma_scale_cells``.
+
+    The cells split the (validation) stamps into :data:`CALIBRATION_NOISE_BINS` equal-count ranges of rms
+    and :data:`CALIBRATION_FWHM_BINS` of FWHM. A cell with fewer than :data:`MIN_CALIBRATION_STAMPS`
+    stamps of a head takes that head's overall factors (``overall``)."""
+    rms_edges = np.quantile(data.background_rms, np.linspace(0, 1, CALIBRATION_NOISE_BINS + 1))
+    fwhm_edges = np.quantile(data.psf_fwhm_arcsec, np.linspace(0, 1, CALIBRATION_FWHM_BINS + 1))
+    i_rms, i_fwhm = condition_cells(data.background_rms, data.psf_fwhm_arcsec, rms_edges, fwhm_edges)
+    scales = {p: np.zeros((len(rms_edges) - 1, len(fwhm_edges) - 1)) for p in overall}
+    for a in range(len(rms_edges) - 1):
+        for b in range(len(fwhm_edges) - 1):
+            rows = (i_rms == a) & (i_fwhm == b)
+            cell = {p: float(np.quantile(np.abs(err) / sigma, 0.6827)) if len(err) >= MIN_CALIBRATION_STAMPS
+                    else None for p, err, sigma in _errors_and_sigmas(outputs, data, task, rows_of=rows)}
+            for p in overall:
+                scales[p][a, b] = cell.get(p) or overall[p]
+    return {"background_rms_edges": rms_edges.tolist(), "psf_fwhm_arcsec_edges": fwhm_edges.tolist(),
+            "scales": {p: v.tolist() for p, v in scales.items()}}
 
 
 def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) -> float:
     """The temperature that minimizes the class-balanced cross-entropy of the validation set."""
-    logits = outputs[:, 2 * task.n_targets:].numpy()
+    logits = outputs[:, task.class_offset:].numpy()
     labels = data.labels.numpy()
     weights = _class_weights(data.labels, len(task.classes)).numpy()[labels]
     grid = np.exp(np.linspace(np.log(0.25), np.log(4.0), 121))
@@ -288,7 +388,7 @@ def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sig
         metrics[f"{p}_dispersion"] = float(np.percentile(np.abs(err - med), 68))
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
     if task.classes:
-        chosen = class_probabilities(outputs[:, 2 * task.n_targets:].numpy(), temperature).argmax(axis=1)
+        chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature).argmax(axis=1)
         labels = data.labels.numpy()
         recalls = [float(np.mean(chosen[labels == k] == k)) for k in range(len(task.classes))]
         metrics["balanced_accuracy"] = float(np.mean(recalls))
@@ -375,15 +475,17 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
         order = torch.randperm(len(train_set.images), generator=generator)
         net.train()
         running = 0.0
-        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs}", disable=not progress,
-                   leave=False)
+        # The per-step bar only on a terminal; a batch log gets the line per epoch below.
+        bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs}", leave=False,
+                   disable=not (progress and sys.stderr.isatty()))
         for step in bar:
             idx = order[step * config.batch_size:(step + 1) * config.batch_size]
             images, targets = train_set.images[idx], train_set.targets[idx]
             if config.augment:
                 images, targets = _augment(images, targets, train_set.pa[idx], task, generator)
+            conditions = None if train_set.condition_vectors is None else train_set.condition_vectors[idx]
             with autocast(bf16):
-                output = net(images.contiguous(memory_format=torch.channels_last))
+                output = forward(net, images, conditions)
             loss = task_loss(output, targets, train_set.has_targets[idx], train_set.labels[idx], task,
                              class_weights, config.class_loss_weight)
             opt.zero_grad(set_to_none=True)
@@ -393,12 +495,14 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
             sched.step()
             running += loss.detach().item()
             bar.set_postfix(loss=f"{running / (step + 1):.3f}")
-        metrics = validation_metrics(evaluate_outputs(net, val_set.images, bf16), val_set, task)
+        metrics = validation_metrics(evaluate_outputs(net, val_set.images, bf16,
+                                                      conditions=val_set.condition_vectors), val_set, task)
         elapsed += time.perf_counter() - t0
         history.append({"epoch": epoch + 1, "train_loss": running / steps_per_epoch, **metrics,
                         "seconds": round(elapsed, 1)})
         if progress:
-            shown = "  ".join(f"{p} disp {metrics[f'{p}_dispersion']:.3f}" for p in task.parameters[:5])
+            names = [_metric_name(task, part, p) for part, _, _ in task.regression_parts for p in part.parameters]
+            shown = "  ".join(f"{p} disp {metrics[f'{p}_dispersion']:.3f}" for p in names[:5])
             if task.classes:
                 shown += f"  class acc {metrics['balanced_accuracy']:.3f}"
             print(f"epoch {epoch + 1}: train loss {running / steps_per_epoch:.3f}  val loss {metrics['loss']:.3f}  "
@@ -426,17 +530,28 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
     # The card's validation metrics are those of the shipped (bf16-rounded) weights, with
     # the predicted sigmas scaled so that ±1σ holds 68.27% of the validation truths.
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
-    outputs = evaluate_outputs(net, val_set.images, bf16)
+    outputs = evaluate_outputs(net, val_set.images, bf16, conditions=val_set.condition_vectors)
     sigma_scale = calibrate_sigmas(outputs, val_set, task)
     temperature = calibrate_temperature(outputs, val_set, task) if task.classes else None
-    shipped_metrics = validation_metrics(outputs, val_set, task, sigma_scale, temperature or 1.0)
+    cells, per_stamp_scale = None, sigma_scale
+    if task.parts:  # calibrated per condition: each stamp's factors are its cell's
+        cells = calibrate_sigmas_per_condition(outputs, val_set, task, sigma_scale)
+        per_stamp_scale = cell_sigma_scale(cells, val_set.background_rms, val_set.psf_fwhm_arcsec)
+    shipped_metrics = validation_metrics(outputs, val_set, task, per_stamp_scale, temperature or 1.0)
     inst = train_set.attrs["instrument"]
+    if task.parts:  # per stamp; the extreme 0.5% (edge cutouts, blends) do not widen the domain
+        domain_rms = np.quantile(train_set.background_rms, [0.005, 0.995])
+        domain_fwhm = [train_set.psf_fwhm_arcsec.min(), train_set.psf_fwhm_arcsec.max()]
+    else:
+        domain_rms = [c["background_rms"] for c in train_set.conditions]
+        domain_fwhm = [c["psf_fwhm_arcsec"] for c in train_set.conditions]
     card = {
         "name": f"{task.name}-{config.architecture}",
         "galsurvey_version": __version__,
         "task": task.name,
         "description": _DESCRIPTION[task.name],
-        "parameters": list(task.parameters),
+        "parameters": {part.name: list(part.parameters) for part, _, _ in task.parts} if task.parts
+        else list(task.parameters),
         "classes": list(task.classes),
         "architecture": config.architecture,
         "architecture_kwargs": _architecture_kwargs(config, task),
@@ -452,12 +567,11 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
         "data": {"train": {"seed": train_set.attrs["seed"], "n": int(train_set.has_targets.sum())},
                  "val": {"seed": val_set.attrs["seed"], "n": int(val_set.has_targets.sum())},
                  "class_train": train_set.class_stores, "class_val": val_set.class_stores},
-        "domain": TrainingDomain.from_training_set(
-            background_rms=[c["background_rms"] for c in train_set.conditions],
-            psf_fwhm_arcsec=[c["psf_fwhm_arcsec"] for c in train_set.conditions],
-            pixel_scale_arcsec=inst["pixel_scale_arcsec"]).to_dict(),
+        "domain": TrainingDomain.from_training_set(background_rms=domain_rms, psf_fwhm_arcsec=domain_fwhm,
+                                                   pixel_scale_arcsec=inst["pixel_scale_arcsec"]).to_dict(),
         "training_seconds": round(elapsed, 1),
         "sigma_scale": sigma_scale,
+        "sigma_scale_cells": cells,
         "class_temperature": temperature,
         "validation": shipped_metrics,
         "history": history,

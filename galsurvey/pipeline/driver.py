@@ -188,7 +188,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     resume, overwrite : bool
         Continue the run in ``outdir``, or replace it.
     model_dir, bd_model_dir : path-like, optional
-        The models (default: the shipped ones).
+        The models, as for ``measure`` (default: the shipped single-Sérsic and bulge + disk models).
     force_domain : bool
         Run although the PSF lies far outside the models' training domain (every object is flagged).
     progress : bool

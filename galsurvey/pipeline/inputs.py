@@ -126,8 +126,7 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
                   "noise_map": None if noise_map is None else {**_file_identity(noise_map.path), "kind": kind},
                   "psf": "configured model" if psf is None else _file_identity(Path(psf)),
                   "zero_point": zp, "pixel_scale_arcsec": scale, "exposure_time_s": exptime},
-        "model": models.sersic.card["name"], "model_sha256": models.sersic.card["sha256"],
-        "bd_model": models.bulge_disk.card["name"], "bd_model_sha256": models.bulge_disk.card["sha256"],
+        **models.provenance(),
         "config": config.to_dict(),
     }
     return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, config,

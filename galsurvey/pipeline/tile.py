@@ -14,8 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cutouts import extract_cutouts
-from ..detect.segment import background_maps, detect
+from ..cutouts import find_sources
 from ..detect.tiles import Tile
 from ..errors import GalSurveyError
 from ..fit.dispatch import baseline_sample, fit_columns
@@ -54,7 +53,8 @@ class TileSummary:
     n_fitted : int
         Objects with a classical fit.
     seconds : dict
-        Wall time per stage: read, detect, cutouts, cnn, fit, write.
+        Wall time per stage: read, detect (background, detection and cutting the stamps), cutouts (writing
+        them), cnn, fit, write.
     """
 
     tile: int
@@ -107,29 +107,16 @@ def process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     data, bad, map_rms = read_tile(tile, inputs)
     rx0, ry0, rx1, ry1 = tile.read_box
     t["read"] = time.perf_counter()
-    bkg, bkg_rms = background_maps(data, bad, (rx0, ry0), cfg.detection)
-    rms = map_rms if map_rms is not None else bkg_rms
-    bad |= ~np.isfinite(rms)
-    image = np.where(bad, np.nan, data - bkg).astype(np.float32)
     core = (tile.x0 - rx0, tile.y0 - ry0, tile.x1 - rx0, tile.y1 - ry0)
-    det = detect(image, rms, bad, cfg.detection, inputs.exposure_time_s, core=core,
-                 keep=lambda x, y: tile.owns(x + rx0, y + ry0) & np.isfinite(x) & np.isfinite(y))
+    sources = find_sources(data, bad, map_rms, (rx0, ry0), (tile.ny, tile.nx), cfg.detection,
+                           inputs.exposure_time_s, core=core, owns=tile.owns)
     t["detect"] = time.perf_counter()
-
-    table = det.table
-    x = table["x"] + rx0 if table else np.zeros(0)
-    y = table["y"] + ry0 if table else np.zeros(0)
-    order = np.lexsort((x, y))  # rank in the tile: by y, then x
-    n = len(order)
+    n = len(sources.x)
     if n > inputs.slots_per_tile:
         raise TileError(f"{tile.name} has {n} sources, more than run.max_sources_per_tile = "
                         f"{inputs.slots_per_tile}; raise it or lower run.tile_size_px")
     object_ids = (np.int64(tile.index) << ID_SHIFT) + np.arange(n, dtype=np.int64)
-    x, y = x[order], y[order]
-    rows = {k: np.asarray(v)[order] for k, v in table.items() if k != "bbox"} if n else {}
-    bboxes = [table["bbox"][i] for i in order] if n else []
-    cutouts = extract_cutouts(image, rms, bad, det.segmentation, rows.get("label", np.zeros(0, int)), x, y,
-                              (rx0, ry0), (tile.ny, tile.nx))
+    rows, bboxes, x, y, cutouts = sources.rows, sources.bboxes, sources.x, sources.y, sources.cutouts
     first_slot = tile.index * inputs.slots_per_tile
     write_cutouts(inputs.outdir / "cutouts.zarr", first_slot, cutouts, object_ids)
     t["cutouts"] = time.perf_counter()

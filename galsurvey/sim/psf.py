@@ -89,10 +89,11 @@ def _circular_taper(size: int, start: float = 0.6) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def build_psf(instrument: Instrument) -> Psf:
-    """The PSF of an instrument: its ``psf_file`` if set, else the optical model.
+    """The PSF of an instrument: its ``psf_file`` if set, else its ``psf_model``.
 
-    The optical model is ``galsim.OpticalPSF`` (HST aperture, obscuration, struts) at
-    ``wavelength_nm`` convolved with a Gaussian of ``broadening_fwhm_arcsec``; it is then
+    The ``optical`` model is ``galsim.OpticalPSF`` (HST aperture, obscuration, struts) at
+    ``wavelength_nm`` convolved with a Gaussian of ``broadening_fwhm_arcsec``; the ``moffat``
+    model is ``galsim.Moffat`` of ``moffat_beta`` and ``moffat_fwhm_arcsec``. Either is then
     held as an interpolated image sampled at half the pixel scale over
     ``psf_size_px`` pixels, which makes FFT rendering ~5x faster than the analytic
     profile while matching it to better than 1e-3 of the peak.
@@ -117,16 +118,10 @@ def build_psf(instrument: Instrument) -> Psf:
         profile = galsim.InterpolatedImage(galsim.ImageD(image, scale=scale), flux=1.0)
         return Psf(profile, True, image, scale, str(instrument.psf_file))
 
-    optics = galsim.OpticalPSF(
-        lam=instrument.wavelength_nm,
-        diam=instrument.diameter_m,
-        obscuration=instrument.obscuration,
-        nstruts=instrument.n_struts,
-        strut_thick=instrument.strut_thickness,
-        strut_angle=instrument.strut_angle_deg * galsim.degrees,
-        scale_unit=galsim.arcsec,
-    )
-    continuous = galsim.Convolve(optics, galsim.Gaussian(fwhm=instrument.broadening_fwhm_arcsec))
+    if instrument.psf_model == "moffat":
+        continuous = galsim.Moffat(beta=instrument.moffat_beta, fwhm=instrument.moffat_fwhm_arcsec)
+    else:
+        continuous = galsim.Convolve(_optics(instrument), galsim.Gaussian(fwhm=instrument.broadening_fwhm_arcsec))
     n_fine = _OVERSAMPLE * instrument.psf_size_px + 1
     fine = continuous.drawImage(nx=n_fine, ny=n_fine, scale=scale / _OVERSAMPLE, method="no_pixel")
     fine.array[...] *= _circular_taper(n_fine)
@@ -135,3 +130,15 @@ def build_psf(instrument: Instrument) -> Psf:
     effective = profile.drawImage(nx=size, ny=size, scale=scale, method="auto").array.astype(float)
     effective /= effective.sum()
     return Psf(profile, False, effective, scale, "model")
+
+
+def _optics(instrument: Instrument):
+    return galsim.OpticalPSF(
+        lam=instrument.wavelength_nm,
+        diam=instrument.diameter_m,
+        obscuration=instrument.obscuration,
+        nstruts=instrument.n_struts,
+        strut_thick=instrument.strut_thickness,
+        strut_angle=instrument.strut_angle_deg * galsim.degrees,
+        scale_unit=galsim.arcsec,
+    )

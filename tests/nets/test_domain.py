@@ -12,7 +12,7 @@ from galsurvey.errors import InputError
 from galsurvey.io.catalog import CnnFlag
 from galsurvey.measure import measure
 from galsurvey.nets.domain import TrainingDomain
-from galsurvey.nets.predict import ModelSet, Predictor
+from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.psf_image import psf_fwhm_arcsec
 from galsurvey.sim.noise import noise_field
 from galsurvey.sim.psf import build_psf, measure_fwhm_arcsec
@@ -35,9 +35,9 @@ def test_psf_fwhm_without_galsim():
     assert psf_fwhm_arcsec(psf, 0.06) == pytest.approx(measure_fwhm_arcsec(psf, 0.06), rel=0.03)
 
 
-def test_the_shipped_domain_holds_the_training_condition_and_not_the_issues_examples():
-    domain = ModelSet.load().domain
-    assert domain == TrainingDomain.from_card(Predictor.load().card)
+def test_the_two_model_sets_domain_holds_its_training_condition_and_not_the_issues_examples():
+    domain = ModelSet.load().domain  # the default: the two-model set
+    assert domain == TrainingDomain.from_card(Predictor.load(shipped_model_dir("sersic")).card)
     wide = noise_field(NoiseModel(), Instrument()).sigma
     psf = psf_fwhm_arcsec(build_psf(Instrument()).image, 0.06)
     assert domain.inside([wide], psf).all()
@@ -50,11 +50,23 @@ def test_the_shipped_domain_holds_the_training_condition_and_not_the_issues_exam
     assert "median background rms" in domain.refusal([4 * wide], psf)
 
 
+def test_the_survey_models_domain_spans_the_depths_and_psfs_it_was_trained_on():
+    domain = ModelSet.load("survey").domain  # the shipped one-pass model, by name
+    wide = noise_field(NoiseModel(), Instrument()).sigma
+    fwhm = {b: psf_fwhm_arcsec(build_psf(dataclasses.replace(Instrument(), broadening_fwhm_arcsec=b)).image, 0.06)
+            for b in (0.1252, 0.112, 0.15)}  # 0.183, 0.172, 0.205 arcsec
+    assert domain.inside([0.5 * wide, wide, 1.45 * wide, 2.5 * wide], fwhm[0.1252]).all()
+    assert domain.inside([wide], [fwhm[0.112], fwhm[0.15]]).all()
+    assert not domain.inside([0.2 * wide, 6 * wide], fwhm[0.1252]).any()
+    assert not domain.inside([wide], 0.3).any()
+    assert "FWHM is 0.600″" in domain.refusal([wide], 0.6)
+
+
 def test_stamps_at_another_depth_are_flagged(tmp_path):
-    deep = PipelineConfig(noise=NoiseModel(depth_5sigma_ab=27.7, exposure_time_s=9000.0))
-    simulate_stamps(tmp_path / "deep", 2, seed=4, config=deep, workers=1, progress=False)
-    measure(tmp_path / "deep", tmp_path / "deep.parquet", progress=False)
-    flags = pq.read_table(tmp_path / "deep.parquet").to_pandas().cnn_flags
+    shallow = PipelineConfig(noise=NoiseModel(depth_5sigma_ab=25.0, exposure_time_s=100.0))  # 6x the Wide rms
+    simulate_stamps(tmp_path / "shallow", 2, seed=4, config=shallow, workers=1, progress=False)
+    measure(tmp_path / "shallow", tmp_path / "shallow.parquet", progress=False)
+    flags = pq.read_table(tmp_path / "shallow.parquet").to_pandas().cnn_flags
     assert ((flags & int(CnnFlag.DOMAIN)) != 0).all()
 
 
@@ -63,8 +75,8 @@ def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
     path = tmp_path / "stamp.fits"
     fits.PrimaryHDU(image, header=fits.Header({"PIXSCALE": 0.06, "PHOTZP": 25.9463})).writeto(path)
     wide_psf = tmp_path / "wide_psf.fits"
-    fits.PrimaryHDU(_gaussian_psf(0.45)).writeto(wide_psf)
-    with pytest.raises(InputError, match="FWHM is 0.4.*train models for these data .galsurvey train. or pass "
+    fits.PrimaryHDU(_gaussian_psf(0.6, size=61)).writeto(wide_psf)
+    with pytest.raises(InputError, match="FWHM is 0.[56].*train models for these data .galsurvey train. or pass "
                                          "force_domain"):
         measure(path, tmp_path / "x.parquet", psf_path=wide_psf, progress=False)
     assert not (tmp_path / "x.parquet").exists()
@@ -76,7 +88,7 @@ def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
 
 
 def test_a_card_without_a_domain_gets_its_training_condition_or_a_refusal():
-    card = dict(Predictor.load().card)
+    card = dict(Predictor.load(shipped_model_dir("sersic")).card)
     recorded = TrainingDomain.from_card(card)
     card.pop("domain")
     assert TrainingDomain.from_card(card) == recorded  # rebuilt from the default PSF model and the noise

@@ -5,8 +5,10 @@ import pytest
 
 from galsurvey.conventions import wrap_pa_difference
 from galsurvey.errors import InputError
-from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
+from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS
+from galsurvey.sim.noise import noise_field
+from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp
 
 from helpers import BRIGHT, BULGE_DISK, SINGLE
@@ -14,7 +16,7 @@ from helpers import BRIGHT, BULGE_DISK, SINGLE
 
 @pytest.fixture(scope="module")
 def predictor():
-    return Predictor.load()
+    return Predictor.load(shipped_model_dir("sersic"))
 
 
 def test_shipped_model_card(predictor):
@@ -43,15 +45,30 @@ def test_wrong_size_and_pixel_scale_are_refused(predictor):
         predictor.predict(np.zeros((1, 128, 128)), pixel_scale_arcsec=0.03)
 
 
-def test_shipped_classifier_separates_a_bright_star_from_a_bright_galaxy(config):
-    models = ModelSet.load()
+def _star_galaxy_bulge_disk(config):
     rng = np.random.default_rng(5)
     star = render_stamp("star", {"mag": 19.0, "dx": 0.2, "dy": -0.1}, config, rng)
     galaxy = render_stamp("sersic", {**SINGLE, "mag": 19.0, "re": 0.4, "n": 2.0}, config, rng)
     two = render_stamp("bulge-disk", BULGE_DISK, config, rng)
-    pred = models.predict(np.stack([star, galaxy, two]), pixel_scale_arcsec=0.06)
+    conditions = Conditions(np.full(3, noise_field(config.noise, config.instrument).sigma),
+                            build_psf(config.instrument).image)
+    return np.stack([star, galaxy, two]), conditions
+
+
+def test_shipped_classifier_separates_a_bright_star_from_a_bright_galaxy(config):
+    images, _ = _star_galaxy_bulge_disk(config)
+    pred = ModelSet.load().predict(images, pixel_scale_arcsec=0.06)
     assert list(pred["class"][:2]) == ["star", "sersic"]
     assert pred["p_star"][0] > 0.95 and pred["p_star"][1] < 0.05 and pred["p_star"][2] < 0.05
+    assert pred["class"][2] == "bulge_disk"
+    assert pred["bt"][2] == pytest.approx(BULGE_DISK["bt"], abs=0.15)
+
+
+def test_the_one_pass_model_tells_the_star_from_the_galaxies_and_measures_bt(config):
+    """(Its sersic / bulge_disk split is weaker than the two-model set's: docs/results.md.)"""
+    images, conditions = _star_galaxy_bulge_disk(config)
+    pred = ModelSet.load("survey").predict(images, pixel_scale_arcsec=0.06, conditions=conditions)
+    assert pred["class"][0] == "star" and pred["p_star"][0] > 0.9 and (pred["p_star"][1:] < 0.1).all()
     assert pred["class"][2] == "bulge_disk"
     assert pred["bt"][2] == pytest.approx(BULGE_DISK["bt"], abs=0.15)
 

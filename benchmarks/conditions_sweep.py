@@ -1,0 +1,331 @@
+"""The models across observing conditions: bias, σ68, outliers and ±1σ coverage per magnitude bin at each
+noise level and PSF, on stamps and on pipeline cutouts, and the classifier's confusion on cutouts.
+
+    python benchmarks/conditions_sweep.py simulate DATA [--n 500]      # test sets (stamps and cutouts)
+    python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]]
+    python benchmarks/conditions_sweep.py report DATA NAME [NAME ...] -o docs/results/conditions
+
+Test sets (seeds 900+, never used in training): single-Sérsic stamps at noise 0.5, 1, 2, 3 × CANDELS-Wide and
+PSF FWHM 0.16″, the default (0.183″ by galsurvey.psf_image.psf_fwhm_arcsec) and 0.22″ (12 cells); bulge + disk
+stamps at the four noise levels (default PSF); cutout sets (stars, single Sérsic, bulge + disk of 18-23 mag
+and fainter neighbours in simulated fields, through the pipeline's detection) at the four noise levels
+(default PSF) and at 1× with the two other PSFs, and one with a Moffat PSF (β = 3, FWHM 0.20″).
+``measure`` runs ``galsurvey measure`` with a model set (default: the shipped one) on every set; ``report``
+writes ``conditions.json`` and ``conditions.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from galsurvey.config import PipelineConfig
+from galsurvey.evaluate.metrics import (
+    BULGE_DISK_EVALUATED,
+    MAG_BINS,
+    SERSIC_EVALUATED,
+    error_stats,
+    parameter_errors,
+    scaled_sigma,
+)
+
+GALSURVEY = (sys.executable, "-m", "galsurvey.cli")
+NOISE = (0.5, 1.0, 2.0, 3.0)
+FWHM = (0.16, None, 0.22)  # None: the instrument's own PSF
+MOFFAT = (1.0, 0.20, 3.0)  # noise factor, FWHM, beta
+
+
+def _name(kind, factor, fwhm, beta=None):
+    psf = "default" if fwhm is None else f"{fwhm:.2f}" + ("" if beta is None else f"moffat{beta:g}")
+    return f"{kind}_noise{factor:g}_psf{psf}"
+
+
+def test_sets():
+    """(name, kind, noise factor, FWHM, beta, seed) of every test set."""
+    sets, seed = [], 900
+    for fwhm in FWHM:
+        for f in NOISE:
+            sets.append((_name("sersic", f, fwhm), "sersic", f, fwhm, None, seed))
+            seed += 1
+    for f in NOISE:
+        sets.append((_name("bd", f, None), "bulge-disk", f, None, None, seed))
+        seed += 1
+    for f, fwhm in [*((f, None) for f in NOISE), (1.0, 0.16), (1.0, 0.22)]:
+        sets.append((_name("cutouts", f, fwhm), "cutouts", f, fwhm, None, seed))
+        seed += 1
+    f, fwhm, beta = MOFFAT
+    sets.append((_name("cutouts", f, fwhm, beta), "cutouts", f, fwhm, beta, seed))
+    return sets
+
+
+def simulate(data: Path, n: int) -> None:
+    from galsurvey.config import dump_config
+    from galsurvey.sim.cutouts import condition_config, fixed_condition
+
+    data.mkdir(parents=True, exist_ok=True)
+    base = PipelineConfig()
+    for name, kind, f, fwhm, beta, seed in test_sets():
+        out = data / name
+        if out.exists():
+            continue
+        condition = fixed_condition(base, f, fwhm, beta)
+        config = condition_config(base, condition)
+        if kind == "cutouts":
+            extra = {"moffat_beta_range": (beta, beta)} if beta else {}
+            if fwhm is not None:
+                extra["psf_fwhm_range_arcsec"] = (fwhm, fwhm)
+            # Galaxies of 18-23 mag only (the evaluated range), fainter ones as neighbours.
+            depth = config.noise.depth_5sigma_ab
+            cond = dataclasses.replace(base.conditions, noise_factor_range=(f, f),
+                                       moffat_fraction=float(beta is not None), bright_mag=18.0,
+                                       limit_below_depth_mag=depth - 23.0, **extra)
+            config = base.replace(conditions=cond)
+            if fwhm is None:  # the instrument's own PSF: the FWHM its optical model has
+                from galsurvey.psf_image import psf_fwhm_arcsec
+                from galsurvey.sim.psf import build_psf
+
+                own = psf_fwhm_arcsec(build_psf(base.instrument).image, base.instrument.pixel_scale_arcsec)
+                config = config.replace(conditions=dataclasses.replace(cond, psf_fwhm_range_arcsec=(own, own)))
+        path = data / f"{name}.yaml"
+        path.write_text(dump_config(config))
+        cmd = [*GALSURVEY, "simulate", kind if kind == "cutouts" else "stamps", str(out), "--n", str(n),
+               "--seed", str(seed), "--config", str(path), "--quiet"]
+        if kind != "cutouts":
+            cmd += ["--model", kind]
+        print(" ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True)
+
+
+def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | None) -> None:
+    for name, *_ in test_sets():
+        out = data / f"{name}.{label}.parquet"
+        if out.exists() or not (data / name).exists():
+            continue
+        cmd = [*GALSURVEY, "measure", str(data / name), "-o", str(out), "--quiet", "--force-domain"]
+        if model_dir:
+            cmd += ["--model", model_dir]
+        if bd_model_dir:
+            cmd += ["--bd-model", bd_model_dir]
+        print(" ".join(cmd), flush=True)
+        subprocess.run(cmd, check=True)
+
+
+def _stats(data: pd.DataFrame, specs, names=None) -> dict:
+    """Per evaluated parameter, overall (18-23 mag) and per 1-mag bin: bias, σ68, outliers, coverage."""
+    out = {}
+    for spec in specs:
+        if names and spec.name not in names:
+            continue
+        key = f"cnn_{spec.name}"
+        err = parameter_errors(data[key], data[spec.truth], spec.kind)
+        sigma = scaled_sigma(data[f"{key}_err"].to_numpy(float), data[spec.truth].to_numpy(float), spec.kind)
+        use = spec.rows(data) & data.mag.between(MAG_BINS[0], MAG_BINS[-1], inclusive="left").to_numpy()
+        entry = {"all": _cell(err[use], sigma[use], spec.kind)}
+        for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
+            sel = use & data.mag.between(lo, hi, inclusive="left").to_numpy()
+            entry[f"{lo:g}-{hi:g}"] = _cell(err[sel], sigma[sel], spec.kind)
+        out[spec.name] = entry
+    return out
+
+
+def _cell(err, sigma, kind) -> dict:
+    stats = error_stats(err, kind)
+    ok = np.isfinite(err) & np.isfinite(sigma)
+    stats["coverage"] = float(np.mean(np.abs(err[ok]) <= sigma[ok])) if ok.any() else float("nan")
+    return stats
+
+
+def _confusion(data: pd.DataFrame) -> dict:
+    """Class recall on cutouts of 18-23 mag (stars, single Sérsics, bulge + disks with 0.2 <= B/T <= 0.8)."""
+    sel = data.mag.between(18, 23)
+    truth = data.model.map({"star": "star", "sersic": "sersic", "bulge-disk": "bulge_disk"})
+    out = {}
+    for cls in ("star", "sersic", "bulge_disk"):
+        rows = sel & (truth == cls)
+        if cls == "bulge_disk":
+            rows &= data.bt.between(0.2, 0.8)
+        called = data.loc[rows, "class"].value_counts(normalize=True)
+        out[cls] = {"n": int(rows.sum()), **{k: float(v) for k, v in called.items()}}
+    galaxy = sel & (truth != "star")
+    star_ok = (data.loc[sel & (truth == "star"), "class"] == "star").sum()
+    gal_ok = (data.loc[galaxy, "class"] != "star").sum()
+    out["star_galaxy_accuracy"] = float((star_ok + gal_ok) / max(int(sel.sum()), 1))
+    return out
+
+
+def report(data: Path, labels: list[str], out: Path) -> None:
+    result = {}
+    for label in labels:
+        result[label] = {}
+        for name, kind, f, fwhm, beta, _ in test_sets():
+            path = data / f"{name}.{label}.parquet"
+            if not path.exists():
+                continue
+            pred = pd.read_parquet(path)
+            truth = pd.read_parquet(data / name / "truth.parquet")
+            merged = pred.merge(truth, on="stamp_index")
+            entry = {"noise_factor": f, "psf_fwhm_arcsec": fwhm, "moffat_beta": beta, "n": int(len(merged))}
+            if kind == "sersic":
+                entry["sersic"] = _stats(merged, SERSIC_EVALUATED)
+            elif kind == "bulge-disk":
+                entry["bulge_disk"] = _stats(merged, BULGE_DISK_EVALUATED, {"bd_mag", "bt"})
+            else:
+                entry["sersic"] = _stats(merged[merged.model == "sersic"], SERSIC_EVALUATED)
+                entry["bulge_disk"] = _stats(merged[merged.model == "bulge-disk"], BULGE_DISK_EVALUATED,
+                                             {"bd_mag", "bt"})
+                entry["classes"] = _confusion(merged)
+            result[label][name] = entry
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "conditions.json").write_text(json.dumps(result, indent=1) + "\n")
+    (out / "conditions.md").write_text(markdown(result, labels))
+    print(f"wrote {out / 'conditions.json'} and {out / 'conditions.md'}")
+
+
+def _fmt(x, digits=3):
+    return "—" if x is None or not np.isfinite(x) else f"{x:+.{digits}f}" if digits < 0 else f"{x:.{digits}f}"
+
+
+_BINS = [f"{lo:g}-{hi:g}" for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True)]
+
+
+def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, str, str]]:
+    """(target, measured, verdict) rows: the issue's targets on this sweep, for model set ``label``."""
+    r = result[label]
+    stamps = {k: v for k, v in r.items() if k.startswith("sersic_")}
+    rows = []
+    limits = {"mag": 0.02, "re": 0.02, "n": 0.02, "q": 0.01}
+    for p, limit in limits.items():
+        worst = max(abs(e["sersic"][p][b]["bias"]) for e in stamps.values() for b in _BINS)
+        rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)", f"{worst:.3f}",
+                     "met" if worst <= limit else f"missed ({worst / limit:.1f}×)"))
+    for p in limits:
+        cov = [e["sersic"][p]["all"]["coverage"] for e in stamps.values()]
+        ok = 0.63 <= min(cov) and max(cov) <= 0.73
+        rows.append((f"{p} ±1σ coverage 0.63–0.73 in every cell (stamps, 18–23)", f"{min(cov):.2f}–{max(cov):.2f}",
+                     "met" if ok else "missed"))
+    wide = "sersic_noise1_psfdefault"
+    if reference and wide in r and wide in result.get(reference, {}):
+        ratio = max(r[wide]["sersic"][p][b]["dispersion"] / result[reference][wide]["sersic"][p][b]["dispersion"]
+                    for p in limits for b in _BINS)
+        rows.append((f"σ68 at the Wide condition ≤ 1.1× {reference}'s, every bin (mag, re, n, q)", f"{ratio:.2f}×",
+                     "met" if ratio <= 1.1 else "missed"))
+    cut = "cutouts_noise1_psfdefault"
+    if cut in r and wide in r:
+        ratio = max(r[cut]["sersic"][p]["all"]["dispersion"] / r[wide]["sersic"][p]["all"]["dispersion"]
+                    for p in limits)
+        rows.append(("σ68 cutouts / stamps at the Wide condition ≤ 1.1 (18–23, mag, re, n, q)", f"{ratio:.2f}",
+                     "met" if ratio <= 1.1 else "missed"))
+    classes = [e["classes"] for k, e in r.items() if "classes" in e]
+    if classes:
+        for key, name, limit in (("star_galaxy_accuracy", "star/galaxy accuracy", 0.99),
+                                 ("sersic", "single Sérsic called sersic", 0.90),
+                                 ("bulge_disk", "bulge + disk (0.2 ≤ B/T ≤ 0.8) called bulge_disk", 0.90)):
+            values = [c[key] if key == "star_galaxy_accuracy" else c[key].get(key, 0.0) for c in classes]
+            rows.append((f"{name} ≥ {limit:.0%} on cutouts, 18–23 mag, every set", f"{min(values):.3f}",
+                         "met" if min(values) >= limit else "missed"))
+    bd = [e["bulge_disk"]["bt"][b]["dispersion"] for k, e in r.items() if k.startswith("bd_")
+          for b in ("18-19", "19-20", "20-21")]
+    if bd:
+        rows.append(("B/T σ68 ≤ 0.1 at 18–21 mag at every noise level (stamps)", f"{max(bd):.3f}",
+                     "met" if max(bd) <= 0.1 else "missed"))
+    return rows
+
+
+def markdown(result: dict, labels: list[str]) -> str:
+    lines = []
+    for label in labels:
+        reference = next((other for other in labels if other != label), None)
+        lines += [f"### Targets: {label}", "", "| target | measured | verdict |", "|---|---|---|"]
+        lines += [f"| {t} | {m} | {v} |" for t, m, v in targets(result, label, reference)]
+        lines.append("")
+    params = ("mag", "re", "n", "q")
+    lines += ["### Single Sérsic, 18–23 mag: bias (re, n relative) and ±1σ coverage per condition", "",
+              "| set | model | " + " | ".join(f"{p} bias" for p in params) + " | "
+              + " | ".join(f"{p} cov" for p in params) + " | worst-bin mag bias (abs) |",
+              "|---|---|" + "---|" * (2 * len(params) + 1)]
+    for name, *_ in test_sets():
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "sersic" not in e:
+                continue
+            s = e["sersic"]
+            worst = max(abs(s["mag"][f"{lo:g}-{hi:g}"]["bias"]) for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:],
+                                                                                   strict=True))
+            lines.append(f"| {name} | {label} | " + " | ".join(f"{s[p]['all']['bias']:+.3f}" for p in params)
+                         + " | " + " | ".join(f"{s[p]['all']['coverage']:.2f}" for p in params)
+                         + f" | {worst:.3f} |")
+    lines += ["", "### σ68 per magnitude bin (single Sérsic), stamps vs cutouts", "",
+              "| set | model | param | " + " | ".join(f"{lo:g}–{hi:g}" for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:],
+                                                                                      strict=True)) + " |",
+              "|---|---|---|" + "---|" * (len(MAG_BINS) - 1)]
+    for name, *_ in test_sets():
+        if "psfdefault" not in name and "cutouts_noise1_" not in name:
+            continue
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "sersic" not in e:
+                continue
+            for p in params:
+                lines.append(f"| {name} | {label} | {p} | " + " | ".join(
+                    f"{e['sersic'][p][f'{lo:g}-{hi:g}']['dispersion']:.3f}"
+                    for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True)) + " |")
+    lines += ["", "### Bulge + disk: B/T σ68 at 18–21 mag and total-magnitude bias", "",
+              "| set | model | B/T σ68 18–19 | 19–20 | 20–21 | B/T cov | mag bias (18–23) |",
+              "|---|---|---|---|---|---|---|"]
+    for name, *_ in test_sets():
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "bulge_disk" not in e:
+                continue
+            b = e["bulge_disk"]
+            lines.append(f"| {name} | {label} | " + " | ".join(f"{b['bt'][k]['dispersion']:.3f}"
+                                                             for k in ("18-19", "19-20", "20-21"))
+                         + f" | {b['bt']['all']['coverage']:.2f} | {b['bd_mag']['all']['bias']:+.3f} |")
+    lines += ["", "### Classifier on pipeline cutouts, 18–23 mag (share of each true class called ...)", "",
+              "| set | model | star/galaxy acc | star→star | sersic→sersic | sersic→bulge_disk | "
+              "B/T 0.2–0.8 →bulge_disk |", "|---|---|---|---|---|---|---|"]
+    for name, *_ in test_sets():
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "classes" not in e:
+                continue
+            c = e["classes"]
+            lines.append(f"| {name} | {label} | {c['star_galaxy_accuracy']:.3f} | {c['star'].get('star', 0):.3f} | "
+                         f"{c['sersic'].get('sersic', 0):.3f} | {c['sersic'].get('bulge_disk', 0):.3f} | "
+                         f"{c['bulge_disk'].get('bulge_disk', 0):.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("simulate")
+    p.add_argument("data", type=Path)
+    p.add_argument("--n", type=int, default=500)
+    p = sub.add_parser("measure")
+    p.add_argument("data", type=Path)
+    p.add_argument("label")
+    p.add_argument("model_dir", nargs="?")
+    p.add_argument("bd_model_dir", nargs="?")
+    p = sub.add_parser("report")
+    p.add_argument("data", type=Path)
+    p.add_argument("labels", nargs="+")
+    p.add_argument("-o", "--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    if args.command == "simulate":
+        simulate(args.data, args.n)
+    elif args.command == "measure":
+        measure(args.data, args.label, args.model_dir, args.bd_model_dir)
+    else:
+        report(args.data, args.labels, args.out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,121 @@
+"""What a conditioned network is told besides the pixels: each stamp's noise and PSF, as four numbers.
+
+A stamp's condition vector is::
+
+    0  ln(background_rms / ASINH_SCALE)   the noise per pixel, against the input stretch's softening
+    1  ln(fwhm_px / 3)                     the PSF's FWHM in pixels (3 px = 0.18″ at 0.06″)
+    2  ln(r50_px / 3)                      its half-light radius in pixels
+    3  ln(r90 / r50)                       how far its wings reach (a Moffat of small beta: large)
+
+All in pixels, so the same network input works at any pixel scale. The FWHM is that of
+:func:`galsurvey.psf_image.psf_fwhm_arcsec`; r50 and r90 enclose 50% and 90% of the PSF
+image's flux in circles about its centre pixel.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..psf_image import psf_fwhm_arcsec
+from .targets import ASINH_SCALE
+
+__all__ = ["N_CONDITIONS", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_features"]
+
+#: Length of the condition vector.
+N_CONDITIONS = 4
+
+
+def _enclosed_radius(psf: np.ndarray, fraction: float) -> float:
+    """Radius (pixels) of the circle about the centre pixel that holds ``fraction`` of the flux."""
+    c = (psf.shape[0] - 1) / 2
+    yy, xx = np.mgrid[:psf.shape[0], :psf.shape[1]]
+    r = np.hypot(xx - c, yy - c).ravel()
+    order = np.argsort(r)
+    flux = np.clip(psf.ravel()[order], 0, None)
+    cumulative = np.cumsum(flux) / flux.sum()
+    return float(np.interp(fraction, cumulative, r[order]))
+
+
+def psf_features(psf: np.ndarray, pixel_scale_arcsec: float) -> np.ndarray:
+    """The PSF part of the condition vector (entries 1-3), float32.
+
+    Parameters
+    ----------
+    psf : (P, P) float array
+        The effective PSF image, centred on its middle pixel.
+    pixel_scale_arcsec : float
+    """
+    fwhm_px = psf_fwhm_arcsec(psf, pixel_scale_arcsec) / pixel_scale_arcsec
+    r50, r90 = _enclosed_radius(psf, 0.5), _enclosed_radius(psf, 0.9)
+    return np.array([np.log(fwhm_px / 3.0), np.log(r50 / 3.0), np.log(r90 / r50)], np.float32)
+
+
+def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=None) -> np.ndarray:
+    """(N, N_CONDITIONS) float32 condition vectors of N stamps.
+
+    Parameters
+    ----------
+    background_rms : (N,) float array, e-/s
+        Each stamp's background rms per pixel (non-finite: the median of the finite ones).
+    psf : (P, P) or (F, P, P) float array
+        The PSF of all stamps, or one per field.
+    pixel_scale_arcsec : float
+    psf_index : (N,) int array, optional
+        Each stamp's PSF along ``psf``'s first axis (with a (F, P, P) ``psf``).
+
+    Returns
+    -------
+    (N, 4) float32 array
+    """
+    rms = np.asarray(background_rms, dtype=np.float64)
+    finite = np.isfinite(rms) & (rms > 0)
+    fill = np.median(rms[finite]) if finite.any() else ASINH_SCALE
+    rms = np.where(finite, rms, fill)
+    psf = np.asarray(psf, dtype=np.float64)
+    if psf.ndim == 2:
+        features = np.broadcast_to(psf_features(psf, pixel_scale_arcsec), (len(rms), N_CONDITIONS - 1))
+    else:
+        table = np.stack([psf_features(p, pixel_scale_arcsec) for p in psf])
+        features = table[np.asarray(psf_index, dtype=np.int64)]
+    return np.column_stack([np.log(rms / ASINH_SCALE), features]).astype(np.float32)
+
+
+def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the calibration cell of each stamp along the rms and FWHM axes (values beyond the edges
+    go to the outermost cells).
+
+    Parameters
+    ----------
+    background_rms, psf_fwhm_arcsec : (N,) float arrays
+    rms_edges, fwhm_edges : sequences of float
+        Increasing cell edges (K + 1 for K cells).
+
+    Returns
+    -------
+    (N,) int array, (N,) int array
+    """
+    def index(values, edges):
+        edges = np.asarray(edges, float)
+        return np.clip(np.searchsorted(edges, np.asarray(values, float), side="right") - 1, 0, len(edges) - 2)
+
+    return index(background_rms, rms_edges), index(psf_fwhm_arcsec, fwhm_edges)
+
+
+def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec) -> dict:
+    """Each stamp's error factors from a model card's ``sigma_scale_cells``.
+
+    Parameters
+    ----------
+    cells : dict
+        ``background_rms_edges``, ``psf_fwhm_arcsec_edges`` and ``scales`` (parameter name -> K×L table).
+    background_rms, psf_fwhm_arcsec : (N,) float arrays
+        The stamps' conditions (a non-finite rms goes to the lowest cell).
+
+    Returns
+    -------
+    dict of parameter name -> (N,) float array
+    """
+    rms = np.nan_to_num(np.asarray(background_rms, float), nan=0.0)
+    fwhm = np.broadcast_to(np.asarray(psf_fwhm_arcsec, float), rms.shape)
+    a, b = condition_cells(rms, fwhm, cells["background_rms_edges"], cells["psf_fwhm_arcsec_edges"])
+    return {p: np.asarray(table)[a, b] for p, table in cells["scales"].items()}

@@ -1,0 +1,124 @@
+"""The one-pass model told the conditions: condition vectors, per-condition calibration, the shipped survey
+model's response to the declared noise, and a tiny model set trained in one command for another instrument."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from astropy.io import fits
+
+from galsurvey.config import Instrument, load_training_config
+from galsurvey.errors import InputError
+from galsurvey.nets.conditions import cell_sigma_scale, condition_vectors
+from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
+from galsurvey.sim.psf import build_psf
+from galsurvey.sim.stamps import render_stamp
+
+from helpers import BRIGHT
+
+GROUND = """
+instrument:
+  name: ground-based test instrument
+  pixel_scale_arcsec: 0.168
+  zero_point: 27.0
+  psf_model: moffat
+  moffat_fwhm_arcsec: 0.7
+noise:
+  depth_5sigma_ab: 26.0
+  depth_aperture_radius_arcsec: 0.75
+  correlated: false
+conditions:
+  noise_factor_range: [0.5, 2.0]
+  psf_fwhm_range_arcsec: [0.5, 0.9]
+  moffat_fraction: 1.0
+  field_size_px: 512
+  galaxy_density_per_arcmin2: 12.0
+  faint_density_per_arcmin2: 4.0
+  star_density_per_arcmin2: 2.0
+detection:
+  kernel_fwhm_px: 4.0
+training:
+  task: survey
+  train_store: data/train
+  val_store: data/val
+  simulate_train: 48
+  simulate_val: 24
+  simulate_seed: 5
+  architecture: conditioned_galnet
+  width: 8
+  epochs: 1
+  batch_size: 16
+  threads: 1
+"""
+
+
+def test_condition_vectors_carry_the_noise_and_the_psf_size():
+    psf_narrow = build_psf(Instrument(broadening_fwhm_arcsec=0.05)).image
+    psf_wide = build_psf(Instrument(broadening_fwhm_arcsec=0.2)).image
+    v = condition_vectors([0.005, 0.01, np.nan], np.stack([psf_narrow, psf_wide]), 0.06, [0, 1, 1])
+    assert v.shape == (3, 4) and np.isfinite(v).all()
+    assert v[1, 0] - v[0, 0] == pytest.approx(np.log(2.0))  # ln rms
+    assert v[2, 0] == pytest.approx(np.log(0.0075 / 0.01))  # unknown rms: the median of the known ones
+    assert v[1, 1] > v[0, 1] and v[1, 2] > v[0, 2]  # the wider PSF has the larger FWHM and r50
+
+
+def test_per_condition_error_factors_are_looked_up_by_cell():
+    cells = {"background_rms_edges": [0.0, 0.005, 0.01], "psf_fwhm_arcsec_edges": [0.1, 0.2, 0.3],
+             "scales": {"sersic.mag": [[1.0, 2.0], [3.0, 4.0]]}}
+    got = cell_sigma_scale(cells, [0.001, 0.007, 0.5, np.nan], [0.15, 0.25, 0.25, 0.5])
+    np.testing.assert_array_equal(got["sersic.mag"], [1.0, 4.0, 4.0, 2.0])  # beyond the edges: the outer cells
+
+
+@pytest.fixture(scope="module")
+def survey_model():
+    return ModelSet.load(shipped_model_dir("survey"))
+
+
+def test_the_shipped_survey_model_widens_its_errors_with_the_declared_noise(survey_model, config):
+    """The same pixels said to be noisier: the network must trust them less (conditioning works)."""
+    image = render_stamp("sersic", {**BRIGHT, "mag": 21.5}, config, np.random.default_rng(3))[None]
+    psf = build_psf(config.instrument).image
+    errs = [survey_model.predict(image, conditions=Conditions(np.array([rms]), psf))["mag_err"][0]
+            for rms in (0.004, 0.012)]
+    assert errs[1] > 1.1 * errs[0]
+
+
+def test_a_one_pass_model_needs_the_conditions_and_no_second_model(survey_model, config):
+    image = np.zeros((1, 128, 128), np.float32)
+    with pytest.raises(InputError, match="noise and PSF"):
+        survey_model.sersic.predict(image)
+    with pytest.raises(InputError, match="drop bulge_disk_dir"):
+        ModelSet.load(shipped_model_dir("survey"), shipped_model_dir("bulge_disk"))
+
+
+def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config):
+    """`galsurvey train` of a survey file with instrument sections simulates its cutout sets, then trains; the
+    model is told its own pixel scale and measures that instrument's stamps."""
+    path = tmp_path / "ground.yaml"
+    path.write_text(GROUND)
+    run = subprocess.run([sys.executable, "-m", "galsurvey.cli", "train", str(path), "-o", str(tmp_path / "model"),
+                          "--quiet"], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    training, _ = load_training_config(path)
+    assert (tmp_path / "data" / "train").is_dir() and (tmp_path / "data" / "val").is_dir()
+    card = json.loads((tmp_path / "model" / "model_card.json").read_text())
+    assert card["task"] == "survey" and card["pixel_scale_arcsec"] == 0.168
+    assert 0.45 < card["domain"]["psf_fwhm_arcsec"][0] < card["domain"]["psf_fwhm_arcsec"][1] < 0.95
+    assert card["sigma_scale_cells"]["scales"]
+    predictor = Predictor.load(tmp_path / "model")
+    assert predictor.conditioned and predictor.pixel_scale_arcsec == 0.168
+    # measure a FITS cube of that instrument's stamps with it (PSF given, noise estimated from the stamps).
+    cube = tmp_path / "stamps.fits"
+    header = fits.Header({"PIXSCALE": 0.168, "PHOTZP": 27.0})
+    fits.PrimaryHDU(np.random.default_rng(1).normal(0, 0.05, (3, 128, 128)).astype(np.float32),
+                    header=header).writeto(cube)
+    psf = tmp_path / "psf.fits"
+    fits.PrimaryHDU(build_psf(Instrument(pixel_scale_arcsec=0.168, psf_model="moffat",
+                                         moffat_fwhm_arcsec=0.7)).image).writeto(psf)
+    run = subprocess.run([sys.executable, "-m", "galsurvey.cli", "measure", str(cube), "-o", str(tmp_path / "m.pq"),
+                          "--psf", str(psf), "--model", str(tmp_path / "model"), "--quiet"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert training.simulate_train == 48

@@ -1,0 +1,62 @@
+"""Cutout sets (``galsurvey simulate cutouts``): pipeline cutouts of simulated fields over a range of conditions,
+matched to their truth; and the fixed conditions the test sets use."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from galsurvey.config import ConditionsConfig, PipelineConfig
+from galsurvey.io.stamps import open_stamps
+from galsurvey.psf_image import psf_fwhm_arcsec
+from galsurvey.sim.cutouts import condition_config, draw_condition, fixed_condition, simulate_cutouts
+from galsurvey.sim.noise import background_rms
+from galsurvey.sim.psf import build_psf
+
+#: Small fields, so a few seconds make a set.
+SMALL = PipelineConfig(conditions=dataclasses.replace(ConditionsConfig(), field_size_px=512))
+
+
+@pytest.fixture(scope="module")
+def cutout_set(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cutouts") / "set"
+    simulate_cutouts(out, 24, 7, config=SMALL, workers=1, progress=False)
+    return out
+
+
+def test_a_cutout_set_holds_pipeline_cutouts_with_their_truth_and_conditions(cutout_set):
+    stamps = open_stamps(cutout_set)
+    truth = stamps.truth()
+    assert stamps.images.shape == (24, 128, 128) and stamps.attrs["model"] == "cutouts"
+    assert np.isfinite(stamps.images[:]).all()  # masked pixels are noise-filled, as the CNN sees them
+    assert stamps.psf.ndim == 3 and stamps.psf.shape[0] == truth.field.max() + 1
+    assert set(truth.model) <= {"star", "sersic", "bulge-disk"} and "sersic" in set(truth.model)
+    # The rms the pipeline measured is that of the field's noise (a little above: source light in the boxes).
+    ratio = truth.background_rms / truth.field_background_rms
+    assert 0.9 < ratio.median() < 1.15
+    # Cutouts centred on the pipeline's centroid: the truth within a pixel or two of the centre pixel.
+    assert (np.hypot(truth.dx, truth.dy) <= 2.5).all() and np.hypot(truth.dx, truth.dy).median() < 0.7
+    # The conditions drawn are those of the ranges, and the recorded FWHM is that of the stored PSF.
+    lo, hi = SMALL.conditions.noise_factor_range
+    assert truth.noise_factor.between(lo, hi).all()
+    for field, rows in truth.groupby("psf_index"):
+        assert rows.psf_fwhm_arcsec.iloc[0] == pytest.approx(psf_fwhm_arcsec(stamps.psf[field], 0.06))
+        assert rows.psf_fwhm_arcsec.iloc[0] == pytest.approx(
+            draw_condition(7, int(rows.field.iloc[0]), SMALL).psf_fwhm_arcsec, rel=0.04)
+
+
+def test_the_same_seed_gives_the_same_set_on_any_number_of_workers(cutout_set, tmp_path):
+    again = simulate_cutouts(tmp_path / "again", 24, 7, config=SMALL, workers=2, progress=False)
+    a, b = open_stamps(cutout_set), open_stamps(again)
+    np.testing.assert_array_equal(a.images[:], b.images[:])
+    assert a.truth().equals(b.truth())
+
+
+def test_fixed_conditions_scale_the_noise_and_set_the_psf(config):
+    base_rms = background_rms(config.noise, config.instrument)
+    for factor, fwhm, beta in ((2.0, 0.22, None), (0.5, 0.16, None), (1.0, 0.20, 3.0)):
+        observed = condition_config(config, fixed_condition(config, factor, fwhm, beta))
+        assert background_rms(observed.noise, observed.instrument) == pytest.approx(factor * base_rms, rel=1e-6)
+        assert observed.noise.exposure_time_s == pytest.approx(config.noise.exposure_time_s / factor**2)
+        assert psf_fwhm_arcsec(build_psf(observed.instrument).image, 0.06) == pytest.approx(fwhm, rel=0.03)
+        assert observed.instrument.psf_model == ("moffat" if beta else "optical")
