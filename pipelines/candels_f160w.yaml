@@ -14,6 +14,9 @@ instrument:
   broadening_fwhm_arcsec: 0.1252
   psf_size_px: 41
   psf_file: null
+  psf_model: optical
+  moffat_fwhm_arcsec: 0.18
+  moffat_beta: 3.5
 noise:
   depth_5sigma_ab: 27.0
   depth_aperture_radius_arcsec: 0.2
@@ -55,6 +58,18 @@ mosaic:
   dec_center_deg: -27.7914
   block_size_px: 2048
   max_render_radius_px: 256
+conditions:
+  noise_factor_range: [0.4, 3.0]
+  psf_fwhm_range_arcsec: [0.15, 0.24]
+  moffat_fraction: 0.25
+  moffat_beta_range: [2.5, 5.0]
+  field_size_px: 1024
+  galaxy_density_per_arcmin2: 40.0
+  bulge_disk_fraction: 0.4
+  faint_density_per_arcmin2: 20.0
+  star_density_per_arcmin2: 6.0
+  bright_mag: 17.0
+  limit_below_depth_mag: 1.5
 detection:
   background_box_px: 128
   background_filter_size: 3

@@ -359,8 +359,9 @@ class ModelSet:
         fwhm = float(np.median([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in psfs]))
         reason = self.domain.refusal(background_rms, fwhm)
         if reason is not None and not force:
-            raise InputError(f"{reason}; train models for these data (galsurvey train) or pass force_domain to "
-                             f"measure anyway, every object flagged", arguments=("force_domain",))
+            survey = "" if self.sersic.task.name == "survey" else "use the survey model (model 'survey'), "
+            raise InputError(f"{reason}; {survey}train models for these data (galsurvey train) or pass "
+                             f"force_domain to measure anyway, every object flagged", arguments=("force_domain",))
 
     def check_stamps(self, shape, pixel_scale_arcsec) -> None:
         """Refuse stamps the models were not trained for (see :meth:`Predictor.check_stamps`).

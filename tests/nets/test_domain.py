@@ -62,12 +62,13 @@ def test_the_survey_models_domain_spans_the_depths_and_psfs_it_was_trained_on():
     assert "FWHM is 0.600″" in domain.refusal([wide], 0.6)
 
 
-def test_stamps_at_another_depth_are_flagged(tmp_path):
-    shallow = PipelineConfig(noise=NoiseModel(depth_5sigma_ab=25.0, exposure_time_s=100.0))  # 6x the Wide rms
-    simulate_stamps(tmp_path / "shallow", 2, seed=4, config=shallow, workers=1, progress=False)
-    measure(tmp_path / "shallow", tmp_path / "shallow.parquet", progress=False)
-    flags = pq.read_table(tmp_path / "shallow.parquet").to_pandas().cnn_flags
-    assert ((flags & int(CnnFlag.DOMAIN)) != 0).all()
+def test_stamps_at_another_depth_are_flagged_by_the_default_models_and_not_by_the_survey_model(tmp_path):
+    deep = PipelineConfig(noise=NoiseModel(depth_5sigma_ab=27.7, exposure_time_s=9000.0))  # 0.52x the Wide rms
+    simulate_stamps(tmp_path / "deep", 2, seed=4, config=deep, workers=1, progress=False)
+    for model, flagged in ((None, True), ("survey", False)):
+        measure(tmp_path / "deep", tmp_path / "deep.parquet", model_dir=model, overwrite=True, progress=False)
+        flags = pq.read_table(tmp_path / "deep.parquet").to_pandas().cnn_flags
+        assert (((flags & int(CnnFlag.DOMAIN)) != 0) == flagged).all()
 
 
 def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
