@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from .conventions import CLASSES, SERSIC_PARAMETERS, mag_to_flux
 from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, CnnFlag, measure_schema
@@ -45,8 +46,6 @@ class Inference:
 
 def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice):
     """The single-Sérsic answers rendered with each stamp's PSF, for ``cnn_chi2nu``."""
-    import torch
-
     # The CNN does not predict the centre: the model sits at the light's weighted centroid.
     x, y = weighted_centroids(images)
     rendered = torch.zeros(images.shape, dtype=torch.float32)

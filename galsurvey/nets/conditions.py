@@ -19,7 +19,7 @@ import numpy as np
 from ..psf_image import psf_fwhm_arcsec
 from .targets import ASINH_SCALE
 
-__all__ = ["N_CONDITIONS", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_features"]
+__all__ = ["N_CONDITIONS", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_table", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
@@ -36,18 +36,49 @@ def _enclosed_radius(psf: np.ndarray, fraction: float) -> float:
     return float(np.interp(fraction, cumulative, r[order]))
 
 
-def psf_features(psf: np.ndarray, pixel_scale_arcsec: float) -> np.ndarray:
-    """The PSF part of the condition vector (entries 1-3), float32.
+def psf_table(psf, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
+    """What the conditions need of each PSF, computed once: its FWHM and its part of the condition vector.
 
     Parameters
     ----------
-    psf : (P, P) float array
-        The effective PSF image, centred on its middle pixel.
+    psf : (P, P) or (F, P, P) float array
+        One PSF image, or one per field, each centred on its middle pixel.
     pixel_scale_arcsec : float
+
+    Returns
+    -------
+    fwhm_arcsec : (F,) float array
+        :func:`galsurvey.psf_image.psf_fwhm_arcsec` of each PSF (F = 1 for one PSF).
+    features : (F, 3) float32 array
+        Entries 1-3 of the condition vector of each PSF.
     """
-    fwhm_px = psf_fwhm_arcsec(psf, pixel_scale_arcsec) / pixel_scale_arcsec
-    r50, r90 = _enclosed_radius(psf, 0.5), _enclosed_radius(psf, 0.9)
-    return np.array([np.log(fwhm_px / 3.0), np.log(r50 / 3.0), np.log(r90 / r50)], np.float32)
+    psfs = np.asarray(psf, dtype=np.float64).reshape(-1, *np.shape(psf)[-2:])
+    fwhm = np.array([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in psfs])
+    features = np.zeros((len(psfs), N_CONDITIONS - 1), np.float32)
+    for k, p in enumerate(psfs):
+        r50, r90 = _enclosed_radius(p, 0.5), _enclosed_radius(p, 0.9)
+        features[k] = np.log(fwhm[k] / pixel_scale_arcsec / 3.0), np.log(r50 / 3.0), np.log(r90 / r50)
+    return fwhm, features
+
+
+def stamp_vectors(background_rms, features, psf_index=None) -> np.ndarray:
+    """(N, N_CONDITIONS) float32 condition vectors from the stamps' rms and their PSFs' features.
+
+    Parameters
+    ----------
+    background_rms : (N,) float array, e-/s
+        Each stamp's background rms per pixel (non-finite: the median of the finite ones).
+    features : (F, 3) float array
+        The ``features`` of :func:`psf_table`.
+    psf_index : (N,) int array, optional
+        Each stamp's row of ``features`` (default: the first, for one PSF).
+    """
+    rms = np.asarray(background_rms, dtype=np.float64)
+    finite = np.isfinite(rms) & (rms > 0)
+    fill = np.median(rms[finite]) if finite.any() else ASINH_SCALE
+    rms = np.where(finite, rms, fill)
+    index = np.zeros(len(rms), np.int64) if psf_index is None else np.asarray(psf_index, dtype=np.int64)
+    return np.column_stack([np.log(rms / ASINH_SCALE), np.asarray(features)[index]]).astype(np.float32)
 
 
 def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=None) -> np.ndarray:
@@ -67,17 +98,7 @@ def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=
     -------
     (N, 4) float32 array
     """
-    rms = np.asarray(background_rms, dtype=np.float64)
-    finite = np.isfinite(rms) & (rms > 0)
-    fill = np.median(rms[finite]) if finite.any() else ASINH_SCALE
-    rms = np.where(finite, rms, fill)
-    psf = np.asarray(psf, dtype=np.float64)
-    if psf.ndim == 2:
-        features = np.broadcast_to(psf_features(psf, pixel_scale_arcsec), (len(rms), N_CONDITIONS - 1))
-    else:
-        table = np.stack([psf_features(p, pixel_scale_arcsec) for p in psf])
-        features = table[np.asarray(psf_index, dtype=np.int64)]
-    return np.column_stack([np.log(rms / ASINH_SCALE), features]).astype(np.float32)
+    return stamp_vectors(background_rms, psf_table(psf, pixel_scale_arcsec)[1], psf_index)
 
 
 def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> tuple[np.ndarray, np.ndarray]:

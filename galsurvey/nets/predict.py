@@ -13,7 +13,7 @@ from __future__ import annotations
 import functools
 import json
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
@@ -21,9 +21,8 @@ import numpy as np
 import torch
 
 from ..errors import InputError
-from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network, is_conditioned
-from .conditions import cell_sigma_scale, condition_vectors
+from .conditions import cell_sigma_scale, psf_table, stamp_vectors
 from .device import autocast, bf16_available
 from .domain import TrainingDomain
 from .targets import TASKS, Task, class_probabilities, preprocess
@@ -224,6 +223,9 @@ class Predictor:
 class Conditions:
     """The noise and PSF of N stamps, as a conditioned network and its per-condition calibration need them.
 
+    Each PSF's FWHM and features (:func:`~galsurvey.nets.conditions.psf_table`) are computed once and
+    shared by the slices (``conditions[rows]``) that batches take.
+
     Attributes
     ----------
     background_rms : (N,) float array, e-/s
@@ -237,21 +239,26 @@ class Conditions:
     background_rms: np.ndarray
     psf: np.ndarray
     psf_index: np.ndarray | None = None
+    _tables: dict = field(default_factory=dict, compare=False, repr=False)  # pixel scale -> psf_table
+
+    def _table(self, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
+        if pixel_scale_arcsec not in self._tables:
+            self._tables[pixel_scale_arcsec] = psf_table(self.psf, pixel_scale_arcsec)
+        return self._tables[pixel_scale_arcsec]
 
     def vectors(self, pixel_scale_arcsec: float) -> np.ndarray:
         """(N, N_CONDITIONS) float32: :func:`~galsurvey.nets.conditions.condition_vectors`."""
-        return condition_vectors(self.background_rms, self.psf, pixel_scale_arcsec, self.psf_index)
+        return stamp_vectors(self.background_rms, self._table(pixel_scale_arcsec)[1], self.psf_index)
 
     def psf_fwhm_arcsec(self, pixel_scale_arcsec: float) -> np.ndarray:
         """(N,) FWHM of each stamp's PSF, arcsec."""
-        if self.psf.ndim == 2:
-            return np.full(len(self.background_rms), psf_fwhm_arcsec(self.psf, pixel_scale_arcsec))
-        table = np.array([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in self.psf])
-        return table[np.asarray(self.psf_index, dtype=np.int64)]
+        fwhm = self._table(pixel_scale_arcsec)[0]
+        return fwhm[np.zeros(len(self.background_rms), np.int64) if self.psf_index is None
+                    else np.asarray(self.psf_index, dtype=np.int64)]
 
     def __getitem__(self, rows) -> Conditions:
         return Conditions(np.asarray(self.background_rms)[rows], self.psf,
-                          None if self.psf_index is None else np.asarray(self.psf_index)[rows])
+                          None if self.psf_index is None else np.asarray(self.psf_index)[rows], self._tables)
 
 
 @dataclass
@@ -355,8 +362,7 @@ class ModelSet:
         InputError
             Saying what lies outside, and what to do.
         """
-        psfs = np.asarray(psf, float).reshape(-1, *np.shape(psf)[-2:])
-        fwhm = float(np.median([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in psfs]))
+        fwhm = float(np.median(psf_table(psf, pixel_scale_arcsec)[0]))
         reason = self.domain.refusal(background_rms, fwhm)
         if reason is not None and not force:
             survey = "" if self.sersic.task.name == "survey" else "use the survey model (model 'survey'), "
