@@ -2,7 +2,7 @@
 # Null means no value (not fitted, or no measurement possible).
 schema: galsurvey-catalog
 version: 3
-format: 'Parquet dataset: catalog.parquet/part-<tile>.parquet; field metadata holds unit and description, file metadata holds provenance (JSON values)'
+format: 'Parquet dataset: catalog.parquet/part-<tile>.parquet; field metadata holds unit, description and ucd (IVOA UCD1+), file metadata holds provenance (JSON values) and astropy''s table header (table_meta_yaml)'
 flags:
   1: cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked)
   2: cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid
@@ -18,396 +18,495 @@ columns:
 - name: object_id
   dtype: int64
   unit: ''
+  ucd: meta.id;meta.main
   description: 'identifier, unique in the catalog: tile_id * 2**20 + rank of the source in its tile (sorted by y, then x)'
 - name: tile_id
   dtype: int32
   unit: ''
+  ucd: meta.id.part
   description: tile that owns the source (its core holds the centroid)
 - name: cutout_index
   dtype: int64
   unit: ''
+  ucd: meta.record
   description: index of the source's cutout along the arrays of cutouts.zarr
 - name: x
   dtype: float64
   unit: pixel
+  ucd: pos.cartesian.x;instr.det
   description: windowed centroid column in the full mosaic, 0-based (pixel centres are integers)
 - name: y
   dtype: float64
   unit: pixel
+  ucd: pos.cartesian.y;instr.det
   description: windowed centroid row in the full mosaic, 0-based
 - name: ra
   dtype: float64
   unit: deg
+  ucd: pos.eq.ra;meta.main
   description: right ascension of the centroid (the mosaic's WCS frame, normally ICRS)
 - name: dec
   dtype: float64
   unit: deg
+  ucd: pos.eq.dec;meta.main
   description: declination of the centroid
 - name: area
   dtype: float64
   unit: pixel2
+  ucd: phys.angArea
   description: area of the source's segment
 - name: segment_flux
   dtype: float64
   unit: electron/s
+  ucd: phot.flux
   description: background-subtracted flux inside the segment
 - name: segment_flux_err
   dtype: float64
   unit: electron/s
+  ucd: stat.error;phot.flux
   description: 1-sigma uncertainty of segment_flux
 - name: kron_flux
   dtype: float64
   unit: electron/s
+  ucd: phot.flux
   description: flux in the Kron aperture (2.5 Kron radii)
 - name: kron_flux_err
   dtype: float64
   unit: electron/s
+  ucd: stat.error;phot.flux
   description: 1-sigma uncertainty of kron_flux
 - name: mag_kron
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: AB magnitude of kron_flux
 - name: mag_kron_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 1-sigma uncertainty of mag_kron
 - name: kron_radius
   dtype: float64
   unit: pixel
+  ucd: phys.angSize
   description: unscaled first-moment Kron radius
 - name: semimajor_sigma
   dtype: float64
   unit: pixel
+  ucd: phys.angSize.smajAxis
   description: rms extent along the major axis (second moments of the segment)
 - name: semiminor_sigma
   dtype: float64
   unit: pixel
+  ucd: phys.angSize.sminAxis
   description: rms extent along the minor axis
 - name: det_pa
   dtype: float64
   unit: deg
+  ucd: pos.posAng
   description: position angle of the segment's major axis from +y, counter-clockwise, [0, 180)
 - name: max_value
   dtype: float64
   unit: electron/s
+  ucd: phot.flux;stat.max
   description: largest background-subtracted pixel of the segment
 - name: background_rms
   dtype: float64
   unit: electron/s
+  ucd: stat.stdev;instr.background
   description: median background rms per pixel in the cutout
 - name: cnn_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'CNN: total magnitude'
 - name: cnn_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'CNN: 1-sigma uncertainty of cnn_mag'
 - name: cnn_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'CNN: semi-major half-light radius'
 - name: cnn_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'CNN: 1-sigma uncertainty of cnn_re'
 - name: cnn_n
   dtype: float64
   unit: ''
+  ucd: src.morph.param
   description: 'CNN: Sérsic index'
 - name: cnn_n_err
   dtype: float64
   unit: ''
+  ucd: stat.error;src.morph.param
   description: 'CNN: 1-sigma uncertainty of cnn_n'
 - name: cnn_q
   dtype: float64
   unit: ''
+  ucd: phys.size.axisRatio
   description: 'CNN: axis ratio b/a'
 - name: cnn_q_err
   dtype: float64
   unit: ''
+  ucd: stat.error;phys.size.axisRatio
   description: 'CNN: 1-sigma uncertainty of cnn_q'
 - name: cnn_pa
   dtype: float64
   unit: deg
+  ucd: pos.posAng
   description: 'CNN: position angle from +y, counter-clockwise'
 - name: cnn_pa_err
   dtype: float64
   unit: deg
+  ucd: stat.error;pos.posAng
   description: 'CNN: 1-sigma uncertainty of cnn_pa'
 - name: cnn_chi2nu
   dtype: float64
   unit: ''
+  ucd: stat.fit.chi2
   description: 'CNN: reduced chi² of the PSF-convolved model against the stamp'
 - name: cnn_bd_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'bulge + disk CNN: total magnitude of the bulge + disk model'
 - name: cnn_bd_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bd_mag'
 - name: cnn_bt
   dtype: float64
   unit: ''
+  ucd: src.morph.param
   description: 'bulge + disk CNN: bulge-to-total flux ratio B/T'
 - name: cnn_bt_err
   dtype: float64
   unit: ''
+  ucd: stat.error;src.morph.param
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bt'
 - name: cnn_bulge_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'bulge + disk CNN: bulge magnitude (inf where B/T = 0)'
 - name: cnn_bulge_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_mag'
 - name: cnn_bulge_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'bulge + disk CNN: bulge semi-major half-light radius'
 - name: cnn_bulge_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_re'
 - name: cnn_bulge_n
   dtype: float64
   unit: ''
+  ucd: src.morph.param
   description: 'bulge + disk CNN: bulge Sérsic index (the bulge is the component with n > 1)'
 - name: cnn_bulge_n_err
   dtype: float64
   unit: ''
+  ucd: stat.error;src.morph.param
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_n'
 - name: cnn_bulge_q
   dtype: float64
   unit: ''
+  ucd: phys.size.axisRatio
   description: 'bulge + disk CNN: bulge axis ratio b/a'
 - name: cnn_bulge_q_err
   dtype: float64
   unit: ''
+  ucd: stat.error;phys.size.axisRatio
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_q'
 - name: cnn_disk_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'bulge + disk CNN: disk magnitude (inf where B/T = 1)'
 - name: cnn_disk_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_mag'
 - name: cnn_disk_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'bulge + disk CNN: disk (n = 1) semi-major half-light radius'
 - name: cnn_disk_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_re'
 - name: cnn_disk_q
   dtype: float64
   unit: ''
+  ucd: phys.size.axisRatio
   description: 'bulge + disk CNN: disk axis ratio b/a'
 - name: cnn_disk_q_err
   dtype: float64
   unit: ''
+  ucd: stat.error;phys.size.axisRatio
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_q'
 - name: cnn_disk_pa
   dtype: float64
   unit: deg
+  ucd: pos.posAng
   description: 'bulge + disk CNN: disk position angle from +y, counter-clockwise'
 - name: cnn_disk_pa_err
   dtype: float64
   unit: deg
+  ucd: stat.error;pos.posAng
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_pa'
 - name: cnn_total_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'bulge + disk CNN: semi-major half-light radius of the summed light, in ellipses of the disk''s q and PA'
 - name: cnn_total_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_total_re'
 - name: class
   dtype: string
   unit: ''
+  ucd: src.class
   description: 'CNN classification: star, sersic (one component) or bulge_disk; says which model''s columns to trust'
 - name: p_star
   dtype: float64
   unit: ''
+  ucd: stat.probability;src.class
   description: CNN probability that the source is star (the three sum to 1)
 - name: p_sersic
   dtype: float64
   unit: ''
+  ucd: stat.probability;src.class
   description: CNN probability that the source is sersic (the three sum to 1)
 - name: p_bulge_disk
   dtype: float64
   unit: ''
+  ucd: stat.probability;src.class
   description: CNN probability that the source is bulge_disk (the three sum to 1)
 - name: cnn_flags
   dtype: int32
   unit: ''
+  ucd: meta.code.qual
   description: 'bit flags: 1 = stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu); 2 = stamp has no finite pixel: no CNN parameters; 4 = classified as a star (class = star): no galaxy parameters, no classical fit; 8 = the stamp''s noise or PSF lies outside the conditions the models were trained on (the model card''s domain): the CNN''s numbers and errors are extrapolations'
 - name: fit_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'classical Sérsic fit (pyimfit): total magnitude (null where not fitted)'
 - name: fit_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_mag (null where not fitted)'
 - name: fit_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'classical Sérsic fit (pyimfit): semi-major half-light radius (null where not fitted)'
 - name: fit_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_re (null where not fitted)'
 - name: fit_n
   dtype: float64
   unit: ''
+  ucd: src.morph.param
   description: 'classical Sérsic fit (pyimfit): Sérsic index (null where not fitted)'
 - name: fit_n_err
   dtype: float64
   unit: ''
+  ucd: stat.error;src.morph.param
   description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_n (null where not fitted)'
 - name: fit_q
   dtype: float64
   unit: ''
+  ucd: phys.size.axisRatio
   description: 'classical Sérsic fit (pyimfit): axis ratio b/a (null where not fitted)'
 - name: fit_q_err
   dtype: float64
   unit: ''
+  ucd: stat.error;phys.size.axisRatio
   description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_q (null where not fitted)'
 - name: fit_pa
   dtype: float64
   unit: deg
+  ucd: pos.posAng
   description: 'classical Sérsic fit (pyimfit): position angle from +y, counter-clockwise (null where not fitted)'
 - name: fit_pa_err
   dtype: float64
   unit: deg
+  ucd: stat.error;pos.posAng
   description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_pa (null where not fitted)'
 - name: fit_chi2nu
   dtype: float64
   unit: ''
+  ucd: stat.fit.chi2
   description: 'classical Sérsic fit (pyimfit): reduced chi² of the PSF-convolved model against the stamp (null where not fitted)'
 - name: fit_status
   dtype: string
   unit: ''
+  ucd: meta.code.status
   description: converged, hit_bound, failed or timed_out (null where not fitted)
 - name: fit_time_s
   dtype: float64
   unit: s
+  ucd: time.processing
   description: wall time of this fit on one core (null where not fitted)
 - name: fit_bd_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'classical bulge + disk fit (pyimfit): total magnitude of the bulge + disk model (null where not fitted)'
 - name: fit_bd_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bd_mag (null where not fitted)'
 - name: fit_bt
   dtype: float64
   unit: ''
+  ucd: src.morph.param
   description: 'classical bulge + disk fit (pyimfit): bulge-to-total flux ratio B/T (null where not fitted)'
 - name: fit_bt_err
   dtype: float64
   unit: ''
+  ucd: stat.error;src.morph.param
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bt (null where not fitted)'
 - name: fit_bulge_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'classical bulge + disk fit (pyimfit): bulge magnitude (inf where B/T = 0) (null where not fitted)'
 - name: fit_bulge_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_mag (null where not fitted)'
 - name: fit_bulge_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'classical bulge + disk fit (pyimfit): bulge semi-major half-light radius (null where not fitted)'
 - name: fit_bulge_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_re (null where not fitted)'
 - name: fit_bulge_n
   dtype: float64
   unit: ''
+  ucd: src.morph.param
   description: 'classical bulge + disk fit (pyimfit): bulge Sérsic index (the bulge is the component with n > 1) (null where not fitted)'
 - name: fit_bulge_n_err
   dtype: float64
   unit: ''
+  ucd: stat.error;src.morph.param
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_n (null where not fitted)'
 - name: fit_bulge_q
   dtype: float64
   unit: ''
+  ucd: phys.size.axisRatio
   description: 'classical bulge + disk fit (pyimfit): bulge axis ratio b/a (null where not fitted)'
 - name: fit_bulge_q_err
   dtype: float64
   unit: ''
+  ucd: stat.error;phys.size.axisRatio
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_q (null where not fitted)'
 - name: fit_disk_mag
   dtype: float64
   unit: mag(AB)
+  ucd: phot.mag
   description: 'classical bulge + disk fit (pyimfit): disk magnitude (inf where B/T = 1) (null where not fitted)'
 - name: fit_disk_mag_err
   dtype: float64
   unit: mag(AB)
+  ucd: stat.error;phot.mag
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_mag (null where not fitted)'
 - name: fit_disk_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'classical bulge + disk fit (pyimfit): disk (n = 1) semi-major half-light radius (null where not fitted)'
 - name: fit_disk_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_re (null where not fitted)'
 - name: fit_disk_q
   dtype: float64
   unit: ''
+  ucd: phys.size.axisRatio
   description: 'classical bulge + disk fit (pyimfit): disk axis ratio b/a (null where not fitted)'
 - name: fit_disk_q_err
   dtype: float64
   unit: ''
+  ucd: stat.error;phys.size.axisRatio
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_q (null where not fitted)'
 - name: fit_disk_pa
   dtype: float64
   unit: deg
+  ucd: pos.posAng
   description: 'classical bulge + disk fit (pyimfit): disk position angle from +y, counter-clockwise (null where not fitted)'
 - name: fit_disk_pa_err
   dtype: float64
   unit: deg
+  ucd: stat.error;pos.posAng
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_pa (null where not fitted)'
 - name: fit_total_re
   dtype: float64
   unit: arcsec
+  ucd: phys.angSize
   description: 'classical bulge + disk fit (pyimfit): semi-major half-light radius of the summed light, in ellipses of the disk''s q and PA (null where not fitted)'
 - name: fit_total_re_err
   dtype: float64
   unit: arcsec
+  ucd: stat.error;phys.angSize
   description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_total_re (null where not fitted)'
 - name: fit_bd_chi2nu
   dtype: float64
   unit: ''
+  ucd: stat.fit.chi2
   description: 'classical bulge + disk fit: reduced chi² (null where not fitted)'
 - name: fit_bd_status
   dtype: string
   unit: ''
+  ucd: meta.code.status
   description: 'bulge + disk fit: converged, hit_bound, failed or timed_out (null where not fitted)'
 - name: fit_bd_time_s
   dtype: float64
   unit: s
+  ucd: time.processing
   description: wall time of the bulge + disk fit on one core (null where not fitted)
 - name: fit_delta_bic
   dtype: float64
   unit: ''
+  ucd: stat.fit.goodness
   description: BIC of the Sérsic fit minus BIC of the bulge + disk fit (> 0 favours bulge + disk) (null where not fitted)
 - name: fit_class
   dtype: string
   unit: ''
+  ucd: src.class
   description: 'the fits'' choice: bulge_disk where fit_delta_bic > 10, else sersic (null where not fitted)'
 - name: flags
   dtype: int32
   unit: ''
+  ucd: meta.code.qual
   description: 'bit flags: 1 = cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked); 2 = cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid; 4 = neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them); 8 = deblended from a larger segment; 16 = segment larger than detection.deblend_max_area_px: not deblended; 32 = segment touches the edge of the region read for its tile (larger than the halo): may be cut; 64 = mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations); 128 = a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out); 256 = classified as a star (class = star): no galaxy parameters, not fitted; 512 = the cutout''s noise or the PSF lies outside the conditions the models were trained on (cnn_flags 8): the CNN''s numbers and errors are extrapolations'

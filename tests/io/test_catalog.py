@@ -35,3 +35,55 @@ def test_catalog_part_refuses_missing_columns(tmp_path):
     with pytest.raises(KeyError, match="lacks schema columns"):
         write_catalog_part({"object_id": np.zeros(1, np.int64)}, tmp_path / "part.parquet", {})
     assert not list(tmp_path.iterdir())
+
+
+def test_every_column_has_a_valid_ucd():
+    from astropy.io.votable.ucd import parse_ucd
+
+    for c in catalog_schema():
+        assert c.ucd, f"{c.name} has no UCD"
+        parse_ucd(c.ucd, check_controlled_vocabulary=True, has_colon=False)
+    schema = {c.name: c.ucd for c in catalog_schema()}
+    assert schema["ra"] == "pos.eq.ra;meta.main" and schema["fit_re_err"] == "stat.error;phys.angSize"
+
+
+def _catalog_rows(n: int) -> dict:
+    """``n`` rows of every catalog column: numbers, one null per float column and a null class."""
+    columns = {}
+    for c in catalog_schema():
+        if c.dtype == "string":
+            columns[c.name] = np.array([None] + ["sersic"] * (n - 1), dtype=object)
+        elif c.dtype.startswith("int"):
+            columns[c.name] = np.arange(n)
+        else:
+            columns[c.name] = np.r_[np.nan, np.linspace(1.0, 2.0, n - 1)]
+    return columns
+
+
+def test_catalog_opens_in_astropy_with_units_ucds_and_masked_nulls(tmp_path):
+    import warnings
+
+    import astropy.units as u
+    from astropy.table import Table
+
+    from galsurvey.io.catalog import part_name, write_catalog_part
+    from galsurvey.io.tables import read_table
+
+    catalog = tmp_path / "catalog.parquet"
+    catalog.mkdir()
+    for tile in (0, 1):
+        write_catalog_part(_catalog_rows(3), catalog / part_name(tile), {"tile": tile, "model": "sersic"})
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no "No table::len" or unit warning: astropy finds its own header
+        part = Table.read(catalog / part_name(1))
+    assert part["cnn_re"].unit == u.arcsec and part["mag_kron"].unit == u.ABmag
+    assert part["ra"].meta["ucd"] == "pos.eq.ra;meta.main" and "right ascension" in part["ra"].description
+    assert list(part["class"]) == ["None", "sersic", "sersic"] and part.meta["tile"] == 1
+
+    whole = read_table(catalog)
+    assert len(whole) == 6 and whole["fit_re"].unit == u.arcsec
+    assert whole["class"].mask.tolist() == [True, False, False] * 2
+    assert whole["fit_mag"].mask.tolist() == [True, False, False] * 2 and whole["fit_mag"][1] == 1.0
+    assert whole["dec"].meta["ucd"] == "pos.eq.dec;meta.main" and whole.meta["schema"] == "galsurvey-catalog"
+    assert "table_meta_yaml" not in whole.meta
