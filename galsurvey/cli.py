@@ -39,7 +39,7 @@ _WORKERS = click.option("--workers", type=click.IntRange(min=1), default=None,
                         help="Processes to use (default: all cores).")
 _OVERWRITE = click.option("--overwrite", is_flag=True,
                           help="Replace existing outputs (once the new ones are complete).")
-_QUIET = click.option("--quiet", is_flag=True, help="No progress bar.")
+_QUIET = click.option("--quiet", is_flag=True, help="No progress (bar on a terminal, lines in a log).")
 _MODEL = click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
                       help="Model directory or shipped model name: 'survey' (the one-pass model trained across "
                            "depths and PSFs), a single-Sérsic model (default: the shipped 'sersic').")

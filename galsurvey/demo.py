@@ -56,7 +56,7 @@ def demo(outdir="galsurvey-demo", *, size: int = 1024, workers: int | None = Non
     workers : int, optional
         Worker processes (default: all cores).
     progress : bool
-        Show progress bars.
+        Show progress (bars on a terminal, lines in a log).
     echo : callable
         Where to say what is happening between the stages.
 

@@ -1,4 +1,4 @@
-"""Running Dask tasks on this machine's cores, with a progress bar.
+"""Running Dask tasks on this machine's cores, with progress (a bar on a terminal, lines in a log).
 
 The simulators and the classical fit use it; the survey pipeline's distributed cluster is
 not here.
@@ -11,8 +11,8 @@ import dask
 __all__ = ["compute"]
 
 
-def compute(tasks, workers: int, progress: bool) -> tuple:
-    """Run Dask tasks in ``workers`` processes (threads when 1), with a progress bar; their results.
+def compute(tasks, workers: int, progress: bool, label: str = "compute") -> tuple:
+    """Run Dask tasks in ``workers`` processes (threads when 1), with progress; their results.
 
     Parameters
     ----------
@@ -21,21 +21,17 @@ def compute(tasks, workers: int, progress: bool) -> tuple:
     workers : int
         Worker processes (1: a single thread of this process).
     progress : bool
-        Show a Dask progress bar.
+        Show the tasks' progress (:func:`galsurvey.progress.dask_progress`).
+    label : str
+        What runs, at the start of each progress line.
 
     Returns
     -------
     tuple
         The tasks' results, in the order of ``tasks``.
     """
-    from dask.diagnostics import ProgressBar
+    from .progress import dask_progress
 
     scheduler = "threads" if workers == 1 else "processes"
-    bar = ProgressBar(dt=0.5) if progress else None
-    if bar:
-        bar.register()
-    try:
+    with dask_progress(label, enabled=progress):
         return dask.compute(*tasks, scheduler=scheduler, num_workers=workers)
-    finally:
-        if bar:
-            bar.unregister()

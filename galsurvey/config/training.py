@@ -72,6 +72,10 @@ class TrainingConfig:
     """Torch threads (0 = all cores)."""
     seed: int = 0
     """Seed of initialization, shuffling and augmentation."""
+    init_from: str = ""
+    """A model directory (``model.pt`` + ``model_card.json``) of the same task and architecture whose weights
+    start the training instead of a random initialization (fine-tuning, e.g. on a further cutout set);
+    relative to the YAML file. The card records it as ``training_config.init_from`` and its ``sha256``."""
 
     def __post_init__(self):
         if self.task not in ("sersic", "bulge_disk", "survey"):
@@ -111,6 +115,8 @@ class TrainingConfig:
         check_positive("training.class_loss_weight", self.class_loss_weight)
         if not (isinstance(self.weight_decay, int | float) and 0 <= self.weight_decay < 1):
             raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
+        if not isinstance(self.init_from, str):
+            raise ConfigError("training.init_from", self.init_from, "expected a path to a model directory")
         for name in ("train_store", "val_store"):
             if not isinstance(getattr(self, name), str):
                 raise ConfigError(f"training.{name}", getattr(self, name), "expected a path to a stamp store")

@@ -58,7 +58,7 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     chunk : int
         Stamps per Dask task.
     progress : bool
-        Show a Dask progress bar.
+        Show progress (a bar on a terminal, lines in a log).
     model : {"sersic", "bulge_disk"}
     time_limit_s : float, optional
         Wall-time limit of one fit, s (None: no limit, no child process).
@@ -77,5 +77,5 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
                                       starts[i:i + chunk], rms[i:i + chunk], kwargs, model, time_limit_s)
              for i in range(0, n, chunk)]
-    parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress)
+    parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress, "fit")
     return [r for part in parts for r in part]

@@ -19,7 +19,8 @@ import numpy as np
 from ..psf_image import psf_fwhm_arcsec
 from .targets import ASINH_SCALE
 
-__all__ = ["N_CONDITIONS", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_table", "stamp_vectors"]
+__all__ = ["N_CONDITIONS", "bin_index", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_table",
+           "signal_magnitude", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
@@ -101,6 +102,28 @@ def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=
     return stamp_vectors(background_rms, psf_table(psf, pixel_scale_arcsec)[1], psf_index)
 
 
+def bin_index(values, edges) -> np.ndarray:
+    """(N,) index of the bin of each value among increasing ``edges`` (K + 1 for K bins); values beyond the
+    edges go to the outermost bins."""
+    edges = np.asarray(edges, float)
+    return np.clip(np.searchsorted(edges, np.asarray(values, float), side="right") - 1, 0, len(edges) - 2)
+
+
+def signal_magnitude(mag, background_rms) -> np.ndarray:
+    """A stamp's (predicted) magnitude against its noise, ``mag + 2.5 log10(background_rms)``: it falls by
+    one where the flux over the noise rms rises 2.5×. The third axis of the error calibration: on every
+    instrument and at every depth, a faint galaxy has a large value, a bright one a small value.
+
+    Parameters
+    ----------
+    mag : (N,) float array
+        AB magnitudes (non-finite ones count as faint).
+    background_rms : (N,) float array, e-/s per pixel
+    """
+    mag = np.nan_to_num(np.asarray(mag, float), nan=99.0, posinf=99.0, neginf=-99.0)
+    return mag + 2.5 * np.log10(np.clip(np.nan_to_num(np.asarray(background_rms, float)), 1e-12, None))
+
+
 def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the calibration cell of each stamp along the rms and FWHM axes (values beyond the edges
     go to the outermost cells).
@@ -115,22 +138,22 @@ def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> t
     -------
     (N,) int array, (N,) int array
     """
-    def index(values, edges):
-        edges = np.asarray(edges, float)
-        return np.clip(np.searchsorted(edges, np.asarray(values, float), side="right") - 1, 0, len(edges) - 2)
-
-    return index(background_rms, rms_edges), index(psf_fwhm_arcsec, fwhm_edges)
+    return bin_index(background_rms, rms_edges), bin_index(psf_fwhm_arcsec, fwhm_edges)
 
 
-def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec) -> dict:
+def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec, predicted_mag=None) -> dict:
     """Each stamp's error factors from a model card's ``sigma_scale_cells``.
 
     Parameters
     ----------
     cells : dict
-        ``background_rms_edges``, ``psf_fwhm_arcsec_edges`` and ``scales`` (parameter name -> K×L table).
+        ``background_rms_edges``, ``psf_fwhm_arcsec_edges`` and ``scales`` (parameter name -> K×L table);
+        cards since the signal axis also ``signal_edges`` and ``signal_scales`` (parameter name -> M
+        factors along :func:`signal_magnitude`), which multiply the cell's.
     background_rms, psf_fwhm_arcsec : (N,) float arrays
         The stamps' conditions (a non-finite rms goes to the lowest cell).
+    predicted_mag : (N,) float array, optional
+        The model's magnitudes of the stamps, for the signal axis (required where the card has one).
 
     Returns
     -------
@@ -139,4 +162,10 @@ def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec) -> dict:
     rms = np.nan_to_num(np.asarray(background_rms, float), nan=0.0)
     fwhm = np.broadcast_to(np.asarray(psf_fwhm_arcsec, float), rms.shape)
     a, b = condition_cells(rms, fwhm, cells["background_rms_edges"], cells["psf_fwhm_arcsec_edges"])
-    return {p: np.asarray(table)[a, b] for p, table in cells["scales"].items()}
+    scales = {p: np.asarray(table)[a, b] for p, table in cells["scales"].items()}
+    if "signal_edges" in cells:
+        if predicted_mag is None:
+            raise ValueError("this calibration has a signal axis: give the predicted magnitudes")
+        k = bin_index(signal_magnitude(predicted_mag, rms), cells["signal_edges"])
+        scales = {p: v * np.asarray(cells["signal_scales"][p])[k] for p, v in scales.items()}
+    return scales

@@ -193,7 +193,7 @@ class Predictor:
                 outs.append((self.net(batch, vectors[i:i + batch_size]) if self.conditioned
                              else self.net(batch)).float())
         out = torch.cat(outs).numpy() if outs else np.zeros((0, task.n_outputs), np.float32)
-        scales = self._sigma_scales(conditions, len(out))
+        scales = self._sigma_scales(conditions, out)
         result = {}
         for part, _, o0 in task.regression_parts:
             t = part.n_targets
@@ -206,15 +206,17 @@ class Predictor:
             result.update({f"p_{name}": probs[:, k] for k, name in enumerate(task.classes)})
         return result
 
-    def _sigma_scales(self, conditions: Conditions | None, n: int) -> dict:
-        """The error factors of each head: the card's, per stamp from its calibration cell where it has cells."""
+    def _sigma_scales(self, conditions: Conditions | None, out: np.ndarray) -> dict:
+        """The error factors of each head: the card's, per stamp from its calibration cell (and signal bin,
+        from the predicted magnitude in ``out``) where it has cells."""
         task, card = self.task, self.card
         if not task.parts:
             return {task.name: card.get("sigma_scale")}
         flat = dict(card.get("sigma_scale") or {})
         if card.get("sigma_scale_cells") and conditions is not None:
             flat.update(cell_sigma_scale(card["sigma_scale_cells"], conditions.background_rms,
-                                         conditions.psf_fwhm_arcsec(self.pixel_scale_arcsec)))
+                                         conditions.psf_fwhm_arcsec(self.pixel_scale_arcsec),
+                                         task.predicted_magnitude(out)))
         return {part.name: {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith(f"{part.name}.")}
                 for part, _, _ in task.parts}
 

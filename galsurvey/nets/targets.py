@@ -327,6 +327,14 @@ class Task:
         """Index of the first class logit in the outputs."""
         return sum(2 * part.n_targets for part, _, _ in self.regression_parts)
 
+    def predicted_magnitude(self, outputs: np.ndarray) -> np.ndarray:
+        """(N,) the magnitude that the first regression head (the single Sérsic's, for a one-pass task)
+        predicts from the raw ``outputs`` (N, n_outputs)."""
+        part, _, o0 = self.regression_parts[0]
+        t = part.n_targets
+        means = np.asarray(outputs[:, o0:o0 + t], np.float32)
+        return part.decode(means, np.zeros_like(means))["mag"]
+
 
 def encode_survey(truth) -> np.ndarray:
     """(N, 16) normalized targets of a cutout set: the single-Sérsic targets (columns 0-5) of its sersic

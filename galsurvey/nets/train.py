@@ -32,7 +32,7 @@ from ..io.stamps import open_stamps
 from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network, is_conditioned
 from .augment import dihedral
-from .conditions import cell_sigma_scale, condition_cells, condition_vectors
+from .conditions import bin_index, cell_sigma_scale, condition_cells, condition_vectors, signal_magnitude
 from .device import autocast, set_threads, use_bf16
 from .domain import TrainingDomain
 from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
@@ -49,6 +49,9 @@ _DESCRIPTION = {
 #: Cells of the per-condition error calibration: ranges of background rms and of PSF FWHM.
 CALIBRATION_NOISE_BINS = 4
 CALIBRATION_FWHM_BINS = 3
+#: ... and ranges of the predicted magnitude against the noise (conditions.signal_magnitude), fitted in turn.
+CALIBRATION_SIGNAL_BINS = 5
+CALIBRATION_ROUNDS = 2
 #: Fewest stamps of a head in a cell for the cell to get its own factors.
 MIN_CALIBRATION_STAMPS = 50
 CHECKPOINT = "checkpoint.pt"
@@ -344,25 +347,47 @@ def calibrate_sigmas(outputs: torch.Tensor, data: TrainingSet, task: Task, rows_
             for p, err, sigma in _errors_and_sigmas(outputs, data, task, rows_of=rows_of)}
 
 
+def _factors_per_bin(outputs, data: TrainingSet, task: Task, sigma_scale: dict, index: np.ndarray, n_bins: int,
+                     fallback: dict) -> dict:
+    """Per parameter, the further factor of each bin of ``index`` that makes ±1σ (already scaled by
+    ``sigma_scale``) hold 68.27% of the truths there; a bin with fewer than :data:`MIN_CALIBRATION_STAMPS`
+    stamps of a head takes ``fallback``."""
+    factors = {p: np.array([float(fallback[p])] * n_bins) for p in fallback}
+    for k in range(n_bins):
+        for p, err, sigma in _errors_and_sigmas(outputs, data, task, sigma_scale, rows_of=index == k):
+            if len(err) >= MIN_CALIBRATION_STAMPS:
+                factors[p][k] = np.quantile(np.abs(err) / sigma, 0.6827)
+    return factors
+
+
 def calibrate_sigmas_per_condition(outputs: torch.Tensor, data: TrainingSet, task: Task, overall: dict) -> dict:
-    """The error factors per cell of background rms and PSF FWHM: the model card's ``sigma_scale_cells``.
+    """The error factors per cell of background rms and PSF FWHM, and along the signal: the model card's
+    ``sigma_scale_cells``.
 
     The cells split the (validation) stamps into :data:`CALIBRATION_NOISE_BINS` equal-count ranges of rms
-    and :data:`CALIBRATION_FWHM_BINS` of FWHM. A cell with fewer than :data:`MIN_CALIBRATION_STAMPS`
-    stamps of a head takes that head's overall factors (``overall``)."""
+    and :data:`CALIBRATION_FWHM_BINS` of FWHM; the signal axis into :data:`CALIBRATION_SIGNAL_BINS`
+    equal-count ranges of :func:`~galsurvey.nets.conditions.signal_magnitude` of the predicted magnitude (so
+    that bright galaxies do not carry the faint ones' wider factors). A stamp's factor is its cell's times
+    its signal bin's, fitted in turn (:data:`CALIBRATION_ROUNDS`). A cell with fewer than
+    :data:`MIN_CALIBRATION_STAMPS` stamps of a head takes that head's overall factors (``overall``), a
+    signal bin 1."""
     rms_edges = np.quantile(data.background_rms, np.linspace(0, 1, CALIBRATION_NOISE_BINS + 1))
     fwhm_edges = np.quantile(data.psf_fwhm_arcsec, np.linspace(0, 1, CALIBRATION_FWHM_BINS + 1))
     i_rms, i_fwhm = condition_cells(data.background_rms, data.psf_fwhm_arcsec, rms_edges, fwhm_edges)
-    scales = {p: np.zeros((len(rms_edges) - 1, len(fwhm_edges) - 1)) for p in overall}
-    for a in range(len(rms_edges) - 1):
-        for b in range(len(fwhm_edges) - 1):
-            rows = (i_rms == a) & (i_fwhm == b)
-            cell = {p: float(np.quantile(np.abs(err) / sigma, 0.6827)) if len(err) >= MIN_CALIBRATION_STAMPS
-                    else None for p, err, sigma in _errors_and_sigmas(outputs, data, task, rows_of=rows)}
-            for p in overall:
-                scales[p][a, b] = cell.get(p) or overall[p]
+    n_fwhm = len(fwhm_edges) - 1
+    cell, n_cells = i_rms * n_fwhm + i_fwhm, (len(rms_edges) - 1) * n_fwhm
+    signal = signal_magnitude(task.predicted_magnitude(outputs.numpy()), data.background_rms)
+    signal_edges = np.quantile(signal, np.linspace(0, 1, CALIBRATION_SIGNAL_BINS + 1))
+    i_signal = bin_index(signal, signal_edges)
+    along_signal = {p: np.ones(CALIBRATION_SIGNAL_BINS) for p in overall}
+    for _ in range(CALIBRATION_ROUNDS):
+        per_cell = _factors_per_bin(outputs, data, task, {p: f[i_signal] for p, f in along_signal.items()},
+                                    cell, n_cells, overall)
+        along_signal = _factors_per_bin(outputs, data, task, {p: f[cell] for p, f in per_cell.items()},
+                                        i_signal, CALIBRATION_SIGNAL_BINS, dict.fromkeys(overall, 1.0))
     return {"background_rms_edges": rms_edges.tolist(), "psf_fwhm_arcsec_edges": fwhm_edges.tolist(),
-            "scales": {p: v.tolist() for p, v in scales.items()}}
+            "scales": {p: f.reshape(-1, n_fwhm).tolist() for p, f in per_cell.items()},
+            "signal_edges": signal_edges.tolist(), "signal_scales": {p: f.tolist() for p, f in along_signal.items()}}
 
 
 def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) -> float:
@@ -453,6 +478,8 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     class_weights = _class_weights(train_set.labels, len(task.classes)) if task.classes else None
 
     net = _network(config, task).to(memory_format=torch.channels_last)
+    if config.init_from and not (resume and checkpoint_path.exists()):
+        _load_initial_weights(net, base_dir / config.init_from, config, task)
     steps_per_epoch = -(-len(train_set.images) // config.batch_size)
     opt, sched = _optimizer(config, net, steps_per_epoch * config.epochs)
     start_epoch, history, elapsed = 0, [], 0.0
@@ -513,7 +540,23 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     if last_epoch < config.epochs:
         return None
 
-    return _export(net, config, task, history, train_set, val_set, out_dir, elapsed, bf16)
+    init_sha256 = sha256_file(base_dir / config.init_from / WEIGHTS) if config.init_from else None
+    return _export(net, config, task, history, train_set, val_set, out_dir, elapsed, bf16, init_sha256)
+
+
+def _load_initial_weights(net, model_dir: Path, config: TrainingConfig, task: Task) -> None:
+    """Start ``net`` from the weights of ``model_dir`` (``training.init_from``), which must be a model of the
+    same task and architecture."""
+    card_path, weights = model_dir / CARD, model_dir / WEIGHTS
+    if not (card_path.is_file() and weights.is_file()):
+        raise InputError(f"training.init_from: {model_dir} holds no {WEIGHTS} and {CARD}; give a model directory "
+                         f"made by galsurvey train")
+    card = json.loads(card_path.read_text())
+    if card.get("task") != task.name or card.get("architecture_kwargs") != _architecture_kwargs(config, task):
+        raise InputError(f"training.init_from: {model_dir} is a {card.get('task')} model of another architecture; "
+                         f"start from a {task.name} {config.architecture} of the same width and stem_stride")
+    state = torch.load(weights, weights_only=True)
+    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
 
 
 def _check_compatible(a: dict, b: dict) -> None:
@@ -523,7 +566,7 @@ def _check_compatible(a: dict, b: dict) -> None:
 
 
 def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path, elapsed: float,
-            bf16: bool) -> TrainResult:
+            bf16: bool, init_sha256: str | None = None) -> TrainResult:
     weights = out_dir / WEIGHTS
     state = {k: v.to(torch.bfloat16) if v.is_floating_point() else v for k, v in net.state_dict().items()}
     _save_atomic(state, weights)
@@ -536,7 +579,8 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
     cells, per_stamp_scale = None, sigma_scale
     if task.parts:  # calibrated per condition: each stamp's factors are its cell's
         cells = calibrate_sigmas_per_condition(outputs, val_set, task, sigma_scale)
-        per_stamp_scale = cell_sigma_scale(cells, val_set.background_rms, val_set.psf_fwhm_arcsec)
+        per_stamp_scale = cell_sigma_scale(cells, val_set.background_rms, val_set.psf_fwhm_arcsec,
+                                           task.predicted_magnitude(outputs.numpy()))
     shipped_metrics = validation_metrics(outputs, val_set, task, per_stamp_scale, temperature or 1.0)
     inst = train_set.attrs["instrument"]
     if task.parts:  # per stamp; the extreme 0.5% (edge cutouts, blends) do not widen the domain
@@ -564,6 +608,7 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
         "instrument": inst,
         "noise": train_set.attrs["noise"],
         "training_config": dataclasses.asdict(config),
+        **({"init_from_sha256": init_sha256} if init_sha256 else {}),
         "data": {"train": {"seed": train_set.attrs["seed"], "n": int(train_set.has_targets.sum())},
                  "val": {"seed": val_set.attrs["seed"], "n": int(val_set.has_targets.sum())},
                  "class_train": train_set.class_stores, "class_val": val_set.class_stores},

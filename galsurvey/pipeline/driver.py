@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from distributed import as_completed
-from tqdm import tqdm
 
 from ..cluster import connect
 from ..config import PipelineConfig, load_config
@@ -22,6 +21,7 @@ from ..errors import InputError, OutputExistsError
 from ..io.catalog import SCHEMA_VERSION
 from ..io.cutouts import create_cutout_store
 from ..io.outputs import sha256_file
+from ..progress import Progress
 from ..report import write_report
 from .inputs import RunInputs, prepare_inputs
 from .tile import process_tile
@@ -192,7 +192,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     force_domain : bool
         Run although the PSF lies far outside the models' training domain (every object is flagged).
     progress : bool
-        Show a progress bar.
+        Show progress (a bar on a terminal, a line every few seconds in a log).
     report : bool
         Write report.html when the run is complete.
     echo : callable
@@ -235,7 +235,7 @@ def _run_tiles(client, todo, inputs: RunInputs, manifest: dict, outdir: Path, pr
     token = _fingerprint(inputs)[:12]
     tile_of = {client.submit(process_tile, tile, inputs, key=f"{tile.name}-{token}", pure=False): tile
                for tile in todo}
-    bar = tqdm(total=len(todo), unit="tile", disable=not progress, dynamic_ncols=True)
+    bar = Progress("run", len(todo), "tiles", enabled=progress)
     objects = 0
     try:
         for future in as_completed(list(tile_of)):
@@ -249,7 +249,6 @@ def _run_tiles(client, todo, inputs: RunInputs, manifest: dict, outdir: Path, pr
                 manifest["failed"][key] = f"{type(exc).__name__}: {exc}"
             future.release()
             _write_json(outdir / "manifest.json", manifest)
-            bar.update(1)
-            bar.set_postfix(objects=objects, failed=len(manifest["failed"]))
+            bar.update(1, objects=objects, failed=len(manifest["failed"]))
     finally:
         bar.close()

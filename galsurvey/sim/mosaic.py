@@ -273,7 +273,7 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
     overwrite : bool
         Replace existing outputs.
     progress : bool
-        Show a progress bar on stderr.
+        Show progress on stderr (a bar on a terminal, lines in a log).
 
     Returns
     -------
@@ -316,7 +316,7 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
             inside = (x + r >= x0 - 0.5) & (x - r < x1 + 0.5) & (y + r >= y0 - 0.5) & (y - r < y1 + 0.5)
             subset = {k: v[inside] for k, v in objects.items()}
             tasks.append(dask.delayed(_render_block)(writer, x0, y0, x1, y1, subset, config, noise, seed))
-        compute(tasks, workers, progress)
+        compute(tasks, workers, progress, "simulate mosaic")
         meta = {"galsurvey_version": __version__, "seed": seed, "nx": nx, "ny": ny, "mosaic": out.name,
                 "background_rms": noise.sigma, "config": config.to_dict()}
         write_table(objects, tmp_truth, schema=mosaic_truth_schema(), metadata=meta)

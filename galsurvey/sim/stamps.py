@@ -189,7 +189,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
     overwrite : bool
         Replace an existing ``out``.
     progress : bool
-        Show a progress bar on stderr.
+        Show progress on stderr (a bar on a terminal, lines in a log).
 
     Raises
     ------
@@ -239,7 +239,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
                                         {k: v[start:start + chunk] for k, v in params.items()}, config, seed)
             for start in range(0, n, chunk)
         ]
-        compute(tasks, workers, progress)
+        compute(tasks, workers, progress, "simulate stamps")
         truth = {"stamp_index": np.arange(n), "model": np.full(n, model),
                  **{k: v for k, v in params.items() if k not in ("dx", "dy")},
                  "flux": mag_to_flux(params["mag"], inst.zero_point),

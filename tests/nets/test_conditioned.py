@@ -69,6 +69,12 @@ def test_per_condition_error_factors_are_looked_up_by_cell():
              "scales": {"sersic.mag": [[1.0, 2.0], [3.0, 4.0]]}}
     got = cell_sigma_scale(cells, [0.001, 0.007, 0.5, np.nan], [0.15, 0.25, 0.25, 0.5])
     np.testing.assert_array_equal(got["sersic.mag"], [1.0, 4.0, 4.0, 2.0])  # beyond the edges: the outer cells
+    # the signal axis (predicted magnitude + 2.5 log10 rms) multiplies the cell's factor: bright stamps, 0.5
+    cells |= {"signal_edges": [-20.0, 15.0, 40.0], "signal_scales": {"sersic.mag": [0.5, 2.0]}}
+    got = cell_sigma_scale(cells, [0.001, 0.001], [0.15, 0.15], predicted_mag=[20.0, 24.0])
+    np.testing.assert_array_equal(got["sersic.mag"], [0.5, 2.0])  # 20 - 7.5 = 12.5 < 15 < 24 - 7.5
+    with pytest.raises(ValueError, match="predicted magnitudes"):
+        cell_sigma_scale(cells, [0.001], [0.15])
 
 
 @pytest.fixture(scope="module")
@@ -106,7 +112,8 @@ def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config)
     card = json.loads((tmp_path / "model" / "model_card.json").read_text())
     assert card["task"] == "survey" and card["pixel_scale_arcsec"] == 0.168
     assert 0.45 < card["domain"]["psf_fwhm_arcsec"][0] < card["domain"]["psf_fwhm_arcsec"][1] < 0.95
-    assert card["sigma_scale_cells"]["scales"]
+    assert card["sigma_scale_cells"]["scales"] and len(card["sigma_scale_cells"]["signal_scales"]["sersic.mag"]) == 5
+    _fine_tune(tmp_path, training, card)
     predictor = Predictor.load(tmp_path / "model")
     assert predictor.conditioned and predictor.pixel_scale_arcsec == 0.168
     # measure a FITS cube of that instrument's stamps with it (PSF given, noise estimated from the stamps).
@@ -122,3 +129,19 @@ def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config)
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     assert training.simulate_train == 48
+
+
+def _fine_tune(tmp_path, training, card):
+    """``training.init_from`` starts from a model's weights (recorded in the card) and refuses another
+    architecture."""
+    import dataclasses
+
+    from galsurvey.nets.train import train
+
+    tuned = dataclasses.replace(training, simulate_train=0, simulate_val=0, init_from="model", learning_rate=1e-6)
+    train(tuned, tmp_path / "tuned", base_dir=tmp_path, progress=False)
+    tuned_card = json.loads((tmp_path / "tuned" / "model_card.json").read_text())
+    assert tuned_card["init_from_sha256"] == card["sha256"]
+    assert tuned_card["history"][0]["loss"] == pytest.approx(card["validation"]["loss"], abs=0.05)
+    with pytest.raises(InputError, match="another architecture"):
+        train(dataclasses.replace(tuned, width=16), tmp_path / "wide", base_dir=tmp_path, progress=False)
