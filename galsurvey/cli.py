@@ -254,9 +254,9 @@ def _hdu(value: str | None):
 
 
 @cli.command("run")
-@click.argument("mosaic", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("mosaics", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--outdir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="Output directory (default: <mosaic stem>_galsurvey beside the mosaic).")
+              help="Output directory (default: <mosaic or survey file stem>_galsurvey beside it).")
 @click.option("--weight", type=click.Path(dir_okay=False, path_type=Path), help="Inverse-variance weight map.")
 @click.option("--rms", type=click.Path(dir_okay=False, path_type=Path), help="Background rms map (e-/s).")
 @click.option("--psf", type=click.Path(dir_okay=False, path_type=Path),
@@ -279,11 +279,15 @@ def _hdu(value: str | None):
 @_BD_MODEL
 @_FORCE_DOMAIN
 @_QUIET
-def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_path, scheduler, cluster, dry_run,
+def run_cmd(mosaics, outdir, weight, rms, psf, zero_point, hdu, baseline, config_path, scheduler, cluster, dry_run,
             workers, resume, overwrite, model_dir, bd_model_dir, force_domain, quiet):
-    """Detect, measure and fit every source of MOSAIC into a Parquet catalog (see docs/pipeline.md).
+    """Detect, measure and fit every source of a mosaic into a Parquet catalog (see docs/pipeline.md).
 
-    Exit status: 0 complete, 2 bad input, 3 incomplete (some tiles failed: fix and rerun with --resume).
+    MOSAICS is one FITS mosaic, several (one field each), or a survey file (YAML: per field its mosaic,
+    weight or rms map, PSF, zero point, HDU), run in one graph into one catalog with the overlaps resolved.
+
+    Exit status: 0 complete, 2 bad input, 3 incomplete (some tiles failed or fields were skipped: fix and
+    rerun with --resume).
     """
     from .pipeline import EXIT_INCOMPLETE, run
 
@@ -294,13 +298,18 @@ def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_
             raise click.UsageError("--dry-run prints a batch job script: give --cluster slurm or --cluster pbs")
         click.echo(job_script(cluster, load_config(config_path).cluster), nl=False)
         return
+    first = mosaics[0]
+    survey = len(mosaics) > 1 or first.suffix in (".yaml", ".yml")
     if outdir is None:
-        stem = mosaic.name[:-5] if mosaic.name.endswith(".fits") else mosaic.stem
-        outdir = mosaic.with_name(f"{stem}_galsurvey")
-    result = run(mosaic, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=_hdu(hdu),
-                 baseline=baseline, config=load_config(config_path), scheduler=scheduler, cluster=cluster,
-                 workers=workers, resume=resume, overwrite=overwrite, model_dir=model_dir, bd_model_dir=bd_model_dir,
-                 force_domain=force_domain, progress=not quiet, echo=click.echo)
+        stem = first.name[:-5] if first.name.endswith(".fits") else first.stem
+        outdir = first.with_name(f"{stem}_galsurvey")
+    options = dict(baseline=baseline, config=load_config(config_path), scheduler=scheduler, cluster=cluster,
+                   workers=workers, resume=resume, overwrite=overwrite, model_dir=model_dir,
+                   bd_model_dir=bd_model_dir, force_domain=force_domain, progress=not quiet, echo=click.echo)
+    if survey:
+        _run_survey(mosaics, outdir, (weight, rms, psf, zero_point, hdu), options)
+        return
+    result = run(first, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=_hdu(hdu), **options)
     done = result.n_tiles - len(result.failed)
     click.echo(f"{result.n_objects} objects in {done}/{result.n_tiles} tiles"
                + (f" ({result.skipped} from the previous run)" if result.skipped else "")
@@ -313,6 +322,49 @@ def run_cmd(mosaic, outdir, weight, rms, psf, zero_point, hdu, baseline, config_
         click.echo(f"galsurvey: run incomplete ({len(result.failed)} tiles failed); fix the cause and rerun with "
                    f"--resume", err=True)
         raise click.exceptions.Exit(EXIT_INCOMPLETE)
+
+
+def _run_survey(mosaics, outdir, per_mosaic, options) -> None:
+    """``galsurvey run`` of several mosaics or a survey file."""
+    from .pipeline import EXIT_INCOMPLETE
+    from .pipeline.survey import fields_of_mosaics, load_survey, run_survey
+
+    if any(v is not None for v in per_mosaic):
+        raise click.UsageError("--weight, --rms, --psf, --zero-point and --hdu belong to one mosaic; give each "
+                               "field's in a survey file (docs/pipeline.md)")
+    if len(mosaics) == 1:
+        fields = load_survey(mosaics[0])
+    elif any(m.suffix in (".yaml", ".yml") for m in mosaics):
+        raise click.UsageError("give one survey file, or several mosaics, not both")
+    else:
+        fields = fields_of_mosaics(mosaics)
+    result = run_survey(fields, outdir, **options)
+    click.echo(f"{result.n_fields - len(result.skipped_fields)}/{result.n_fields} fields in {result.seconds:.1f} s"
+               + (f"; {result.n_objects} objects ({result.n_duplicates} duplicates in overlaps dropped), catalog "
+                  f"{result.catalog}" if result.catalog else ""))
+    for name, tiles in sorted(result.failed_tiles.items()):
+        for tile, reason in sorted(tiles.items()):
+            click.echo(f"galsurvey: field {name} tile {tile} failed: {reason}", err=True)
+    if not result.complete:
+        click.echo(f"galsurvey: survey incomplete ({len(result.skipped_fields)} fields skipped, "
+                   f"{sum(map(len, result.failed_tiles.values()))} tiles failed); no survey catalog yet: fix the "
+                   f"cause and rerun with --resume", err=True)
+        raise click.exceptions.Exit(EXIT_INCOMPLETE)
+
+
+@cli.group()
+def catalog():
+    """Convert and inspect the catalogs of galsurvey runs."""
+
+
+@catalog.command("hats")
+@click.argument("outdir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@_WORKERS
+def catalog_hats(outdir, workers):
+    """Write OUTDIR/catalog.hats, the HATS catalog of the run in OUTDIR (needs galsurvey[hats])."""
+    from .io.hats import write_hats
+
+    click.echo(f"wrote {write_hats(outdir, workers=workers or 1)}")
 
 
 @cli.command("demo")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,8 @@ __all__ = ["DEMO_MARKER", "DemoResult", "demo"]
 DEMO_MARKER = "galsurvey-demo.json"
 #: The demo mosaic's seed.
 DEMO_SEED = 2017
+#: Fraction of the measurable galaxies the demo fits classically (a handful on the 1024² mosaic).
+DEMO_BASELINE_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -44,8 +47,8 @@ class DemoResult:
 
 def demo(outdir="galsurvey-demo", *, size: int = 1024, workers: int | None = None, progress: bool = True,
          echo=print) -> DemoResult:
-    """Simulate a ``size``² mosaic in ``outdir``, run the pipeline on it (a sample of classical fits) and compare
-    the catalog with the truth.
+    """Simulate a ``size``² mosaic in ``outdir``, run the pipeline on it (classical fits of a quarter of the
+    galaxies in the measurement range) and compare the catalog with the truth.
 
     Parameters
     ----------
@@ -74,7 +77,10 @@ def demo(outdir="galsurvey-demo", *, size: int = 1024, workers: int | None = Non
     sim = simulate_mosaic(outdir / "mosaic.fits", size, size, seed=DEMO_SEED, noise_map="weight", overwrite=True,
                           progress=progress)
     echo(f"simulated {sim.path} ({sim.nx}x{sim.ny} px, {sim.n_objects} objects; truth {sim.truth_path})")
-    result = run(sim.path, outdir / "run", weight=sim.noise_map_path, baseline="sample", workers=workers,
+    config = PipelineConfig()
+    config = config.replace(run=dataclasses.replace(config.run, baseline="sample",
+                                                    baseline_fraction=DEMO_BASELINE_FRACTION))
+    result = run(sim.path, outdir / "run", config=config, weight=sim.noise_map_path, workers=workers,
                  overwrite=True, progress=progress, echo=echo)
     accuracy = mosaic_accuracy(pd.read_parquet(result.catalog), pd.read_parquet(sim.truth_path), sim.nx, sim.ny,
                                pixel_scale_arcsec=PipelineConfig().instrument.pixel_scale_arcsec)

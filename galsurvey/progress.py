@@ -39,17 +39,19 @@ class Progress:
         Where to write (default: stderr).
     interval : float
         Seconds between lines in a log.
+    bar : bool
+        Draw a bar on a terminal (False: lines there too, e.g. from inside Dask workers beside the driver's bar).
     """
 
     def __init__(self, label: str, total: int, unit: str, *, enabled: bool = True, stream=None,
-                 interval: float = LOG_INTERVAL_S):
+                 interval: float = LOG_INTERVAL_S, bar: bool = True):
         self.label, self.total, self.unit, self.interval = label, total, unit, interval
         self.stream = stream or sys.stderr
-        self.done, self.extra = 0, {}
+        self.done, self.extra, self._shown = 0, {}, None
         self.enabled = enabled
         self._t0 = self._last = time.perf_counter()
         self._bar = None
-        if enabled and getattr(self.stream, "isatty", lambda: False)():
+        if enabled and bar and getattr(self.stream, "isatty", lambda: False)():
             self._bar = tqdm(total=total, desc=label, unit=unit.rstrip("s") or unit, file=self.stream,
                              dynamic_ncols=True)
 
@@ -73,17 +75,19 @@ class Progress:
         extra = "".join(f", {v} {k.replace('_', ' ')}" for k, v in self.extra.items())
         left = (f", {(self.total - self.done) / rate / 60:.1f} min left" if 0 < self.done < self.total
                 else f", {elapsed:.0f} s" if self.done >= self.total else "")
-        return f"{self.label}: {self.done}/{self.total} {self.unit}{extra}, {rate:.2f} {self.unit}/s{left}"
+        speed = f"{rate:.2f} {self.unit}/s" if rate >= 0.1 else f"{60 * rate:.2f} {self.unit}/min"
+        return f"{self.label}: {self.done}/{self.total} {self.unit}{extra}, {speed}{left}"
 
     def _write(self) -> None:
         self._last = time.perf_counter()
+        self._shown = (self.done, dict(self.extra))
         print(self.line(), file=self.stream, flush=True)
 
     def close(self) -> None:
         """End the bar, or write the final line."""
         if self._bar is not None:
             self._bar.close()
-        elif self.enabled:
+        elif self.enabled and self._shown != (self.done, self.extra):  # not the line just written again
             self._write()
         self.enabled = False
 

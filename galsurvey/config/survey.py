@@ -82,7 +82,8 @@ class RunConfig:
     baseline: str = "none"
     """Classical fit for ``none``, a ``sample`` or ``all`` of the objects."""
     baseline_fraction: float = 0.05
-    """Fraction of objects fitted with ``baseline: sample``."""
+    """Fraction of the objects in the measurement range (``mag_kron`` within ``sersic.mag_range`` ± 0.5, no
+    RANGE flag) fitted with ``baseline: sample``."""
     baseline_seed: int = 0
     """Seed of the baseline sample (a hash of seed and object id, so independent of tiling)."""
     fit_time_limit_s: float = 60.0

@@ -29,7 +29,8 @@ from ..conventions import CLASSES, SERSIC_PARAMETERS
 from .tables import Column, write_table
 
 __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_DISK", "ID_SHIFT", "NO_GALAXY",
-           "RANGE_MARGIN_MAG", "SCHEMA_NAME", "SCHEMA_VERSION", "CatalogFlag", "CnnFlag", "catalog_schema",
+           "RANGE_MARGIN_MAG", "SCHEMA_NAME", "SCHEMA_VERSION", "SURVEY_COLUMNS", "CatalogFlag", "CnnFlag",
+           "catalog_schema", "survey_catalog_schema",
            "galaxy_rows", "measure_schema", "part_name", "schema_markdown", "schema_yaml", "write_catalog_part"]
 
 SCHEMA_NAME = "galsurvey-catalog"
@@ -264,6 +265,26 @@ def catalog_schema() -> list[Column]:
             c.description += " (null where not fitted)"
     flags = "; ".join(f"{bit} = {text}" for bit, text in CATALOG_FLAGS.items())
     return _with_ucds([*_DETECTION, *measured, Column("flags", "", f"bit flags: {flags}", "int32")])
+
+
+#: The columns a survey catalog (several fields, ``galsurvey run survey.yaml``) adds after the catalog's.
+SURVEY_COLUMNS = [
+    Column("field", "", "name of the field (mosaic) the row comes from", "string", "meta.id;obs.field"),
+    Column("field_index", "", "index of the field in the survey file, 0-based", "int32", "meta.id.part"),
+    Column("survey_object_id", "", "identifier, unique in the survey: field_index * 2**44 + object_id",
+           "int64", "meta.id;meta.main"),
+    Column("edge_distance_px", "pixel", "distance of the centroid from the nearest edge of its field's mosaic "
+           "(the owner rule keeps the detection farthest from its edge)", "float64", "pos.distance;instr.det"),
+    Column("duplicate_field", "", "field of another detection of the same object in an overlap, dropped by the "
+           "owner rule (null: none)", "string", "meta.id;obs.field"),
+    Column("duplicate_object_id", "", "survey_object_id of that dropped detection (null: none)", "int64",
+           "meta.id.cross"),
+]
+
+
+def survey_catalog_schema() -> list[Column]:
+    """Every column of a survey catalog: :func:`catalog_schema`'s, then :data:`SURVEY_COLUMNS`."""
+    return [*catalog_schema(), *SURVEY_COLUMNS]
 
 
 def part_name(tile_index: int) -> str:

@@ -49,6 +49,21 @@ def detection_columns(tile, inputs: RunInputs, rows: dict, x, y, object_ids, cut
     }
 
 
+def in_measurement_range(mag_kron, mag_range: tuple[float, float]) -> np.ndarray:
+    """(N,) bool: ``mag_kron`` within the magnitudes the CNN was trained on, ± :data:`RANGE_MARGIN_MAG` (the
+    sources without :attr:`CatalogFlag.RANGE`; the ones ``run.baseline: sample`` draws from).
+
+    Parameters
+    ----------
+    mag_kron : (N,) float array
+    mag_range : (float, float)
+        ``sersic.mag_range``.
+    """
+    lo, hi = mag_range
+    with np.errstate(invalid="ignore"):
+        return (np.asarray(mag_kron) >= lo - RANGE_MARGIN_MAG) & (np.asarray(mag_kron) <= hi + RANGE_MARGIN_MAG)
+
+
 def catalog_flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int], tile, columns: dict,
            mag_range: tuple[float, float]) -> np.ndarray:
     """The ``flags`` bits (:class:`~galsurvey.io.catalog.CatalogFlag`) of a tile's sources.
@@ -86,10 +101,7 @@ def catalog_flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int]
         cut_y = (sy.start == 0 and ry0 > 0) or (sy.stop == h and ry1 < tile.ny)
         if cut_x or cut_y:
             flags[k] |= CatalogFlag.CUT
-    lo, hi = mag_range
-    with np.errstate(invalid="ignore"):
-        inside = (columns["mag_kron"] >= lo - RANGE_MARGIN_MAG) & (columns["mag_kron"] <= hi + RANGE_MARGIN_MAG)
-    flags |= np.where(inside, 0, CatalogFlag.RANGE)
+    flags |= np.where(in_measurement_range(columns["mag_kron"], mag_range), 0, CatalogFlag.RANGE)
     flags |= np.where((columns["fit_status"] == "timed_out") | (columns["fit_bd_status"] == "timed_out"),
                       CatalogFlag.TIMEOUT, 0)
     flags |= np.where(columns["class"] == "star", CatalogFlag.STAR, 0)

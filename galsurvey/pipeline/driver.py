@@ -20,6 +20,7 @@ from ..detect.tiles import Tile, make_tiles
 from ..errors import InputError, OutputExistsError
 from ..io.catalog import SCHEMA_VERSION
 from ..io.cutouts import create_cutout_store
+from ..io.hats import hats_available, write_hats
 from ..io.outputs import sha256_file
 from ..progress import Progress
 from ..report import write_report
@@ -214,13 +215,16 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     outdir = Path(outdir)
     inputs = prepare_inputs(mosaic_path, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=hdu,
                             config=config, model_dir=model_dir, bd_model_dir=bd_model_dir, force_domain=force_domain)
+    inputs = dataclasses.replace(inputs, progress=progress)
     t0 = time.perf_counter()
     manifest = _claim_outdir(outdir, inputs, resume=resume, overwrite=overwrite)
     tiles = _tiles_of(inputs)
     todo = [t for t in tiles if f"{t.index:05d}" not in manifest["completed"]]
     skipped = len(tiles) - len(todo)
     with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster, echo=echo) as client:
-        _run_tiles(client, todo, inputs, manifest, outdir, progress)
+        _run_tiles(client, [TileJob(inputs, todo, manifest, outdir)], progress)
+        if not manifest["failed"] and hats_available():
+            echo(f"wrote {write_hats(outdir, client=client)}")
     done = manifest["completed"].values()
     n_objects = sum(e["n_objects"] for e in done)
     report_path = None
@@ -230,25 +234,41 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
                      {int(k): v for k, v in manifest["failed"].items()}, skipped, report_path)
 
 
-def _run_tiles(client, todo, inputs: RunInputs, manifest: dict, outdir: Path, progress: bool) -> None:
-    """Submit the tiles, record each as it finishes (manifest.json), keep going past failed tiles."""
-    token = _fingerprint(inputs)[:12]
-    tile_of = {client.submit(process_tile, tile, inputs, key=f"{tile.name}-{token}", pure=False): tile
-               for tile in todo}
-    bar = Progress("run", len(todo), "tiles", enabled=progress)
-    objects = 0
+@dataclass
+class TileJob:
+    """The tiles of one mosaic still to do, with the manifest and output directory they are recorded in."""
+
+    inputs: RunInputs
+    todo: list
+    manifest: dict
+    outdir: Path
+
+
+def _run_tiles(client, jobs: list[TileJob], progress: bool) -> None:
+    """Submit the tiles of every job at once (one graph over all mosaics), record each as it finishes (its
+    mosaic's manifest.json), keep going past failed tiles."""
+    job_of = {}
+    for job in jobs:
+        token = _fingerprint(job.inputs)[:12]
+        for tile in job.todo:
+            future = client.submit(process_tile, tile, job.inputs, key=f"{tile.name}-{token}", pure=False)
+            job_of[future] = (job, tile)
+    bar = Progress("run", len(job_of), "tiles", enabled=progress)
+    objects = failed = 0
     try:
-        for future in as_completed(list(tile_of)):
-            key = f"{tile_of.pop(future).index:05d}"
+        for future in as_completed(list(job_of)):
+            job, tile = job_of.pop(future)
+            key = f"{tile.index:05d}"
             if future.status == "finished":
                 summary = future.result()
-                manifest["completed"][key] = dataclasses.asdict(summary)
+                job.manifest["completed"][key] = dataclasses.asdict(summary)
                 objects += summary.n_objects
             else:
                 exc = future.exception()
-                manifest["failed"][key] = f"{type(exc).__name__}: {exc}"
+                job.manifest["failed"][key] = f"{type(exc).__name__}: {exc}"
+                failed += 1
             future.release()
-            _write_json(outdir / "manifest.json", manifest)
-            bar.update(1, objects=objects, failed=len(manifest["failed"]))
+            _write_json(job.outdir / "manifest.json", job.manifest)
+            bar.update(1, objects=objects, failed=failed)
     finally:
         bar.close()

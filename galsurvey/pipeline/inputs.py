@@ -44,6 +44,8 @@ class RunInputs:
     outdir : pathlib.Path
     provenance : dict
         What run.json and every catalog part record (inputs, configuration, models).
+    progress : bool
+        Tile tasks print a line every few seconds while their classical fits run.
     """
 
     mosaic: MosaicImage
@@ -58,6 +60,7 @@ class RunInputs:
     bd_model_dir: str | None
     outdir: Path
     provenance: dict = field(default_factory=dict)
+    progress: bool = False
 
     @property
     def slots_per_tile(self) -> int:

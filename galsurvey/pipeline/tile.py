@@ -26,7 +26,8 @@ from ..io.outputs import sha256_file
 from ..io.stamp_inputs import StampInput
 from ..nets.device import set_threads
 from ..nets.predict import ModelSet
-from .columns import catalog_flags, detection_columns
+from ..progress import Progress
+from .columns import catalog_flags, detection_columns, in_measurement_range
 from .inputs import RunInputs, read_tile
 
 __all__ = ["TileError", "TileSummary", "process_tile"]
@@ -122,11 +123,11 @@ def process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     t["cutouts"] = time.perf_counter()
 
     columns = _cnn_columns(cutouts, object_ids, inputs)
+    columns.update(detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot))
     t["cnn"] = time.perf_counter()
-    columns.update(_fit_columns(cutouts, object_ids, columns, inputs))
+    columns.update(_fit_columns(cutouts, object_ids, columns, inputs, tile))
     t["fit"] = time.perf_counter()
 
-    columns.update(detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot))
     columns["flags"] = catalog_flags(rows, bboxes, cutouts, data.shape, tile, columns, cfg.sersic.mag_range)
     part = inputs.outdir / "catalog.parquet" / part_name(tile.index)
     write_catalog_part(columns, part, {**inputs.provenance, "tile": _tile_meta(tile)})
@@ -151,24 +152,58 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
     return infer(models, stamps, batch_size=inputs.config.run.batch_size).columns
 
 
-def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs) -> dict:
+def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs, tile: Tile) -> dict:
     """The fit_* columns: both classical fits for the galaxies in the baseline (not the stars), null for the
-    others."""
+    others. A ``sample`` draws only from the sources in the measurement range (``mag_kron``, no RANGE flag):
+    fainter ones take the longest to fit and compare with nothing."""
     run_cfg = inputs.config.run
     chosen = baseline_sample(object_ids, run_cfg.baseline, run_cfg.baseline_fraction, run_cfg.baseline_seed)
+    if run_cfg.baseline == "sample":
+        chosen &= in_measurement_range(cnn["mag_kron"], inputs.config.sersic.mag_range)
     galaxy = np.zeros(len(object_ids), bool)
     galaxy[galaxy_rows(cnn["cnn_flags"])] = True
     fittable = galaxy & np.isfinite(cutouts.background_rms)
     rows = np.flatnonzero(chosen & fittable)
-    fits = {"sersic": [], "bulge_disk": []}
-    for k in rows:
-        for model, results in fits.items():
-            results.append(shared_fitter(run_cfg.fit_time_limit_s).fit(
-                cutouts.images[k], model=model, mask=cutouts.masks[k] != 0, psf=inputs.psf,
-                background_rms=float(cutouts.background_rms[k]), zero_point=inputs.zero_point,
-                pixel_scale_arcsec=inputs.pixel_scale_arcsec, exposure_time_s=inputs.exposure_time_s))
-    cols = fit_columns(fits["sersic"], fits["bulge_disk"], len(object_ids), rows)
+    common = {"psf": inputs.psf, "zero_point": inputs.zero_point, "pixel_scale_arcsec": inputs.pixel_scale_arcsec,
+              "exposure_time_s": inputs.exposure_time_s}
+    jobs = [(model, cutouts.images[k], {**common, "mask": cutouts.masks[k] != 0,
+                                        "background_rms": float(cutouts.background_rms[k])})
+            for k in rows for model in FIT_MODELS]
+    results = _run_fits(jobs, run_cfg.fit_time_limit_s, f"{tile.name}: fit", inputs.progress)
+    cols = fit_columns(results[0::2], results[1::2], len(object_ids), rows)
     # Chosen galaxies that cannot be fitted (an empty stamp, no noise estimate) are failed fits; stars are not fitted.
     unfittable = np.flatnonzero(chosen & ~fittable & ((cnn["cnn_flags"] & CnnFlag.STAR) == 0))
     cols["fit_status"][unfittable] = cols["fit_bd_status"][unfittable] = "failed"
     return cols
+
+
+#: The classical fits of each baseline galaxy, in the order of their results.
+FIT_MODELS = ("sersic", "bulge_disk")
+#: Priority of the fit tasks over tiles waiting to start (a tile's fits finish before another tile is read).
+FIT_PRIORITY = 10
+
+
+def _fit_one(job, time_limit_s: float) -> dict:
+    model, image, kwargs = job
+    return shared_fitter(time_limit_s).fit(image, model=model, **kwargs)
+
+
+def _run_fits(jobs: list, time_limit_s: float, label: str, progress: bool) -> list[dict]:
+    """Run the fits: in a Dask worker as tasks of their own, so that one tile's fits spread over every worker
+    of the cluster (the tile task gives up its thread while it waits); elsewhere one after another. A line
+    every few seconds says how many are done (``label``)."""
+    try:
+        from distributed import get_worker, worker_client
+
+        get_worker()
+    except (ImportError, ValueError):
+        return [_fit_one(job, time_limit_s) for job in jobs]
+    if not jobs:
+        return []
+    from distributed import as_completed
+
+    with worker_client() as client, Progress(label, len(jobs), "fits", enabled=progress, bar=False) as shown:
+        futures = client.map(_fit_one, jobs, time_limit_s=time_limit_s, pure=False, priority=FIT_PRIORITY)
+        for _ in as_completed(futures):
+            shown.update(1)
+        return client.gather(futures)

@@ -9,7 +9,9 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 import zarr
+from astropy import units as u
 from astropy.io import fits
+from astropy.table import Table
 
 from galsurvey.cli import main
 from galsurvey.config import DetectionConfig
@@ -17,6 +19,7 @@ from galsurvey.conventions import STAMP_CENTER, wrap_pa_difference
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
 from galsurvey.io.catalog import SCHEMA_VERSION, CatalogFlag, catalog_schema
+from galsurvey.io.tables import read_table, read_table_metadata
 from galsurvey.sim.mosaic import simulate_mosaic
 from galsurvey.sim.stamps import render_stamp
 
@@ -100,13 +103,49 @@ def test_schema_units_and_provenance(scheduler_run):
                                    "string": "string"}[col.dtype]
         assert field.metadata[b"unit"].decode() == col.unit
         assert field.metadata[b"description"].decode() == col.description
-    meta = {k.decode(): json.loads(v) for k, v in schema.metadata.items()}
+        assert field.metadata[b"ucd"].decode() == col.ucd
+    meta = read_table_metadata(parts[0])
     assert meta["schema_version"] == SCHEMA_VERSION and meta["galsurvey_version"]
     assert len(meta["model_sha256"]) == 64 and meta["input"]["mosaic"]["path"].endswith("sky.fits")
     assert meta["config"]["run"]["tile_size_px"] == TILE
     # The dataset reads whole with pyarrow.dataset too; without a baseline every fit_* is null.
     table = ds.dataset(scheduler_run / "catalog.parquet").to_table().to_pandas()
     assert len(table) > 100 and table.fit_status.isna().all() and table.fit_mag.isna().all()
+    # ... and with astropy, units and UCDs included (a part with Table.read, the whole with read_table).
+    part = Table.read(parts[0])
+    assert part["cnn_re"].unit == u.arcsec and part["ra"].meta["ucd"] == "pos.eq.ra;meta.main"
+    whole = read_table(scheduler_run / "catalog.parquet")
+    assert len(whole) == len(table) and whole["fit_status"].mask.all() and whole["x"].unit == u.pix
+
+
+def test_hats_catalog_opens_in_lsdb_for_cone_searches_and_crossmatches(sky, scheduler_run):
+    """catalog.hats (written by run where galsurvey[hats] is installed) holds every row with its units; a cone
+    search gives the rows of the flat catalog within the radius, a cross-match the truth's counterparts."""
+    lsdb = pytest.importorskip("lsdb")
+    from astropy.coordinates import SkyCoord
+
+    _, sim, _ = sky
+    flat = pd.read_parquet(scheduler_run / "catalog.parquet")
+    hats = lsdb.read_hats(scheduler_run / "catalog.hats")
+    rows = hats.compute()
+    assert len(rows) == len(flat) and set(rows.object_id) == set(flat.object_id)
+    common = pq.read_schema(scheduler_run / "catalog.hats" / "dataset" / "_common_metadata")
+    assert common.field("cnn_re").metadata[b"unit"] == b"arcsec" and b"model_sha256" in common.metadata
+    assert json.loads(common.metadata[b"schema_version"]) == SCHEMA_VERSION
+
+    centre = flat.iloc[len(flat) // 2]
+    radius = 10.0  # arcsec
+    cone = hats.cone_search(centre.ra, centre.dec, radius).compute()
+    sep = SkyCoord(flat.ra, flat.dec, unit="deg").separation(SkyCoord(centre.ra, centre.dec, unit="deg")).arcsec
+    assert set(cone.object_id) == set(flat.object_id[sep < radius]) and len(cone) > 1
+
+    truth = pd.read_parquet(sim.truth_path)
+    truth_hats = lsdb.from_dataframe(truth[["object_id", "ra", "dec", "mag"]], ra_column="ra", dec_column="dec")
+    matched = hats.crossmatch(truth_hats, radius_arcsec=0.15, n_neighbors=1, suffixes=("_cat", "_truth")).compute()
+    pairs = set(zip(matched.object_id_cat, matched.object_id_truth, strict=True))
+    found = match_catalog(flat, truth[isolated_galaxies(truth, sim.nx, sim.ny, pixel_scale_arcsec=0.06)])
+    expected = {(int(r.object_id_det), int(r.object_id)) for r in found[found.matched].itertuples()}
+    assert len(expected) >= 20 and expected <= pairs
 
 
 def test_cutouts_are_centred_and_readable_with_zarr(scheduler_run):

@@ -1,0 +1,105 @@
+"""The catalog partitioned on the sky: ``OUTDIR/catalog.hats/``, a HATS catalog for LSDB and its kin.
+
+HATS (Hierarchical Adaptive Tiling Scheme) splits a catalog into HEALPix pixels of adaptive
+order, so that ``lsdb.read_hats("OUTDIR/catalog.hats")`` opens billions of rows lazily with Dask,
+and cone searches and cross-matches read only the pixels they need. It is made with
+``hats-import`` from the run's Parquet parts (``catalog.parquet/``), on the run's own Dask
+cluster; its columns keep their units, descriptions and UCDs (the Parquet field metadata of the
+parts), and its ``hats.properties`` names galsurvey, the schema version and the models.
+
+The libraries are the optional extra ``galsurvey[hats]``. With it installed ``galsurvey run``
+writes ``catalog.hats/`` after the tiles; ``galsurvey catalog hats OUTDIR`` converts an existing
+run.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+from ..errors import InputError
+from .catalog import SCHEMA_NAME, SCHEMA_VERSION
+from .tables import read_table_metadata
+
+__all__ = ["HATS_DIR", "hats_available", "write_hats"]
+
+#: The HATS catalog's directory in a run's output directory.
+HATS_DIR = "catalog.hats"
+#: The HATS catalog's name (``obs_collection`` in its hats.properties).
+CATALOG_NAME = "galsurvey"
+#: Most rows in one HEALPix pixel of the catalog before hats-import splits it.
+PIXEL_THRESHOLD = 1_000_000
+
+
+def hats_available() -> bool:
+    """Whether the optional HATS libraries (``galsurvey[hats]``) are installed."""
+    try:
+        import hats_import  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
+               pixel_threshold: int = PIXEL_THRESHOLD, progress: bool = False) -> Path:
+    """Write ``outdir/catalog.hats/`` from the Parquet parts of the run in ``outdir``.
+
+    The catalog is built under a hidden name and renamed into place; a previous one is replaced.
+
+    Parameters
+    ----------
+    outdir : path-like
+        A ``galsurvey run`` output directory (with ``catalog.parquet/``).
+    client : distributed.Client, optional
+        The Dask cluster to build it on (default: a local one of ``workers`` processes).
+    workers : int
+        Worker processes of the local cluster when no ``client`` is given.
+    pixel_threshold : int
+        Most rows in one HEALPix pixel.
+    progress : bool
+        Show hats-import's progress.
+
+    Returns
+    -------
+    Path
+        The HATS catalog's directory.
+
+    Raises
+    ------
+    InputError
+        If the HATS libraries are missing, or ``outdir`` holds no catalog parts or parts without sky positions.
+    """
+    if not hats_available():
+        raise InputError("writing a HATS catalog needs the optional libraries: pip install 'galsurvey[hats]'")
+    from hats_import.catalog.arguments import ImportArguments
+    from hats_import.pipeline import pipeline, pipeline_with_client
+
+    outdir = Path(outdir)
+    parts = sorted(p for p in (outdir / "catalog.parquet").glob("part-*.parquet"))
+    if not parts:
+        raise InputError(f"{outdir} holds no catalog parts (catalog.parquet/part-*.parquet); give the output "
+                         f"directory of a galsurvey run")
+    meta = read_table_metadata(parts[0])
+    if meta.get("schema") != SCHEMA_NAME:
+        raise InputError(f"{parts[0]} is not a galsurvey catalog part")
+    build = outdir / ".hats-build"  # hats-import's output and scratch; the finished catalog is moved out
+    shutil.rmtree(build, ignore_errors=True)
+    args = ImportArguments(
+        output_path=build, output_artifact_name=CATALOG_NAME, input_file_list=[str(p) for p in parts],
+        file_reader="parquet", ra_column="ra", dec_column="dec", use_schema_file=str(parts[0]),
+        pixel_threshold=pixel_threshold, tmp_dir=build / "tmp", resume=False, dask_n_workers=workers,
+        progress_bar=progress, simple_progress_bar=True, addl_hats_properties={
+            "obs_title": "galsurvey catalog", "galsurvey_version": str(meta.get("galsurvey_version")),
+            "galsurvey_schema": f"{SCHEMA_NAME} v{SCHEMA_VERSION}",
+            "galsurvey_model_sha256": str(meta.get("model_sha256", "")),
+        })
+    if client is None:
+        pipeline(args)
+    else:
+        pipeline_with_client(args, client)
+    final = outdir / HATS_DIR
+    shutil.rmtree(final, ignore_errors=True)
+    os.replace(build / CATALOG_NAME, final)
+    shutil.rmtree(build, ignore_errors=True)
+    return final
