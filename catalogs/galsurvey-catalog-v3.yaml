@@ -510,3 +510,34 @@ columns:
   unit: ''
   ucd: meta.code.qual
   description: 'bit flags: 1 = cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked); 2 = cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid; 4 = neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them); 8 = deblended from a larger segment; 16 = segment larger than detection.deblend_max_area_px: not deblended; 32 = segment touches the edge of the region read for its tile (larger than the halo): may be cut; 64 = mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations); 128 = a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out); 256 = classified as a star (class = star): no galaxy parameters, not fitted; 512 = the cutout''s noise or the PSF lies outside the conditions the models were trained on (cnn_flags 8): the CNN''s numbers and errors are extrapolations'
+survey_columns:
+- name: field
+  dtype: string
+  unit: ''
+  ucd: meta.id;obs.field
+  description: name of the field (mosaic) the row comes from
+- name: field_index
+  dtype: int32
+  unit: ''
+  ucd: meta.id.part
+  description: index of the field in the survey file, 0-based
+- name: survey_object_id
+  dtype: int64
+  unit: ''
+  ucd: meta.id;meta.main
+  description: 'identifier, unique in the survey: field_index * 2**44 + object_id'
+- name: edge_distance_px
+  dtype: float64
+  unit: pixel
+  ucd: pos.distance;instr.det
+  description: distance of the centroid from the nearest edge of its field's mosaic (the owner rule keeps the detection farthest from its edge)
+- name: duplicate_field
+  dtype: string
+  unit: ''
+  ucd: meta.id;obs.field
+  description: 'field of another detection of the same object in an overlap, dropped by the owner rule (null: none)'
+- name: duplicate_object_id
+  dtype: int64
+  unit: ''
+  ucd: meta.id.cross
+  description: 'survey_object_id of that dropped detection (null: none)'

@@ -141,7 +141,8 @@ def test_hats_catalog_opens_in_lsdb_for_cone_searches_and_crossmatches(sky, sche
 
     truth = pd.read_parquet(sim.truth_path)
     truth_hats = lsdb.from_dataframe(truth[["object_id", "ra", "dec", "mag"]], ra_column="ra", dec_column="dec")
-    matched = hats.crossmatch(truth_hats, radius_arcsec=0.15, n_neighbors=1, suffixes=("_cat", "_truth")).compute()
+    matched = hats.crossmatch(truth_hats, radius_arcsec=0.15, n_neighbors=1, suffixes=("_cat", "_truth"),
+                              suffix_method="all_columns").compute()
     pairs = set(zip(matched.object_id_cat, matched.object_id_truth, strict=True))
     found = match_catalog(flat, truth[isolated_galaxies(truth, sim.nx, sim.ny, pixel_scale_arcsec=0.06)])
     expected = {(int(r.object_id_det), int(r.object_id)) for r in found[found.matched].itertuples()}

@@ -98,3 +98,13 @@ def test_a_bad_field_is_skipped_and_the_survey_resumes_once_it_is_fixed(survey, 
     # another field list is not a resume of this survey
     survey_file.write_text(yaml.safe_dump({"fields": fields}))
     assert main([*args, "--resume"]) == 2
+
+
+def test_the_survey_catalog_converts_to_hats_with_each_object_once(survey):
+    lsdb = pytest.importorskip("lsdb")
+    out = survey[-1]
+    catalog = pd.read_parquet(out / "catalog.parquet")
+    assert main(["catalog", "hats", str(out)]) == 0  # replaces the one run wrote
+    rows = lsdb.read_hats(out / "catalog.hats").compute()
+    assert len(rows) == len(catalog) and rows.survey_object_id.is_unique
+    assert main(["catalog", "hats", str(out / "fields")]) == 2  # not a run: one line, exit 2
