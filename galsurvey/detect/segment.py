@@ -197,6 +197,19 @@ def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: n
     return xw, yw
 
 
+def peak_counts(convolved: np.ndarray, segm: np.ndarray, max_label: int) -> np.ndarray:
+    """(max_label + 1,) the number of local maxima (pixels not lower than any of their 8 neighbours in a
+    segment; segments are 8-connected, so never neighbours) of ``convolved`` in each segment.
+
+    Multi-threshold deblending cannot split a segment with one: each component above any threshold
+    holds at least one such pixel (its brightest), so two components need two. Deblending only the
+    segments with more gives the same segmentation, and most faint segments have one.
+    """
+    inside = np.where(segm > 0, convolved, -np.inf)  # pixels of no segment (masked ones too) never outshine
+    peaks = (inside >= ndimage.maximum_filter(inside, size=3, mode="constant", cval=-np.inf)) & (segm > 0)
+    return np.bincount(segm[peaks], minlength=max_label + 1)
+
+
 def _segment_moments(values: np.ndarray, segm: np.ndarray, labels: np.ndarray):
     """Flux-weighted centroid and geometric-mean rms size of each segment (positive ``values`` only)."""
     flat = np.flatnonzero(segm)
@@ -268,7 +281,9 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
                 reach[label] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
         large_enough = np.zeros(segm.max_label + 1, bool)
         large_enough[segm.labels] = segm.areas >= config.deblend_min_area_px
-        to_deblend = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]]
+        several_peaks = peak_counts(convolved, segm.data, segm.max_label) > 1
+        to_deblend = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]
+                                 & several_peaks[segm.labels]]
         if len(to_deblend):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # photutils' warnings about unsplittable sources

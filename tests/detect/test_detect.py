@@ -7,7 +7,7 @@ from astropy.stats import sigma_clipped_stats
 
 from galsurvey.config import DetectionConfig, PipelineConfig
 from galsurvey.conventions import STAMP_CENTER
-from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, windowed_centroids
+from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, peak_counts, windowed_centroids
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.sim.stamps import render_stamp
 
@@ -54,3 +54,16 @@ def test_owner_rule_partitions_the_mosaic():
     owners = np.sum([t.owns(x, y) for t in tiles], axis=0)
     assert np.all(owners == 1)
     assert tiles[0].owns(255.4999, 0.0) and tiles[1].owns(255.5, 0.0)
+
+
+def test_only_segments_with_several_peaks_are_given_to_the_deblender():
+    """peak_counts: a lone blob has one local maximum (no threshold can split it), two blobs in one segment two;
+    a brighter pixel outside the segment (masked, say) does not hide the segment's own peak."""
+    yy, xx = np.mgrid[:40, :80]
+    blobs = np.exp(-((xx - 20) ** 2 + (yy - 20) ** 2) / 8.0) + np.exp(-((xx - 30) ** 2 + (yy - 20) ** 2) / 8.0)
+    lone = np.exp(-((xx - 65) ** 2 + (yy - 20) ** 2) / 8.0)
+    image = (blobs + lone).astype(np.float32)
+    segm = np.where(blobs > 0.05, 1, 0) + np.where(lone > 0.05, 2, 0)
+    assert peak_counts(image, segm, 2)[1:].tolist() == [2, 1]
+    image[20, 57] = 5.0  # just outside segment 2, brighter than its peak
+    assert segm[20, 57] == 0 and peak_counts(image, segm, 2)[2] == 1

@@ -7,7 +7,6 @@ import pandas as pd
 import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 import pytest
-import yaml
 import zarr
 from astropy import units as u
 from astropy.io import fits
@@ -268,27 +267,3 @@ def test_refuses_a_non_empty_outdir_and_resumes_a_finished_run(sky, scheduler_ru
     assert main([*args, "--resume"]) == 0
     assert "16 from the previous run" in capsys.readouterr().out
     pd.testing.assert_frame_equal(before, pd.read_parquet(scheduler_run / "catalog.parquet"))
-
-
-def _slurm_available() -> bool:
-    import os
-    import shutil
-
-    return bool(os.environ.get("SLURM_CONF")) and shutil.which("sbatch") is not None
-
-
-@pytest.mark.skipif(not _slurm_available() and not __import__("os").environ.get("GALSURVEY_REQUIRE_SLURM"),
-                    reason="no SLURM here (.ci/run starts a single-node one with .ci/slurm-up.sh)")
-def test_run_on_a_real_slurm_cluster(sky, local_run):
-    """Dask workers started as SLURM batch jobs (dask-jobqueue) give the same catalog as a local cluster."""
-    tmp, sim, pipeline = sky
-    config = yaml.safe_load(pipeline.read_text())
-    config["cluster"].update(jobs=2, cores=1, processes=1, memory="3GB", walltime="00:20:00",
-                             scheduler_host="127.0.0.1",
-                             job_extra_directives=[f"--output={tmp}/slurm-%j.out"])  # not in the cwd
-    slurm_pipeline = tmp / "slurm.yaml"
-    slurm_pipeline.write_text(yaml.safe_dump(config))
-    out = tmp / "run-slurm"
-    assert main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
-                 str(slurm_pipeline), "--cluster", "slurm", "--baseline", "none", "--quiet"]) == 0
-    _assert_same_catalog(local_run[0], out)

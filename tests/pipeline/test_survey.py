@@ -108,3 +108,35 @@ def test_the_survey_catalog_converts_to_hats_with_each_object_once(survey):
     rows = lsdb.read_hats(out / "catalog.hats").compute()
     assert len(rows) == len(catalog) and rows.survey_object_id.is_unique
     assert main(["catalog", "hats", str(out / "fields")]) == 2  # not a run: one line, exit 2
+
+
+def _slurm_available() -> bool:
+    import os
+    import shutil
+
+    return bool(os.environ.get("SLURM_CONF")) and shutil.which("sbatch") is not None
+
+
+@pytest.mark.skipif(not _slurm_available() and not __import__("os").environ.get("GALSURVEY_REQUIRE_SLURM"),
+                    reason="no SLURM here (.ci/run starts a single-node one with .ci/slurm-up.sh)")
+def test_a_two_field_survey_on_two_slurm_worker_jobs(survey):
+    """Dask workers started as two SLURM batch jobs (dask-jobqueue) run a two-field survey; each field's catalog is
+    the one the local cluster made of it, and the survey catalog holds each object of their overlap once."""
+    tmp, _, pipeline, path, local = survey
+    config = yaml.safe_load(pipeline.read_text())
+    config["cluster"].update(jobs=2, cores=1, processes=1, memory="3GB", walltime="00:20:00",
+                             scheduler_host="127.0.0.1",
+                             job_extra_directives=[f"--output={tmp}/slurm-%j.out"])  # not in the cwd
+    slurm_pipeline = tmp / "slurm.yaml"
+    slurm_pipeline.write_text(yaml.safe_dump(config))
+    two = tmp / "survey-two.yaml"
+    two.write_text(yaml.safe_dump({"fields": yaml.safe_load(path.read_text())["fields"][:2]}))
+    out = tmp / "run-slurm"
+    assert main(["run", str(two), "-o", str(out), "--config", str(slurm_pipeline), "--cluster", "slurm",
+                 "--baseline", "none", "--quiet"]) == 0
+    for name in ("f0", "f1"):
+        pd.testing.assert_frame_equal(pd.read_parquet(local / "fields" / name / "catalog.parquet"),
+                                      pd.read_parquet(out / "fields" / name / "catalog.parquet"))
+    catalog = pd.read_parquet(out / "catalog.parquet")
+    both = sum(len(pd.read_parquet(out / "fields" / n / "catalog.parquet")) for n in ("f0", "f1"))
+    assert catalog.survey_object_id.is_unique and 0 < both - len(catalog) == catalog.duplicate_field.notna().sum()
