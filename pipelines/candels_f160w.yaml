@@ -1,6 +1,3 @@
-# galsurvey pipeline: HST WFC3/IR F160W in CANDELS-Wide mosaics (the built-in defaults).
-# Every field is documented in galsurvey/config/, docs/simulation.md and docs/pipeline.md; units are in the names.
-# Regenerate with: galsurvey config > pipelines/candels_f160w.yaml
 instrument:
   name: HST WFC3/IR F160W, CANDELS mosaic
   pixel_scale_arcsec: 0.06
@@ -91,6 +88,7 @@ run:
   fit_time_limit_s: 60.0
   batch_size: 256
   cutout_chunk: 16
+  hats: true
 cluster:
   jobs: 2
   cores: 1

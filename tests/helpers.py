@@ -32,9 +32,9 @@ def pipeline_yaml(path, *, run=None, **mosaic):
 
     64-px background boxes: with 128-px halos they keep the background of neighbouring tiles
     identical near the borders (1.5 boxes), as the default 128-px boxes do with the default
-    256-px halo. Returns the path and the configuration.
+    256-px halo; no HATS catalog unless ``run`` asks for it. Returns the path and the configuration.
     """
-    run = {"tile_size_px": TILE, "halo_px": 128, "max_sources_per_tile": 512, **(run or {})}
+    run = {"tile_size_px": TILE, "halo_px": 128, "max_sources_per_tile": 512, "hats": False, **(run or {})}
     config = PipelineConfig(mosaic=dataclasses.replace(MosaicConfig(), block_size_px=256, **mosaic),
                             detection=DetectionConfig(background_box_px=64),
                             run=dataclasses.replace(RunConfig(), **run))

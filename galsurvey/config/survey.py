@@ -92,6 +92,9 @@ class RunConfig:
     """Cutouts per CNN batch."""
     cutout_chunk: int = 16
     """Cutouts per Zarr chunk."""
+    hats: bool = True
+    """Also write the catalog as HATS (``OUTDIR/catalog.hats``) when the optional ``galsurvey[hats]`` libraries
+    are installed (without them, nothing happens)."""
 
     def __post_init__(self):
         for name in ("tile_size_px", "halo_px", "max_sources_per_tile", "batch_size", "cutout_chunk"):

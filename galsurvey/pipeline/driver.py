@@ -223,7 +223,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     skipped = len(tiles) - len(todo)
     with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster, echo=echo) as client:
         _run_tiles(client, [TileJob(inputs, todo, manifest, outdir)], progress)
-        if not manifest["failed"] and hats_available():
+        if not manifest["failed"] and config.run.hats and hats_available():
             echo(f"wrote {write_hats(outdir, client=client)}")
     done = manifest["completed"].values()
     n_objects = sum(e["n_objects"] for e in done)

@@ -219,7 +219,7 @@ def run_survey(fields: list[SurveyField], outdir, *, baseline=None, config=None,
             order = [f.name for f in fields]
             n_objects, n_duplicates = write_survey_catalog(outdir, [inputs[n] for n in order])
             catalog = outdir / "catalog.parquet"
-            if hats_available():
+            if config.run.hats and hats_available():
                 echo(f"wrote {write_hats(outdir, client=client)}")
     if report:
         for job in jobs:

@@ -118,13 +118,15 @@ def test_schema_units_and_provenance(scheduler_run):
 
 
 def test_hats_catalog_opens_in_lsdb_for_cone_searches_and_crossmatches(sky, scheduler_run):
-    """catalog.hats (written by run where galsurvey[hats] is installed) holds every row with its units; a cone
-    search gives the rows of the flat catalog within the radius, a cross-match the truth's counterparts."""
+    """catalog.hats (made by galsurvey catalog hats from a run) holds every row with its units; a cone search gives
+    the rows of the flat catalog within the radius, a cross-match the truth's counterparts."""
     lsdb = pytest.importorskip("lsdb")
     from astropy.coordinates import SkyCoord
 
     _, sim, _ = sky
     flat = pd.read_parquet(scheduler_run / "catalog.parquet")
+    assert not (scheduler_run / "catalog.hats").exists()  # the test pipeline has run.hats: false
+    assert main(["catalog", "hats", str(scheduler_run)]) == 0
     hats = lsdb.read_hats(scheduler_run / "catalog.hats")
     rows = hats.compute()
     assert len(rows) == len(flat) and set(rows.object_id) == set(flat.object_id)

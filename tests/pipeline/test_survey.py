@@ -36,7 +36,11 @@ def survey(sky):
     path = tmp / "survey.yaml"
     path.write_text(yaml.safe_dump({"fields": fields}))
     out = tmp / "run-survey"
-    status = main(["run", str(path), "-o", str(out), "--config", str(pipeline), "--workers", "2", "--baseline",
+    with_hats = tmp / "pipeline-hats.yaml"  # run writes catalog.hats (where galsurvey[hats] is installed)
+    doc = yaml.safe_load(pipeline.read_text())
+    doc["run"]["hats"] = True
+    with_hats.write_text(yaml.safe_dump(doc))
+    status = main(["run", str(path), "-o", str(out), "--config", str(with_hats), "--workers", "2", "--baseline",
                    "none", "--quiet"])
     assert status == 0
     return tmp, sim, pipeline, path, out
@@ -104,7 +108,8 @@ def test_the_survey_catalog_converts_to_hats_with_each_object_once(survey):
     lsdb = pytest.importorskip("lsdb")
     out = survey[-1]
     catalog = pd.read_parquet(out / "catalog.parquet")
-    assert main(["catalog", "hats", str(out)]) == 0  # replaces the one run wrote
+    assert len(lsdb.read_hats(out / "catalog.hats").compute()) == len(catalog)  # written by run
+    assert main(["catalog", "hats", str(out)]) == 0  # replaces it
     rows = lsdb.read_hats(out / "catalog.hats").compute()
     assert len(rows) == len(catalog) and rows.survey_object_id.is_unique
     assert main(["catalog", "hats", str(out / "fields")]) == 2  # not a run: one line, exit 2
