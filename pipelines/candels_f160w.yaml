@@ -1,3 +1,6 @@
+# galsurvey pipeline: HST WFC3/IR F160W in CANDELS-Wide mosaics (the built-in defaults).
+# Every field is documented in galsurvey/config/, docs/simulation.md and docs/pipeline.md; units are in the names.
+# Regenerate with: galsurvey config > pipelines/candels_f160w.yaml
 instrument:
   name: HST WFC3/IR F160W, CANDELS mosaic
   pixel_scale_arcsec: 0.06
