@@ -75,6 +75,7 @@ run:
   fit_time_limit_s: 60.0
   batch_size: 256
   cutout_chunk: 16
+  hats: true
 cluster:
   jobs: 2
   cores: 1
