@@ -167,6 +167,10 @@ def _checked(fields: list[SurveyField], where: str) -> list[SurveyField]:
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise InputError(f"{where}: field names {dupes} occur twice; give each field its own name")
+    mosaics = [str(Path(f.mosaic).resolve()) for f in fields]
+    twice = sorted({m for m in mosaics if mosaics.count(m) > 1})
+    if twice:
+        raise InputError(f"{where}: mosaic {twice[0]} is listed in two fields; list each mosaic once")
     return fields
 
 
