@@ -73,7 +73,7 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
     if not hats_available():
         raise InputError("writing a HATS catalog needs the optional libraries: pip install 'galsurvey[hats]'")
     from hats_import.catalog.arguments import ImportArguments
-    from hats_import.pipeline import pipeline, pipeline_with_client
+    from hats_import.pipeline import pipeline_with_client
 
     outdir = Path(outdir)
     parts = sorted(p for p in (outdir / "catalog.parquet").glob("part-*.parquet"))
@@ -88,14 +88,17 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
     args = ImportArguments(
         output_path=build, output_artifact_name=CATALOG_NAME, input_file_list=[str(p) for p in parts],
         file_reader="parquet", ra_column="ra", dec_column="dec", use_schema_file=str(parts[0]),
-        pixel_threshold=pixel_threshold, tmp_dir=build / "tmp", resume=False, dask_n_workers=workers,
-        progress_bar=progress, simple_progress_bar=True, addl_hats_properties={
+        pixel_threshold=pixel_threshold, tmp_dir=build / "tmp", resume=False, progress_bar=progress,
+        simple_progress_bar=True, addl_hats_properties={
             "obs_title": "galsurvey catalog", "galsurvey_version": str(meta.get("galsurvey_version")),
             "galsurvey_schema": f"{SCHEMA_NAME} v{SCHEMA_VERSION}",
             "galsurvey_model_sha256": str(meta.get("model_sha256", "")),
         })
     if client is None:
-        pipeline(args)
+        from ..cluster import connect
+
+        with connect(workers=workers, echo=lambda _: None) as own:
+            pipeline_with_client(args, own)
     else:
         pipeline_with_client(args, client)
     final = outdir / HATS_DIR
