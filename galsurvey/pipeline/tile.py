@@ -55,7 +55,7 @@ class TileSummary:
         Objects with a classical fit.
     seconds : dict
         Wall time per stage: read, detect (background, detection and cutting the stamps), cutouts (writing
-        them), cnn, fit, write.
+        them; the detection columns), cnn, fit, write.
     """
 
     tile: int
@@ -120,10 +120,10 @@ def process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     rows, bboxes, x, y, cutouts = sources.rows, sources.bboxes, sources.x, sources.y, sources.cutouts
     first_slot = tile.index * inputs.slots_per_tile
     write_cutouts(inputs.outdir / "cutouts.zarr", first_slot, cutouts, object_ids)
+    detected = detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot)
     t["cutouts"] = time.perf_counter()
 
-    columns = _cnn_columns(cutouts, object_ids, inputs)
-    columns.update(detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot))
+    columns = {**_cnn_columns(cutouts, object_ids, inputs), **detected}
     t["cnn"] = time.perf_counter()
     columns.update(_fit_columns(cutouts, object_ids, columns, inputs, tile))
     t["fit"] = time.perf_counter()
