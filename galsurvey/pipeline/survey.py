@@ -57,7 +57,7 @@ from .driver import TileJob, _claim_outdir, _run_tiles, _tiles_of, _write_json
 from .inputs import RunInputs, prepare_inputs
 
 __all__ = ["DUPLICATE_RADIUS_PX", "FIELD_SHIFT", "SurveyField", "SurveyResult", "fields_of_mosaics", "load_survey",
-           "run_survey"]
+           "resolve_overlaps", "run_survey", "write_survey_catalog"]
 
 #: Detections of two fields closer than this (pixels of the finer field) are the same object.
 DUPLICATE_RADIUS_PX = 1.0
@@ -113,6 +113,7 @@ class SurveyResult:
 
     @property
     def complete(self) -> bool:
+        """Every field ran and every tile finished (the survey catalog is written)."""
         return not self.skipped_fields and not self.failed_tiles
 
 
