@@ -2,7 +2,8 @@
 
 :mod:`.inputs` checks the inputs and reads a tile's pixels, :mod:`.tile` is the tile task,
 :mod:`.columns` the detection columns and flags, :mod:`.driver` the run: output directory,
-manifest, resume, and the tasks on a cluster.
+manifest, resume, and the tasks on a cluster; :mod:`.survey` several mosaics (fields) in one run and
+one catalog with the overlaps resolved.
 
 One Dask task per tile does the whole chain for the sources the tile owns: read the
 tile's section (core + halo), background, detection and deblending, cutouts into
