@@ -136,10 +136,9 @@ def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int
     rows = np.flatnonzero(inside)
     point[rows, y_int[rows].astype(int), x_int[rows].astype(int)] = (
         flux_np * gammainc(2 * n_np, b * (POINT_PX / re_np) ** (1 / n_np)))[rows]
-    shift = (as_t(x - x_int), as_t(y - y_int))
     psf_opt = torch.as_tensor(remove_pixel_response(psf).astype(np.float32))
     psf_eff = torch.as_tensor((np.asarray(psf, np.float64) / np.sum(psf)).astype(np.float32))
-    return _convolve(model, psf_opt, shift=shift) + _convolve(torch.from_numpy(point), psf_eff, shift=shift)
+    return _convolve([(model, psf_opt), (torch.from_numpy(point), psf_eff)], shift=(as_t(x - x_int), as_t(y - y_int)))
 
 
 def _fft_length(n: int) -> int:
@@ -154,12 +153,14 @@ def _fft_length(n: int) -> int:
     return best
 
 
-def _convolve(images: torch.Tensor, psf: torch.Tensor, shift=None) -> torch.Tensor:
-    """'same' convolution of (B, S, S) images with a (P, P) odd kernel by FFT (zero padding),
-    optionally shifted by (dx, dy) pixels per image (each a (B,) tensor)."""
-    size, p = images.shape[-1], psf.shape[-1]
+def _convolve(pairs, shift=None) -> torch.Tensor:
+    """'same' convolution by FFT (zero padding): the sum of each (B, S, S) image convolved with its (P, P) odd
+    kernel, for ``pairs`` of (images, kernel) with kernels of one size, optionally shifted by (dx, dy) pixels
+    per image (each a (B,) tensor). The spectra are summed, so one inverse FFT serves all pairs."""
+    size, p = pairs[0][0].shape[-1], pairs[0][1].shape[-1]
     length = _fft_length(size + p - 1)
-    spectrum = torch.fft.rfft2(images, s=(length, length)) * torch.fft.rfft2(psf, s=(length, length))
+    spectrum = sum(torch.fft.rfft2(images, s=(length, length)) * torch.fft.rfft2(psf, s=(length, length))
+                   for images, psf in pairs)
     if shift is not None:
         ky = torch.fft.fftfreq(length)[None, :, None]
         kx = torch.fft.rfftfreq(length)[None, None, :]
