@@ -1,4 +1,4 @@
-"""CPU facts for the networks: bf16 support and thread counts."""
+"""CPU facts for the networks: bf16 support, thread counts, and float32 weights from shipped bf16 ones."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import os
 
 import torch
 
-__all__ = ["autocast", "bf16_available", "set_threads"]
+__all__ = ["autocast", "bf16_available", "float32_state", "set_threads"]
 
 
 @functools.lru_cache(maxsize=1)
@@ -58,3 +58,13 @@ def set_threads(threads: int = 0) -> int:
     n = threads or len(os.sched_getaffinity(0))
     torch.set_num_threads(n)
     return n
+
+
+def float32_state(state: dict) -> dict:
+    """A state dict with its floating-point tensors as float32 (weights are shipped in bf16).
+
+    Parameters
+    ----------
+    state : dict of str to torch.Tensor
+    """
+    return {k: v.float() if v.is_floating_point() else v for k, v in state.items()}

@@ -23,7 +23,7 @@ import torch
 from ..errors import InputError
 from .architectures import build_network, is_conditioned
 from .conditions import cell_sigma_scale, psf_table, stamp_vectors
-from .device import autocast, bf16_available
+from .device import autocast, bf16_available, float32_state
 from .domain import TrainingDomain
 from .targets import TASKS, Task, class_probabilities, preprocess
 
@@ -105,7 +105,7 @@ class Predictor:
             raise InputError(f"{weights} does not match the sha256 of its model card; the file is damaged")
         net = build_network(card["architecture"], **card.get("architecture_kwargs", {}))
         state = torch.load(weights, weights_only=True)
-        net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+        net.load_state_dict(float32_state(state))
         net.eval()
         net = net.to(memory_format=torch.channels_last)
         return cls(net, card, bf16_available() if bf16 is None else bf16)

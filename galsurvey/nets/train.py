@@ -33,7 +33,7 @@ from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network, is_conditioned
 from .augment import dihedral
 from .conditions import bin_index, cell_sigma_scale, condition_cells, condition_vectors, signal_magnitude
-from .device import autocast, set_threads, use_bf16
+from .device import autocast, float32_state, set_threads, use_bf16
 from .domain import TrainingDomain
 from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
 
@@ -556,7 +556,7 @@ def _load_initial_weights(net, model_dir: Path, config: TrainingConfig, task: Ta
         raise InputError(f"training.init_from: {model_dir} is a {card.get('task')} model of another architecture; "
                          f"start from a {task.name} {config.architecture} of the same width and stem_stride")
     state = torch.load(weights, weights_only=True)
-    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    net.load_state_dict(float32_state(state))
 
 
 def _check_compatible(a: dict, b: dict) -> None:
@@ -572,7 +572,7 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
     _save_atomic(state, weights)
     # The card's validation metrics are those of the shipped (bf16-rounded) weights, with
     # the predicted sigmas scaled so that ±1σ holds 68.27% of the validation truths.
-    net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in state.items()})
+    net.load_state_dict(float32_state(state))
     outputs = evaluate_outputs(net, val_set.images, bf16, conditions=val_set.condition_vectors)
     sigma_scale = calibrate_sigmas(outputs, val_set, task)
     temperature = calibrate_temperature(outputs, val_set, task) if task.classes else None

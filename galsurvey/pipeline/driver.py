@@ -156,6 +156,16 @@ def _tiles_of(inputs: RunInputs) -> list[Tile]:
     return make_tiles(inputs.mosaic.nx, inputs.mosaic.ny, r.tile_size_px, r.halo_px)
 
 
+def resolved_config(config, baseline: str | None) -> PipelineConfig:
+    """The run's configuration: ``config`` (a PipelineConfig, a YAML path, or None for the built-in one) with
+    ``baseline`` (when given) in place of its ``run.baseline``."""
+    if not isinstance(config, PipelineConfig):
+        config = load_config(config)
+    if baseline is not None:
+        config = config.replace(run=dataclasses.replace(config.run, baseline=baseline))
+    return config
+
+
 def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None, hdu=None, baseline=None,
         config=None, scheduler=None, cluster=None, workers=None, resume=False, overwrite=False, model_dir=None,
         bd_model_dir=None, force_domain=False, progress=True, report=True, echo=print) -> RunResult:
@@ -208,10 +218,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     InputError, ConfigError, OutputExistsError
         Before anything is written, for unusable inputs or an output directory in the way.
     """
-    if not isinstance(config, PipelineConfig):
-        config = load_config(config)
-    if baseline is not None:
-        config = config.replace(run=dataclasses.replace(config.run, baseline=baseline))
+    config = resolved_config(config, baseline)
     outdir = Path(outdir)
     inputs = prepare_inputs(mosaic_path, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=hdu,
                             config=config, model_dir=model_dir, bd_model_dir=bd_model_dir, force_domain=force_domain)

@@ -47,13 +47,12 @@ import yaml
 from scipy.spatial import cKDTree
 
 from ..cluster import connect
-from ..config import PipelineConfig, load_config
 from ..errors import GalSurveyError, InputError, OutputExistsError
 from ..io.catalog import survey_catalog_schema
 from ..io.hats import hats_available, write_hats
 from ..io.tables import read_table_metadata, write_table
 from ..report import write_report
-from .driver import TileJob, _claim_outdir, _run_tiles, _tiles_of, _write_json
+from .driver import TileJob, _claim_outdir, _run_tiles, _tiles_of, _write_json, resolved_config
 from .inputs import RunInputs, prepare_inputs
 
 __all__ = ["DUPLICATE_RADIUS_PX", "FIELD_SHIFT", "SurveyField", "SurveyResult", "fields_of_mosaics", "load_survey",
@@ -189,10 +188,7 @@ def run_survey(fields: list[SurveyField], outdir, *, baseline=None, config=None,
     InputError, OutputExistsError
         Before anything is written: no usable field, or an output directory in the way.
     """
-    if not isinstance(config, PipelineConfig):
-        config = load_config(config)
-    if baseline is not None:
-        config = config.replace(run=dataclasses.replace(config.run, baseline=baseline))
+    config = resolved_config(config, baseline)
     outdir = Path(outdir)
     t0 = time.perf_counter()
     inputs, skipped = {}, {}
@@ -271,6 +267,10 @@ def write_survey_catalog(outdir: Path, fields: list[RunInputs]) -> tuple[int, in
     target.mkdir()
     schema = survey_catalog_schema()
     names = [inp.outdir.name for inp in fields]
+    # every object's field and survey_object_id, over all fields in order (the indices of resolve_overlaps)
+    field_of = np.concatenate([np.full(len(pos["ra"]), k) for k, pos in enumerate(positions)])
+    survey_ids = np.concatenate([(np.int64(k) << FIELD_SHIFT) + pos["object_id"]
+                                 for k, pos in enumerate(positions)])
     kept = dropped = offset = 0
     for index, (inp, pos) in enumerate(zip(fields, positions, strict=True)):
         for part in sorted((inp.outdir / "catalog.parquet").glob("part-*.parquet")):
@@ -284,12 +284,10 @@ def write_survey_catalog(outdir: Path, fields: list[RunInputs]) -> tuple[int, in
             columns.update({
                 "field": np.full(int(keep.sum()), names[index], dtype=object),
                 "field_index": np.full(int(keep.sum()), index, np.int32),
-                "survey_object_id": (np.int64(index) << FIELD_SHIFT) + columns["object_id"].astype(np.int64),
+                "survey_object_id": survey_ids[offset + rows][keep],
                 "edge_distance_px": pos["edge"][rows][keep],
-                "duplicate_field": np.array([names[_field_of(d, positions)] if h else None
-                                             for d, h in zip(dup, has_dup, strict=True)], dtype=object),
-                "duplicate_object_id": np.array([_survey_id(d, positions) if h else None
-                                                 for d, h in zip(dup, has_dup, strict=True)], dtype=object),
+                "duplicate_field": np.where(has_dup, np.array(names, dtype=object)[field_of[dup]], None),
+                "duplicate_object_id": np.where(has_dup, survey_ids[dup].astype(object), None),
             })
             meta = {**read_table_metadata(part), "survey": {"field": names[index], "field_index": index,
                                                             "fields": names}}
@@ -364,17 +362,3 @@ def resolve_overlaps(positions: list[dict], pixel_scale_arcsec: float) -> tuple[
         keep[ranked[1:]] = False
         other[ranked[0]] = ranked[1]
     return keep, other
-
-
-def _field_of(global_index: int, positions: list[dict]) -> int:
-    for k, p in enumerate(positions):
-        if global_index < len(p["ra"]):
-            return k
-        global_index -= len(p["ra"])
-    raise IndexError(global_index)
-
-
-def _survey_id(global_index: int, positions: list[dict]) -> int:
-    k = _field_of(global_index, positions)
-    local = global_index - sum(len(p["ra"]) for p in positions[:k])
-    return (k << FIELD_SHIFT) + int(positions[k]["object_id"][local])
