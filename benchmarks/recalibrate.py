@@ -1,0 +1,44 @@
+"""A one-pass (survey) model's weights with its errors calibrated anew on a validation cutout set.
+
+    python benchmarks/recalibrate.py MODEL_DIR VAL_STORE OUT_DIR
+
+Copies MODEL_DIR's weights to OUT_DIR and writes a card whose ``sigma_scale`` and ``sigma_scale_cells``
+come from galsurvey.nets.train's calibration (per noise × PSF cell and along the signal) on VAL_STORE,
+as ``galsurvey train`` makes them at the end of a training. Used to separate the effect of the
+calibration from that of training (docs/results.md, "Across depths and PSFs": survey-v1 with the
+signal axis). Not a test: CI never runs it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from galsurvey.nets import train as T
+from galsurvey.nets.predict import Predictor
+from galsurvey.nets.targets import TASKS
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("model_dir", type=Path)
+    parser.add_argument("val_store", type=Path)
+    parser.add_argument("out_dir", type=Path)
+    args = parser.parse_args()
+    predictor = Predictor.load(args.model_dir, bf16=False)
+    task = TASKS[predictor.card["task"]]
+    val = T.load_training_set(args.val_store, task=task)
+    outputs = T.evaluate_outputs(predictor.net, val.images, False, conditions=val.condition_vectors)
+    card = dict(predictor.card)
+    card["sigma_scale"] = T.calibrate_sigmas(outputs, val, task)
+    card["sigma_scale_cells"] = T.calibrate_sigmas_per_condition(outputs, val, task, card["sigma_scale"])
+    args.out_dir.mkdir(parents=True, exist_ok=True)
+    shutil.copy(args.model_dir / card["weights"], args.out_dir / card["weights"])
+    (args.out_dir / "model_card.json").write_text(json.dumps(card, indent=2) + "\n")
+    print(f"wrote {args.out_dir / 'model_card.json'}")
+
+
+if __name__ == "__main__":
+    main()
