@@ -1,4 +1,4 @@
-"""The torch Sérsic renderer (galsurvey.nets.render) against GalSim where it is hardest: bright, compact, high-n.
+"""The Sérsic renderer (galsurvey.nets.render) against GalSim where it is hardest: bright, compact, high-n.
 
     python benchmarks/bench_renderer.py [--output docs/benchmark_renderer.json]
 

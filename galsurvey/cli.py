@@ -182,6 +182,11 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
               help="Also run the classical Sérsic and bulge + disk fits (pyimfit): the fit_* columns.")
 @click.option("--fit-init", type=click.Choice(["moments", "cnn"]), default="moments", show_default=True,
               help="Starting values of the classical fits.")
+@click.option("--refine", is_flag=True,
+              help="Also refine each galaxy's single-Sérsic answer by a model fit started from the CNN: the ref_* "
+                   "columns.")
+@click.option("--refine-prior/--no-refine-prior", default=True, show_default=True,
+              help="Use the CNN's estimate and error as the refinement's Gaussian prior.")
 @click.option("--first", type=click.IntRange(min=1), default=None, help="Measure only the first N stamps.")
 @click.option("--fit-time-limit", "fit_time_limit_s", type=click.FloatRange(min=0, min_open=True), default=60.0,
               show_default=True, help="Stop a classical fit after this many seconds (status timed_out).")
@@ -201,9 +206,9 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
 @_WORKERS
 @_OVERWRITE
 @_QUIET
-def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit_s, psf_path, pixel_scale_arcsec,
-                zero_point, background_rms, model_dir, bd_model_dir, config_path, force_domain, workers, overwrite,
-                quiet):
+def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, first, fit_time_limit_s, psf_path,
+                pixel_scale_arcsec, zero_point, background_rms, model_dir, bd_model_dir, config_path, force_domain,
+                workers, overwrite, quiet):
     """Measure the stamps in STAMPS (a stamp store, a run's cutouts.zarr, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
@@ -211,9 +216,12 @@ def measure_cmd(stamps, out_path, baseline, fit_init, first, fit_time_limit_s, p
                      zero_point=zero_point, background_rms=background_rms, config=load_config(config_path),
                      model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
                      fit_time_limit_s=fit_time_limit_s,
-                     force_domain=force_domain, workers=workers, overwrite=overwrite, progress=not quiet)
+                     force_domain=force_domain, workers=workers, overwrite=overwrite, progress=not quiet,
+                     refine=refine, refine_prior=refine_prior)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
+    if result.refine_seconds is not None:
+        line += f", refinement {result.refine_seconds:.2f} s"
     if result.fit_seconds is not None:
         line += f", classical fit {result.fit_seconds:.1f} s ({result.fit_seconds / result.cnn_seconds:.0f}x slower)"
     click.echo(line)

@@ -3,7 +3,9 @@
 :func:`infer` runs the model set (:class:`~galsurvey.nets.predict.ModelSet`: single Sérsic,
 bulge + disk and the class) on a :class:`~galsurvey.io.stamp_inputs.StampInput` in batches,
 renders each stamp's single-Sérsic answer with the PSF for the model-consistency check
-``cnn_chi2nu``, and sets ``cnn_flags``; stars and empty stamps get no galaxy parameters, and
+``cnn_chi2nu``, optionally refines it by a batched model fit started from it
+(:func:`~galsurvey.refine.sersic.refine_sersic`, the ``ref_*`` columns), and sets
+``cnn_flags``; stars and empty stamps get no galaxy parameters, and
 stamps whose noise or PSF lie outside the models' training domain
 (:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``.
 The columns are those of :func:`~galsurvey.io.catalog.measure_schema`.
@@ -18,13 +20,14 @@ import numpy as np
 import torch
 
 from .conventions import CLASSES, SERSIC_PARAMETERS, mag_to_flux
-from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, CnnFlag, measure_schema
+from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, REFINE_COLUMNS, CnnFlag, measure_schema
 from .io.stamp_inputs import StampInput
 from .moments import weighted_centroids
 from .nets.predict import Conditions
 from .nets.render import chi2nu, render_sersic
+from .refine.sersic import RefineSettings, refine_sersic
 
-__all__ = ["Inference", "infer"]
+__all__ = ["Inference", "infer", "null_refine_columns"]
 
 
 @dataclass(frozen=True)
@@ -34,20 +37,22 @@ class Inference:
     Attributes
     ----------
     columns : dict of (N,) arrays
-        ``cnn_*`` (both models, with ``_err``), ``cnn_chi2nu``, ``class``, ``p_*`` and
-        ``cnn_flags``, in the names of :func:`~galsurvey.io.catalog.measure_schema`.
+        ``cnn_*`` (both models, with ``_err``), ``cnn_chi2nu``, ``class``, ``p_*``,
+        ``cnn_flags`` and, when refined, ``ref_*``, in the names of
+        :func:`~galsurvey.io.catalog.measure_schema`.
     seconds : float
-        Wall time of the inference and the consistency check, s.
+        Wall time of the inference and the consistency check, s (the refinement not included).
+    refine_seconds : float
+        Wall time of the refinement, s (0 without).
     """
 
     columns: dict
     seconds: float
+    refine_seconds: float = 0.0
 
 
-def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice):
-    """The single-Sérsic answers rendered with each stamp's PSF, for ``cnn_chi2nu``."""
-    # The CNN does not predict the centre: the model sits at the light's weighted centroid.
-    x, y = weighted_centroids(images)
+def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice, x, y):
+    """The single-Sérsic answers rendered with each stamp's PSF at ``x, y``, for ``cnn_chi2nu``."""
     rendered = torch.zeros(images.shape, dtype=torch.float32)
     for psf, k in stamps.psf_groups(rows):
         rendered[k] = render_sersic(x=x[k], y=y[k], flux=mag_to_flux(pred["mag"][k], stamps.zero_point),
@@ -56,7 +61,42 @@ def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice):
     return rendered
 
 
-def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
+def _refine(images, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
+            settings: RefineSettings) -> dict:
+    """The ``ref_*`` columns of a batch: the galaxies ``fit`` (a boolean mask) refined, the rest null."""
+    out = null_refine_columns(len(images))
+    rms = np.asarray(stamps.background_rms[rows], dtype=float)
+    masks = None if stamps.masks is None else np.asarray(stamps.masks[rows], dtype=bool)
+    for psf, k in stamps.psf_groups(rows):
+        k = k[fit[k]]
+        if len(k) == 0:
+            continue
+        start = {key: pred[key][k] for key in (*SERSIC_PARAMETERS, *(f"{p}_err" for p in SERSIC_PARAMETERS))}
+        start["x"], start["y"] = x[k], y[k]
+        result = refine_sersic(images[k], start, psf=psf, background_rms=rms[k], zero_point=stamps.zero_point,
+                               pixel_scale_arcsec=stamps.pixel_scale_arcsec, exposure_time_s=stamps.exposure_time_s,
+                               masks=None if masks is None else masks[k], settings=settings)
+        for name in REFINE_COLUMNS:
+            out[name][k] = result[name.removeprefix("ref_")]
+        out["ref_status"][k] = result["status"]
+        out["ref_iterations"][k] = result["iterations"]
+    return out
+
+
+def null_refine_columns(n: int) -> dict:
+    """``ref_*`` columns of ``n`` objects that were not refined (null values, 0 iterations).
+
+    Parameters
+    ----------
+    n : int
+    """
+    out = {name: np.full(n, np.nan) for name in REFINE_COLUMNS}
+    out["ref_status"] = np.full(n, None, dtype=object)
+    out["ref_iterations"] = np.zeros(n, dtype=np.int32)
+    return out
+
+
+def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineSettings | None = None) -> Inference:
     """Both CNNs' parameters and errors, the class, flags and cnn_chi2nu of every stamp, in batches.
 
     Parameters
@@ -67,6 +107,9 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
         The stamps with their pixel scale, zero point, PSF, background rms and masks.
     batch_size : int
         Stamps per forward pass.
+    refine : RefineSettings, optional
+        Also refine the single-Sérsic answers of the galaxies (not stars or empty stamps) by a model fit started
+        from them: the ``ref_*`` columns (None: no refinement, no such columns).
 
     Returns
     -------
@@ -75,6 +118,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
     n = stamps.images.shape[0]
     columns: dict[str, list] = {}
     t0 = time.perf_counter()
+    refine_seconds = 0.0
     conditions = Conditions(np.asarray(stamps.background_rms, float), stamps.psf, stamps.psf_index)
     inside = models.domain.inside(stamps.background_rms, conditions.psf_fwhm_arcsec(stamps.pixel_scale_arcsec))
     for i in range(0, n, batch_size):
@@ -82,7 +126,9 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
         rows = slice(i, i + len(images))
         pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size,
                               conditions=conditions[rows])
-        rendered = _render_predictions(images, pred, stamps, rows)
+        # The CNN does not predict the centre: the model sits at the light's weighted centroid.
+        x, y = weighted_centroids(images)
+        rendered = _render_predictions(images, pred, stamps, rows, x, y)
         chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
                       exposure_time_s=stamps.exposure_time_s,
                       mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
@@ -101,9 +147,16 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024) -> Inference:
         for c in CLASSES:
             columns.setdefault(f"p_{c}", []).append(np.where(unusable, np.nan, pred[f"p_{c}"]))
         columns.setdefault("cnn_flags", []).append(flags.astype(np.int32))
-    seconds = time.perf_counter() - t0
+        if refine is not None:
+            t1 = time.perf_counter()
+            fit = ~no_galaxy & np.isfinite(np.asarray(stamps.background_rms[rows], dtype=float))
+            for key, value in _refine(images, pred, stamps, rows, x, y, fit, refine).items():
+                columns.setdefault(key, []).append(value)
+            refine_seconds += time.perf_counter() - t1
+    seconds = time.perf_counter() - t0 - refine_seconds
     if n == 0:
-        return Inference({c.name: np.zeros(0, object if c.name == "class" else np.int32 if c.name == "cnn_flags"
-                                           else float)
-                          for c in measure_schema(baseline=False) if c.name != "stamp_index"}, seconds)
-    return Inference({k: np.concatenate(v) for k, v in columns.items()}, seconds)
+        return Inference({c.name: np.zeros(0, object if c.name in ("class", "ref_status") else np.int32
+                                           if c.name in ("cnn_flags", "ref_iterations") else float)
+                          for c in measure_schema(baseline=False, refine=refine is not None)
+                          if c.name != "stamp_index"}, seconds)
+    return Inference({k: np.concatenate(v) for k, v in columns.items()}, seconds, refine_seconds)

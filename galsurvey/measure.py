@@ -6,9 +6,10 @@ stamp with the columns of both galaxy models, each with its error: the single-S�
 ``cnn_*`` and ``cnn_chi2nu`` (the model-consistency check), the bulge + disk ``cnn_bt``,
 ``cnn_bulge_*``, ``cnn_disk_*``, ``cnn_total_re``, and the class (``class``, ``p_star``,
 ``p_sersic``, ``p_bulge_disk``) that says which to trust; stars get no galaxy parameters.
-With ``baseline`` the ``fit_*`` twins of both models and the fits' own choice between them
-(``fit_delta_bic``, ``fit_class``). Units are in the Parquet field metadata; timings and
-provenance in the file metadata.
+With ``refine`` the ``ref_*`` columns: the single-Sérsic answer refined by a batched model fit
+started from the CNN (:mod:`galsurvey.refine`). With ``baseline`` the ``fit_*`` twins of both
+models and the fits' own choice between them (``fit_delta_bic``, ``fit_class``). Units are in
+the Parquet field metadata; timings and provenance in the file metadata.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from .io.stamp_inputs import read_stamp_input
 from .io.tables import write_table
 from .nets.device import set_threads
 from .nets.predict import ModelSet
+from .refine.sersic import RefineSettings
 
 __all__ = ["MeasureResult", "measure"]
 
@@ -44,6 +46,7 @@ class MeasureResult:
     n_stamps: int
     cnn_seconds: float
     fit_seconds: float | None
+    refine_seconds: float | None = None
 
 
 def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
@@ -51,7 +54,7 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
             model_dir=None, bd_model_dir=None,
             fit_init: str = "moments", first: int | None = None, fit_time_limit_s: float | None = 60.0,
             force_domain: bool = False, workers: int | None = None, overwrite: bool = False,
-            progress: bool = True) -> MeasureResult:
+            progress: bool = True, refine: bool = False, refine_prior: bool = True) -> MeasureResult:
     """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
     into the Parquet table ``out_path``.
 
@@ -87,6 +90,11 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         Replace an existing ``out_path`` once the new one is complete.
     progress : bool
         Show the fits' progress.
+    refine : bool
+        Also refine each galaxy's single-Sérsic answer by a model fit started from the CNN (the ``ref_*``
+        columns).
+    refine_prior : bool
+        Use the CNN's estimate and σ as the refinement's Gaussian prior (False: the start only).
 
     Raises
     ------
@@ -107,12 +115,12 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
                              background_rms=background_rms, instrument=(config or PipelineConfig()).instrument,
                              model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
                              fit_time_limit_s=fit_time_limit_s, force_domain=force_domain, workers=workers,
-                             progress=progress)
+                             progress=progress, refine=RefineSettings(prior=refine_prior) if refine else None)
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
                   background_rms, instrument, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, force_domain,
-                  workers, progress) -> MeasureResult:
+                  workers, progress, refine) -> MeasureResult:
     stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
                               zero_point=zero_point, instrument=instrument, background_rms=background_rms)
     if first is not None:
@@ -121,7 +129,7 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
     models.check_stamps(tuple(stamps.images.shape), stamps.pixel_scale_arcsec)
     models.check_domain(stamps.psf, stamps.pixel_scale_arcsec, stamps.background_rms, force=force_domain)
     set_threads(workers or 0)
-    inference = infer(models, stamps)
+    inference = infer(models, stamps, refine=refine)
     columns, cnn_seconds = inference.columns, inference.seconds
     n = stamps.images.shape[0]
     columns["stamp_index"] = np.arange(n)
@@ -147,10 +155,12 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
         columns.update(fit_columns(fits["sersic"], fits["bulge_disk"], n, rows))
     meta = {"galsurvey_version": __version__, "input": stamps.source, "n_stamps": n, **models.provenance(),
             "cnn_seconds": cnn_seconds, "cnn_seconds_per_stamp": cnn_seconds / max(n, 1),
-            "fit_seconds": fit_seconds,
+            "fit_seconds": fit_seconds, "refine_seconds": inference.refine_seconds if refine else None,
+            "refine_seconds_per_stamp": inference.refine_seconds / max(n, 1) if refine else None,
+            "refine_prior": refine.prior if refine else None,
             "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),
             "fit_init": fit_init if baseline else None, "fit_time_limit_s": fit_time_limit_s if baseline else None,
             "workers": workers or len(os.sched_getaffinity(0)), "training_domain": models.domain.to_dict(),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
-    write_table(columns, tmp, schema=measure_schema(baseline), metadata=meta)
-    return MeasureResult(out_path, n, cnn_seconds, fit_seconds)
+    write_table(columns, tmp, schema=measure_schema(baseline, refine=refine is not None), metadata=meta)
+    return MeasureResult(out_path, n, cnn_seconds, fit_seconds, inference.refine_seconds if refine else None)

@@ -92,6 +92,11 @@ class RunConfig:
     """Cutouts per CNN batch."""
     cutout_chunk: int = 16
     """Cutouts per Zarr chunk."""
+    refine: bool = False
+    """Refine each galaxy's single-Sérsic CNN answer by a batched model fit started from it (the ``ref_*``
+    columns, docs/refine.md); off: those columns are null."""
+    refine_prior: bool = True
+    """The refinement uses the CNN's estimate and σ as a Gaussian prior (false: as the start only)."""
     hats: bool = True
     """Also write the catalog as HATS (``OUTDIR/catalog.hats``) when the optional ``galsurvey[hats]`` libraries
     are installed (without them, nothing happens)."""
@@ -113,6 +118,9 @@ class RunConfig:
         if not 0 < self.baseline_fraction <= 1:
             raise ConfigError("run.baseline_fraction", self.baseline_fraction, "expected 0 < fraction <= 1")
         check_positive("run.fit_time_limit_s", self.fit_time_limit_s)
+        for name in ("refine", "refine_prior", "hats"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"run.{name}", getattr(self, name), "expected true or false")
 
 
 @dataclass(frozen=True)

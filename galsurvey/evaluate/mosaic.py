@@ -83,7 +83,8 @@ def match_catalog(catalog: pd.DataFrame, truth: pd.DataFrame, radius_px: float =
 
 def mosaic_accuracy(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int, *,
                     pixel_scale_arcsec: float) -> dict:
-    """Completeness, positions and CNN errors for the isolated measurement-range galaxies of a mosaic.
+    """Completeness, positions and CNN (and refined-fit) errors for the isolated measurement-range galaxies of a
+    mosaic.
 
     Parameters
     ----------
@@ -104,8 +105,9 @@ def mosaic_accuracy(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int
               "position_offset_max_px": float(found.separation_px.max()) if len(found) else np.nan,
               "within_half_px": float((found.separation_px < 0.5).mean()) if len(found) else np.nan,
               "overall": {}, "per_bin": {}}
-    for spec in SERSIC_EVALUATED:
-        if f"cnn_{spec.name}_det" not in found:
-            continue
-        binned_stats(result, f"cnn_{spec.name}", found[f"cnn_{spec.name}_det"], found, spec)
+    for method in ("cnn", "ref"):  # the refined fit where the run made it
+        for spec in SERSIC_EVALUATED:
+            column = f"{method}_{spec.name}_det"
+            if column in found and found[column].notna().any():
+                binned_stats(result, f"{method}_{spec.name}", found[column], found, spec)
     return result

@@ -1,5 +1,5 @@
 """``galsurvey evaluate``: a ``measure`` table against the truth of its stamps, per bin of true magnitude, CNN
-beside the classical fit.
+beside the classical fit and the refined fit (where the table has them).
 
 Bias, dispersion and outliers as defined in :mod:`.metrics`; coverage = share of truths
 inside the predicted ±1σ and ±2σ. Writes ``metrics.json``, ``metrics.md`` and PNG figures
@@ -81,13 +81,13 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True, model: 
     if len(data) != len(pred):
         raise InputError(f"{len(pred) - len(data)} rows of {pred_path} have no truth in {truth_path}")
     meta = read_table_metadata(pred_path)
-    methods = [m for m in ("fit", "cnn") if f"{m}_{specs[0].name}" in data]
+    methods = [m for m in ("fit", "cnn", "ref") if f"{m}_{specs[0].name}" in data]
     bins = list(zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True))
     result = {"n": int(len(data)), "model": "bulge-disk" if specs is BULGE_DISK_EVALUATED else "sersic",
               "methods": methods, "bins": bins, "outlier_thresholds": OUTLIER,
               "parameters": [{"name": s.name, "kind": s.kind, "where": s.where} for s in specs],
               "per_bin": {}, "overall": {}, "coverage": {}}
-    if methods == ["fit", "cnn"]:
+    if "fit" in methods and len(methods) > 1:
         # Compare on the same galaxies: where the fit ran (not on stamps the CNN called stars).
         data = data[data["fit_status" if specs is SERSIC_EVALUATED else "fit_bd_status"].notna()]
         result["n_compared"] = int(len(data))
@@ -103,9 +103,14 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True, model: 
         for status in ("status", "bd_status"):
             if f"{method}_{status}" in data:
                 result[f"{method}_{status}"] = data[f"{method}_{status}"].value_counts().to_dict()
-    result["seconds_per_galaxy"] = {"cnn": meta.get("cnn_seconds_per_stamp"), "fit": meta.get("fit_seconds_per_stamp")}
-    if result["seconds_per_galaxy"]["fit"] and result["seconds_per_galaxy"]["cnn"]:
-        result["speedup"] = result["seconds_per_galaxy"]["fit"] / result["seconds_per_galaxy"]["cnn"]
+    seconds = {"cnn": meta.get("cnn_seconds_per_stamp"), "fit": meta.get("fit_seconds_per_stamp")}
+    if "ref" in methods and seconds["cnn"] and meta.get("refine_seconds_per_stamp"):
+        seconds["ref"] = seconds["cnn"] + meta["refine_seconds_per_stamp"]  # the refinement needs the CNN's answer
+    result["seconds_per_galaxy"] = seconds
+    if seconds["fit"] and seconds["cnn"]:
+        result["speedup"] = seconds["fit"] / seconds["cnn"]
+    if seconds["fit"] and seconds.get("ref"):
+        result["speedup_ref"] = seconds["fit"] / seconds["ref"]
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
     (out_dir / "metrics.md").write_text(markdown_report(result))
@@ -156,9 +161,11 @@ def markdown_report(result: dict) -> str:
     lines += ["", "| | seconds per galaxy |", "|---|---|"]
     for m in methods:
         if sp.get(m):
-            lines.append(f"| {m} | {sp[m]:.3g} |")
+            lines.append(f"| {m}{' (CNN included)' if m == 'ref' else ''} | {sp[m]:.3g} |")
     if "speedup" in result:
         lines.append(f"| fit / cnn | {result['speedup']:.0f}× |")
+    if "speedup_ref" in result:
+        lines.append(f"| fit / (cnn + ref) | {result['speedup_ref']:.0f}× |")
     for m in methods:
         for status in ("status", "bd_status"):
             if f"{m}_{status}" in result:
@@ -167,18 +174,19 @@ def markdown_report(result: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-_TITLES = {"fit": "classical fit (pyimfit)", "cnn": "CNN"}
+_TITLES = {"fit": "classical fit (pyimfit)", "cnn": "CNN", "ref": "refined fit (CNN-started)"}
+_COLOURS = {"fit": "C0", "cnn": "C3", "ref": "C2"}
 
 
 def plot_error_bins(data: pd.DataFrame, methods: list[str], out_dir: Path, specs=SERSIC_EVALUATED) -> None:
-    """Fig. 2 style: mean and scatter of the error per magnitude bin; fit left, CNN right.
+    """Fig. 2 style: mean and scatter of the error per magnitude bin; fit left, CNN (and the refined fit) right.
 
     Parameters
     ----------
     data : pandas.DataFrame
         The measure table merged with the truth: ``mag``, the truth columns and ``<method>_<name>`` columns.
     methods : list of str
-        ``"fit"`` and/or ``"cnn"``, one column of panels each.
+        ``"fit"``, ``"cnn"`` and/or ``"ref"``, one column of panels each.
     out_dir : Path
         Where ``error_vs_mag.png`` is written.
     specs : tuple of Evaluated
@@ -204,7 +212,7 @@ def plot_error_bins(data: pd.DataFrame, methods: list[str], out_dir: Path, specs
                 e = err[(mag >= lo) & (mag < hi) & np.isfinite(err)]
                 means.append(np.mean(e) if len(e) else np.nan)
                 scatter.append(np.std(e) if len(e) else np.nan)
-            ax.errorbar(centres, means, yerr=scatter, fmt="o", color="C0" if m == "fit" else "C3", capsize=3)
+            ax.errorbar(centres, means, yerr=scatter, fmt="o", color=_COLOURS[m], capsize=3)
             ax.axhline(0, color="k", lw=0.5)
             limit = {"mag": 0.6, "re": 0.8, "n": 1.0, "q": 0.3, "pa": 45, "bt": 0.4}[spec.kind]
             ax.set_ylim(-limit, limit)

@@ -29,13 +29,13 @@ from ..conventions import CLASSES, SERSIC_PARAMETERS
 from .tables import Column, write_table
 
 __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_DISK", "ID_SHIFT", "NO_GALAXY",
-           "RANGE_MARGIN_MAG", "SCHEMA_NAME", "SCHEMA_VERSION", "SURVEY_COLUMNS", "CatalogFlag", "CnnFlag",
-           "catalog_schema", "survey_catalog_schema",
-           "galaxy_rows", "measure_schema", "part_name", "schema_markdown", "schema_yaml", "write_catalog_part"]
+           "RANGE_MARGIN_MAG", "REFINE_COLUMNS", "REFINE_STATUSES", "SCHEMA_NAME", "SCHEMA_VERSION", "SURVEY_COLUMNS",
+           "CatalogFlag", "CnnFlag", "catalog_schema", "survey_catalog_schema", "galaxy_rows", "measure_schema",
+           "part_name", "refine_columns", "schema_markdown", "schema_yaml", "write_catalog_part"]
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 
 #: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
 ID_SHIFT = 20
@@ -125,7 +125,7 @@ _DETECTION = [
     Column("kron_flux", "electron/s", "flux in the Kron aperture (2.5 Kron radii)", "float64"),
     Column("kron_flux_err", "electron/s", "1-sigma uncertainty of kron_flux", "float64"),
     Column("mag_kron", "mag(AB)", "AB magnitude of kron_flux", "float64"),
-    Column("mag_kron_err", "mag(AB)", "1-sigma uncertainty of mag_kron", "float64"),
+    Column("mag_kron_err", "mag", "1-sigma uncertainty of mag_kron", "float64"),
     Column("kron_radius", "pixel", "unscaled first-moment Kron radius", "float64"),
     Column("semimajor_sigma", "pixel", "rms extent along the major axis (second moments of the segment)",
            "float64"),
@@ -141,11 +141,16 @@ _WHAT = {"mag": "total magnitude", "re": "semi-major half-light radius", "n": "S
          "q": "axis ratio b/a", "pa": "position angle from +y, counter-clockwise"}
 
 
+def _error_unit(unit: str) -> str:
+    """The unit of an uncertainty: a magnitude difference is in ``mag``, not on the AB scale."""
+    return "mag" if unit == "mag(AB)" else unit
+
+
 def _method_columns(prefix: str, who: str) -> list[Column]:
     cols = []
     for p in _UNITS:
         cols.append(Column(f"{prefix}_{p}", _UNITS[p], f"{who}: {_WHAT[p]}"))
-        cols.append(Column(f"{prefix}_{p}_err", _UNITS[p], f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
+        cols.append(Column(f"{prefix}_{p}_err", _error_unit(_UNITS[p]), f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
     cols.append(Column(f"{prefix}_chi2nu", "", f"{who}: reduced chi² of the PSF-convolved model against the stamp"))
     return cols
 
@@ -163,6 +168,9 @@ _BULGE_DISK = (
     ("disk_pa", "deg", "disk position angle from +y, counter-clockwise"),
     ("total_re", "arcsec", "semi-major half-light radius of the summed light, in ellipses of the disk's q and PA"),
 )
+#: Outcomes of the refined fit (``ref_status``), see :mod:`galsurvey.refine.sersic`.
+REFINE_STATUSES = ("converged", "max_iter", "diverged", "no_signal")
+
 #: The bulge + disk parameters of a ``measure`` table or catalog (each also with ``_err``), without prefix.
 BULGE_DISK_COLUMNS = tuple(name for name, _, _ in _BULGE_DISK)
 
@@ -171,7 +179,7 @@ def _bulge_disk_columns(prefix: str, who: str) -> list[Column]:
     cols = []
     for name, unit, what in _BULGE_DISK:
         cols.append(Column(f"{prefix}_{name}", unit, f"{who}: {what}"))
-        cols.append(Column(f"{prefix}_{name}_err", unit, f"{who}: 1-sigma uncertainty of {prefix}_{name}"))
+        cols.append(Column(f"{prefix}_{name}_err", _error_unit(unit), f"{who}: 1-sigma uncertainty of {prefix}_{name}"))
     return cols
 
 
@@ -186,7 +194,8 @@ _UCDS = {
     "background_rms": "stat.stdev;instr.background", "class": "src.class", "fit_class": "src.class",
     "cnn_flags": "meta.code.qual", "flags": "meta.code.qual", "fit_status": "meta.code.status",
     "fit_bd_status": "meta.code.status", "fit_time_s": "time.processing", "fit_bd_time_s": "time.processing",
-    "fit_delta_bic": "stat.fit.goodness",
+    "fit_delta_bic": "stat.fit.goodness", "ref_status": "meta.code.status", "ref_iterations": "meta.number",
+    "ref_mag_re_corr": "stat.correlation",
 }
 #: UCD1+ of the model parameters, by the name after the method prefix (``cnn_``, ``fit_``).
 _PARAMETER_UCDS = {
@@ -215,20 +224,37 @@ def column_ucd(name: str) -> str:
     if name in _UCDS:
         return _UCDS[name]
     method, _, parameter = name.partition("_")
-    return _PARAMETER_UCDS.get(parameter, "") if method in ("cnn", "fit") else ""
+    return _PARAMETER_UCDS.get(parameter, "") if method in ("cnn", "fit", "ref") else ""
 
 
 def _with_ucds(columns: list[Column]) -> list[Column]:
     return [c.with_ucd(column_ucd(c.name)) for c in columns]
 
 
-def measure_schema(baseline: bool) -> list[Column]:
+def refine_columns() -> list[Column]:
+    """The ``ref_*`` columns: the refined single-Sérsic fit (:mod:`galsurvey.refine`)."""
+    who = "refined fit (CNN-started, batched)"
+    return [*_method_columns("ref", who),
+            Column("ref_mag_re_corr", "", f"{who}: correlation coefficient of the errors of ref_mag and log ref_re "
+                   "(they are strongly correlated: a brighter fit is a larger one)"),
+            Column("ref_status", "", f"{who}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
+                   "converged or max_iter"),
+            Column("ref_iterations", "", f"{who}: Levenberg-Marquardt iterations taken")]
+
+
+#: The float columns of :func:`refine_columns` (the others: ``ref_status``, ``ref_iterations``).
+REFINE_COLUMNS = tuple(c.name for c in refine_columns() if c.name not in ("ref_status", "ref_iterations"))
+
+
+def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
     """Columns of a ``measure`` table, in order (without their Arrow types, which follow the data).
 
     Parameters
     ----------
     baseline : bool
         Include the classical fits' ``fit_*`` columns.
+    refine : bool
+        Include the refined fit's ``ref_*`` columns.
     """
     flags = "; ".join(f"{bit} = {text}" for bit, text in CNN_FLAGS.items())
     cols = [Column("stamp_index", "", "index of the stamp in the input"), *_method_columns("cnn", "CNN"),
@@ -237,6 +263,8 @@ def measure_schema(baseline: bool) -> list[Column]:
                    "model's columns to trust"),
             *[Column(f"p_{c}", "", f"CNN probability that the source is {c} (the three sum to 1)") for c in CLASSES],
             Column("cnn_flags", "", f"bit flags: {flags}")]
+    if refine:
+        cols += refine_columns()
     if baseline:
         cols += [*_method_columns("fit", "classical Sérsic fit (pyimfit)"),
                  Column("fit_status", "", "converged, hit_bound, failed or timed_out"),
@@ -253,15 +281,15 @@ def measure_schema(baseline: bool) -> list[Column]:
 
 
 _FIT_TYPES = {"fit_status": "string", "fit_bd_status": "string", "fit_class": "string", "class": "string",
-              "cnn_flags": "int32", "stamp_index": "int64"}
+              "cnn_flags": "int32", "stamp_index": "int64", "ref_status": "string", "ref_iterations": "int32"}
 
 
 def catalog_schema() -> list[Column]:
     """Every column of the catalog, in order, with type, unit and description."""
-    measured = [c.with_dtype(_FIT_TYPES.get(c.name, "float64")) for c in measure_schema(baseline=True)
+    measured = [c.with_dtype(_FIT_TYPES.get(c.name, "float64")) for c in measure_schema(baseline=True, refine=True)
                 if c.name != "stamp_index"]
     for c in measured:
-        if c.name.startswith("fit_"):
+        if c.name.startswith(("fit_", "ref_")):
             c.description += " (null where not fitted)"
     flags = "; ".join(f"{bit} = {text}" for bit, text in CATALOG_FLAGS.items())
     return _with_ucds([*_DETECTION, *measured, Column("flags", "", f"bit flags: {flags}", "int32")])
@@ -368,7 +396,8 @@ def schema_markdown() -> str:
         "null string (`class`, `fit_status`, ...) as the text `None`.",
         "",
         "Null means no value: `fit_*` are null for objects the classical fit was not run on",
-        "(`--baseline none|sample`), and any measurement that could not be made is null. Conventions",
+        "(`--baseline none|sample`), `ref_*` where the refined fit was off (`run.refine: false`) or gave no",
+        "numbers (`ref_status`), and any measurement that could not be made is null. Conventions",
         "(magnitudes, radii, q, PA, 0-based pixels) are those of [conventions.md](conventions.md).",
         f"The machine-readable form is `catalogs/{SCHEMA_NAME}-v{SCHEMA_VERSION}.yaml`.",
         "",

@@ -1,147 +1,229 @@
-"""A batched, vectorized Sérsic renderer in torch, for the CNN's model-consistency check.
+"""The Sérsic renderer: PSF-convolved models drawn in Fourier space, with their derivatives, in batches.
 
-``render_sersic`` draws PSF-convolved Sérsic models of many stamps at once, about the nearest
-pixel centre, in two parts:
+A Sérsic of semi-major half-light radius ``re``, axis ratio ``q`` and position angle ``t``
+has the Fourier transform ``F · S_n(k_ell · re)``, where ``S_n`` is the transform of the
+circular unit-flux profile of unit half-light radius (a function of one variable for each
+n) and ``k_ell = sqrt(k_major² + q² k_minor²)`` with the wavevector's components along the
+major and minor axes. :class:`SersicTransform` holds ``S_n`` tabulated from GalSim's own
+Hankel transforms (the simulator's profiles, untruncated) on a grid of ``ln n`` × ``ln(k re)``
+(shipped beside this module) and interpolates it with Catmull-Rom cubics, whose derivatives
+are exact and cheap.
 
-- the **core**, elliptical radius ``a <= a_core`` (``a_core`` = 3 px / q, at most 8 px): the
-  light between :data:`CORE_SHELLS` elliptical shells is computed exactly from the Sérsic
-  enclosed-flux function (the regularized incomplete gamma function) and placed on
-  :data:`CORE_ANGLES` points of the shell's flux-median ellipse (each shell turned by the
-  golden angle), which fall into the pixels that hold them. A cusp of any n and a core
-  smaller than a pixel keep their exact flux, with no sample on the singular centre;
-- the **rest**, ``a > a_core``: the profile at pixel centres, and over a box that holds the
-  core's edge the mean of 4×4 sub-samples per pixel.
+The image of a galaxy is then the inverse DFT of ``F · S_n(k_ell re) · P(k) · exp(-i k·x0)``,
+``P`` the DFT of the effective (pixel-convolved) PSF image: the cusp of a high-n profile
+and a core smaller than a pixel need no sub-sampling, because the transform is exact and
+the PSF band-limits the product (F160W is well sampled). Against GalSim's own stamps of
+bright, compact, high-n galaxies the difference adds at most 0.014 to χ²ν at the
+CANDELS-Wide noise (``benchmarks/bench_renderer.py``, docs/benchmarks.md). The derivatives
+with respect to all seven parameters are products in the same space — no finite
+differences — which is what makes the batched fit of :mod:`galsurvey.refine` cheap.
 
-The FFT that convolves with the PSF (its own pixel response taken out to second order) also
-moves the model by the sub-pixel remainder of its centre (phase ramp). Its agreement
-with GalSim on bright, compact, high-n galaxies, where the old renderer (nested sub-pixel grids
-and no exact core) lost up to 3% of the flux, is measured by
-``benchmarks/bench_renderer.py`` (docs/benchmarks.md). ``chi2nu`` compares models with stamps.
+The model lives on a periodic grid larger than the image (1.5 times by default; the refined
+fit chooses 1.5 to 3 times, as the galaxy's wings require), so that light beyond the grid
+wraps into the padding, not into the image. :func:`render_sersic` draws models for
+``cnn_chi2nu``, :func:`model_spectra` gives the spectra and derivatives to the refined fit,
+:func:`chi2nu` compares models with stamps.
 """
 
 from __future__ import annotations
 
+from functools import lru_cache
+from pathlib import Path
+
 import numpy as np
 import torch
-from scipy.special import gamma, gammainc, gammaincinv
 
-from ..psf_image import remove_pixel_response
+__all__ = ["N_RANGE", "PARAMETERS", "TABLE_PATH", "SersicTransform", "chi2nu", "fft_length", "grid_length",
+           "model_spectra", "psf_spectrum", "render_sersic", "sersic_transform", "tabulate"]
 
-__all__ = ["CORE_ANGLES", "CORE_SHELLS", "chi2nu", "render_sersic"]
-
-#: Elliptical shells of the core and points per shell.
-CORE_SHELLS, CORE_ANGLES = 64, 256
-#: The core's elliptical radius is CORE_MINOR_PX / q pixels (its minor axis CORE_MINOR_PX), at most CORE_MAX_PX.
-CORE_MINOR_PX, CORE_MAX_PX = 3.0, 8.0
-#: The light within this elliptical radius (pixels) is a point at the centre convolved with the effective
-#: (pixel-convolved) PSF, as a source much smaller than a pixel is.
-POINT_PX = 0.5
-#: Sub-samples per pixel side beyond the core within the refined box.
-_SUB = 4
-_GOLDEN_TURN = (np.sqrt(5.0) - 1.0) / 2.0  # of a full turn
+#: Sérsic indices GalSim can transform (and the simulator draws).
+N_RANGE = (0.3, 6.2)
+#: Table nodes: ln n and ln(k re), k in radians per unit of re.
+_N_NODES, _U_NODES = 97, 640
+_U_RANGE = (np.log(1e-4), np.log(2e3))
+#: Parameters of :func:`model_spectra`, in the order of the derivative axis.
+PARAMETERS = ("ln_flux", "x", "y", "ln_re", "ln_n", "q", "pa")
 
 
-def _grid(size: int, sub: int, start: float = 0.0) -> torch.Tensor:
-    """Sub-pixel centre coordinates of ``size`` pixels starting at pixel ``start``, shape (size*sub,)."""
-    return start + torch.arange(size * sub, dtype=torch.float32) / sub + (0.5 / sub - 0.5)
+def _catmull_rom(f: torch.Tensor):
+    """Catmull-Rom weights and their derivatives for fractional positions ``f`` in [0, 1): 4 each, last axis."""
+    f2, f3 = f * f, f * f * f
+    w = torch.stack([-0.5 * f3 + f2 - 0.5 * f, 1.5 * f3 - 2.5 * f2 + 1.0,
+                     -1.5 * f3 + 2.0 * f2 + 0.5 * f, 0.5 * f3 - 0.5 * f2], dim=-1)
+    dw = torch.stack([-1.5 * f2 + 2.0 * f - 0.5, 4.5 * f2 - 5.0 * f,
+                      -4.5 * f2 + 4.0 * f + 0.5, 1.5 * f2 - f], dim=-1)
+    return w, dw
 
 
-def _surface_brightness(x, y, params):
-    """Sérsic surface brightness (flux per pixel²) at (B, Ny, Nx) positions, 0 within the core."""
-    dx = x - params["x"][:, None, None]
-    dy = y - params["y"][:, None, None]
-    t = torch.deg2rad(params["pa"])[:, None, None]
-    major = -dx * torch.sin(t) + dy * torch.cos(t)  # along the PA (from +y, counter-clockwise)
-    minor = dx * torch.cos(t) + dy * torch.sin(t)
-    r = torch.sqrt(major**2 + (minor / params["q"][:, None, None]) ** 2 + 1e-12)
-    n = params["n"][:, None, None]
-    b = params["b"][:, None, None]
-    value = params["i_e"][:, None, None] * torch.exp(-b * ((r / params["re"][:, None, None]) ** (1.0 / n) - 1.0))
-    return torch.where(r > params["core"][:, None, None], value, torch.zeros(()))
+def _position(value: torch.Tensor, start: float, step: float, nodes: int):
+    """Index of the node below ``value`` (leaving room for the 4-point stencil) and the fraction beyond it."""
+    t = torch.clamp((value - start) / step, 0.0, nodes - 1.0 - 1e-6)
+    i = torch.clamp(torch.floor(t), 1, nodes - 3)
+    return i.long(), t - i
 
 
-def _refine(model: torch.Tensor, params: dict, box: int, sub: int, size: int) -> None:
-    """Replace the box x box pixels around each centre by their sub x sub-sampled mean, in place."""
-    batch = model.shape[0]
-    x0 = torch.clamp(torch.round(params["x"]).long() - box // 2, 0, size - box)
-    y0 = torch.clamp(torch.round(params["y"]).long() - box // 2, 0, size - box)
-    fine = _grid(box, sub)
-    cx = x0[:, None, None].float() + fine[None, None, :]
-    cy = y0[:, None, None].float() + fine[None, :, None]
-    values = torch.nn.functional.avg_pool2d(_surface_brightness(cx, cy, params)[:, None], sub)[:, 0]
-    offsets = (torch.arange(box)[:, None] * size + torch.arange(box)[None, :]).flatten()
-    index = (torch.arange(batch) * size * size + y0 * size + x0)[:, None] + offsets[None, :]
-    model.view(-1)[index.flatten()] = values.flatten()
+#: The shipped table (``python -m galsurvey.nets.render`` rewrites it from GalSim).
+TABLE_PATH = Path(__file__).with_name("sersic_transform.npz")
 
 
-def _core_points(x, y, flux, re, n, q, pa_deg, b, core):
-    """The core's light as points: (B, K·M) x, y (0-based pixels) and flux of each point."""
-    k = np.arange(CORE_SHELLS + 1) / CORE_SHELLS
-    edges = POINT_PX + (core[:, None] - POINT_PX) * k[None, :] ** 2  # denser towards the centre
-    enclosed = gammainc(2 * n[:, None], b[:, None] * (edges / re[:, None]) ** (1 / n[:, None]))
-    shell_flux = flux[:, None] * np.diff(enclosed, axis=1)  # exact, (B, K)
-    middle = np.clip((enclosed[:, :-1] + enclosed[:, 1:]) / 2, 1e-300, None)
-    with np.errstate(over="ignore", invalid="ignore"):  # shells beyond all the light: no flux, any radius
-        a = re[:, None] * (gammaincinv(2 * n[:, None], middle) / b[:, None]) ** n[:, None]  # flux-median radius
-    a = np.where(np.isfinite(a), np.clip(a, edges[:, :-1], edges[:, 1:]), edges[:, :-1])
-    turn = (np.arange(CORE_ANGLES)[None, :] + 0.5) / CORE_ANGLES + _GOLDEN_TURN * np.arange(CORE_SHELLS)[:, None]
-    theta = 2 * np.pi * turn  # (K, M): the parametric angle, in which a shell's light is uniform
-    major = a[:, :, None] * np.cos(theta)[None]
-    minor = q[:, None, None] * a[:, :, None] * np.sin(theta)[None]
-    t = np.radians(pa_deg)[:, None, None]
-    px = x[:, None, None] - major * np.sin(t) + minor * np.cos(t)  # PA from +y, counter-clockwise
-    py = y[:, None, None] + major * np.cos(t) + minor * np.sin(t)
-    w = np.broadcast_to((shell_flux / CORE_ANGLES)[:, :, None], px.shape)
-    return px.reshape(len(x), -1), py.reshape(len(x), -1), w.reshape(len(x), -1)
+def tabulate(ln_n: np.ndarray, ln_u: np.ndarray) -> np.ndarray:
+    """``S_n(u)`` from GalSim's ``Sersic.kValue`` at the nodes ``ln_n`` × ``ln_u``: (len(ln_n), len(ln_u))."""
+    import galsim
+
+    table = np.empty((len(ln_n), len(ln_u)))
+    for j, value in enumerate(ln_n):
+        profile = galsim.Sersic(n=float(np.clip(np.exp(value), *N_RANGE)), half_light_radius=1.0)
+        table[j] = [profile.kValue(float(k), 0.0).real for k in np.exp(ln_u)]
+    return table
 
 
-def _add_points(model: torch.Tensor, px, py, w) -> None:
-    """Add each point's flux to the pixel that holds it (pixel i spans [i - 0.5, i + 0.5)), in place."""
-    batch, size = model.shape[0], model.shape[-1]
-    ix, iy = np.floor(px + 0.5).astype(np.int64), np.floor(py + 0.5).astype(np.int64)
-    inside = (ix >= 0) & (ix < size) & (iy >= 0) & (iy < size)
-    flat = (np.arange(batch)[:, None] * size * size + iy * size + ix)[inside]
-    model.view(-1).index_add_(0, torch.from_numpy(flat), torch.from_numpy(w[inside].astype(np.float32)))
+def table_nodes() -> tuple[np.ndarray, np.ndarray]:
+    """The table's nodes: ``ln n`` and ``ln u``."""
+    return np.linspace(np.log(N_RANGE[0]), np.log(N_RANGE[1]), _N_NODES), np.linspace(*_U_RANGE, _U_NODES)
 
 
-def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int = 128) -> torch.Tensor:
+class SersicTransform:
+    """``S_n(u)``, the Fourier transform of the unit-flux, unit-half-light-radius circular Sérsic.
+
+    Use :func:`sersic_transform` (one per process): the table ships with galsurvey
+    (:data:`TABLE_PATH`, made by :func:`tabulate`; a test checks it against GalSim).
+    """
+
+    def __init__(self, path: Path = TABLE_PATH):
+        self.ln_n, self.ln_u = table_nodes()
+        with np.load(path) as stored:
+            if not (np.allclose(stored["ln_n"], self.ln_n) and np.allclose(stored["ln_u"], self.ln_u)):
+                raise RuntimeError(f"{path} was made for other nodes; rebuild it: python -m galsurvey.nets.render")
+            self.table = torch.as_tensor(stored["table"], dtype=torch.float32)
+        self._n_step = float(self.ln_n[1] - self.ln_n[0])
+        self._u_step = float(self.ln_u[1] - self.ln_u[0])
+
+    def rows(self, ln_n: torch.Tensor, derivatives: bool = True):
+        """Per galaxy, the table interpolated to its n (and its derivative in ln n): (B, U) tensors."""
+        i, f = _position(ln_n, float(self.ln_n[0]), self._n_step, _N_NODES)
+        w, dw = _catmull_rom(f)
+        block = self.table[i[:, None] + torch.arange(-1, 3)]  # (B, 4, U)
+        row = (w[:, :, None] * block).sum(1)
+        return row, (dw[:, :, None] * block).sum(1) / self._n_step if derivatives else None
+
+    def __call__(self, ln_n: torch.Tensor, ln_u: torch.Tensor, derivatives: bool = True):
+        """``S``, ``dS/d ln n`` and ``dS/d ln u`` (None without ``derivatives``) at (B, ...) points ``ln_u`` of
+        galaxies with (B,) ``ln_n``."""
+        row, row_dn = self.rows(ln_n, derivatives)
+        i, f = _position(ln_u.reshape(len(ln_n), -1), float(self.ln_u[0]), self._u_step, _U_NODES)
+        # Below the table the transform is 1 and flat (k re < 1e-4); beyond it, ~0 after any PSF.
+        s, s_df = _cubic([torch.gather(row, 1, i + k) for k in (-1, 0, 1, 2)], f, derivatives)
+        if not derivatives:
+            return s.reshape(ln_u.shape), None, None
+        s_dn, _ = _cubic([torch.gather(row_dn, 1, i + k) for k in (-1, 0, 1, 2)], f, False)
+        return s.reshape(ln_u.shape), s_dn.reshape(ln_u.shape), (s_df / self._u_step).reshape(ln_u.shape)
+
+
+def _cubic(taps, f, derivative: bool):
+    """The Catmull-Rom cubic through four equally spaced ``taps`` at fraction ``f`` beyond the second, and its
+    derivative in ``f`` (None without ``derivative``), in Horner form (no stacked weights: big grids)."""
+    p0, p1, p2, p3 = taps
+    a, b, c = p2 - p0, 2 * p0 - 5 * p1 + 4 * p2 - p3, 3 * (p1 - p2) + p3 - p0
+    value = p1 + 0.5 * f * (a + f * (b + f * c))
+    return value, (0.5 * a + f * (b + 1.5 * f * c)) if derivative else None
+
+
+@lru_cache(maxsize=1)
+def sersic_transform() -> SersicTransform:
+    """The process's table (built on first use)."""
+    return SersicTransform()
+
+
+def psf_spectrum(psf: np.ndarray, length: int) -> torch.Tensor:
+    """The rfft2 (length, length//2 + 1) of an odd (P, P) effective PSF image centred on the grid's origin, sum 1."""
+    psf = np.asarray(psf, dtype=np.float64)
+    psf = psf / psf.sum()
+    c = psf.shape[-1] // 2
+    grid = np.zeros((length, length))
+    grid[:psf.shape[0], :psf.shape[1]] = psf
+    grid = np.roll(grid, (-c, -c), axis=(0, 1))
+    return torch.as_tensor(np.fft.rfft2(grid).astype(np.complex64))
+
+
+@lru_cache(maxsize=8)
+def _wavenumbers(length: int):
+    """Angular wavenumbers (radians per pixel) of the rfft2 grid: kx (1, 1, L//2 + 1), ky (1, L, 1)."""
+    kx = 2 * np.pi * torch.fft.rfftfreq(length)
+    return kx[None, None, :], (2 * np.pi * torch.fft.fftfreq(length))[None, :, None]
+
+
+def grid_length(size: int) -> int:
+    """The periodic grid for stamps of ``size`` pixels: at least 1.5 × the stamp, a fast FFT length."""
+    return fft_length(int(np.ceil(1.5 * size)))
+
+
+def model_spectra(params: torch.Tensor, psf_hat: torch.Tensor, length: int, derivatives: bool = True
+                  ) -> torch.Tensor:
+    """Spectra of PSF-convolved Sérsic models and of their derivatives.
+
+    Parameters
+    ----------
+    params : (B, 7) float tensor
+        :data:`PARAMETERS`: ``ln flux`` (flux in the image's units), centre ``x, y`` (0-based pixels of the
+        grid), ``ln re`` (semi-major, pixels), ``ln n``, ``q``, ``pa`` (radians from +y, counter-clockwise).
+    psf_hat : (L, L//2 + 1) complex tensor
+        From :func:`psf_spectrum`.
+    length : int
+        The grid ``L``.
+    derivatives : bool
+        Also the derivative spectra.
+
+    Returns
+    -------
+    (B, 7, L, L//2 + 1) complex tensor (``derivatives``) or (B, 1, L, L//2 + 1)
+        The model, then its derivatives with respect to ``x, y, ln re, ln n, q, pa`` (that with respect to
+        ``ln flux`` is the model itself).
+    """
+    ln_flux, x, y, ln_re, ln_n, q, pa = (params[:, k, None, None] for k in range(7))
+    kx, ky = _wavenumbers(length)
+    sin, cos = torch.sin(pa), torch.cos(pa)
+    k_major = -kx * sin + ky * cos
+    k_minor = kx * cos + ky * sin
+    k2 = k_major**2 + (q * k_minor) ** 2
+    ln_k = 0.5 * torch.log(torch.clamp(k2, min=1e-30))
+    s, s_dn, s_du = sersic_transform()(ln_n[:, 0, 0], ln_k + ln_re, derivatives)
+    # exp(-i k·x0) as the product of two 1-D ramps, the flux folded into one of them.
+    phase = torch.polar(torch.exp(ln_flux), -kx * x) * torch.polar(torch.ones_like(y), -ky * y)
+    base = torch.view_as_real(phase * psf_hat)  # (B, L, K, 2): complex x real products in real arithmetic
+    if not derivatives:
+        return torch.view_as_complex((base * s[..., None]).contiguous())[:, None]
+    inv_k2 = torch.where(k2 > 0, 1.0 / torch.clamp(k2, min=1e-30), torch.zeros(()))
+    factors = torch.stack([s, s, s, s_du, s_dn, s_du * (q * k_minor**2 * inv_k2),
+                           s_du * (-(1 - q**2) * k_major * k_minor * inv_k2)], dim=1)
+    out = base[:, None] * factors[..., None]  # (B, 7, L, K, 2)
+    # d/dx0 = -i kx · model: (a + ib)(-i kx) = kx b - i kx a; likewise for y.
+    for axis, k in ((1, kx[0]), (2, ky[0])):
+        re, im = out[:, axis, ..., 0].clone(), out[:, axis, ..., 1].clone()
+        out[:, axis, ..., 0], out[:, axis, ..., 1] = k * im, -k * re
+    return torch.view_as_complex(out)
+
+
+
+def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int = 128, length: int | None = None
+                  ) -> torch.Tensor:
     """PSF-convolved Sérsic models, (B, size, size) float32 in the units of ``flux`` per pixel.
 
     Parameters are 1-D arrays of length B in our conventions: centre ``x, y`` (0-based
-    pixels), total ``flux``, semi-major ``re_px`` (pixels), ``n``, ``q``, ``pa_deg`` (from +y).
+    pixels), total ``flux``, semi-major ``re_px`` (pixels, at least 0.05), ``n`` (clipped to
+    :data:`N_RANGE`), ``q`` (clipped to 0.02-1), ``pa_deg`` (from +y); ``psf`` the effective PSF
+    image; ``length`` the periodic grid (default :func:`grid_length` of ``size``).
     """
-    n_np = np.clip(np.asarray(n, dtype=np.float64), 0.2, 10.0)
-    q_np = np.clip(np.asarray(q, dtype=np.float64), 0.02, 1.0)
-    re_np = np.clip(np.asarray(re_px, dtype=np.float64), 0.05, 1e4)
-    flux_np = np.asarray(flux, dtype=np.float64)
-    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    pa_np = np.asarray(pa_deg, dtype=np.float64)
-    b = gammaincinv(2.0 * n_np, 0.5)
-    i_e = flux_np / (2 * np.pi * q_np * re_np**2 * n_np * np.exp(b) * b ** (-2 * n_np) * gamma(2 * n_np))
-    core = np.minimum(CORE_MINOR_PX / q_np, CORE_MAX_PX)
-    as_t = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32))  # noqa: E731
-    # Render about the nearest pixel centre (a galaxy smaller than a pixel keeps its light symmetric about
-    # the pixel grid), then move by the sub-pixel remainder with a phase ramp in the FFT of the PSF convolution.
-    x_int, y_int = np.round(x), np.round(y)
-    params = {"x": as_t(x_int), "y": as_t(y_int), "re": as_t(re_np), "n": as_t(n_np), "q": as_t(q_np),
-              "pa": as_t(pa_np), "b": as_t(b), "i_e": as_t(i_e), "core": as_t(core)}
-
-    g = _grid(size, 1)
-    model = _surface_brightness(g[None, None, :], g[None, :, None], params)
-    box = min(size, 2 * int(np.ceil(CORE_MAX_PX)) + 3)  # holds every core's edge, sub-sampled
-    _refine(model, params, box, _SUB, size)
-    _add_points(model, *_core_points(x_int, y_int, flux_np, re_np, n_np, q_np, pa_np, b, core))
-    point = np.zeros((len(x), size, size), np.float32)
-    inside = (x_int >= 0) & (x_int < size) & (y_int >= 0) & (y_int < size)
-    rows = np.flatnonzero(inside)
-    point[rows, y_int[rows].astype(int), x_int[rows].astype(int)] = (
-        flux_np * gammainc(2 * n_np, b * (POINT_PX / re_np) ** (1 / n_np)))[rows]
-    psf_opt = torch.as_tensor(remove_pixel_response(psf).astype(np.float32))
-    psf_eff = torch.as_tensor((np.asarray(psf, np.float64) / np.sum(psf)).astype(np.float32))
-    return _convolve([(model, psf_opt), (torch.from_numpy(point), psf_eff)], shift=(as_t(x - x_int), as_t(y - y_int)))
+    length = length or grid_length(size)
+    re_px = np.clip(np.asarray(re_px, float), 0.05, None)
+    q = np.clip(np.asarray(q, float), 0.02, 1.0)
+    theta = torch.as_tensor(np.stack([np.log(np.asarray(flux, float)), x, y, np.log(re_px),
+                                      np.log(np.clip(n, *N_RANGE)), q, np.radians(pa_deg)], axis=1),
+                            dtype=torch.float32)
+    spectra = model_spectra(theta, psf_spectrum(psf, length), length, derivatives=False)[:, 0]
+    return torch.fft.irfft2(spectra, s=(length, length))[:, :size, :size]
 
 
-def _fft_length(n: int) -> int:
+def fft_length(n: int) -> int:
     """The smallest 2^a 3^b 5^c >= n (a fast FFT size)."""
     best = 1 << int(np.ceil(np.log2(n)))
     for a in range(int(np.log2(best)) + 1):
@@ -151,26 +233,6 @@ def _fft_length(n: int) -> int:
                 if n <= m < best:
                     best = m
     return best
-
-
-def _convolve(pairs, shift=None) -> torch.Tensor:
-    """'same' convolution by FFT (zero padding): the sum of each (B, S, S) image convolved with its (P, P) odd
-    kernel, for ``pairs`` of (images, kernel) with kernels of one size, optionally shifted by (dx, dy) pixels
-    per image (each a (B,) tensor). The spectra are summed, so one inverse FFT serves all pairs."""
-    size, p = pairs[0][0].shape[-1], pairs[0][1].shape[-1]
-    length = _fft_length(size + p - 1)
-    spectrum = sum(torch.fft.rfft2(images, s=(length, length)) * torch.fft.rfft2(psf, s=(length, length))
-                   for images, psf in pairs)
-    if shift is not None:
-        ky = torch.fft.fftfreq(length)[None, :, None]
-        kx = torch.fft.rfftfreq(length)[None, None, :]
-        dx, dy = shift
-        # exp(-2πi (kx dx + ky dy)) as the product of two 1-D ramps: cheap to build.
-        spectrum = (spectrum * torch.exp(-2j * np.pi * kx * dx[:, None, None])
-                    * torch.exp(-2j * np.pi * ky * dy[:, None, None]))
-    full = torch.fft.irfft2(spectrum, s=(length, length))
-    c = p // 2
-    return full[:, c:c + size, c:c + size]
 
 
 def chi2nu(images, models, *, background_rms, exposure_time_s=None, mask=None, n_params: int = 7) -> np.ndarray:
@@ -212,3 +274,9 @@ def chi2nu(images, models, *, background_rms, exposure_time_s=None, mask=None, n
     resid = torch.where(good, (torch.nan_to_num(images) - models) ** 2 / var, torch.zeros(()))
     dof = torch.clamp(good.sum(dim=(1, 2)) - n_params, min=1)
     return (resid.sum(dim=(1, 2)) / dof).numpy().astype(np.float64)
+
+
+if __name__ == "__main__":  # python -m galsurvey.nets.render: rebuild the shipped table (about 10 s)
+    ln_n, ln_u = table_nodes()
+    np.savez_compressed(TABLE_PATH, ln_n=ln_n, ln_u=ln_u, table=tabulate(ln_n, ln_u).astype(np.float32))
+    print(f"wrote {TABLE_PATH}")

@@ -19,7 +19,7 @@ from ..detect.tiles import Tile
 from ..errors import GalSurveyError
 from ..fit.dispatch import baseline_sample, fit_columns
 from ..fit.guarded import shared_fitter
-from ..infer import infer
+from ..infer import infer, null_refine_columns
 from ..io.catalog import ID_SHIFT, CnnFlag, galaxy_rows, part_name, write_catalog_part
 from ..io.cutouts import fill_masked, write_cutouts
 from ..io.outputs import sha256_file
@@ -27,6 +27,7 @@ from ..io.stamp_inputs import StampInput
 from ..nets.device import set_threads
 from ..nets.predict import ModelSet
 from ..progress import Progress
+from ..refine.sersic import RefineSettings
 from .columns import catalog_flags, detection_columns, in_measurement_range
 from .inputs import RunInputs, read_tile
 
@@ -149,7 +150,10 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
                         inputs.psf, cutouts.background_rms, inputs.exposure_time_s, str(inputs.mosaic.path),
                         masks=cutouts.masks != 0)
     models = _models(inputs.model_dir, inputs.bd_model_dir)
-    return infer(models, stamps, batch_size=inputs.config.run.batch_size).columns
+    run_cfg = inputs.config.run
+    refine = RefineSettings(prior=run_cfg.refine_prior) if run_cfg.refine else None
+    columns = infer(models, stamps, batch_size=run_cfg.batch_size, refine=refine).columns
+    return columns if refine else {**columns, **null_refine_columns(len(object_ids))}
 
 
 def _fit_columns(cutouts, object_ids, cnn: dict, inputs: RunInputs, tile: Tile) -> dict:

@@ -1,12 +1,39 @@
-"""The torch renderer behind cnn_chi2nu against GalSim."""
+"""The Fourier-space renderer (cnn_chi2nu, the refined fit) against GalSim, and its derivatives."""
 
 import numpy as np
 import pytest
+import torch
 
 from galsurvey.conventions import mag_to_flux
-from galsurvey.nets.render import chi2nu, render_sersic
+from galsurvey.nets.render import (
+    chi2nu,
+    model_spectra,
+    psf_spectrum,
+    render_sersic,
+    sersic_transform,
+    table_nodes,
+    tabulate,
+)
+from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp
+
+#: Bright, compact, high-n: where a renderer's cusp error shows.
+COMPACT = {"mag": 18.3, "re": 0.05, "n": 5.5, "q": 0.7, "pa": 30.0, "dx": 0.3, "dy": -0.2}
+#: A bright galaxy of ordinary size.
+GALAXY = {"mag": 18.6, "re": 0.35, "n": 2.5, "q": 0.55, "pa": 120.0, "dx": 0.2, "dy": -0.3}
+
+
+@pytest.fixture(scope="module")
+def psf(config):
+    return build_psf(config.instrument).image
+
+
+def _params(p, instrument, size=128):
+    """The renderer's parameter vector of a render_stamp galaxy."""
+    return torch.tensor([[np.log(mag_to_flux(p["mag"], instrument.zero_point)), size // 2 + p["dx"],
+                          size // 2 + p["dy"], np.log(p["re"] / instrument.pixel_scale_arcsec), np.log(p["n"]),
+                          p["q"], np.radians(p["pa"])]], dtype=torch.float32)
 
 
 def test_torch_renderer_matches_galsim(config):
@@ -23,3 +50,35 @@ def test_torch_renderer_matches_galsim(config):
     wrong = render_sersic(x=[64.2], y=[63.6], flux=[mag_to_flux(20.0, 25.9463)], re_px=[5.0], n=[1.5], q=[0.5],
                           pa_deg=[120.0], psf=psf)[0].numpy()
     assert chi2nu(noisy[None], wrong[None], background_rms=0.0046)[0] > 5.0
+
+
+def test_shipped_table_is_galsims_transform():
+    ln_n, ln_u = table_nodes()
+    rows, cols = [0, 40, 96], [0, 200, 320, 480]
+    expected = tabulate(ln_n[rows], ln_u[cols])
+    assert sersic_transform().table[rows][:, cols].numpy() == pytest.approx(expected, abs=2e-6)
+
+
+def test_model_matches_galsim_for_a_bright_cusp(psf, config):
+    """The exact transform needs no sub-sampling: a bright n = 5.5 galaxy of 0.8 px is right to < 0.2 sigma."""
+    rms = background_rms(config.noise, config.instrument)
+    image = render_stamp("sersic", COMPACT, config, rng=None)
+    p = COMPACT
+    model = render_sersic(x=[64 + p["dx"]], y=[64 + p["dy"]], flux=[mag_to_flux(p["mag"], 25.9463)],
+                          re_px=[p["re"] / 0.06], n=[p["n"]], q=[p["q"]], pa_deg=[p["pa"]], psf=psf)[0].numpy()
+    assert np.abs(model - image).max() < 0.2 * rms
+    assert model.sum() == pytest.approx(image.sum(), rel=2e-3)
+
+
+def test_derivatives_are_those_of_the_model(config, psf):
+    length = 192
+    psf_hat = psf_spectrum(psf, length)
+    theta = _params(GALAXY, config.instrument)
+    spectra = model_spectra(theta, psf_hat, length)
+    for k, h in enumerate((1e-3, 1e-2, 1e-2, 1e-3, 1e-3, 1e-3, 1e-3)):
+        step = torch.zeros(1, 7)
+        step[0, k] = h
+        numeric = (model_spectra(theta + step, psf_hat, length, False) -
+                   model_spectra(theta - step, psf_hat, length, False))[:, 0] / (2 * h)
+        analytic = spectra[:, 0] if k == 0 else spectra[:, k]
+        assert float((numeric - analytic).abs().max() / analytic.abs().max()) < 3e-3, k

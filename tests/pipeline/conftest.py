@@ -12,9 +12,9 @@ from helpers import pipeline_yaml
 
 @pytest.fixture(scope="session")
 def sky(tmp_path_factory):
-    """A 1024x1024 mosaic (16 tiles of 256 px) with a weight map, and its pipeline."""
+    """A 1024x1024 mosaic (16 tiles of 256 px) with a weight map, and its pipeline (with the refined fit)."""
     tmp = tmp_path_factory.mktemp("sky")
-    pipeline, config = pipeline_yaml(tmp / "pipeline.yaml", galaxy_density_per_arcmin2=80.0,
+    pipeline, config = pipeline_yaml(tmp / "pipeline.yaml", run={"refine": True}, galaxy_density_per_arcmin2=80.0,
                                      faint_density_per_arcmin2=30.0, star_density_per_arcmin2=12.0)
     sim = simulate_mosaic(tmp / "sky.fits", 1024, 1024, seed=11, config=config, noise_map="weight", workers=2,
                           progress=False)

@@ -1,0 +1,339 @@
+"""A batched Levenberg-Marquardt fit of PSF-convolved Sérsic models, started from the CNN.
+
+:func:`refine_sersic` fits flux, centre, ``re``, ``n``, ``q`` and PA of every stamp of a batch
+at once (torch, no Python loop over stamps):
+
+- **Models** and their exact derivatives from :mod:`galsurvey.nets.render` (Fourier space, the
+  exact Sérsic transform), on a centred window of the stamp (:data:`WINDOWS`: the smallest at
+  whose edge the starting model has fallen below :data:`EDGE_SNR` of the noise) and a periodic
+  grid 1.5–3 times the window, as the galaxy's wings require.
+- **Weights** ``1 / (rms² + model / t_exp)`` (the source Poisson term only with an exposure
+  time; the weights follow the model from one iteration to the next), masked and non-finite
+  pixels left out.
+- **Prior** (unless switched off): the CNN's estimate and σ as a Gaussian on ``ln flux, ln re,
+  ln n, q, pa`` (none on the centre, which starts at the light's weighted centroid). Where the
+  data are rich (bright galaxies) it hardly matters and the answer is the weighted
+  least-squares fit; where they are poor it keeps the CNN's robustness instead of wandering the
+  way an unguided fit does on faint galaxies.
+- **Convergence**: where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton
+  decrement), or no step lowers it.
+- **Errors**: the sandwich ``A⁻¹ (Jᵀ W Σ W J + P) A⁻¹`` (``A`` the curvature with the prior
+  ``P``), ``Σ`` the noise covariance measured from each stamp's own residuals at lags up to
+  :data:`NOISE_LAGS` px: drizzled mosaics have correlated noise, which the curvature alone
+  ignores (Imfit's formal errors cover 18–45% of the truths for that reason).
+
+Statuses (:data:`STATUSES`): ``converged``, ``max_iter``, ``no_signal`` (the data alone measure
+the flux at less than :data:`MIN_FLUX_SNR` σ: nothing to fit) and ``diverged`` (a value turned
+non-finite, or the centre ran more than :data:`MAX_SHIFT_PX` from the start); the last two
+give no parameters (NaN).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.special import gamma, gammaincinv
+
+from ..conventions import flux_to_mag, mag_to_flux
+from ..io.catalog import REFINE_STATUSES as STATUSES
+from ..nets.render import N_RANGE, fft_length, model_spectra, psf_spectrum
+
+__all__ = ["MAX_SHIFT_PX", "MIN_FLUX_SNR", "STATUSES", "RefineSettings", "refine_sersic"]
+
+#: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
+MAX_SHIFT_PX = 5.0
+#: Below this flux / σ(flux) of the data alone the status is ``no_signal``.
+MIN_FLUX_SNR = 3.0
+#: Window sides (pixels) a stamp's fit may be cut down to, and the noise fraction the galaxy must have fallen to
+#: at the window's edge.
+WINDOWS, EDGE_SNR = (32, 48, 64, 96), 0.2
+#: Lags (pixels) of the noise autocovariance measured from the residuals for the errors.
+NOISE_LAGS = 4
+_Q_RANGE = (0.05, 1.0)
+_LN_N_RANGE = (float(np.log(N_RANGE[0])), float(np.log(N_RANGE[1])))
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """How :func:`refine_sersic` fits.
+
+    Attributes
+    ----------
+    prior : bool
+        Use the CNN's estimate and σ as a Gaussian prior (False: the start only).
+    max_iter : int
+        Levenberg-Marquardt iterations at most.
+    batch_size : int
+        Stamps fitted together on the 192-px grid of a full stamp (more on smaller grids, fewer on larger;
+        memory: a few MB per stamp).
+    """
+
+    prior: bool = True
+    max_iter: int = 20
+    batch_size: int = 64
+
+
+def _windows(flux, re_px, n, rms, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per stamp the fitted window (a centred square) and the periodic grid its model is drawn on.
+
+    The window is the smallest of :data:`WINDOWS` (or the stamp) at whose edge the profile falls below
+    :data:`EDGE_SNR` of the noise; the grid the smallest of 1.5, 2 and 3 times the window whose wrapped wings
+    (the light beyond the grid, which wraps around onto the window's far edge at about twice the profile's
+    surface brightness ``L - W/2`` from the centre) stay below 2% of the noise. Both along the major axis: an
+    upper bound."""
+    n = np.clip(n, *N_RANGE)
+    b = gammaincinv(2 * n, 0.5)
+    i_e = flux / (2 * np.pi * re_px**2 * n * np.exp(b) * b ** (-2 * n) * gamma(2 * n))
+
+    def brightness(radius):
+        return i_e * np.exp(-b * ((radius / re_px) ** (1 / n) - 1))
+
+    window = np.full(len(flux), size)
+    for w in sorted((w for w in WINDOWS if w < size), reverse=True):
+        window = np.where(brightness(w / 2) < EDGE_SNR * rms, w, window)
+    length = np.zeros(len(flux), dtype=np.int64)
+    for factor in (3, 2, 1.5):
+        candidate = np.array([fft_length(int(np.ceil(factor * w))) for w in window])
+        length = np.where((length == 0) | (2 * brightness(candidate - window / 2) < 0.02 * rms), candidate, length)
+    return window, length
+
+
+def _inverse(spectra: torch.Tensor, length: int, size: int) -> torch.Tensor:
+    """Real (…, size, size) images of (…, L, L//2 + 1) spectra, the stamp's corner of the grid only."""
+    rows = torch.fft.ifft(spectra, dim=-2)[..., :size, :]
+    return torch.fft.irfft(rows, n=length, dim=-1)[..., :size]
+
+
+class _Batch:
+    """The data side of one batch: stamps, weights' ingredients, prior, and the model evaluation."""
+
+    def __init__(self, images, good, rms, exposure_time_s, psf_hat, length, prior_mean, prior_weight):
+        self.images, self.good, self.rms2 = images, good, (rms**2)[:, None, None]
+        self.exposure_time_s = exposure_time_s
+        self.psf_hat, self.length, self.size = psf_hat, length, images.shape[-1]
+        self.prior_mean, self.prior_weight = prior_mean, prior_weight  # (B, 7), weight = 1/σ² (0: none)
+
+    def evaluate(self, theta, rows):
+        """Model images and their (B, 7, S, S) derivatives (:data:`~galsurvey.nets.render.PARAMETERS`) at
+        ``theta`` for the stamps ``rows``."""
+        images = _inverse(model_spectra(theta, self.psf_hat, self.length), self.length, self.size)
+        return images[:, 0], images  # d model / d ln flux = model
+
+    def weights(self, model, rows):
+        var = self.rms2[rows]
+        if self.exposure_time_s is not None:
+            var = var + torch.clamp(model, min=0.0) / self.exposure_time_s
+        return self.good[rows] / var
+
+    def prior_residual(self, theta, rows):
+        d = theta - self.prior_mean[rows]
+        d[:, 6] = torch.remainder(d[:, 6] + np.pi / 2, np.pi) - np.pi / 2  # PA is defined modulo 180°
+        return d
+
+    def cost(self, theta, model, w, rows):
+        resid = ((self.images[rows] - model) ** 2 * w).double()
+        prior = (self.prior_residual(theta, rows) ** 2 * self.prior_weight[rows]).double()
+        return resid.sum(dim=(1, 2)) + prior.sum(1)
+
+
+def _clamp(theta: torch.Tensor) -> torch.Tensor:
+    theta = theta.clone()
+    theta[:, 4] = torch.clamp(theta[:, 4], *_LN_N_RANGE)
+    theta[:, 5] = torch.clamp(theta[:, 5], *_Q_RANGE)
+    theta[:, 6] = torch.remainder(theta[:, 6], np.pi)
+    return theta
+
+
+def _fit_batch(batch: _Batch, theta0: torch.Tensor, settings: RefineSettings):
+    """LM on every stamp of the batch; the stamps that have converged leave the active set."""
+    count = len(theta0)
+    theta = _clamp(theta0)
+    status = np.full(count, "max_iter", dtype=object)
+    iterations = np.zeros(count, dtype=np.int32)
+    lam = torch.full((count,), 1e-3, dtype=torch.float64)
+    rows = torch.arange(count)
+    model, jac = batch.evaluate(theta, rows)
+    w = batch.weights(model, rows)
+    cost = batch.cost(theta, model, w, rows)
+    for _ in range(settings.max_iter):
+        if len(rows) == 0:
+            break
+        wj = jac * w[:, None]
+        hess = torch.einsum("bipq,bjpq->bij", wj, jac).double()
+        grad = torch.einsum("bipq,bpq->bi", wj, batch.images[rows] - model).double()
+        pw = batch.prior_weight[rows].double()
+        hess = hess + torch.diag_embed(pw)
+        grad = grad - pw * batch.prior_residual(theta, rows).double()
+        # Converged where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton decrement):
+        # nearer the minimum than the float32 models can tell apart. Stuck where no step lowers it.
+        decrement = (grad[..., None] * torch.linalg.solve(hess, grad[..., None])).sum((1, 2))
+        diag = torch.clamp(torch.diagonal(hess, dim1=1, dim2=2), min=1e-12)
+        step = torch.linalg.solve(hess + torch.diag_embed(lam[rows, None] * diag), grad[..., None])[..., 0]
+        trial = _clamp(theta + step.float())
+        t_model, t_jac = batch.evaluate(trial, rows)
+        t_cost = batch.cost(trial, t_model, w, rows)  # the current weights: one objective per iteration
+        better = torch.isfinite(t_cost) & (t_cost < cost)
+        iterations[rows.numpy()] += 1
+        done = (decrement < 0.01) | ((~better) & (lam[rows] > 1e8))
+        lam[rows] = torch.where(better, torch.clamp(lam[rows] / 3, min=1e-7), lam[rows] * 4)
+        theta = torch.where(better[:, None], trial, theta)
+        model = torch.where(better[:, None, None], t_model, model)
+        jac = torch.where(better[:, None, None, None], t_jac, jac)
+        w = batch.weights(model, rows)  # the weights follow the model (the source's Poisson term)
+        cost = batch.cost(theta, model, w, rows)
+        if done.any():
+            finished = rows[done]
+            status[finished.numpy()] = "converged"
+            _store(batch, finished, theta[done], model[done], jac[done], w[done])
+            keep = ~done
+            rows, theta, model, jac, w, cost = rows[keep], theta[keep], model[keep], jac[keep], w[keep], cost[keep]
+    if len(rows):
+        _store(batch, rows, theta, model, jac, w)
+    return status, iterations
+
+
+def _noise_autocovariance(resid: torch.Tensor, good: torch.Tensor, length: int) -> torch.Tensor:
+    """Each stamp's autocovariance of its whitened residuals at lags up to :data:`NOISE_LAGS` pixels, tapered
+    (Bartlett) and wrapped onto a (length, length) grid: (B, length, length)."""
+    def autocorrelation(a):
+        spectrum = torch.fft.rfft2(a, s=(length, length))
+        return torch.fft.irfft2(spectrum.abs() ** 2, s=(length, length))
+
+    pairs = torch.clamp(autocorrelation(good), min=1.0)
+    cov = autocorrelation(resid) / pairs
+    lag = torch.fft.fftfreq(length, 1.0 / length).abs()
+    taper = torch.clamp(1 - lag / (NOISE_LAGS + 1), min=0.0)
+    return cov * (taper[:, None] * taper[None, :])[None]
+
+
+def _store(batch: _Batch, rows, theta, model, jac, w) -> None:
+    """Keep each finished stamp's parameters, covariance and χ².
+
+    The covariance is the sandwich ``A⁻¹ (Jᵀ W Σ W J + P) A⁻¹`` with ``A = Jᵀ W J + P`` (``P`` the prior's
+    weights) and ``Σ`` the noise covariance measured from the stamp's own whitened residuals: correlated
+    noise (drizzled mosaics) and a χ² above 1 widen the errors as they should; white noise of the declared
+    rms leaves ``A⁻¹``.
+    """
+    root_w = torch.sqrt(w)
+    u = jac * root_w[:, None]
+    data_hess = torch.einsum("bipq,bjpq->bij", u, u).double()
+    prior = torch.diag_embed(batch.prior_weight[rows].double())
+    resid = (batch.images[rows] - model) * root_w
+    good = batch.good[rows]
+    size = resid.shape[-1]
+    length = fft_length(size + NOISE_LAGS)
+    noise_hat = torch.clamp(torch.fft.fft2(_noise_autocovariance(resid, good, length)).real, min=0.0)
+    u_hat = torch.fft.fft2(u, s=(length, length))
+    middle = torch.einsum("biyx,bjyx->bij", u_hat.conj() * noise_hat[:, None], u_hat).real.double() / length**2
+    inverse = torch.linalg.pinv(data_hess + prior)
+    idx = rows.numpy()
+    batch.theta[idx] = theta.double().numpy()
+    batch.cov[idx] = (inverse @ (middle + prior) @ inverse).numpy()
+    data_inverse = torch.linalg.pinv(data_hess)
+    flux_var = (data_inverse @ middle @ data_inverse)[:, 0, 0]
+    batch.flux_snr[idx] = (1.0 / torch.sqrt(torch.clamp(flux_var, min=1e-30))).numpy()
+    batch.chi2nu[idx] = ((resid**2).sum(dim=(1, 2)) / torch.clamp(good.sum(dim=(1, 2)) - 7, min=1)).double().numpy()
+
+
+def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float, pixel_scale_arcsec: float,
+                  exposure_time_s: float | None = None, masks=None, settings: RefineSettings = RefineSettings()
+                  ) -> dict:
+    """Refine single-Sérsic parameters of stamps that share one PSF.
+
+    Parameters
+    ----------
+    images : (N, S, S) float array, e-/s
+        Background-subtracted stamps, the galaxy near the centre pixel.
+    start : dict of (N,) arrays
+        ``mag, re, n, q, pa`` (AB, semi-major arcsec, -, -, degrees from +y) and their ``*_err`` (the prior's σ),
+        and the centre ``x, y`` (0-based pixels).
+    psf : (P, P) float array
+        The effective (pixel-convolved) PSF at the stamps' pixel scale.
+    background_rms : float or (N,) float array, e-/s
+    zero_point : float
+        AB magnitude of 1 e-/s.
+    pixel_scale_arcsec : float
+    exposure_time_s : float, optional
+        For the source Poisson term of the weights (None: background only).
+    masks : (N, S, S) bool array, optional
+        True = pixel left out (neighbours, bad pixels).
+    settings : RefineSettings
+
+    Returns
+    -------
+    dict of (N,) arrays
+        ``mag, re, n, q, pa`` with ``*_err`` (marginal σ of the posterior, covariances included), ``x, y``,
+        ``chi2nu``, ``status`` (:data:`STATUSES`), ``iterations`` and ``mag_re_corr`` (the correlation of the
+        magnitude and log-radius errors).
+    """
+    images = np.asarray(images, dtype=np.float32)
+    count, size = len(images), images.shape[-1]
+    rms = np.broadcast_to(np.asarray(background_rms, dtype=np.float64), (count,))
+    flux = mag_to_flux(np.asarray(start["mag"], float), zero_point)
+    re_px = np.asarray(start["re"], float) / pixel_scale_arcsec
+    theta0 = np.stack([np.log(flux), start["x"], start["y"], np.log(re_px), np.log(np.clip(start["n"], *N_RANGE)),
+                       start["q"], np.radians(start["pa"])], axis=1)
+    sigma = np.stack([np.asarray(start["mag_err"], float) * np.log(10) / 2.5, np.full(count, np.inf),
+                      np.full(count, np.inf), np.asarray(start["re_err"], float) / np.asarray(start["re"], float),
+                      np.asarray(start["n_err"], float) / np.asarray(start["n"], float), start["q_err"],
+                      np.radians(start["pa_err"])], axis=1)
+    prior_weight = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / np.where(sigma > 0, sigma, 1.0) ** 2, 0.0)
+    if not settings.prior:
+        prior_weight[:] = 0.0
+    good = np.isfinite(images)
+    if masks is not None:
+        good &= ~np.asarray(masks, dtype=bool)
+    windows, lengths = _windows(flux, re_px, np.asarray(start["n"], float), rms, size)
+
+    out = {k: np.full(count, np.nan) for k in ("mag", "re", "n", "q", "pa", "x", "y", "chi2nu", "mag_err", "re_err",
+                                                "n_err", "q_err", "pa_err", "mag_re_corr")}
+    out["status"] = np.full(count, "diverged", dtype=object)
+    out["iterations"] = np.zeros(count, dtype=np.int32)
+    valid = np.all(np.isfinite(theta0), axis=1)
+    for window, length in sorted(set(zip(windows.tolist(), lengths.tolist(), strict=True))):
+        psf_hat = psf_spectrum(psf, length)
+        members = np.flatnonzero((windows == window) & (lengths == length) & valid)
+        cut = slice((size - window) // 2, (size - window) // 2 + window)
+        origin = np.array([0.0, cut.start, cut.start, 0, 0, 0, 0])  # the window's corner in stamp pixels
+        step = max(1, int(settings.batch_size * (192 / length) ** 2))
+        for i in range(0, len(members), step):
+            k = members[i:i + step]
+            batch = _Batch(torch.from_numpy(np.nan_to_num(images[k, cut, cut])),
+                           torch.from_numpy(good[k, cut, cut].astype(np.float32)),
+                           torch.as_tensor(rms[k], dtype=torch.float32), exposure_time_s, psf_hat, length,
+                           torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
+                           torch.as_tensor(prior_weight[k], dtype=torch.float32))
+            batch.theta, batch.cov = np.zeros((len(k), 7)), np.zeros((len(k), 7, 7))
+            batch.flux_snr, batch.chi2nu = np.zeros(len(k)), np.zeros(len(k))
+            status, iterations = _fit_batch(batch, torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
+                                            settings)
+            batch.theta += origin
+            _write(out, k, batch, status, iterations, theta0[k], zero_point, pixel_scale_arcsec)
+    return out
+
+
+def _write(out, k, batch, status, iterations, theta0, zero_point, scale) -> None:
+    theta, cov = batch.theta, batch.cov
+    err = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
+    shifted = np.any(np.abs(theta[:, 1:3] - theta0[:, 1:3]) > MAX_SHIFT_PX, axis=1)
+    finite = np.all(np.isfinite(theta), axis=1) & np.all(np.isfinite(err), axis=1)
+    status = np.where(~finite, "diverged", np.where(batch.flux_snr < MIN_FLUX_SNR, "no_signal",
+                                                     np.where(shifted, "diverged", status)))
+    usable = (status == "converged") | (status == "max_iter")
+    nan = np.where(usable, 1.0, np.nan)
+    out["mag"][k] = flux_to_mag(np.exp(theta[:, 0]), zero_point) * nan
+    out["mag_err"][k] = 2.5 / np.log(10) * err[:, 0] * nan
+    out["x"][k], out["y"][k] = theta[:, 1] * nan, theta[:, 2] * nan
+    out["re"][k] = np.exp(theta[:, 3]) * scale * nan
+    out["re_err"][k] = out["re"][k] * err[:, 3]
+    out["n"][k] = np.exp(theta[:, 4]) * nan
+    out["n_err"][k] = out["n"][k] * err[:, 4]
+    out["q"][k], out["q_err"][k] = theta[:, 5] * nan, err[:, 5] * nan
+    out["pa"][k] = np.degrees(np.remainder(theta[:, 6], np.pi)) * nan
+    out["pa_err"][k] = np.minimum(np.degrees(err[:, 6]), 90.0) * nan
+    out["mag_re_corr"][k] = cov[:, 0, 3] / np.clip(err[:, 0] * err[:, 3], 1e-300, None) * nan
+    out["chi2nu"][k] = batch.chi2nu * nan
+    out["status"][k] = status
+    out["iterations"][k] = iterations

@@ -1,0 +1,102 @@
+"""The refined fit on GalSim stamps with real (correlated, Poisson) noise."""
+
+import numpy as np
+import pytest
+
+from galsurvey.refine import RefineSettings, refine_sersic
+from galsurvey.sim.noise import background_rms
+from galsurvey.sim.psf import build_psf
+from galsurvey.sim.stamps import render_stamp
+
+#: Bright, compact, high-n: where a renderer's cusp error shows.
+COMPACT = {"mag": 18.3, "re": 0.05, "n": 5.5, "q": 0.7, "pa": 30.0, "dx": 0.3, "dy": -0.2}
+#: A bright galaxy of ordinary size for the fits.
+GALAXY = {"mag": 18.6, "re": 0.35, "n": 2.5, "q": 0.55, "pa": 120.0, "dx": 0.2, "dy": -0.3}
+
+
+@pytest.fixture(scope="module")
+def instrument(config):
+    return config.instrument
+
+
+@pytest.fixture(scope="module")
+def psf(instrument):
+    return build_psf(instrument).image
+
+
+@pytest.fixture(scope="module")
+def rms(config):
+    return background_rms(config.noise, config.instrument)
+
+
+def _start(p, err_scale=1.0, **offsets):
+    """A CNN-like start: the truth moved by ``offsets`` (in the parameters' units), with CNN-sized errors."""
+    start = {k: np.array([p[k] + offsets.get(k, 0.0)]) for k in ("mag", "re", "n", "q", "pa")}
+    start.update(x=np.array([64.0]), y=np.array([64.0]))
+    errors = {"mag_err": 0.03, "re_err": 0.03 * p["re"], "n_err": 0.05 * p["n"], "q_err": 0.01, "pa_err": 1.0}
+    start.update({k: np.array([v * err_scale]) for k, v in errors.items()})
+    return start
+
+
+def _refine(images, start, psf, rms, instrument, config, **kw):
+    return refine_sersic(np.asarray(images)[None] if np.ndim(images) == 2 else images, start, psf=psf,
+                         background_rms=rms, zero_point=instrument.zero_point,
+                         pixel_scale_arcsec=instrument.pixel_scale_arcsec,
+                         exposure_time_s=config.noise.exposure_time_s, **kw)
+
+
+@pytest.fixture(scope="module")
+def noisy_galaxy(config):
+    return render_stamp("sersic", GALAXY, config, rng=np.random.default_rng(3)).astype(np.float32)
+
+
+def test_bright_galaxy_refined_to_fit_precision(noisy_galaxy, instrument, psf, rms, config):
+    """From a start 2-3 CNN sigmas off, the refined answer lands within the classical fit's precision at
+    18-19 mag (docs/results.md: 0.007 mag, 2% in re and n, 0.003 in q), with errors of that size."""
+    start = _start(GALAXY, mag=0.06, re=0.03, n=-0.3, q=0.03, pa=3.0)
+    for prior in (True, False):
+        out = _refine(noisy_galaxy, start, psf, rms, instrument, config, settings=RefineSettings(prior=prior))
+        assert out["status"][0] == "converged" and out["iterations"][0] <= 10
+        assert abs(out["mag"][0] - GALAXY["mag"]) < 0.007
+        assert abs(out["re"][0] / GALAXY["re"] - 1) < 0.02 and abs(out["n"][0] / GALAXY["n"] - 1) < 0.02
+        assert abs(out["q"][0] - GALAXY["q"]) < 0.003 and abs(out["pa"][0] - GALAXY["pa"]) < 0.5
+        assert out["mag_err"][0] < 0.005 and out["re_err"][0] / out["re"][0] < 0.02
+        assert out["x"][0] == pytest.approx(64 + GALAXY["dx"], abs=0.05)
+        assert out["chi2nu"][0] == pytest.approx(1.0, abs=0.1)
+
+
+def test_noise_only_stamp_is_no_signal(config, instrument, psf, rms):
+    noise = render_stamp("sersic", {**GALAXY, "mag": 40.0}, config, rng=np.random.default_rng(4))
+    start = _start({**GALAXY, "mag": 24.5}, err_scale=10.0)
+    out = _refine(noise.astype(np.float32), start, psf, rms, instrument, config)
+    assert out["status"][0] == "no_signal" and np.isnan(out["mag"][0]) and np.isnan(out["mag_err"][0])
+
+
+def test_masked_pixels_are_left_out(noisy_galaxy, config, instrument, psf, rms):
+    """Junk under the mask (a saturated neighbour, a bad column) changes nothing; unmasked it ruins the fit."""
+    mask = np.zeros((1, 128, 128), bool)
+    mask[0, 80:100, 70:90] = mask[0, :, 40] = True
+    junk = noisy_galaxy.copy()
+    junk[mask[0]] = 1.0  # about 200 sigma
+    start = _start(GALAXY, mag=0.03)
+    clean = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask)
+    masked = _refine(junk, start, psf, rms, instrument, config, masks=mask)
+    unmasked = _refine(junk, start, psf, rms, instrument, config)
+    assert clean["status"][0] == masked["status"][0] == "converged"
+    for p in ("mag", "re", "n", "q", "pa", "mag_err", "re_err"):
+        assert masked[p][0] == pytest.approx(clean[p][0], rel=1e-6), p
+    assert unmasked["status"][0] != "converged" or abs(unmasked["mag"][0] - clean["mag"][0]) > 0.1
+
+
+def test_a_batch_gives_each_stamps_own_answer(config, instrument, psf, rms):
+    galaxies = [GALAXY, {**GALAXY, "mag": 21.0, "n": 1.0}, {**GALAXY, "re": 0.8, "q": 0.3}, COMPACT]
+    images = np.stack([render_stamp("sersic", g, config, rng=np.random.default_rng(10 + i))
+                       for i, g in enumerate(galaxies)]).astype(np.float32)
+    starts = [_start(g, mag=0.04, q=0.02) for g in galaxies]
+    together = _refine(images, {k: np.concatenate([s[k] for s in starts]) for k in starts[0]}, psf, rms,
+                       instrument, config)
+    for i, start in enumerate(starts):
+        alone = _refine(images[i], start, psf, rms, instrument, config)
+        for key in ("mag", "re", "n", "q", "pa", "mag_err", "chi2nu"):
+            assert together[key][i] == pytest.approx(alone[key][0], rel=1e-4, abs=1e-6), (i, key)
+        assert together["status"][i] == alone["status"][0] == "converged"
