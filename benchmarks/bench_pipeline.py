@@ -38,12 +38,18 @@ def mosaic(workdir: Path, side: int, weight: bool = True) -> Path:
     return path
 
 
-def run(path: Path, out: Path, *, workers: int, baseline: str = "none") -> dict:
+def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: bool = False) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     weight = path.with_name(path.name.replace(".fits", "_wht.fits"))
     command = [sys.executable, "-m", "galsurvey.cli", "run", str(path), "-o", str(out),
                *(["--weight", str(weight)] if weight.exists() else []), "--workers", str(workers),
                "--baseline", baseline, "--quiet"]
+    if refine:  # the default pipeline with run.refine on
+        from galsurvey.config import PipelineConfig, RunConfig, dump_config
+
+        config = out.with_name(out.name + "-refine.yaml")
+        config.write_text(dump_config(PipelineConfig(run=RunConfig(refine=True))))
+        command += ["--config", str(config)]
     with PeakRSS() as mem:
         t0 = time.perf_counter()
         subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
@@ -54,7 +60,8 @@ def run(path: Path, out: Path, *, workers: int, baseline: str = "none") -> dict:
         for stage, s in entry["seconds"].items():
             stages[stage] = stages.get(stage, 0.0) + s
     n = sum(e["n_objects"] for e in manifest["completed"].values())
-    return {"side": int(path.stem.removeprefix("mosaic")), "workers": workers, "baseline": baseline, "objects": n,
+    return {"side": int(path.stem.removeprefix("mosaic")), "workers": workers, "baseline": baseline,
+            "refine": refine, "objects": n,
             "tiles": manifest["n_tiles"], "seconds": round(seconds, 1), "objects_per_s": round(n / seconds, 1),
             "peak_rss_gib": round(mem.peak_gib, 2),
             "task_seconds": {k: round(v, 1) for k, v in stages.items()}}
@@ -70,9 +77,9 @@ def accuracy(path: Path, out: Path) -> dict:
     result = mosaic_accuracy(catalog, truth, side, side,
                              pixel_scale_arcsec=PipelineConfig().instrument.pixel_scale_arcsec)
     stamps = json.loads((REPO / "docs/results/sersic/metrics.json").read_text())["overall"]
-    result["stamp_dispersion"] = {k: stamps[k]["dispersion"] for k in result["overall"]}
-    result["ratio_to_stamps"] = {k: result["overall"][k]["dispersion"] / stamps[k]["dispersion"]
-                                 for k in result["overall"]}
+    compared = [k for k in result["overall"] if k in stamps]  # the CNN's (the stamp test set has no ref_*)
+    result["stamp_dispersion"] = {k: stamps[k]["dispersion"] for k in compared}
+    result["ratio_to_stamps"] = {k: result["overall"][k]["dispersion"] / stamps[k]["dispersion"] for k in compared}
     return result
 
 
@@ -85,6 +92,8 @@ def main():
     parser.add_argument("--baseline-size", type=int, default=1024, help="side of the --baseline all run (0 to skip)")
     parser.add_argument("--scale", type=int, default=0,
                         help="side of a mosaic without weight map to simulate (timed) and run, e.g. 40000 (0 to skip)")
+    parser.add_argument("--refine", action="store_true",
+                        help="also run each --sizes mosaic with run.refine on (the refined fit, ref_* columns)")
     parser.add_argument("--output", type=Path, default=None, help="also write the results as JSON here")
     args = parser.parse_args()
 
@@ -106,6 +115,10 @@ def main():
         record(run(path, out, workers=args.workers))
         if side == 16384:
             results["accuracy_16384"] = accuracy(path, out)
+        if args.refine:
+            record(run(path, args.workdir / f"run{side}-refine", workers=args.workers, refine=True))
+            if side == 16384:
+                results["accuracy_16384_refine"] = accuracy(path, args.workdir / f"run{side}-refine")
     if args.speedup_size:
         path = mosaic(args.workdir, args.speedup_size)
         one = run(path, args.workdir / "run-1worker", workers=1)

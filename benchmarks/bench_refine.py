@@ -2,9 +2,10 @@
 
     python benchmarks/bench_refine.py STAMPS -o OUT_DIR [--n N] [--fit-n M] [--model DIR]
 
-Measures the first ``N`` stamps of the stamp store ``STAMPS`` with the model set (the CNN's
-columns), refines them (``ref_*``) and fits the first ``M`` of them with pyimfit (``fit_*``,
-single Sérsic only, started from moments as ``measure --baseline`` does), on all cores.
+Measures the first ``N`` stamps of the stamp store (or cutout set) ``STAMPS`` with the model set
+(the CNN's columns), refines them (``ref_*``) and fits the galaxies among the first ``M`` with
+pyimfit (``fit_*``, single Sérsic only, started from moments as ``measure --baseline`` does,
+masks and each field's PSF applied), on all cores.
 Writes ``OUT_DIR/pred.parquet`` (a ``measure`` table, so ``galsurvey evaluate`` reads it),
 ``metrics.md``/``metrics.json``/``error_vs_mag.png`` of ``galsurvey evaluate`` on the
 fitted stamps (three methods side by side), ``metrics_all.md``/``.json`` for the CNN and the
@@ -22,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from common import machine
 
 
@@ -56,13 +58,21 @@ def main() -> None:
     print(f"CNN {cnn.seconds:.1f} s, refinement {both.refine_seconds:.1f} s for {n} stamps", flush=True)
 
     rows = galaxy_rows(columns["cnn_flags"])
+    truth = pd.read_parquet(args.stamps / "truth.parquet")
+    if "model" in truth:  # a cutout set: fit its single Sérsics, the ones evaluated
+        rows = rows[np.isin(rows, truth.stamp_index[truth.model == "sersic"])]
     rows = rows[rows < args.fit_n]
     images = np.asarray(stamps.images[:])[rows]
+    masks = None if stamps.masks is None else np.asarray(stamps.masks[:])[rows]
     t0 = time.perf_counter()
-    fits = fit_stamps(images, psf=stamps.psf, background_rms=stamps.background_rms[rows],
-                      zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                      exposure_time_s=stamps.exposure_time_s, workers=len(os.sched_getaffinity(0)), progress=True,
-                      model="sersic", time_limit_s=60.0)
+    fits = [None] * len(rows)
+    for psf, k in stamps.psf_groups(rows):  # one PSF, or each field's of a cutout set
+        done = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
+                          zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                          exposure_time_s=stamps.exposure_time_s, masks=None if masks is None else list(masks[k]),
+                          workers=len(os.sched_getaffinity(0)), progress=True, model="sersic", time_limit_s=60.0)
+        for j, result in zip(k, done, strict=True):
+            fits[j] = result
     fit_seconds = time.perf_counter() - t0
     print(f"classical fit {fit_seconds:.1f} s for {len(rows)} stamps", flush=True)
     fitted = {}

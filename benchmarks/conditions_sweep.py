@@ -2,16 +2,17 @@
 noise level and PSF, on stamps and on pipeline cutouts, and the classifier's confusion on cutouts.
 
     python benchmarks/conditions_sweep.py simulate DATA [--n 500]      # test sets (stamps and cutouts)
-    python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]]
-    python benchmarks/conditions_sweep.py report DATA NAME [NAME ...] -o docs/results/conditions
+    python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]] [--refine]
+    python benchmarks/conditions_sweep.py report DATA NAME[:ref] [NAME ...] -o docs/results/conditions
 
 Test sets (seeds 900+, never used in training): single-Sérsic stamps at noise 0.5, 1, 2, 3 × CANDELS-Wide and
 PSF FWHM 0.16″, the default (0.183″ by galsurvey.psf_image.psf_fwhm_arcsec) and 0.22″ (12 cells); bulge + disk
 stamps at the four noise levels (default PSF); cutout sets (stars, single Sérsic, bulge + disk of 18-23 mag
 and fainter neighbours in simulated fields, through the pipeline's detection) at the four noise levels
 (default PSF) and at 1× with the two other PSFs, and one with a Moffat PSF (β = 3, FWHM 0.20″).
-``measure`` runs ``galsurvey measure`` with a model set (default: the shipped one) on every set; ``report``
-writes ``conditions.json`` and ``conditions.md``.
+``measure`` runs ``galsurvey measure`` with a model set (default: the shipped one) on every set (``--refine``:
+with the refined fit too); ``report`` writes ``conditions.json`` and ``conditions.md``, for ``NAME:ref`` from the
+refined fit's ``ref_*`` columns of ``NAME``'s tables (single Sérsic only) instead of the CNN's.
 """
 
 from __future__ import annotations
@@ -103,7 +104,7 @@ def simulate(data: Path, n: int) -> None:
         subprocess.run(cmd, check=True)
 
 
-def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | None) -> None:
+def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | None, refine: bool = False) -> None:
     for name, *_ in test_sets():
         out = data / f"{name}.{label}.parquet"
         if out.exists() or not (data / name).exists():
@@ -113,17 +114,20 @@ def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | N
             cmd += ["--model", model_dir]
         if bd_model_dir:
             cmd += ["--bd-model", bd_model_dir]
+        if refine:
+            cmd += ["--refine"]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)
 
 
-def _stats(data: pd.DataFrame, specs, names=None) -> dict:
-    """Per evaluated parameter, overall (18-23 mag) and per 1-mag bin: bias, σ68, outliers, coverage."""
+def _stats(data: pd.DataFrame, specs, names=None, method: str = "cnn") -> dict:
+    """Per evaluated parameter, overall (18-23 mag) and per 1-mag bin: bias, σ68, outliers, coverage, of the
+    ``method`` columns (``cnn`` or ``ref``)."""
     out = {}
     for spec in specs:
         if names and spec.name not in names:
             continue
-        key = f"cnn_{spec.name}"
+        key = f"{method}_{spec.name}"
         err = parameter_errors(data[key], data[spec.truth], spec.kind)
         sigma = scaled_sigma(data[f"{key}_err"].to_numpy(float), data[spec.truth].to_numpy(float), spec.kind)
         use = spec.rows(data) & data.mag.between(MAG_BINS[0], MAG_BINS[-1], inclusive="left").to_numpy()
@@ -164,15 +168,21 @@ def report(data: Path, labels: list[str], out: Path) -> None:
     result = {}
     for label in labels:
         result[label] = {}
+        stem, _, method = label.partition(":")
+        method = method or "cnn"
         for name, kind, f, fwhm, beta, _ in test_sets():
-            path = data / f"{name}.{label}.parquet"
+            path = data / f"{name}.{stem}.parquet"
             if not path.exists():
                 continue
             pred = pd.read_parquet(path)
             truth = pd.read_parquet(data / name / "truth.parquet")
             merged = pred.merge(truth, on="stamp_index")
             entry = {"noise_factor": f, "psf_fwhm_arcsec": fwhm, "moffat_beta": beta, "n": int(len(merged))}
-            if kind == "sersic":
+            if method == "ref":  # the refined fit: single Sérsic only
+                if kind != "bulge-disk":
+                    single = merged[merged["model"] == "sersic"] if kind == "cutouts" else merged
+                    entry["sersic"] = _stats(single, SERSIC_EVALUATED, method="ref")
+            elif kind == "sersic":
                 entry["sersic"] = _stats(merged, SERSIC_EVALUATED)
             elif kind == "bulge-disk":
                 entry["bulge_disk"] = _stats(merged, BULGE_DISK_EVALUATED, {"bd_mag", "bt"})
@@ -230,7 +240,7 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
             values = [c[key] if key == "star_galaxy_accuracy" else c[key].get(key, 0.0) for c in classes]
             rows.append((f"{name} ≥ {limit:.0%} on cutouts, 18–23 mag, every set", f"{min(values):.3f}",
                          "met" if min(values) >= limit else "missed"))
-    bd = [e["bulge_disk"]["bt"][b]["dispersion"] for k, e in r.items() if k.startswith("bd_")
+    bd = [e["bulge_disk"]["bt"][b]["dispersion"] for k, e in r.items() if k.startswith("bd_") and "bulge_disk" in e
           for b in ("18-19", "19-20", "20-21")]
     if bd:
         rows.append(("B/T σ68 ≤ 0.1 at 18–21 mag at every noise level (stamps)", f"{max(bd):.3f}",
@@ -314,6 +324,7 @@ def main(argv=None):
     p.add_argument("label")
     p.add_argument("model_dir", nargs="?")
     p.add_argument("bd_model_dir", nargs="?")
+    p.add_argument("--refine", action="store_true", help="also the refined fit's ref_* columns")
     p = sub.add_parser("report")
     p.add_argument("data", type=Path)
     p.add_argument("labels", nargs="+")
@@ -322,7 +333,7 @@ def main(argv=None):
     if args.command == "simulate":
         simulate(args.data, args.n)
     elif args.command == "measure":
-        measure(args.data, args.label, args.model_dir, args.bd_model_dir)
+        measure(args.data, args.label, args.model_dir, args.bd_model_dir, args.refine)
     else:
         report(args.data, args.labels, args.out)
 

@@ -16,7 +16,9 @@ at once (torch, no Python loop over stamps):
   least-squares fit; where they are poor it keeps the CNN's robustness instead of wandering the
   way an unguided fit does on faint galaxies.
 - **Convergence**: where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton
-  decrement), or no step lowers it.
+  decrement), or no step lowers it; n and q that sit on a bound and are pushed beyond it are
+  held there. Hopeless fits stop early: a flux the data alone measure at less than
+  :data:`MIN_FLUX_SNR` σ after two iterations (``no_signal``), a centre run away (``diverged``).
 - **Errors**: the sandwich ``A⁻¹ (Jᵀ W Σ W J + P) A⁻¹`` (``A`` the curvature with the prior
   ``P``), ``Σ`` the noise covariance measured from each stamp's own residuals at lags up to
   :data:`NOISE_LAGS` px: drizzled mosaics have correlated noise, which the curvature alone
@@ -101,23 +103,27 @@ def _windows(flux, re_px, n, rms, size: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _inverse(spectra: torch.Tensor, length: int, size: int) -> torch.Tensor:
-    """Real (…, size, size) images of (…, L, L//2 + 1) spectra, the stamp's corner of the grid only."""
+    """Real (…, size, size) images of (…, L, L//2 + 1) spectra: the grid's corner that holds the window."""
     rows = torch.fft.ifft(spectra, dim=-2)[..., :size, :]
     return torch.fft.irfft(rows, n=length, dim=-1)[..., :size]
 
 
 class _Batch:
-    """The data side of one batch: stamps, weights' ingredients, prior, and the model evaluation."""
+    """One batch: the windows' pixels, the weights' ingredients, the prior, the model evaluation, and the
+    results (``theta``, ``cov``, ``flux_snr``, ``chi2nu``) that :func:`_store` fills as stamps finish."""
 
     def __init__(self, images, good, rms, exposure_time_s, psf_hat, length, prior_mean, prior_weight):
         self.images, self.good, self.rms2 = images, good, (rms**2)[:, None, None]
         self.exposure_time_s = exposure_time_s
         self.psf_hat, self.length, self.size = psf_hat, length, images.shape[-1]
         self.prior_mean, self.prior_weight = prior_mean, prior_weight  # (B, 7), weight = 1/σ² (0: none)
+        count = len(images)
+        self.theta, self.cov = np.zeros((count, 7)), np.zeros((count, 7, 7))
+        self.flux_snr, self.chi2nu = np.zeros(count), np.zeros(count)
 
-    def evaluate(self, theta, rows):
+    def evaluate(self, theta):
         """Model images and their (B, 7, S, S) derivatives (:data:`~galsurvey.nets.render.PARAMETERS`) at
-        ``theta`` for the stamps ``rows``."""
+        ``theta``."""
         images = _inverse(model_spectra(theta, self.psf_hat, self.length), self.length, self.size)
         return images[:, 0], images  # d model / d ln flux = model
 
@@ -138,45 +144,62 @@ class _Batch:
         return resid.sum(dim=(1, 2)) + prior.sum(1)
 
 
+_LOWER = torch.tensor([-np.inf] * 4 + [_LN_N_RANGE[0], _Q_RANGE[0], -np.inf], dtype=torch.float64)
+_UPPER = torch.tensor([np.inf] * 4 + [_LN_N_RANGE[1], _Q_RANGE[1], np.inf], dtype=torch.float64)
+
+
 def _clamp(theta: torch.Tensor) -> torch.Tensor:
-    theta = theta.clone()
-    theta[:, 4] = torch.clamp(theta[:, 4], *_LN_N_RANGE)
-    theta[:, 5] = torch.clamp(theta[:, 5], *_Q_RANGE)
+    theta = torch.clamp(theta, _LOWER.float(), _UPPER.float())
     theta[:, 6] = torch.remainder(theta[:, 6], np.pi)
     return theta
 
 
+def _freeze_bounds(theta, hess, grad):
+    """The Newton system with the parameters that sit on a bound and are pushed beyond it held fixed (n at the
+    ends of GalSim's range, q at 1 or 0.05): their rows and columns become the identity and their gradient 0."""
+    t = theta.double()
+    frozen = ((t <= _LOWER + 1e-6) & (grad < 0)) | ((t >= _UPPER - 1e-6) & (grad > 0))
+    free = (~frozen).double()
+    return hess * free[:, :, None] * free[:, None, :] + torch.diag_embed(frozen.double()), grad * free
+
+
 def _fit_batch(batch: _Batch, theta0: torch.Tensor, settings: RefineSettings):
-    """LM on every stamp of the batch; the stamps that have converged leave the active set."""
+    """LM on every stamp of the batch; the stamps that finish (converged, or stopped early) leave the active set."""
     count = len(theta0)
     theta = _clamp(theta0)
     status = np.full(count, "max_iter", dtype=object)
     iterations = np.zeros(count, dtype=np.int32)
     lam = torch.full((count,), 1e-3, dtype=torch.float64)
     rows = torch.arange(count)
-    model, jac = batch.evaluate(theta, rows)
+    model, jac = batch.evaluate(theta)
     w = batch.weights(model, rows)
     cost = batch.cost(theta, model, w, rows)
     for _ in range(settings.max_iter):
         if len(rows) == 0:
             break
         wj = jac * w[:, None]
-        hess = torch.einsum("bipq,bjpq->bij", wj, jac).double()
+        data_hess = torch.einsum("bipq,bjpq->bij", wj, jac).double()
         grad = torch.einsum("bipq,bpq->bi", wj, batch.images[rows] - model).double()
         pw = batch.prior_weight[rows].double()
-        hess = hess + torch.diag_embed(pw)
         grad = grad - pw * batch.prior_residual(theta, rows).double()
+        hess, grad = _freeze_bounds(theta, data_hess + torch.diag_embed(pw), grad)
         # Converged where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton decrement):
         # nearer the minimum than the float32 models can tell apart. Stuck where no step lowers it.
         decrement = (grad[..., None] * torch.linalg.solve(hess, grad[..., None])).sum((1, 2))
+        # Hopeless fits stop early: a flux the data alone measure at < MIN_FLUX_SNR σ (after two iterations),
+        # a centre run away.
+        flux_var = torch.linalg.pinv(data_hess)[:, 0, 0]
+        faint = (iterations[rows.numpy()] >= 2) & (flux_var > 1 / MIN_FLUX_SNR**2).numpy()
+        away = (theta[:, 1:3] - batch.prior_mean[rows, 1:3]).abs().amax(1).numpy() > MAX_SHIFT_PX
         diag = torch.clamp(torch.diagonal(hess, dim1=1, dim2=2), min=1e-12)
         step = torch.linalg.solve(hess + torch.diag_embed(lam[rows, None] * diag), grad[..., None])[..., 0]
         trial = _clamp(theta + step.float())
-        t_model, t_jac = batch.evaluate(trial, rows)
+        t_model, t_jac = batch.evaluate(trial)
         t_cost = batch.cost(trial, t_model, w, rows)  # the current weights: one objective per iteration
         better = torch.isfinite(t_cost) & (t_cost < cost)
         iterations[rows.numpy()] += 1
-        done = (decrement < 0.01) | ((~better) & (lam[rows] > 1e8))
+        converged = (decrement < 0.01) | ((~better) & (lam[rows] > 1e8))
+        done = converged | torch.from_numpy(faint | away)
         lam[rows] = torch.where(better, torch.clamp(lam[rows] / 3, min=1e-7), lam[rows] * 4)
         theta = torch.where(better[:, None], trial, theta)
         model = torch.where(better[:, None, None], t_model, model)
@@ -185,7 +208,8 @@ def _fit_batch(batch: _Batch, theta0: torch.Tensor, settings: RefineSettings):
         cost = batch.cost(theta, model, w, rows)
         if done.any():
             finished = rows[done]
-            status[finished.numpy()] = "converged"
+            status[finished.numpy()] = np.where(away[done.numpy()], "diverged", np.where(
+                faint[done.numpy()], "no_signal", "converged"))
             _store(batch, finished, theta[done], model[done], jac[done], w[done])
             keep = ~done
             rows, theta, model, jac, w, cost = rows[keep], theta[keep], model[keep], jac[keep], w[keep], cost[keep]
@@ -305,8 +329,6 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
                            torch.as_tensor(rms[k], dtype=torch.float32), exposure_time_s, psf_hat, length,
                            torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
                            torch.as_tensor(prior_weight[k], dtype=torch.float32))
-            batch.theta, batch.cov = np.zeros((len(k), 7)), np.zeros((len(k), 7, 7))
-            batch.flux_snr, batch.chi2nu = np.zeros(len(k)), np.zeros(len(k))
             status, iterations = _fit_batch(batch, torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
                                             settings)
             batch.theta += origin

@@ -64,11 +64,12 @@ def test_catalog_matches_the_truth(sky, scheduler_run):
     # The CNN on isolated mosaic galaxies: roughly as on stamps (loose bounds for a handful of objects).
     assert abs(result["overall"]["cnn_mag"]["bias"]) < 0.1
     assert result["overall"]["cnn_re"]["dispersion"] < 0.15
-    # The refined fit on the same galaxies: at least as precise in magnitude, and it converged on nearly all.
+    # The refined fit on the same galaxies: at least as precise in magnitude, and it converged on nearly all
+    # galaxies of the measurement range (the fainter ones, down to 26.5 mag, end mostly no_signal or diverged).
     assert abs(result["overall"]["ref_mag"]["bias"]) < 0.1
     assert result["overall"]["ref_mag"]["dispersion"] <= result["overall"]["cnn_mag"]["dispersion"]
-    galaxies = catalog[catalog["class"] != "star"]
-    assert (galaxies.ref_status == "converged").mean() >= 0.8
+    galaxies = catalog[(catalog["class"] != "star") & (catalog.mag_kron < 23)]
+    assert len(galaxies) >= 30 and (galaxies.ref_status == "converged").mean() >= 0.9
     assert catalog.object_id.is_unique and (catalog.tile_id.nunique() > 1)
     # Every object sits in the core of the tile that owns it.
     col, row = np.floor(catalog.x + 0.5) // TILE, np.floor(catalog.y + 0.5) // TILE

@@ -219,7 +219,8 @@ def test_a_failing_tile_is_reported_and_the_others_finish(tmp_path, sixteen_tile
     per_tile = reference.groupby("tile_id").size()
     limit = int(per_tile.median())  # tiles with more sources than this fail: a deterministic, per-tile error
     assert (per_tile > limit).any() and (per_tile <= limit).any()
-    pipeline, _ = pipeline_yaml(tmp_path / "p.yaml", run={"max_sources_per_tile": limit, "cutout_chunk": 1})
+    pipeline, _ = pipeline_yaml(tmp_path / "p.yaml", run={"max_sources_per_tile": limit, "cutout_chunk": 1,
+                                                           "refine": True})  # as the reference run
     out = tmp_path / "run"
     status = main(["run", str(sim.path), "-o", str(out), "--weight", str(sim.noise_map_path), "--config",
                    str(pipeline), "--workers", "2", "--quiet"])

@@ -70,6 +70,7 @@ def test_noise_only_stamp_is_no_signal(config, instrument, psf, rms):
     start = _start({**GALAXY, "mag": 24.5}, err_scale=10.0)
     out = _refine(noise.astype(np.float32), start, psf, rms, instrument, config)
     assert out["status"][0] == "no_signal" and np.isnan(out["mag"][0]) and np.isnan(out["mag_err"][0])
+    assert out["iterations"][0] <= 4  # it leaves the batch early instead of running to max_iter
 
 
 def test_masked_pixels_are_left_out(noisy_galaxy, config, instrument, psf, rms):
@@ -100,3 +101,14 @@ def test_a_batch_gives_each_stamps_own_answer(config, instrument, psf, rms):
         for key in ("mag", "re", "n", "q", "pa", "mag_err", "chi2nu"):
             assert together[key][i] == pytest.approx(alone[key][0], rel=1e-4, abs=1e-6), (i, key)
         assert together["status"][i] == alone["status"][0] == "converged"
+
+
+@pytest.mark.parametrize("n, q", [(6.2, 0.55), (0.3, 0.55), (2.5, 1.0)])
+def test_galaxies_on_the_bounds_converge(config, instrument, psf, rms, n, q):
+    """n at either end of GalSim's range and a round galaxy: the bound holds the parameter, the fit converges."""
+    galaxy = {**GALAXY, "n": n, "q": q}
+    image = render_stamp("sersic", galaxy, config, rng=np.random.default_rng(5)).astype(np.float32)
+    out = _refine(image, _start({**galaxy, "n": min(1.3 * n, 6.0), "q": min(q, 0.95)}), psf, rms, instrument, config)
+    assert out["status"][0] == "converged" and out["iterations"][0] <= 8
+    assert abs(out["n"][0] / n - 1) < 0.02 and abs(out["q"][0] - q) < 0.005
+    assert abs(out["mag"][0] - galaxy["mag"]) < 0.01
