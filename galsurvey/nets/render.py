@@ -45,16 +45,6 @@ _U_RANGE = (np.log(1e-4), np.log(2e3))
 PARAMETERS = ("ln_flux", "x", "y", "ln_re", "ln_n", "q", "pa")
 
 
-def _catmull_rom(f: torch.Tensor):
-    """Catmull-Rom weights and their derivatives for fractional positions ``f`` in [0, 1): 4 each, last axis."""
-    f2, f3 = f * f, f * f * f
-    w = torch.stack([-0.5 * f3 + f2 - 0.5 * f, 1.5 * f3 - 2.5 * f2 + 1.0,
-                     -1.5 * f3 + 2.0 * f2 + 0.5 * f, 0.5 * f3 - 0.5 * f2], dim=-1)
-    dw = torch.stack([-1.5 * f2 + 2.0 * f - 0.5, 4.5 * f2 - 5.0 * f,
-                      -4.5 * f2 + 4.0 * f + 0.5, 1.5 * f2 - f], dim=-1)
-    return w, dw
-
-
 def _position(value: torch.Tensor, start: float, step: float, nodes: int):
     """Index of the node below ``value`` (leaving room for the 4-point stencil) and the fraction beyond it."""
     t = torch.clamp((value - start) / step, 0.0, nodes - 1.0 - 1e-6)
@@ -101,10 +91,9 @@ class SersicTransform:
     def rows(self, ln_n: torch.Tensor, derivatives: bool = True):
         """Per galaxy, the table interpolated to its n (and its derivative in ln n): (B, U) tensors."""
         i, f = _position(ln_n, float(self.ln_n[0]), self._n_step, _N_NODES)
-        w, dw = _catmull_rom(f)
         block = self.table[i[:, None] + torch.arange(-1, 3)]  # (B, 4, U)
-        row = (w[:, :, None] * block).sum(1)
-        return row, (dw[:, :, None] * block).sum(1) / self._n_step if derivatives else None
+        row, row_df = _cubic(block.unbind(1), f[:, None], derivatives)
+        return row, row_df / self._n_step if derivatives else None
 
     def __call__(self, ln_n: torch.Tensor, ln_u: torch.Tensor, derivatives: bool = True):
         """``S``, ``dS/d ln n`` and ``dS/d ln u`` (None without ``derivatives``) at (B, ...) points ``ln_u`` of
@@ -223,8 +212,9 @@ def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int
     return torch.fft.irfft2(spectra, s=(length, length))[:, :size, :size]
 
 
+@lru_cache(maxsize=256)
 def fft_length(n: int) -> int:
-    """The smallest 2^a 3^b 5^c >= n (a fast FFT size)."""
+    """The smallest 2^a 3^b 5^c >= n (a fast FFT size; remembered, for it is asked per stamp)."""
     best = 1 << int(np.ceil(np.log2(n)))
     for a in range(int(np.log2(best)) + 1):
         for b in range(8):

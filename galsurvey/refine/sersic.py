@@ -116,7 +116,8 @@ class _Batch:
         self.images, self.good, self.rms2 = images, good, (rms**2)[:, None, None]
         self.exposure_time_s = exposure_time_s
         self.psf_hat, self.length, self.size = psf_hat, length, images.shape[-1]
-        self.prior_mean, self.prior_weight = prior_mean, prior_weight  # (B, 7), weight = 1/σ² (0: none)
+        # (B, 7): the start, and the prior's mean where its weight (1/σ²) is not 0.
+        self.prior_mean, self.prior_weight = prior_mean, prior_weight
         count = len(images)
         self.theta, self.cov = np.zeros((count, 7)), np.zeros((count, 7, 7))
         self.flux_snr, self.chi2nu = np.zeros(count), np.zeros(count)
@@ -163,10 +164,11 @@ def _freeze_bounds(theta, hess, grad):
     return hess * free[:, :, None] * free[:, None, :] + torch.diag_embed(frozen.double()), grad * free
 
 
-def _fit_batch(batch: _Batch, theta0: torch.Tensor, settings: RefineSettings):
-    """LM on every stamp of the batch; the stamps that finish (converged, or stopped early) leave the active set."""
-    count = len(theta0)
-    theta = _clamp(theta0)
+def _fit_batch(batch: _Batch, settings: RefineSettings):
+    """LM on every stamp of the batch from its start (the prior's mean); the stamps that finish (converged, or
+    stopped early) leave the active set."""
+    count = len(batch.prior_mean)
+    theta = _clamp(batch.prior_mean)
     status = np.full(count, "max_iter", dtype=object)
     iterations = np.zeros(count, dtype=np.int32)
     lam = torch.full((count,), 1e-3, dtype=torch.float64)
@@ -329,8 +331,7 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
                            torch.as_tensor(rms[k], dtype=torch.float32), exposure_time_s, psf_hat, length,
                            torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
                            torch.as_tensor(prior_weight[k], dtype=torch.float32))
-            status, iterations = _fit_batch(batch, torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
-                                            settings)
+            status, iterations = _fit_batch(batch, settings)
             batch.theta += origin
             _write(out, k, batch, status, iterations, theta0[k], zero_point, pixel_scale_arcsec)
     return out
