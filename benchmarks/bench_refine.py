@@ -39,11 +39,11 @@ def main() -> None:
     from galsurvey import __version__
     from galsurvey.conventions import SERSIC_PARAMETERS
     from galsurvey.evaluate import evaluate
-    from galsurvey.fit.batch import fit_stamps
     from galsurvey.infer import infer
     from galsurvey.io.catalog import galaxy_rows, measure_schema
     from galsurvey.io.stamp_inputs import read_stamp_input
     from galsurvey.io.tables import write_table
+    from galsurvey.measure import fit_rows
     from galsurvey.nets.device import set_threads
     from galsurvey.nets.predict import ModelSet
     from galsurvey.refine import RefineSettings
@@ -63,16 +63,10 @@ def main() -> None:
         rows = rows[np.isin(rows, truth.stamp_index[truth.model == "sersic"])]
     rows = rows[rows < args.fit_n]
     images = np.asarray(stamps.images[:])[rows]
-    masks = None if stamps.masks is None else np.asarray(stamps.masks[:])[rows]
+    masks = None if stamps.masks is None else list(np.asarray(stamps.masks[:])[rows])
     t0 = time.perf_counter()
-    fits = [None] * len(rows)
-    for psf, k in stamps.psf_groups(rows):  # one PSF, or each field's of a cutout set
-        done = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
-                          zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                          exposure_time_s=stamps.exposure_time_s, masks=None if masks is None else list(masks[k]),
-                          workers=len(os.sched_getaffinity(0)), progress=True, model="sersic", time_limit_s=60.0)
-        for j, result in zip(k, done, strict=True):
-            fits[j] = result
+    fits = fit_rows(stamps, rows, images, model="sersic", masks=masks, workers=len(os.sched_getaffinity(0)),
+                    progress=True, time_limit_s=60.0)
     fit_seconds = time.perf_counter() - t0
     print(f"classical fit {fit_seconds:.1f} s for {len(rows)} stamps", flush=True)
     fitted = {}

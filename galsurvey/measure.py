@@ -29,13 +29,13 @@ from .fit.dispatch import fit_columns, fit_starts
 from .infer import infer
 from .io.catalog import galaxy_rows, measure_schema
 from .io.outputs import atomic_output
-from .io.stamp_inputs import read_stamp_input
+from .io.stamp_inputs import StampInput, read_stamp_input
 from .io.tables import write_table
 from .nets.device import set_threads
 from .nets.predict import ModelSet
 from .refine.sersic import RefineSettings
 
-__all__ = ["MeasureResult", "measure"]
+__all__ = ["MeasureResult", "fit_rows", "measure"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +47,36 @@ class MeasureResult:
     cnn_seconds: float
     fit_seconds: float | None
     refine_seconds: float | None = None
+
+
+def fit_rows(stamps: StampInput, rows, images, *, model: str, starts=None, masks=None, workers: int | None = None,
+             progress: bool = False, time_limit_s: float | None = None) -> list[dict]:
+    """Classical fits of the stamps ``rows`` of ``stamps``, each with its PSF (one, or its field's), in row order.
+
+    Parameters
+    ----------
+    stamps : StampInput
+    rows : (M,) int array
+        The stamps to fit.
+    images : (M, S, S) array
+        Their images.
+    model : {"sersic", "bulge_disk"}
+    starts, masks : list of M, optional
+        Start dicts and (S, S) bool masks (True = left out), as :func:`~galsurvey.fit.batch.fit_stamps` takes them.
+    workers, progress, time_limit_s
+        As :func:`~galsurvey.fit.batch.fit_stamps`.
+    """
+    fits = [None] * len(rows)
+    for psf, k in stamps.psf_groups(rows):
+        results = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
+                             zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                             exposure_time_s=stamps.exposure_time_s,
+                             starts=None if starts is None else [starts[j] for j in k],
+                             masks=None if masks is None else [masks[j] for j in k], workers=workers,
+                             progress=progress, model=model, time_limit_s=time_limit_s)
+        for j, result in zip(k, results, strict=True):
+            fits[j] = result
+    return fits
 
 
 def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pixel_scale_arcsec=None,
@@ -141,16 +171,9 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
         t0 = time.perf_counter()
         fits = {}
         for model in ("sersic", "bulge_disk"):
-            starts = fit_starts(columns, model, rows) if fit_init == "cnn" else None
-            fits[model] = [None] * len(rows)
-            for psf, k in stamps.psf_groups(rows):  # one PSF, or each field's
-                results = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
-                                     zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                                     exposure_time_s=stamps.exposure_time_s,
-                                     starts=None if starts is None else [starts[j] for j in k], workers=workers,
-                                     progress=progress, model=model, time_limit_s=fit_time_limit_s)
-                for j, result in zip(k, results, strict=True):
-                    fits[model][j] = result
+            fits[model] = fit_rows(stamps, rows, images, model=model, workers=workers, progress=progress,
+                                   time_limit_s=fit_time_limit_s,
+                                   starts=fit_starts(columns, model, rows) if fit_init == "cnn" else None)
         fit_seconds = time.perf_counter() - t0
         columns.update(fit_columns(fits["sersic"], fits["bulge_disk"], n, rows))
     meta = {"galsurvey_version": __version__, "input": stamps.source, "n_stamps": n, **models.provenance(),
