@@ -67,6 +67,7 @@ def _refine(images, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.n
     out = null_refine_columns(len(images))
     rms = np.asarray(stamps.background_rms[rows], dtype=float)
     masks = None if stamps.masks is None else np.asarray(stamps.masks[rows], dtype=bool)
+    exposures = stamps.exposure_times(rows)
     for psf, k in stamps.psf_groups(rows):
         k = k[fit[k]]
         if len(k) == 0:
@@ -74,8 +75,9 @@ def _refine(images, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.n
         start = {key: pred[key][k] for key in (*SERSIC_PARAMETERS, *(f"{p}_err" for p in SERSIC_PARAMETERS))}
         start["x"], start["y"] = x[k], y[k]
         result = refine_sersic(images[k], start, psf=psf, background_rms=rms[k], zero_point=stamps.zero_point,
-                               pixel_scale_arcsec=stamps.pixel_scale_arcsec, exposure_time_s=stamps.exposure_time_s,
-                               masks=None if masks is None else masks[k], settings=settings)
+                               pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                               exposure_time_s=exposures if exposures is None or np.ndim(exposures) == 0
+                               else exposures[k], masks=None if masks is None else masks[k], settings=settings)
         for name in REFINE_COLUMNS:
             out[name][k] = result[name.removeprefix("ref_")]
         out["ref_status"][k] = result["status"]
@@ -96,7 +98,8 @@ def null_refine_columns(n: int) -> dict:
     return out
 
 
-def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineSettings | None = None) -> Inference:
+def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineSettings | None = None,
+          refine_rows: np.ndarray | None = None) -> Inference:
     """Both CNNs' parameters and errors, the class, flags and cnn_chi2nu of every stamp, in batches.
 
     Parameters
@@ -110,6 +113,8 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
     refine : RefineSettings, optional
         Also refine the single-Sérsic answers of the galaxies (not stars or empty stamps) by a model fit started
         from them: the ``ref_*`` columns (None: no refinement, no such columns).
+    refine_rows : (N,) bool array, optional
+        Refine only these stamps' galaxies (default: all); the others get null ``ref_*`` columns.
 
     Returns
     -------
@@ -130,7 +135,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
         x, y = weighted_centroids(images)
         rendered = _render_predictions(images, pred, stamps, rows, x, y)
         chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
-                      exposure_time_s=stamps.exposure_time_s,
+                      exposure_time_s=stamps.exposure_times(rows),
                       mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
         empty = pred["nan_fraction"] >= 1
         flags = (np.where(pred["nan_fraction"] > 0, CnnFlag.NAN_PIXELS, 0)
@@ -150,6 +155,8 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
         if refine is not None:
             t1 = time.perf_counter()
             fit = ~no_galaxy & np.isfinite(np.asarray(stamps.background_rms[rows], dtype=float))
+            if refine_rows is not None:
+                fit &= refine_rows[rows]
             for key, value in _refine(images, pred, stamps, rows, x, y, fit, refine).items():
                 columns.setdefault(key, []).append(value)
             refine_seconds += time.perf_counter() - t1

@@ -67,15 +67,20 @@ def fit_rows(stamps: StampInput, rows, images, *, model: str, starts=None, masks
         As :func:`~galsurvey.fit.batch.fit_stamps`.
     """
     fits = [None] * len(rows)
-    for psf, k in stamps.psf_groups(rows):
-        results = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
-                             zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                             exposure_time_s=stamps.exposure_time_s,
-                             starts=None if starts is None else [starts[j] for j in k],
-                             masks=None if masks is None else [masks[j] for j in k], workers=workers,
-                             progress=progress, model=model, time_limit_s=time_limit_s)
-        for j, result in zip(k, results, strict=True):
-            fits[j] = result
+    exposures = stamps.exposure_times(rows)
+    for psf, group in stamps.psf_groups(rows):
+        # One fit_stamps call per PSF and exposure time (a cutout set's field has one of each).
+        times = [exposures] if exposures is None or np.ndim(exposures) == 0 else np.unique(exposures[group])
+        for t in times:
+            k = group if np.ndim(exposures) == 0 else group[exposures[group] == t]
+            results = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
+                                 zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                                 exposure_time_s=None if t is None else float(t),
+                                 starts=None if starts is None else [starts[j] for j in k],
+                                 masks=None if masks is None else [masks[j] for j in k], workers=workers,
+                                 progress=progress, model=model, time_limit_s=time_limit_s)
+            for j, result in zip(k, results, strict=True):
+                fits[j] = result
     return fits
 
 

@@ -39,8 +39,9 @@ class StampInput:
         (a cutout set), each stamp's given by ``psf_index``.
     background_rms : (N,) float array, e-/s
         Background rms per pixel of each stamp.
-    exposure_time_s : float or None
-        For the source Poisson term of the per-pixel variance; None leaves it out.
+    exposure_time_s : float, (N,) float array or None
+        For the source Poisson term of the per-pixel variance: one for all stamps, or each stamp's own (a
+        cutout set, whose fields differ in depth); None leaves it out.
     source : str
         Where the stamps came from (a path), for provenance.
     masks : (N, S, S) bool array, optional
@@ -54,7 +55,7 @@ class StampInput:
     zero_point: float
     psf: np.ndarray
     background_rms: np.ndarray
-    exposure_time_s: float | None
+    exposure_time_s: float | np.ndarray | None
     source: str
     masks: np.ndarray | None = None
     psf_index: np.ndarray | None = None
@@ -74,6 +75,16 @@ class StampInput:
         for k in np.unique(index):
             yield self.psf[k], np.flatnonzero(index == k)
 
+    def exposure_times(self, rows=slice(None)):
+        """The exposure time of the stamps ``rows``: None, one float for all, or an array (M,).
+
+        Parameters
+        ----------
+        rows : slice or int array
+        """
+        t = self.exposure_time_s
+        return t if t is None or np.ndim(t) == 0 else np.asarray(t, dtype=float)[rows]
+
     def head(self, n: int) -> StampInput:
         """The first ``n`` stamps.
 
@@ -83,6 +94,7 @@ class StampInput:
             How many stamps to keep (images, rms and masks); the rest is unchanged.
         """
         return dataclasses.replace(self, images=self.images[:n], background_rms=self.background_rms[:n],
+                                   exposure_time_s=self.exposure_times(slice(0, n)),
                                    masks=None if self.masks is None else self.masks[:n],
                                    psf_index=None if self.psf_index is None else self.psf_index[:n])
 
@@ -148,15 +160,17 @@ def read_stamp_input(path, *, psf_path=None, pixel_scale_arcsec=None, zero_point
 
 
 def _read_cutout_set(path: Path, stamps, psf, pixel_scale_arcsec, zero_point, background_rms) -> StampInput:
-    """A simulated cutout set: each stamp with its field's PSF and the background rms the pipeline measured for
-    it (its fields' exposure times differ, so the source Poisson term is left out)."""
+    """A simulated cutout set: each stamp with its field's PSF, exposure time and mask and the background rms the
+    pipeline measured for it."""
     truth = stamps.truth()
     n = len(stamps)
     rms = np.full(n, float(background_rms)) if background_rms is not None else truth["background_rms"].to_numpy(float)
     own_psfs = psf is None
     return StampInput(stamps.images, pixel_scale_arcsec or stamps.pixel_scale_arcsec,
                       zero_point if zero_point is not None else stamps.zero_point, stamps.psf if own_psfs else psf,
-                      rms, None, str(path), psf_index=truth["psf_index"].to_numpy(np.int64) if own_psfs else None)
+                      rms, truth["exposure_time_s"].to_numpy(float), str(path),
+                      masks=stamps.masks,
+                      psf_index=truth["psf_index"].to_numpy(np.int64) if own_psfs else None)
 
 
 def _read_cutouts(path: Path, psf) -> StampInput:

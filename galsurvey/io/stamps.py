@@ -5,6 +5,9 @@ Layout (documented for users in docs/stamp-store.md)::
     OUT/
       stamps.zarr/        Zarr v3 group, attributes = instrument, noise, provenance
         images            (N, 128, 128) float32, e-/s, chunks of (chunk, 128, 128)
+        masks             (N, 128, 128) uint8, a cutout set only: the pipeline's mask bits
+                          (galsurvey.io.cutouts: NEIGHBOUR, BAD, OUTSIDE; those pixels of
+                          ``images`` are noise-filled, as the CNN sees them)
         psf               (P, P) float64, effective PSF at the pixel scale, sum 1;
                           (F, P, P) in a cutout set: one PSF per field, truth ``psf_index``
       truth.parquet       one row per stamp, ``stamp_index`` = index along ``images``
@@ -35,8 +38,8 @@ PSF_NAME = "psf.fits"
 
 
 def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_size: int, chunk: int,
-                       psf: np.ndarray | None, attrs: dict) -> None:
-    """Create the Zarr group with its ``images`` array (all NaN until written) and ``psf``.
+                       psf: np.ndarray | None, attrs: dict, masks: bool = False) -> None:
+    """Create the Zarr group with its ``images`` array (all NaN until written), ``psf`` and ``masks``.
 
     Parameters
     ----------
@@ -52,6 +55,8 @@ def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_siz
         :func:`write_psfs`).
     attrs : dict
         Group attributes (instrument, noise, provenance), JSON-serializable; see docs/stamp-store.md.
+    masks : bool
+        Also a ``masks`` array (uint8, 0 = usable pixel), written with the images.
     """
     group = zarr.open_group(Path(directory) / ZARR_NAME, mode="w-", zarr_format=3)
     group.attrs.update({"format": FORMAT, "format_version": FORMAT_VERSION, **attrs})
@@ -60,6 +65,11 @@ def create_stamp_store(directory: str | os.PathLike, *, n_stamps: int, stamp_siz
         dtype="float32", fill_value=np.nan, dimension_names=("stamp", "y", "x"),
     )
     images.attrs.update({"unit": "electron/s", "description": "background-subtracted stamps"})
+    if masks:
+        m = group.create_array("masks", shape=images.shape, chunks=images.chunks, dtype="uint8", fill_value=0,
+                               dimension_names=("stamp", "y", "x"))
+        m.attrs.update({"description": "mask bits of galsurvey.io.cutouts (NEIGHBOUR 1, BAD 2, OUTSIDE 4), "
+                                       "0 = usable; the masked pixels of images are noise-filled"})
     if psf is not None:
         write_psfs(directory, psf)
 
@@ -82,7 +92,8 @@ def write_psfs(directory: str | os.PathLike, psf: np.ndarray) -> None:
                                    + ("" if psf.ndim == 2 else "; one per field, truth psf_index")})
 
 
-def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray) -> None:
+def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray, masks: np.ndarray | None = None
+                 ) -> None:
     """Write ``images`` at ``start`` along the stamp axis; ``start`` must be chunk-aligned.
 
     Parameters
@@ -93,6 +104,8 @@ def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray) -
         Index of the first stamp written.
     images : (M, S, S) float32 array, e-/s
         Whole chunks of stamps (the last one may end at the store's end).
+    masks : (M, S, S) uint8 array, optional
+        Their masks (a store created with ``masks=True``).
 
     Raises
     ------
@@ -104,6 +117,8 @@ def write_stamps(directory: str | os.PathLike, start: int, images: np.ndarray) -
     if start % chunk or (len(images) % chunk and start + len(images) != array.shape[0]):
         raise ValueError(f"region [{start}, {start + len(images)}) is not aligned to chunks of {chunk}")
     array[start:start + len(images)] = images
+    if masks is not None:
+        zarr.open_array(Path(directory) / ZARR_NAME / "masks", mode="r+")[start:start + len(masks)] = masks
 
 
 @dataclass(frozen=True)
@@ -119,12 +134,15 @@ class StampSet:
         Instrument, noise and provenance (see docs/stamp-store.md).
     truth_path : pathlib.Path or None
         The truth table, when the store has one.
+    masks : zarr.Array or None
+        (N, S, S) uint8 mask bits (0 = usable), in cutout sets that have them.
     """
 
     images: zarr.Array
     psf: np.ndarray
     attrs: dict
     truth_path: Path | None
+    masks: zarr.Array | None = None
 
     def __len__(self) -> int:
         return self.images.shape[0]
@@ -212,4 +230,5 @@ def open_stamps(path: str | os.PathLike) -> StampSet:
                                     make_with="galsurvey simulate stamps")
     attrs = dict(group.attrs)
     truth = path.parent / TRUTH_NAME
-    return StampSet(group["images"], np.asarray(group["psf"][...]), attrs, truth if truth.exists() else None)
+    return StampSet(group["images"], np.asarray(group["psf"][...]), attrs, truth if truth.exists() else None,
+                    group["masks"] if "masks" in group else None)

@@ -30,10 +30,10 @@ from .targets import TASKS, Task, class_probabilities, preprocess
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "Conditions", "ModelSet", "Predictor",
            "shipped_model_dir"]
 
-#: Name of the default shipped model (a directory under galsurvey/nets/weights/): the single-Sérsic model, which
-#: with :data:`SHIPPED_BULGE_DISK_MODEL` makes the default two-model set. ``"survey"`` is the one-pass model
-#: trained across depths and PSFs (docs/results.md says why it is not the default yet).
-SHIPPED_MODEL = "sersic"
+#: Name of the default shipped model (a directory under galsurvey/nets/weights/): the one-pass ``survey`` model,
+#: told each stamp's noise and PSF and trained on pipeline cutouts across depths and PSFs (docs/results.md). The
+#: older two-model set (galsurvey 0.1, one depth and PSF) is ``"sersic"`` with :data:`SHIPPED_BULGE_DISK_MODEL`.
+SHIPPED_MODEL = "survey"
 #: The shipped models, by the name ``Predictor.load`` and ``--model`` accept.
 SHIPPED_MODELS = ("sersic", "bulge_disk", "survey")
 #: Name of the shipped bulge + disk model with the star / sersic / bulge_disk class head.
@@ -46,8 +46,8 @@ def shipped_model_dir(name: str = SHIPPED_MODEL) -> Path:
     Parameters
     ----------
     name : str
-        One of :data:`SHIPPED_MODELS`: ``"sersic"`` (:data:`SHIPPED_MODEL`), ``"bulge_disk"``
-        (:data:`SHIPPED_BULGE_DISK_MODEL`) or ``"survey"``.
+        One of :data:`SHIPPED_MODELS`: ``"survey"`` (:data:`SHIPPED_MODEL`), ``"sersic"`` or ``"bulge_disk"``
+        (:data:`SHIPPED_BULGE_DISK_MODEL`).
     """
     return Path(str(resources.files("galsurvey.nets") / "weights" / name))
 
@@ -288,7 +288,8 @@ class ModelSet:
         ----------
         sersic_dir : path-like, optional
             A one-pass (``survey``) model, or a single-Sérsic model: a directory or a shipped model's name
-            (default: :data:`SHIPPED_MODEL`).
+            (default: :data:`SHIPPED_MODEL`; with ``bulge_disk_dir`` alone, the shipped single-Sérsic
+            ``"sersic"``).
         bulge_disk_dir : path-like, optional
             With a single-Sérsic model: a bulge + disk model with its class head (default: the shipped
             :data:`SHIPPED_BULGE_DISK_MODEL`).
@@ -301,13 +302,14 @@ class ModelSet:
         InputError
             If a directory holds no model, the wrong task, or damaged weights.
         """
+        if sersic_dir is None and bulge_disk_dir is not None:
+            sersic_dir = "sersic"  # a bulge + disk model goes with a single-Sérsic one
         first = Predictor.load(sersic_dir, bf16=bf16)
         if first.task.name == "survey":
             if bulge_disk_dir is not None:
-                which = "the default model" if sersic_dir is None else "the model given with sersic_dir"
-                raise InputError(f"{which} is a one-pass survey model that also measures bulge + disk and the "
-                                 f"class; drop bulge_disk_dir, or give a single-Sérsic model with sersic_dir",
-                                 arguments=("bulge_disk_dir",))
+                raise InputError("the model given with sersic_dir is a one-pass survey model that also measures "
+                                 "bulge + disk and the class; drop bulge_disk_dir, or give a single-Sérsic model "
+                                 "with sersic_dir", arguments=("bulge_disk_dir",))
             return cls(first)
         bulge_disk = Predictor.load(bulge_disk_dir if bulge_disk_dir is not None
                                     else shipped_model_dir(SHIPPED_BULGE_DISK_MODEL), bf16=bf16)

@@ -241,8 +241,9 @@ def chi2nu(images, models, *, background_rms, exposure_time_s=None, mask=None, n
         The models to compare with (e.g. from :func:`render_sersic`).
     background_rms : float or (N,) float array, e-/s
         Per-pixel rms of the background noise, one for all stamps or one per stamp.
-    exposure_time_s : float, optional
-        Effective exposure time for the source Poisson variance, s (None: background only).
+    exposure_time_s : float or (N,) float array, optional
+        Effective exposure time for the source Poisson variance, s, one for all stamps or one per stamp (None:
+        background only).
     mask : (N, S, S) bool array, optional
         Pixels to leave out (True = ignore).
     n_params : int
@@ -254,16 +255,20 @@ def chi2nu(images, models, *, background_rms, exposure_time_s=None, mask=None, n
     """
     images = torch.as_tensor(np.asarray(images, dtype=np.float32))
     models = torch.as_tensor(models, dtype=torch.float32)
-    rms = torch.as_tensor(np.broadcast_to(np.asarray(background_rms, dtype=np.float32), (len(images),)).copy())
-    var = rms[:, None, None] ** 2
+    var = _per_stamp(background_rms, len(images))[:, None, None] ** 2
     if exposure_time_s is not None:
-        var = var + torch.clamp(models, min=0.0) / float(exposure_time_s)
+        var = var + torch.clamp(models, min=0.0) / _per_stamp(exposure_time_s, len(images))[:, None, None]
     good = torch.isfinite(images)
     if mask is not None:
         good &= ~torch.as_tensor(np.asarray(mask, dtype=bool))
     resid = torch.where(good, (torch.nan_to_num(images) - models) ** 2 / var, torch.zeros(()))
     dof = torch.clamp(good.sum(dim=(1, 2)) - n_params, min=1)
     return (resid.sum(dim=(1, 2)) / dof).numpy().astype(np.float64)
+
+
+def _per_stamp(value, n: int) -> torch.Tensor:
+    """(n,) float32 tensor of a scalar or per-stamp array."""
+    return torch.as_tensor(np.broadcast_to(np.asarray(value, dtype=np.float32), (n,)).copy())
 
 
 if __name__ == "__main__":  # python -m galsurvey.nets.render: rebuild the shipped table (about 10 s)

@@ -124,7 +124,9 @@ def process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     detected = detection_columns(tile, inputs, rows, x, y, object_ids, cutouts, first_slot)
     t["cutouts"] = time.perf_counter()
 
-    columns = {**_cnn_columns(cutouts, object_ids, inputs), **detected}
+    columns = {**_cnn_columns(cutouts, object_ids, inputs, in_measurement_range(detected["mag_kron"],
+                                                                                cfg.sersic.mag_range)),
+               **detected}
     t["cnn"] = time.perf_counter()
     columns.update(_fit_columns(cutouts, object_ids, columns, inputs, tile))
     t["fit"] = time.perf_counter()
@@ -144,7 +146,9 @@ def _tile_meta(tile) -> dict:
     return {"index": tile.index, "core": [tile.x0, tile.y0, tile.x1, tile.y1], "read": list(tile.read_box)}
 
 
-def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
+def _cnn_columns(cutouts, object_ids, inputs: RunInputs, in_range: np.ndarray) -> dict:
+    """The CNN's columns, and with ``run.refine`` the ``ref_*`` columns of the galaxies ``in_range`` (the
+    measurement range: fainter sources outnumber them and their refinements would say little)."""
     set_threads(_worker_threads())
     stamps = StampInput(fill_masked(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
                         inputs.psf, cutouts.background_rms, inputs.exposure_time_s, str(inputs.mosaic.path),
@@ -152,7 +156,7 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs) -> dict:
     models = _models(inputs.model_dir, inputs.bd_model_dir)
     run_cfg = inputs.config.run
     refine = RefineSettings(prior=run_cfg.refine_prior) if run_cfg.refine else None
-    columns = infer(models, stamps, batch_size=run_cfg.batch_size, refine=refine).columns
+    columns = infer(models, stamps, batch_size=run_cfg.batch_size, refine=refine, refine_rows=in_range).columns
     return columns if refine else {**columns, **null_refine_columns(len(object_ids))}
 
 

@@ -1,7 +1,7 @@
 """A batched Levenberg-Marquardt fit of PSF-convolved Sérsic models, started from the CNN.
 
-:func:`refine_sersic` fits flux, centre, ``re``, ``n``, ``q`` and PA of every stamp of a batch
-at once (torch, no Python loop over stamps):
+:func:`refine_sersic` fits flux, centre, ``re``, ``n``, ``q``, PA and a constant sky of every stamp
+of a batch at once (torch, no Python loop over stamps):
 
 - **Models** and their exact derivatives from :mod:`galsurvey.nets.render` (Fourier space, the
   exact Sérsic transform), on a centred window of the stamp (:data:`WINDOWS`: the smallest at
@@ -14,7 +14,8 @@ at once (torch, no Python loop over stamps):
   ln n, q, pa`` (none on the centre, which starts at the light's weighted centroid). Where the
   data are rich (bright galaxies) it hardly matters and the answer is the weighted
   least-squares fit; where they are poor it keeps the CNN's robustness instead of wandering the
-  way an unguided fit does on faint galaxies.
+  way an unguided fit does on faint galaxies. The sky has a prior of its own about 0
+  (:data:`SKY_PRIOR_RMS`), whether or not the CNN's is used.
 - **Convergence**: where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton
   decrement), or no step lowers it; n and q that sit on a bound and are pushed beyond it are
   held there. Hopeless fits stop early: a flux the data alone measure at less than
@@ -42,7 +43,7 @@ from ..conventions import flux_to_mag, mag_to_flux
 from ..io.catalog import REFINE_STATUSES as STATUSES
 from ..nets.render import N_RANGE, fft_length, model_spectra, psf_spectrum
 
-__all__ = ["MAX_SHIFT_PX", "MIN_FLUX_SNR", "STATUSES", "RefineSettings", "refine_sersic"]
+__all__ = ["MAX_SHIFT_PX", "MIN_FLUX_SNR", "SKY_PRIOR_RMS", "STATUSES", "RefineSettings", "refine_sersic"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -53,6 +54,10 @@ MIN_FLUX_SNR = 3.0
 WINDOWS, EDGE_SNR = (32, 48, 64, 96), 0.2
 #: Lags (pixels) of the noise autocovariance measured from the residuals for the errors.
 NOISE_LAGS = 4
+#: σ of the Gaussian prior on the fitted sky, in units of the background rms: the spread of the offsets the
+#: survey's box background leaves under galaxies (pipeline cutouts at the Wide depth: median -0.07, 16-84% from
+#: -0.15 to +0.12 of the rms; clean stamps: 0 ± 0.04, the statistical error).
+SKY_PRIOR_RMS = 0.1
 _Q_RANGE = (0.05, 1.0)
 _LN_N_RANGE = (float(np.log(N_RANGE[0])), float(np.log(N_RANGE[1])))
 
@@ -67,6 +72,13 @@ class RefineSettings:
         Use the CNN's estimate and σ as a Gaussian prior (False: the start only).
     max_iter : int
         Levenberg-Marquardt iterations at most.
+    sky : bool
+        Also fit a constant background over the window (e-/s per pixel; Gaussian prior of σ
+        :data:`SKY_PRIOR_RMS` × the rms about 0), as GALFIT fits its sky: the survey's box background holds
+        some of the galaxy's own light, so cutouts are over-subtracted by a fraction of the noise, which a fit
+        of the wings otherwise reads as a fainter, smaller, lower-n galaxy (at the Wide depth the refined
+        magnitudes' σ68 on pipeline cutouts, 18-23 mag, 0.036 without the sky, 0.018 with it; on clean stamps
+        it costs up to 1.3× at 20-22 mag).
     batch_size : int
         Stamps fitted together on the 192-px grid of a full stamp (more on smaller grids, fewer on larger;
         memory: a few MB per stamp).
@@ -75,6 +87,7 @@ class RefineSettings:
     prior: bool = True
     max_iter: int = 20
     batch_size: int = 64
+    sky: bool = True
 
 
 def _windows(flux, re_px, n, rms, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -113,25 +126,28 @@ class _Batch:
     results (``theta``, ``cov``, ``flux_snr``, ``chi2nu``) that :func:`_store` fills as stamps finish."""
 
     def __init__(self, images, good, rms, exposure_time_s, psf_hat, length, prior_mean, prior_weight):
+        # prior_mean, prior_weight: (B, P), P = 7 parameters of the Sérsic model (+ 1 for the sky)
         self.images, self.good, self.rms2 = images, good, (rms**2)[:, None, None]
         self.exposure_time_s = exposure_time_s
         self.psf_hat, self.length, self.size = psf_hat, length, images.shape[-1]
-        # (B, 7): the start, and the prior's mean where its weight (1/σ²) is not 0.
+        # (B, P): the start, and the prior's mean where its weight (1/σ²) is not 0.
         self.prior_mean, self.prior_weight = prior_mean, prior_weight
-        count = len(images)
-        self.theta, self.cov = np.zeros((count, 7)), np.zeros((count, 7, 7))
+        count, self.n_params = prior_mean.shape
+        self.theta, self.cov = np.zeros((count, self.n_params)), np.zeros((count, self.n_params, self.n_params))
         self.flux_snr, self.chi2nu = np.zeros(count), np.zeros(count)
 
     def evaluate(self, theta):
-        """Model images and their (B, 7, S, S) derivatives (:data:`~galsurvey.nets.render.PARAMETERS`) at
-        ``theta``."""
-        images = _inverse(model_spectra(theta, self.psf_hat, self.length), self.length, self.size)
-        return images[:, 0], images  # d model / d ln flux = model
+        """Model images and their (B, P, S, S) derivatives (:data:`~galsurvey.nets.render.PARAMETERS`, then the
+        sky) at ``theta``."""
+        images = _inverse(model_spectra(theta[:, :7], self.psf_hat, self.length), self.length, self.size)
+        if self.n_params == 7:
+            return images[:, 0], images  # d model / d ln flux = model
+        return images[:, 0] + theta[:, 7, None, None], torch.cat([images, torch.ones_like(images[:, :1])], 1)
 
     def weights(self, model, rows):
         var = self.rms2[rows]
         if self.exposure_time_s is not None:
-            var = var + torch.clamp(model, min=0.0) / self.exposure_time_s
+            var = var + torch.clamp(model, min=0.0) / self.exposure_time_s[rows, None, None]
         return self.good[rows] / var
 
     def prior_residual(self, theta, rows):
@@ -145,12 +161,13 @@ class _Batch:
         return resid.sum(dim=(1, 2)) + prior.sum(1)
 
 
-_LOWER = torch.tensor([-np.inf] * 4 + [_LN_N_RANGE[0], _Q_RANGE[0], -np.inf], dtype=torch.float64)
-_UPPER = torch.tensor([np.inf] * 4 + [_LN_N_RANGE[1], _Q_RANGE[1], np.inf], dtype=torch.float64)
+_LOWER = torch.tensor([-np.inf] * 4 + [_LN_N_RANGE[0], _Q_RANGE[0], -np.inf, -np.inf], dtype=torch.float64)
+_UPPER = torch.tensor([np.inf] * 4 + [_LN_N_RANGE[1], _Q_RANGE[1], np.inf, np.inf], dtype=torch.float64)
 
 
 def _clamp(theta: torch.Tensor) -> torch.Tensor:
-    theta = torch.clamp(theta, _LOWER.float(), _UPPER.float())
+    p = theta.shape[1]
+    theta = torch.clamp(theta, _LOWER[:p].float(), _UPPER[:p].float())
     theta[:, 6] = torch.remainder(theta[:, 6], np.pi)
     return theta
 
@@ -158,8 +175,8 @@ def _clamp(theta: torch.Tensor) -> torch.Tensor:
 def _freeze_bounds(theta, hess, grad):
     """The Newton system with the parameters that sit on a bound and are pushed beyond it held fixed (n at the
     ends of GalSim's range, q at 1 or 0.05): their rows and columns become the identity and their gradient 0."""
-    t = theta.double()
-    frozen = ((t <= _LOWER + 1e-6) & (grad < 0)) | ((t >= _UPPER - 1e-6) & (grad > 0))
+    t, p = theta.double(), theta.shape[1]
+    frozen = ((t <= _LOWER[:p] + 1e-6) & (grad < 0)) | ((t >= _UPPER[:p] - 1e-6) & (grad > 0))
     free = (~frozen).double()
     return hess * free[:, :, None] * free[:, None, :] + torch.diag_embed(frozen.double()), grad * free
 
@@ -260,11 +277,12 @@ def _store(batch: _Batch, rows, theta, model, jac, w) -> None:
     data_inverse = torch.linalg.pinv(data_hess)
     flux_var = (data_inverse @ middle @ data_inverse)[:, 0, 0]
     batch.flux_snr[idx] = (1.0 / torch.sqrt(torch.clamp(flux_var, min=1e-30))).numpy()
-    batch.chi2nu[idx] = ((resid**2).sum(dim=(1, 2)) / torch.clamp(good.sum(dim=(1, 2)) - 7, min=1)).double().numpy()
+    dof = torch.clamp(good.sum(dim=(1, 2)) - batch.n_params, min=1)
+    batch.chi2nu[idx] = ((resid**2).sum(dim=(1, 2)) / dof).double().numpy()
 
 
 def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float, pixel_scale_arcsec: float,
-                  exposure_time_s: float | None = None, masks=None, settings: RefineSettings = RefineSettings()
+                  exposure_time_s=None, masks=None, settings: RefineSettings = RefineSettings()
                   ) -> dict:
     """Refine single-Sérsic parameters of stamps that share one PSF.
 
@@ -281,8 +299,8 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     zero_point : float
         AB magnitude of 1 e-/s.
     pixel_scale_arcsec : float
-    exposure_time_s : float, optional
-        For the source Poisson term of the weights (None: background only).
+    exposure_time_s : float or (N,) float array, optional
+        For the source Poisson term of the weights, one for all stamps or one per stamp (None: background only).
     masks : (N, S, S) bool array, optional
         True = pixel left out (neighbours, bad pixels).
     settings : RefineSettings
@@ -291,12 +309,13 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     -------
     dict of (N,) arrays
         ``mag, re, n, q, pa`` with ``*_err`` (marginal σ of the posterior, covariances included), ``x, y``,
-        ``chi2nu``, ``status`` (:data:`STATUSES`), ``iterations`` and ``mag_re_corr`` (the correlation of the
-        magnitude and log-radius errors).
+        ``chi2nu``, ``status`` (:data:`STATUSES`), ``iterations``, ``mag_re_corr`` (the correlation of the
+        magnitude and log-radius errors) and ``sky, sky_err`` (e-/s per pixel; NaN without ``settings.sky``).
     """
     images = np.asarray(images, dtype=np.float32)
     count, size = len(images), images.shape[-1]
     rms = np.broadcast_to(np.asarray(background_rms, dtype=np.float64), (count,))
+    t_exp = None if exposure_time_s is None else np.broadcast_to(np.asarray(exposure_time_s, np.float32), (count,))
     flux = mag_to_flux(np.asarray(start["mag"], float), zero_point)
     re_px = np.asarray(start["re"], float) / pixel_scale_arcsec
     theta0 = np.stack([np.log(flux), start["x"], start["y"], np.log(re_px), np.log(np.clip(start["n"], *N_RANGE)),
@@ -308,13 +327,17 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     prior_weight = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / np.where(sigma > 0, sigma, 1.0) ** 2, 0.0)
     if not settings.prior:
         prior_weight[:] = 0.0
+    if settings.sky:  # starts at 0, Gaussian prior of σ SKY_PRIOR_RMS x the noise
+        theta0 = np.concatenate([theta0, np.zeros((count, 1))], axis=1)
+        prior_weight = np.concatenate([prior_weight, 1.0 / (SKY_PRIOR_RMS * rms[:, None]) ** 2], axis=1)
     good = np.isfinite(images)
     if masks is not None:
-        good &= ~np.asarray(masks, dtype=bool)
+        masks = np.asarray(masks, dtype=bool)
+        good &= ~masks
     windows, lengths = _windows(flux, re_px, np.asarray(start["n"], float), rms, size)
 
     out = {k: np.full(count, np.nan) for k in ("mag", "re", "n", "q", "pa", "x", "y", "chi2nu", "mag_err", "re_err",
-                                                "n_err", "q_err", "pa_err", "mag_re_corr")}
+                                                "n_err", "q_err", "pa_err", "mag_re_corr", "sky", "sky_err")}
     out["status"] = np.full(count, "diverged", dtype=object)
     out["iterations"] = np.zeros(count, dtype=np.int32)
     valid = np.all(np.isfinite(theta0), axis=1)
@@ -322,13 +345,15 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
         psf_hat = psf_spectrum(psf, length)
         members = np.flatnonzero((windows == window) & (lengths == length) & valid)
         cut = slice((size - window) // 2, (size - window) // 2 + window)
-        origin = np.array([0.0, cut.start, cut.start, 0, 0, 0, 0])  # the window's corner in stamp pixels
+        origin = np.zeros(theta0.shape[1])
+        origin[1:3] = cut.start  # the window's corner in stamp pixels
         step = max(1, int(settings.batch_size * (192 / length) ** 2))
         for i in range(0, len(members), step):
             k = members[i:i + step]
             batch = _Batch(torch.from_numpy(np.nan_to_num(images[k, cut, cut])),
                            torch.from_numpy(good[k, cut, cut].astype(np.float32)),
-                           torch.as_tensor(rms[k], dtype=torch.float32), exposure_time_s, psf_hat, length,
+                           torch.as_tensor(rms[k], dtype=torch.float32),
+                           None if t_exp is None else torch.from_numpy(t_exp[k].copy()), psf_hat, length,
                            torch.as_tensor(theta0[k] - origin, dtype=torch.float32),
                            torch.as_tensor(prior_weight[k], dtype=torch.float32))
             status, iterations = _fit_batch(batch, settings)
@@ -358,5 +383,7 @@ def _write(out, k, batch, status, iterations, theta0, zero_point, scale) -> None
     out["pa_err"][k] = np.minimum(np.degrees(err[:, 6]), 90.0) * nan
     out["mag_re_corr"][k] = cov[:, 0, 3] / np.clip(err[:, 0] * err[:, 3], 1e-300, None) * nan
     out["chi2nu"][k] = batch.chi2nu * nan
+    if theta.shape[1] > 7:
+        out["sky"][k], out["sky_err"][k] = theta[:, 7] * nan, err[:, 7] * nan
     out["status"][k] = status
     out["iterations"][k] = iterations

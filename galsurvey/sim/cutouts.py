@@ -272,7 +272,7 @@ def _simulate_field(seed: int, field: int, config: PipelineConfig) -> dict:
         "exposure_time_s": np.full(len(keep), field_cfg.noise.exposure_time_s),
         "depth_5sigma_ab": np.full(len(keep), field_cfg.noise.depth_5sigma_ab),
     })
-    return {"images": images.astype(np.float32), "truth": truth, "psf": psf}
+    return {"images": images.astype(np.float32), "masks": sources.cutouts.masks[keep], "truth": truth, "psf": psf}
 
 
 def _match(x, y, objects) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -361,7 +361,7 @@ def simulate_cutouts(out: str | os.PathLike, n: int, seed: int, *, config: Pipel
                       "exposure_time_s": config.noise.exposure_time_s, "correlated": config.noise.correlated},
             "config": config.to_dict(), "truth": TRUTH_NAME,
         }
-        create_stamp_store(tmp, n_stamps=n, stamp_size=STAMP_SIZE, chunk=_CHUNK, psf=None, attrs=attrs)
+        create_stamp_store(tmp, n_stamps=n, stamp_size=STAMP_SIZE, chunk=_CHUNK, psf=None, attrs=attrs, masks=True)
         truth, psfs = _simulate_fields(tmp, n, seed, config, workers, progress)
         write_psfs(tmp, np.stack(psfs))
         fits.PrimaryHDU(np.stack(psfs).astype(np.float32)).writeto(tmp / PSF_NAME)
@@ -394,8 +394,8 @@ def _simulate_rounds(directory, n, seed, config, workers, progress, pool) -> tup
     buffer, truth_parts, psfs = [], [], []
     written, field, t0 = 0, 0, time.perf_counter()
     per_field = None
-    while written + sum(len(b) for b in buffer) < n:
-        have = written + sum(len(b) for b in buffer)
+    while written + sum(len(b) for b, _ in buffer) < n:
+        have = written + sum(len(b) for b, _ in buffer)
         need = n - have
         batch = max(workers, min(8 * workers, -(-need // per_field) if per_field else workers))
         tasks = [dask.delayed(_simulate_field)(seed, f, config) for f in range(field, field + batch)]
@@ -407,7 +407,7 @@ def _simulate_rounds(directory, n, seed, config, workers, progress, pool) -> tup
                 break
             take = min(len(result["images"]), n - have)
             psfs.append(result["psf"])
-            buffer.append(result["images"][:take])
+            buffer.append((result["images"][:take], result["masks"][:take]))
             truth_parts.append({k: v[:take] for k, v in result["truth"].items()})
             have += take
         per_field = max(1, have // field)
@@ -422,12 +422,14 @@ def _simulate_rounds(directory, n, seed, config, workers, progress, pool) -> tup
 
 
 def _flush(directory: Path, buffer: list, written: int, n: int) -> int:
-    """Write the whole chunks of ``buffer`` (all of it at the end); returns the new count written."""
-    images = np.concatenate(buffer) if buffer else np.zeros((0, STAMP_SIZE, STAMP_SIZE), np.float32)
+    """Write the whole chunks of ``buffer`` ((images, masks) pairs; all of it at the end); returns the new count
+    written."""
+    images = np.concatenate([b for b, _ in buffer]) if buffer else np.zeros((0, STAMP_SIZE, STAMP_SIZE), np.float32)
+    masks = np.concatenate([m for _, m in buffer]) if buffer else np.zeros(images.shape, np.uint8)
     whole = len(images) if written + len(images) >= n else len(images) // _CHUNK * _CHUNK
     if whole:
-        write_stamps(directory, written, images[:whole])
-    buffer[:] = [images[whole:]] if whole < len(images) else []
+        write_stamps(directory, written, images[:whole], masks[:whole])
+    buffer[:] = [(images[whole:], masks[whole:])] if whole < len(images) else []
     return written + whole
 
 

@@ -36,7 +36,7 @@ def test_psf_fwhm_without_galsim():
 
 
 def test_the_two_model_sets_domain_holds_its_training_condition_and_not_the_issues_examples():
-    domain = ModelSet.load().domain  # the default: the two-model set
+    domain = ModelSet.load("sersic").domain  # the two-model set of galsurvey 0.1
     assert domain == TrainingDomain.from_card(Predictor.load(shipped_model_dir("sersic")).card)
     wide = noise_field(NoiseModel(), Instrument()).sigma
     psf = psf_fwhm_arcsec(build_psf(Instrument()).image, 0.06)
@@ -52,6 +52,7 @@ def test_the_two_model_sets_domain_holds_its_training_condition_and_not_the_issu
 
 def test_the_survey_models_domain_spans_the_depths_and_psfs_it_was_trained_on():
     domain = ModelSet.load("survey").domain  # the shipped one-pass model, by name
+    assert domain == ModelSet.load().domain  # the default
     wide = noise_field(NoiseModel(), Instrument()).sigma
     fwhm = {b: psf_fwhm_arcsec(build_psf(dataclasses.replace(Instrument(), broadening_fwhm_arcsec=b)).image, 0.06)
             for b in (0.1252, 0.112, 0.15)}  # 0.183, 0.172, 0.205 arcsec
@@ -62,10 +63,10 @@ def test_the_survey_models_domain_spans_the_depths_and_psfs_it_was_trained_on():
     assert "FWHM is 0.600″" in domain.refusal([wide], 0.6)
 
 
-def test_stamps_at_another_depth_are_flagged_by_the_default_models_and_not_by_the_survey_model(tmp_path):
+def test_stamps_at_another_depth_are_flagged_by_the_two_model_set_and_not_by_the_default_survey_model(tmp_path):
     deep = PipelineConfig(noise=NoiseModel(depth_5sigma_ab=27.7, exposure_time_s=9000.0))  # 0.52x the Wide rms
     simulate_stamps(tmp_path / "deep", 2, seed=4, config=deep, workers=1, progress=False)
-    for model, flagged in ((None, True), ("survey", False)):
+    for model, flagged in (("sersic", True), (None, False)):
         measure(tmp_path / "deep", tmp_path / "deep.parquet", model_dir=model, overwrite=True, progress=False)
         flags = pq.read_table(tmp_path / "deep.parquet").to_pandas().cnn_flags
         assert (((flags & int(CnnFlag.DOMAIN)) != 0) == flagged).all()

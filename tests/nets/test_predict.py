@@ -55,19 +55,19 @@ def _star_galaxy_bulge_disk(config):
     return np.stack([star, galaxy, two]), conditions
 
 
-def test_shipped_classifier_separates_a_bright_star_from_a_bright_galaxy(config):
+def test_the_two_model_sets_classifier_separates_a_bright_star_from_a_bright_galaxy(config):
     images, _ = _star_galaxy_bulge_disk(config)
-    pred = ModelSet.load().predict(images, pixel_scale_arcsec=0.06)
+    pred = ModelSet.load("sersic").predict(images, pixel_scale_arcsec=0.06)
     assert list(pred["class"][:2]) == ["star", "sersic"]
     assert pred["p_star"][0] > 0.95 and pred["p_star"][1] < 0.05 and pred["p_star"][2] < 0.05
     assert pred["class"][2] == "bulge_disk"
     assert pred["bt"][2] == pytest.approx(BULGE_DISK["bt"], abs=0.15)
 
 
-def test_the_one_pass_model_tells_the_star_from_the_galaxies_and_measures_bt(config):
+def test_the_default_one_pass_model_tells_the_star_from_the_galaxies_and_measures_bt(config):
     """(Its sersic / bulge_disk split is weaker than the two-model set's: docs/results.md.)"""
     images, conditions = _star_galaxy_bulge_disk(config)
-    pred = ModelSet.load("survey").predict(images, pixel_scale_arcsec=0.06, conditions=conditions)
+    pred = ModelSet.load().predict(images, pixel_scale_arcsec=0.06, conditions=conditions)
     assert pred["class"][0] == "star" and pred["p_star"][0] > 0.9 and (pred["p_star"][1:] < 0.1).all()
     assert pred["class"][2] == "bulge_disk"
     assert pred["bt"][2] == pytest.approx(BULGE_DISK["bt"], abs=0.15)

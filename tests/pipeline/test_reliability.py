@@ -103,7 +103,7 @@ def _bad_inputs(tmp_path, sim):
     negative_psf = _psf_file(tmp_path, "negative_psf.fits", np.pad(psf, 1, constant_values=-0.2 * psf.max()))
     zero_psf = _psf_file(tmp_path, "zero_psf.fits", np.zeros((11, 11)))
     yy, xx = np.mgrid[:41, :41] - 20
-    wide_psf = _psf_file(tmp_path, "wide_psf.fits", np.exp(-(xx**2 + yy**2) / (2 * 3.2**2)))  # FWHM 0.45″
+    wide_psf = _psf_file(tmp_path, "wide_psf.fits", np.exp(-(xx**2 + yy**2) / (2 * 4.0**2)))  # FWHM 0.56″
     m = sim.path
     return [
         ([not_fits], "is not a readable FITS file"),

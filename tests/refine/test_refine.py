@@ -112,3 +112,37 @@ def test_galaxies_on_the_bounds_converge(config, instrument, psf, rms, n, q):
     assert out["status"][0] == "converged" and out["iterations"][0] <= 8
     assert abs(out["n"][0] / n - 1) < 0.02 and abs(out["q"][0] - q) < 0.005
     assert abs(out["mag"][0] - galaxy["mag"]) < 0.01
+
+
+def test_an_over_subtracted_background_is_fitted_as_sky(config, instrument, psf, rms):
+    """A cutout's box background holds some of the galaxy's own light, so the stamp sits a little below 0
+    (pipeline cutouts: about -0.07 rms). Over an extended galaxy's wings that reads as a fainter, smaller galaxy
+    unless the constant sky is fitted beside it."""
+    galaxy = {**GALAXY, "mag": 19.5, "re": 0.8, "n": 4.0}
+    image = render_stamp("sersic", galaxy, config, rng=np.random.default_rng(6)).astype(np.float32) - 0.15 * rms
+    start = _start(galaxy, mag=0.05)
+    fitted = _refine(image, start, psf, rms, instrument, config)
+    assert fitted["status"][0] == "converged"
+    assert fitted["sky"][0] == pytest.approx(-0.15 * rms, abs=3 * fitted["sky_err"][0])
+    assert abs(fitted["mag"][0] - galaxy["mag"]) < 3 * fitted["mag_err"][0]
+    fixed = _refine(image, start, psf, rms, instrument, config, settings=RefineSettings(sky=False))
+    assert np.isnan(fixed["sky"][0])
+    assert fixed["mag"][0] - galaxy["mag"] > 3 * fixed["mag_err"][0]  # fainter than the truth, beyond its errors
+
+
+def test_each_stamp_has_its_own_exposure_time(config, instrument, psf, rms):
+    """Stamps of fields of different depths in one batch: each weighted with its own source Poisson term."""
+    images = np.stack([render_stamp("sersic", GALAXY, config, rng=np.random.default_rng(20 + i))
+                       for i in range(2)]).astype(np.float32)
+    start = {k: np.concatenate([v, v]) for k, v in _start(GALAXY, mag=0.03).items()}
+    t = config.noise.exposure_time_s
+    together = refine_sersic(images, start, psf=psf, background_rms=rms, zero_point=instrument.zero_point,
+                             pixel_scale_arcsec=instrument.pixel_scale_arcsec, exposure_time_s=np.array([t, 4 * t]))
+    for i, t_i in enumerate((t, 4 * t)):
+        alone = refine_sersic(images[i:i + 1], {k: v[i:i + 1] for k, v in start.items()}, psf=psf,
+                              background_rms=rms, zero_point=instrument.zero_point,
+                              pixel_scale_arcsec=instrument.pixel_scale_arcsec, exposure_time_s=t_i)
+        for key in ("mag", "re", "mag_err", "chi2nu"):
+            assert together[key][i] == pytest.approx(alone[key][0], rel=1e-4), (i, key)
+    # Declared 4x deeper, the source noise is taken 4x smaller: smaller errors on this bright galaxy.
+    assert together["mag_err"][1] < 0.8 * together["mag_err"][0]

@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 from galsurvey.config import ConditionsConfig, PipelineConfig
+from galsurvey.io.cutouts import BAD, NEIGHBOUR, OUTSIDE
+from galsurvey.io.stamp_inputs import read_stamp_input
 from galsurvey.io.stamps import open_stamps
 from galsurvey.psf_image import psf_fwhm_arcsec
 from galsurvey.sim.cutouts import condition_config, draw_condition, fixed_condition, simulate_cutouts
@@ -29,6 +31,10 @@ def test_a_cutout_set_holds_pipeline_cutouts_with_their_truth_and_conditions(cut
     truth = stamps.truth()
     assert stamps.images.shape == (24, 128, 128) and stamps.attrs["model"] == "cutouts"
     assert np.isfinite(stamps.images[:]).all()  # masked pixels are noise-filled, as the CNN sees them
+    # ... and their masks are kept (neighbours in some cutouts, nothing at the centre), as a run's cutouts.zarr does.
+    masks = stamps.masks[:]
+    assert masks.shape == stamps.images.shape and masks.any() and not masks[:, 64, 64].any()
+    assert set(np.unique(masks)) <= {0, NEIGHBOUR, BAD, OUTSIDE, NEIGHBOUR | BAD}
     assert stamps.psf.ndim == 3 and stamps.psf.shape[0] == truth.field.max() + 1
     assert set(truth.model) <= {"star", "sersic", "bulge-disk"} and "sersic" in set(truth.model)
     # The rms the pipeline measured is that of the field's noise (a little above: source light in the boxes).
@@ -49,7 +55,22 @@ def test_the_same_seed_gives_the_same_set_on_any_number_of_workers(cutout_set, t
     again = simulate_cutouts(tmp_path / "again", 24, 7, config=SMALL, workers=2, progress=False)
     a, b = open_stamps(cutout_set), open_stamps(again)
     np.testing.assert_array_equal(a.images[:], b.images[:])
+    np.testing.assert_array_equal(a.masks[:], b.masks[:])
     assert a.truth().equals(b.truth())
+
+
+def test_measure_reads_each_cutouts_mask_psf_and_exposure_time(cutout_set):
+    """What the refinement and the fits of ``measure`` get from a cutout set: per stamp its field's PSF and
+    exposure time (fields differ in depth, so the source Poisson term differs) and its mask."""
+    stamps, truth = read_stamp_input(cutout_set), open_stamps(cutout_set).truth()
+    np.testing.assert_array_equal(stamps.exposure_times(), truth.exposure_time_s)
+    np.testing.assert_array_equal(stamps.exposure_times(slice(3, 5)), truth.exposure_time_s[3:5])
+    np.testing.assert_array_equal(np.asarray(stamps.masks[:]), open_stamps(cutout_set).masks[:])
+    head = stamps.head(4)
+    assert len(head.exposure_times()) == 4 and head.masks.shape == (4, 128, 128)
+    for psf, k in stamps.psf_groups():
+        field = truth.psf_index[k[0]]
+        assert (truth.psf_index[k] == field).all() and np.array_equal(psf, stamps.psf[field])
 
 
 def test_fixed_conditions_scale_the_noise_and_set_the_psf(config):
