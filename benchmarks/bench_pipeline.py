@@ -38,17 +38,17 @@ def mosaic(workdir: Path, side: int, weight: bool = True) -> Path:
     return path
 
 
-def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: bool = False) -> dict:
+def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: bool = True) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     weight = path.with_name(path.name.replace(".fits", "_wht.fits"))
     command = [sys.executable, "-m", "galsurvey.cli", "run", str(path), "-o", str(out),
                *(["--weight", str(weight)] if weight.exists() else []), "--workers", str(workers),
                "--baseline", baseline, "--quiet"]
-    if refine:  # the default pipeline with run.refine on
+    if not refine:  # the default pipeline with run.refine off: the CNN alone
         from galsurvey.config import PipelineConfig, RunConfig, dump_config
 
-        config = out.with_name(out.name + "-refine.yaml")
-        config.write_text(dump_config(PipelineConfig(run=RunConfig(refine=True))))
+        config = out.with_name(out.name + "-cnn.yaml")
+        config.write_text(dump_config(PipelineConfig(run=RunConfig(refine=False))))
         command += ["--config", str(config)]
     with PeakRSS() as mem:
         t0 = time.perf_counter()
@@ -92,8 +92,8 @@ def main():
     parser.add_argument("--baseline-size", type=int, default=1024, help="side of the --baseline all run (0 to skip)")
     parser.add_argument("--scale", type=int, default=0,
                         help="side of a mosaic without weight map to simulate (timed) and run, e.g. 40000 (0 to skip)")
-    parser.add_argument("--refine", action="store_true",
-                        help="also run each --sizes mosaic with run.refine on (the refined fit, ref_* columns)")
+    parser.add_argument("--without-refine", action="store_true",
+                        help="also run each --sizes mosaic with run.refine off (the CNN alone, no ref_* columns)")
     parser.add_argument("--output", type=Path, default=None, help="also write the results as JSON here")
     args = parser.parse_args()
 
@@ -115,10 +115,10 @@ def main():
         record(run(path, out, workers=args.workers))
         if side == 16384:
             results["accuracy_16384"] = accuracy(path, out)
-        if args.refine:
-            record(run(path, args.workdir / f"run{side}-refine", workers=args.workers, refine=True))
+        if args.without_refine:
+            record(run(path, args.workdir / f"run{side}-cnn", workers=args.workers, refine=False))
             if side == 16384:
-                results["accuracy_16384_refine"] = accuracy(path, args.workdir / f"run{side}-refine")
+                results["accuracy_16384_cnn"] = accuracy(path, args.workdir / f"run{side}-cnn")
     if args.speedup_size:
         path = mosaic(args.workdir, args.speedup_size)
         one = run(path, args.workdir / "run-1worker", workers=1)

@@ -114,8 +114,7 @@ def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | N
             cmd += ["--model", model_dir]
         if bd_model_dir:
             cmd += ["--bd-model", bd_model_dir]
-        if refine:
-            cmd += ["--refine"]
+        cmd += ["--refine" if refine else "--no-refine"]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)
 

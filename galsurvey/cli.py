@@ -182,9 +182,9 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
               help="Also run the classical Sérsic and bulge + disk fits (pyimfit): the fit_* columns.")
 @click.option("--fit-init", type=click.Choice(["moments", "cnn"]), default="moments", show_default=True,
               help="Starting values of the classical fits.")
-@click.option("--refine", is_flag=True,
-              help="Also refine each galaxy's single-Sérsic answer by a model fit started from the CNN: the ref_* "
-                   "columns.")
+@click.option("--refine/--no-refine", default=True, show_default=True,
+              help="Refine each galaxy's single-Sérsic answer by a model fit started from the CNN: the ref_* "
+                   "columns (--no-refine: the CNN alone, about 3x faster, no ref_* columns).")
 @click.option("--refine-prior/--no-refine-prior", default=True, show_default=True,
               help="Use the CNN's estimate and error as the refinement's Gaussian prior.")
 @click.option("--first", type=click.IntRange(min=1), default=None, help="Measure only the first N stamps.")

@@ -89,7 +89,7 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
             model_dir=None, bd_model_dir=None,
             fit_init: str = "moments", first: int | None = None, fit_time_limit_s: float | None = 60.0,
             force_domain: bool = False, workers: int | None = None, overwrite: bool = False,
-            progress: bool = True, refine: bool = False, refine_prior: bool = True) -> MeasureResult:
+            progress: bool = True, refine: bool = True, refine_prior: bool = True) -> MeasureResult:
     """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
     into the Parquet table ``out_path``.
 
@@ -126,7 +126,7 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     progress : bool
         Show the fits' progress.
     refine : bool
-        Also refine each galaxy's single-Sérsic answer by a model fit started from the CNN (the ``ref_*``
+        Refine each galaxy's single-Sérsic answer by a model fit started from the CNN (default; the ``ref_*``
         columns).
     refine_prior : bool
         Use the CNN's estimate and σ as the refinement's Gaussian prior (False: the start only).

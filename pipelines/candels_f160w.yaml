@@ -91,7 +91,7 @@ run:
   fit_time_limit_s: 60.0
   batch_size: 256
   cutout_chunk: 16
-  refine: false
+  refine: true
   refine_prior: true
   hats: true
 cluster:

@@ -116,14 +116,14 @@ def test_measure_gives_both_models_and_keeps_stars_out_of_the_fits(measured):
     assert set(galaxies.fit_bd_status) <= {"converged", "hit_bound", "failed"}
 
 
-def test_measure_refine_writes_the_ref_columns(config, tmp_path):
+def test_measure_writes_the_ref_columns_by_default(config, tmp_path):
     from galsurvey.cli import main
 
     image = render_stamp("sersic", BRIGHT, config, rng=np.random.default_rng(9)).astype(np.float32)
     path = tmp_path / "cube.fits"
     fits.PrimaryHDU(np.stack([image, np.full_like(image, np.nan)]),
                     header=fits.Header({"PIXSCALE": 0.06, "PHOTZP": 25.9463})).writeto(path)
-    assert main(["measure", str(path), "-o", str(tmp_path / "ref.parquet"), "--refine", "--quiet"]) == 0
+    assert main(["measure", str(path), "-o", str(tmp_path / "ref.parquet"), "--quiet"]) == 0
     table = pq.read_table(tmp_path / "ref.parquet")
     units = {f.name: f.metadata[b"unit"].decode() for f in table.schema}
     assert units["ref_re"] == "arcsec" and units["ref_mag"] == "mag(AB)" and units["ref_mag_err"] == "mag"
@@ -132,3 +132,5 @@ def test_measure_refine_writes_the_ref_columns(config, tmp_path):
     assert abs(df.ref_mag[0] - BRIGHT["mag"]) < 0.01 and abs(df.ref_re[0] / BRIGHT["re"] - 1) < 0.02
     assert 0 < df.ref_mag_err[0] < df.cnn_mag_err[0] and np.isnan(df.ref_mag[1])
     assert read_table_metadata(tmp_path / "ref.parquet")["refine_seconds"] > 0
+    assert main(["measure", str(path), "-o", str(tmp_path / "cnn.parquet"), "--no-refine", "--quiet"]) == 0
+    assert not any(name.startswith("ref_") for name in pq.read_schema(tmp_path / "cnn.parquet").names)

@@ -92,10 +92,10 @@ class RunConfig:
     """Cutouts per CNN batch."""
     cutout_chunk: int = 16
     """Cutouts per Zarr chunk."""
-    refine: bool = False
+    refine: bool = True
     """Refine the single-Sérsic CNN answer of each galaxy in the measurement range (``mag_kron`` within
     ``sersic.mag_range`` ± 0.5) by a batched model fit started from it (the ``ref_*`` columns, docs/refine.md);
-    off, and for the other sources: those columns are null."""
+    off (``false``), and for the other sources: those columns are null."""
     refine_prior: bool = True
     """The refinement uses the CNN's estimate and σ as a Gaussian prior (false: as the start only)."""
     hats: bool = True

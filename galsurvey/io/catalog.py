@@ -35,7 +35,7 @@ __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 
 #: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
 ID_SHIFT = 20
@@ -237,6 +237,9 @@ def refine_columns() -> list[Column]:
     return [*_method_columns("ref", who),
             Column("ref_mag_re_corr", "", f"{who}: correlation coefficient of the errors of ref_mag and log ref_re "
                    "(they are strongly correlated: a brighter fit is a larger one)"),
+            Column("ref_mask_share", "", f"{who}: share of the pixels within 3 ref_re + 5 px of the centre that are "
+                   "masked (neighbours, bad pixels); the errors of masked cutouts are scaled by their group's "
+                   "calibrated factor (docs/refine.md)"),
             Column("ref_status", "", f"{who}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter"),
             Column("ref_iterations", "", f"{who}: Levenberg-Marquardt iterations taken")]
@@ -396,8 +399,9 @@ def schema_markdown() -> str:
         "null string (`class`, `fit_status`, ...) as the text `None`.",
         "",
         "Null means no value: `fit_*` are null for objects the classical fit was not run on",
-        "(`--baseline none|sample`), `ref_*` where the refined fit was off (`run.refine: false`) or gave no",
-        "numbers (`ref_status`), and any measurement that could not be made is null. Conventions",
+        "(`--baseline none|sample`), `ref_*` where the refined fit was off (`run.refine: false`), for stars",
+        "and for sources outside the measurement range (flag RANGE), or where it gave no numbers",
+        "(`ref_status`); any measurement that could not be made is null. Conventions",
         "(magnitudes, radii, q, PA, 0-based pixels) are those of [conventions.md](conventions.md).",
         f"The machine-readable form is `catalogs/{SCHEMA_NAME}-v{SCHEMA_VERSION}.yaml`.",
         "",

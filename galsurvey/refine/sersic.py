@@ -43,7 +43,8 @@ from ..conventions import flux_to_mag, mag_to_flux
 from ..io.catalog import REFINE_STATUSES as STATUSES
 from ..nets.render import N_RANGE, fft_length, model_spectra, psf_spectrum
 
-__all__ = ["MAX_SHIFT_PX", "MIN_FLUX_SNR", "SKY_PRIOR_RMS", "STATUSES", "RefineSettings", "refine_sersic"]
+__all__ = ["MASK_SHARE_RADIUS", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "SKY_PRIOR_RMS", "STATUSES", "RefineSettings",
+           "mask_share", "refine_sersic"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -54,6 +55,8 @@ MIN_FLUX_SNR = 3.0
 WINDOWS, EDGE_SNR = (32, 48, 64, 96), 0.2
 #: Lags (pixels) of the noise autocovariance measured from the residuals for the errors.
 NOISE_LAGS = 4
+#: The galaxy's neighbourhood for ``mask_share`` (``ref_mask_share``): ``a re + b`` pixels of its centre.
+MASK_SHARE_RADIUS = (3.0, 5.0)
 #: σ of the Gaussian prior on the fitted sky, in units of the background rms: the spread of the offsets the
 #: survey's box background leaves under galaxies (pipeline cutouts at the Wide depth: median -0.07, 16-84% from
 #: -0.15 to +0.12 of the rms; clean stamps: 0 ± 0.04, the statistical error).
@@ -79,6 +82,10 @@ class RefineSettings:
         of the wings otherwise reads as a fainter, smaller, lower-n galaxy (at the Wide depth the refined
         magnitudes' σ68 on pipeline cutouts, 18-23 mag, 0.036 without the sky, 0.018 with it; on clean stamps
         it costs up to 1.3× at 20-22 mag).
+    cutout_calibration : bool
+        Scale the errors of stamps given with masks (pipeline cutouts) by the cutout calibration of
+        :mod:`galsurvey.refine.calibration`, by the share of masked pixels near the galaxy (False: the
+        statistical errors, which the calibration itself starts from).
     batch_size : int
         Stamps fitted together on the 192-px grid of a full stamp (more on smaller grids, fewer on larger;
         memory: a few MB per stamp).
@@ -88,6 +95,7 @@ class RefineSettings:
     max_iter: int = 20
     batch_size: int = 64
     sky: bool = True
+    cutout_calibration: bool = True
 
 
 def _windows(flux, re_px, n, rms, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -310,7 +318,8 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     dict of (N,) arrays
         ``mag, re, n, q, pa`` with ``*_err`` (marginal σ of the posterior, covariances included), ``x, y``,
         ``chi2nu``, ``status`` (:data:`STATUSES`), ``iterations``, ``mag_re_corr`` (the correlation of the
-        magnitude and log-radius errors) and ``sky, sky_err`` (e-/s per pixel; NaN without ``settings.sky``).
+        magnitude and log-radius errors), ``sky, sky_err`` (e-/s per pixel; NaN without ``settings.sky``) and
+        ``mask_share`` (:func:`mask_share`).
     """
     images = np.asarray(images, dtype=np.float32)
     count, size = len(images), images.shape[-1]
@@ -359,6 +368,31 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
             status, iterations = _fit_batch(batch, settings)
             batch.theta += origin
             _write(out, k, batch, status, iterations, theta0[k], zero_point, pixel_scale_arcsec)
+    out["mask_share"] = mask_share(~good, out["x"], out["y"], out["re"] / pixel_scale_arcsec)
+    if masks is not None and settings.cutout_calibration:
+        from .calibration import scale_errors  # (not at the top: python -m galsurvey.refine.calibration)
+
+        scale_errors(out)
+    return out
+
+
+def mask_share(unusable: np.ndarray, x, y, re_px) -> np.ndarray:
+    """Per stamp the share of unusable (masked or non-finite) pixels within :data:`MASK_SHARE_RADIUS` of the
+    galaxy (``3 re + 5`` px of its centre; NaN where the fit gave no parameters).
+
+    Parameters
+    ----------
+    unusable : (N, S, S) bool array
+    x, y, re_px : (N,) float arrays
+        Centre (0-based stamp pixels) and semi-major half-light radius (pixels).
+    """
+    size = unusable.shape[-1]
+    coords = np.arange(size, dtype=np.float32)
+    out = np.full(len(unusable), np.nan)
+    for k in np.flatnonzero(np.isfinite(x) & np.isfinite(y) & np.isfinite(re_px)):
+        radius = MASK_SHARE_RADIUS[0] * re_px[k] + MASK_SHARE_RADIUS[1]
+        inside = (coords[None, :] - x[k]) ** 2 + (coords[:, None] - y[k]) ** 2 < radius**2
+        out[k] = unusable[k][inside].mean() if inside.any() else 0.0
     return out
 
 

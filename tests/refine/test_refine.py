@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from galsurvey.refine import RefineSettings, refine_sersic
+from galsurvey.refine.calibration import SHARE_GROUPS, error_scales, share_group
+from galsurvey.refine.sersic import mask_share
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp
@@ -146,3 +148,34 @@ def test_each_stamp_has_its_own_exposure_time(config, instrument, psf, rms):
             assert together[key][i] == pytest.approx(alone[key][0], rel=1e-4), (i, key)
     # Declared 4x deeper, the source noise is taken 4x smaller: smaller errors on this bright galaxy.
     assert together["mag_err"][1] < 0.8 * together["mag_err"][0]
+
+
+def test_mask_share_counts_the_unusable_pixels_near_the_galaxy():
+    unusable = np.zeros((3, 128, 128), bool)
+    unusable[1, :, :64] = True  # half of everything
+    unusable[2, :10, :10] = True  # far from the galaxy
+    share = mask_share(unusable, np.full(3, 64.0), np.full(3, 64.0), np.array([5.0, 5.0, 5.0]))
+    assert share[0] == 0 and share[1] == pytest.approx(0.5, abs=0.03) and share[2] == 0
+    assert np.isnan(mask_share(unusable[:1], np.array([np.nan]), np.array([64.0]), np.array([5.0])))[0]
+    np.testing.assert_array_equal(share_group([0.0, 0.01, 0.05, 0.1, 0.5, np.nan]), [0, 1, 1, 2, 3, -1])
+
+
+def test_masked_cutouts_get_the_calibrated_errors(noisy_galaxy, config, instrument, psf, rms):
+    """With a mask the errors are the statistical ones times the shipped factor of the stamp's mask-share group
+    (at least 1); without masks (clean stamps) they stay statistical."""
+    mask = np.zeros((1, 128, 128), bool)
+    mask[0, 60:68, 80:90] = True  # a neighbour's segment beside the galaxy
+    start = _start(GALAXY, mag=0.03)
+    raw = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask,
+                  settings=RefineSettings(cutout_calibration=False))
+    calibrated = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask)
+    group = share_group(calibrated["mask_share"])[0]
+    assert 0 < calibrated["mask_share"][0] < 0.2 and group in (1, 2)
+    for p, factors in error_scales().items():
+        assert factors.shape == (len(SHARE_GROUPS),) and (factors >= 1).all()
+        assert calibrated[f"{p}_err"][0] == pytest.approx(factors[group] * raw[f"{p}_err"][0], rel=1e-9)
+        assert calibrated[p][0] == raw[p][0]
+    clean = _refine(noisy_galaxy, start, psf, rms, instrument, config)
+    unscaled = _refine(noisy_galaxy, start, psf, rms, instrument, config,
+                       settings=RefineSettings(cutout_calibration=False))
+    assert clean["mask_share"][0] == 0 and clean["mag_err"][0] == unscaled["mag_err"][0]
