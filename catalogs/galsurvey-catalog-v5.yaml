@@ -368,7 +368,7 @@ columns:
 - name: ref_mask_share
   dtype: float64
   unit: ''
-  ucd: ''
+  ucd: phys.angArea;arith.ratio
   description: 'refined fit (CNN-started, batched): share of the pixels within 3 ref_re + 5 px of the centre that are masked (neighbours, bad pixels); the errors of masked cutouts are scaled by their group''s calibrated factor (docs/refine.md) (null where not fitted)'
 - name: ref_status
   dtype: string

@@ -37,7 +37,7 @@ def test_measure_store_with_baseline_and_evaluate(measured, mixed_stores, tmp_pa
     assert meta["n_stamps"] == 3 and meta["fit_seconds"] > 0
     assert meta["model_sha256"] == ModelSet.load().sersic.card["sha256"] and meta["cnn_seconds_per_stamp"] > 0
     report = evaluate(out, mixed_stores / "sersic_val" / "truth.parquet", tmp_path / "eval")
-    assert report["n"] == 3 and report["methods"] == ["fit", "cnn"]
+    assert report["n"] == 3 and report["methods"] == ["fit", "cnn", "ref"]  # the refined fit by default
     assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 3 (3 with both methods).")
     assert (tmp_path / "eval" / "error_vs_mag.png").stat().st_size > 10_000
 

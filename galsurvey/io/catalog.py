@@ -195,7 +195,7 @@ _UCDS = {
     "cnn_flags": "meta.code.qual", "flags": "meta.code.qual", "fit_status": "meta.code.status",
     "fit_bd_status": "meta.code.status", "fit_time_s": "time.processing", "fit_bd_time_s": "time.processing",
     "fit_delta_bic": "stat.fit.goodness", "ref_status": "meta.code.status", "ref_iterations": "meta.number",
-    "ref_mag_re_corr": "stat.correlation",
+    "ref_mag_re_corr": "stat.correlation", "ref_mask_share": "phys.angArea;arith.ratio",
 }
 #: UCD1+ of the model parameters, by the name after the method prefix (``cnn_``, ``fit_``).
 _PARAMETER_UCDS = {

@@ -42,6 +42,7 @@ from scipy.special import gamma, gammaincinv
 from ..conventions import flux_to_mag, mag_to_flux
 from ..io.catalog import REFINE_STATUSES as STATUSES
 from ..nets.render import N_RANGE, fft_length, model_spectra, psf_spectrum
+from .calibration import scale_errors
 
 __all__ = ["MASK_SHARE_RADIUS", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "SKY_PRIOR_RMS", "STATUSES", "RefineSettings",
            "mask_share", "refine_sersic"]
@@ -370,8 +371,6 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
             _write(out, k, batch, status, iterations, theta0[k], zero_point, pixel_scale_arcsec)
     out["mask_share"] = mask_share(~good, out["x"], out["y"], out["re"] / pixel_scale_arcsec)
     if masks is not None and settings.cutout_calibration:
-        from .calibration import scale_errors  # (not at the top: python -m galsurvey.refine.calibration)
-
         scale_errors(out)
     return out
 
