@@ -391,10 +391,14 @@ def demo_cmd(outdir, size, workers, quiet):
     click.echo(f"catalog: {run.catalog} ({run.n_objects} objects, {run.n_fitted} with the classical fit; "
                f"{run.seconds:.1f} s)\nreport: {run.report}")
     if acc["n_isolated"]:
-        disp = ", ".join(f"{k.removeprefix('cnn_')} {v['dispersion']:.3f}" for k, v in acc["overall"].items())
-        click.echo(f"CNN against the truth, {acc['n_isolated']} isolated galaxies of 18-23 mag: "
-                   f"{100 * acc['completeness']:.0f}% detected; dispersion {disp} "
-                   f"(mag, q absolute; re, n relative; pa in degrees)")
+        click.echo(f"against the truth, {acc['n_isolated']} isolated galaxies of 18-23 mag: "
+                   f"{100 * acc['completeness']:.0f}% detected; dispersion (mag, q absolute; re, n relative; "
+                   f"pa in degrees):")
+        for method, name in (("cnn", "CNN"), ("ref", "refined fit")):
+            disp = ", ".join(f"{k.removeprefix(method + '_')} {v['dispersion']:.3f}"
+                             for k, v in acc["overall"].items() if k.startswith(method + "_"))
+            if disp:
+                click.echo(f"  {name}: {disp}")
 
 
 def _message(exc: GalSurveyError) -> str:

@@ -90,7 +90,8 @@ def test_simulate_stamps_and_demo_end_to_end(tmp_path):
     assert (tmp_path / "galsurvey-demo" / "mosaic.fits").exists()
     assert (tmp_path / "galsurvey-demo" / "mosaic_truth.parquet").exists()
     assert (tmp_path / "galsurvey-demo" / "run" / "report.html").exists()
-    assert "catalog: galsurvey-demo/run/catalog.parquet" in demo.stdout and "CNN against the truth" in demo.stdout
+    assert "catalog: galsurvey-demo/run/catalog.parquet" in demo.stdout and "against the truth" in demo.stdout
+    assert "  CNN: mag " in demo.stdout and "  refined fit: mag " in demo.stdout  # the refinement is on by default
     # A second demo replaces the first; a foreign directory of that name is refused.
     assert galsurvey("demo", "--size", "256", "--workers", "1", "--quiet", cwd=tmp_path).returncode == 0
     (tmp_path / "elsewhere").mkdir()
