@@ -63,7 +63,7 @@ def main() -> None:
         rows = rows[np.isin(rows, truth.stamp_index[truth.model == "sersic"])]
     rows = rows[rows < args.fit_n]
     images = np.asarray(stamps.images[:])[rows]
-    masks = None if stamps.masks is None else list(np.asarray(stamps.masks[:])[rows])
+    masks = None if stamps.masks is None else list(np.asarray(stamps.masks[:])[rows] != 0)
     t0 = time.perf_counter()
     fits = fit_rows(stamps, rows, images, model="sersic", masks=masks, workers=len(os.sched_getaffinity(0)),
                     progress=True, time_limit_s=60.0)

@@ -173,11 +173,12 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
         # Stars (by the CNN's class) and empty stamps are kept out of the galaxy fits.
         rows = galaxy_rows(columns["cnn_flags"])
         images = np.asarray(stamps.images[:])[rows]
+        masks = None if stamps.masks is None else list(np.asarray(stamps.masks[:])[rows] != 0)
         t0 = time.perf_counter()
         fits = {}
         for model in ("sersic", "bulge_disk"):
-            fits[model] = fit_rows(stamps, rows, images, model=model, workers=workers, progress=progress,
-                                   time_limit_s=fit_time_limit_s,
+            fits[model] = fit_rows(stamps, rows, images, model=model, masks=masks, workers=workers,
+                                   progress=progress, time_limit_s=fit_time_limit_s,
                                    starts=fit_starts(columns, model, rows) if fit_init == "cnn" else None)
         fit_seconds = time.perf_counter() - t0
         columns.update(fit_columns(fits["sersic"], fits["bulge_disk"], n, rows))

@@ -44,8 +44,9 @@ class StampInput:
         cutout set, whose fields differ in depth); None leaves it out.
     source : str
         Where the stamps came from (a path), for provenance.
-    masks : (N, S, S) bool array, optional
-        True = pixel left out of ``cnn_chi2nu`` and the fits (e.g. neighbours).
+    masks : (N, S, S) bool array (or array-like of mask bits), optional
+        True (non-zero) = pixel left out of ``cnn_chi2nu``, the refinement and the fits (e.g. neighbours); a
+        cutout set's stay a lazy zarr array of mask bits.
     psf_index : (N,) int array, optional
         Each stamp's PSF along ``psf``'s first axis, with a (F, P, P) ``psf``.
     """

@@ -59,3 +59,4 @@ def scale_errors(result: dict) -> None:
     group = share_group(result["mask_share"])
     for p, factors in error_scales().items():
         result[f"{p}_err"] = result[f"{p}_err"] * np.where(group >= 0, factors[np.clip(group, 0, None)], 1.0)
+    result["pa_err"] = np.minimum(result["pa_err"], 90.0)  # a PA is known modulo 180°
