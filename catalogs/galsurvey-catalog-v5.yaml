@@ -365,6 +365,11 @@ columns:
   unit: ''
   ucd: stat.correlation
   description: 'refined fit (CNN-started, batched): correlation coefficient of the errors of ref_mag and log ref_re (they are strongly correlated: a brighter fit is a larger one) (null where not fitted)'
+- name: ref_sky
+  dtype: float64
+  unit: electron/s
+  ucd: phot.flux.sb;instr.skyLevel
+  description: 'refined fit (CNN-started, batched): the constant sky fitted beside the galaxy, per pixel, left after the background subtraction (negative: the box background took some of the galaxy''s light) (null where not fitted)'
 - name: ref_mask_share
   dtype: float64
   unit: ''

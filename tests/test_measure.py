@@ -131,6 +131,7 @@ def test_measure_writes_the_ref_columns_by_default(config, tmp_path):
     assert df.ref_status[0] == "converged" and pd.isna(df.ref_status[1])
     assert abs(df.ref_mag[0] - BRIGHT["mag"]) < 0.01 and abs(df.ref_re[0] / BRIGHT["re"] - 1) < 0.02
     assert 0 < df.ref_mag_err[0] < df.cnn_mag_err[0] and np.isnan(df.ref_mag[1])
+    assert abs(df.ref_sky[0]) < 0.002 and df.ref_mask_share[0] == 0  # a clean stamp: no sky left (rms 0.0046), no mask
     assert read_table_metadata(tmp_path / "ref.parquet")["refine_seconds"] > 0
     assert main(["measure", str(path), "-o", str(tmp_path / "cnn.parquet"), "--no-refine", "--quiet"]) == 0
     assert not any(name.startswith("ref_") for name in pq.read_schema(tmp_path / "cnn.parquet").names)

@@ -196,6 +196,7 @@ _UCDS = {
     "fit_bd_status": "meta.code.status", "fit_time_s": "time.processing", "fit_bd_time_s": "time.processing",
     "fit_delta_bic": "stat.fit.goodness", "ref_status": "meta.code.status", "ref_iterations": "meta.number",
     "ref_mag_re_corr": "stat.correlation", "ref_mask_share": "phys.angArea;arith.ratio",
+    "ref_sky": "phot.flux.sb;instr.skyLevel",
 }
 #: UCD1+ of the model parameters, by the name after the method prefix (``cnn_``, ``fit_``).
 _PARAMETER_UCDS = {
@@ -237,6 +238,9 @@ def refine_columns() -> list[Column]:
     return [*_method_columns("ref", who),
             Column("ref_mag_re_corr", "", f"{who}: correlation coefficient of the errors of ref_mag and log ref_re "
                    "(they are strongly correlated: a brighter fit is a larger one)"),
+            Column("ref_sky", "electron/s", f"{who}: the constant sky fitted beside the galaxy, per pixel, left "
+                   "after the background subtraction (negative: the box background took some of the galaxy's "
+                   "light)"),
             Column("ref_mask_share", "", f"{who}: share of the pixels within 3 ref_re + 5 px of the centre that are "
                    "masked (neighbours, bad pixels); the errors of masked cutouts are scaled by their group's "
                    "calibrated factor (docs/refine.md)"),
