@@ -10,10 +10,10 @@ N_S=${2:-150}
 E=data/eval
 mkdir -p $E
 for set in bd_test sersic_test star_test; do
-  galsurvey measure data/$set -o $E/$set.parquet --overwrite --quiet
+  galsurvey measure data/$set -o $E/$set.parquet --model sersic --no-refine --overwrite --quiet
 done
-galsurvey measure data/bd_test -o $E/bd_test_fit.parquet --baseline --first "$N_BD" --overwrite --quiet
-galsurvey measure data/sersic_test -o $E/sersic_test_fit.parquet --baseline --first "$N_S" --overwrite --quiet
+galsurvey measure data/bd_test -o $E/bd_test_fit.parquet --baseline --model sersic --no-refine --first "$N_BD" --overwrite --quiet
+galsurvey measure data/sersic_test -o $E/sersic_test_fit.parquet --baseline --model sersic --no-refine --first "$N_S" --overwrite --quiet
 galsurvey evaluate $E/bd_test.parquet --truth data/bd_test/truth.parquet -o docs/results/bulge_disk
 galsurvey evaluate $E/bd_test_fit.parquet --truth data/bd_test/truth.parquet -o docs/results/bulge_disk_vs_fit
 galsurvey evaluate-classes -o docs/results/classes \
