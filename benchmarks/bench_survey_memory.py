@@ -1,6 +1,7 @@
 """Peak memory of ``galsurvey run`` on a survey of 1, 2 and 4 fields of 16384² (issue 13: flat in survey size).
 
-    python benchmarks/bench_survey_memory.py --workdir /work/bench --fields 1 2 4 --output docs/benchmark_survey_memory.json
+    python benchmarks/bench_survey_memory.py --workdir /work/bench --fields 1 2 4 \
+        --output docs/benchmark_survey_memory.json
 
 The fields are copies of one simulated 16384² mosaic (bench_pipeline.py's, seed 16384) and its weight
 map, each moved to its own patch of sky (CRVAL1 shifted by 2° per field: no overlaps, so every object

@@ -61,12 +61,12 @@ def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice, x, 
     return rendered
 
 
-def _refine(images, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
+def _refine(images, masks, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
             settings: RefineSettings) -> dict:
-    """The ``ref_*`` columns of a batch: the galaxies ``fit`` (a boolean mask) refined, the rest null."""
+    """The ``ref_*`` columns of a batch (its ``masks`` None or bool): the galaxies ``fit`` (a boolean mask)
+    refined, the rest null."""
     out = null_refine_columns(len(images))
     rms = np.asarray(stamps.background_rms[rows], dtype=float)
-    masks = None if stamps.masks is None else np.asarray(stamps.masks[rows], dtype=bool)
     exposures = stamps.exposure_times(rows)
     for psf, k in stamps.psf_groups(rows):
         k = k[fit[k]]
@@ -129,6 +129,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
     for i in range(0, n, batch_size):
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
         rows = slice(i, i + len(images))
+        masks = None if stamps.masks is None else np.asarray(stamps.masks[rows], dtype=bool)
         pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size,
                               conditions=conditions[rows])
         # The CNN does not predict the centre: the model sits at the light's weighted centroid.
@@ -136,7 +137,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
         rendered = _render_predictions(images, pred, stamps, rows, x, y)
         chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
                       exposure_time_s=stamps.exposure_times(rows),
-                      mask=None if stamps.masks is None else stamps.masks[i:i + batch_size])
+                      mask=masks)
         empty = pred["nan_fraction"] >= 1
         flags = (np.where(pred["nan_fraction"] > 0, CnnFlag.NAN_PIXELS, 0)
                  | np.where(empty, CnnFlag.EMPTY, 0)
@@ -157,7 +158,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
             fit = ~no_galaxy & np.isfinite(np.asarray(stamps.background_rms[rows], dtype=float))
             if refine_rows is not None:
                 fit &= refine_rows[rows]
-            for key, value in _refine(images, pred, stamps, rows, x, y, fit, refine).items():
+            for key, value in _refine(images, masks, pred, stamps, rows, x, y, fit, refine).items():
                 columns.setdefault(key, []).append(value)
             refine_seconds += time.perf_counter() - t1
     seconds = time.perf_counter() - t0 - refine_seconds

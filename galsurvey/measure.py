@@ -68,11 +68,11 @@ def fit_rows(stamps: StampInput, rows, images, *, model: str, starts=None, masks
     """
     fits = [None] * len(rows)
     exposures = stamps.exposure_times(rows)
+    per_stamp = exposures is not None and np.ndim(exposures) > 0
     for psf, group in stamps.psf_groups(rows):
         # One fit_stamps call per PSF and exposure time (a cutout set's field has one of each).
-        times = [exposures] if exposures is None or np.ndim(exposures) == 0 else np.unique(exposures[group])
-        for t in times:
-            k = group if np.ndim(exposures) == 0 else group[exposures[group] == t]
+        for t in np.unique(exposures[group]) if per_stamp else [exposures]:
+            k = group[exposures[group] == t] if per_stamp else group
             results = fit_stamps(images[k], psf=psf, background_rms=stamps.background_rms[rows][k],
                                  zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
                                  exposure_time_s=None if t is None else float(t),
