@@ -33,7 +33,8 @@ def main() -> None:
     size = stamps.images.shape[-1]
     yy, xx = np.mgrid[:size, :size] - size // 2
     radius = 3 * data.re_t.to_numpy() / stamps.pixel_scale_arcsec + 5
-    share = [(stamps.masks[int(i)] != 0)[xx**2 + yy**2 < r**2].mean() for i, r in zip(data.stamp_index, radius, strict=True)]
+    share = [(stamps.masks[int(i)] != 0)[xx**2 + yy**2 < r**2].mean()
+             for i, r in zip(data.stamp_index, radius, strict=True)]
     group = pd.Series(pd.cut(np.asarray(share), GROUPS, labels=["none", "<5%", "5-20%", ">20%"]), index=data.index)
     print(f"{args.set.name}: {len(data)} galaxies; masked share within 3 re + 5 px: "
           + ", ".join(f"{g} {n}" for g, n in group.value_counts(sort=False).items()))
