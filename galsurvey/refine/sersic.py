@@ -59,8 +59,8 @@ NOISE_LAGS = 4
 #: The galaxy's neighbourhood for ``mask_share`` (``ref_mask_share``): ``a re + b`` pixels of its centre.
 MASK_SHARE_RADIUS = (3.0, 5.0)
 #: σ of the Gaussian prior on the fitted sky, in units of the background rms: the spread of the offsets the
-#: survey's box background leaves under galaxies (pipeline cutouts at the Wide depth: median -0.07, 16-84% from
-#: -0.15 to +0.12 of the rms; clean stamps: 0 ± 0.04, the statistical error).
+#: survey's box background leaves under galaxies (the fitted sky on pipeline cutouts at the Wide depth: median
+#: -0.068, 16-84% from -0.14 to +0.08 of the rms; on clean stamps -0.010, -0.048 to +0.033; docs/refine.md).
 SKY_PRIOR_RMS = 0.1
 _Q_RANGE = (0.05, 1.0)
 _LN_N_RANGE = (float(np.log(N_RANGE[0])), float(np.log(N_RANGE[1])))
