@@ -11,8 +11,9 @@ stamps at the four noise levels (default PSF); cutout sets (stars, single Sérsi
 and fainter neighbours in simulated fields, through the pipeline's detection) at the four noise levels
 (default PSF) and at 1× with the two other PSFs, and one with a Moffat PSF (β = 3, FWHM 0.20″).
 ``measure`` runs ``galsurvey measure`` with a model set (default: the shipped one) on every set (``--refine``:
-with the refined fit too); ``report`` writes ``conditions.json`` and ``conditions.md``, for ``NAME:ref`` from the
-refined fit's ``ref_*`` columns of ``NAME``'s tables (single Sérsic only) instead of the CNN's.
+with the refined fits too, the bulge + disk one on every galaxy whatever its class, ``--refine-bd all``, so that
+it is evaluated on all bulge + disks); ``report`` writes ``conditions.json`` and ``conditions.md``, for
+``NAME:ref`` from the refined fits' ``ref_*`` columns of ``NAME``'s tables instead of the CNN's.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | N
             cmd += ["--model", model_dir]
         if bd_model_dir:
             cmd += ["--bd-model", bd_model_dir]
-        cmd += ["--refine" if refine else "--no-refine"]
+        cmd += ["--refine", "--refine-bd", "all"] if refine else ["--no-refine"]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)
 
@@ -163,6 +164,10 @@ def _confusion(data: pd.DataFrame) -> dict:
     return out
 
 
+#: The bulge + disk parameters reported.
+_BD_NAMES = {"bd_mag", "bt", "disk_re", "bulge_re"}
+
+
 def report(data: Path, labels: list[str], out: Path) -> None:
     result = {}
     for label in labels:
@@ -177,19 +182,20 @@ def report(data: Path, labels: list[str], out: Path) -> None:
             truth = pd.read_parquet(data / name / "truth.parquet")
             merged = pred.merge(truth, on="stamp_index")
             entry = {"noise_factor": f, "psf_fwhm_arcsec": fwhm, "moffat_beta": beta, "n": int(len(merged))}
-            if method == "ref":  # the refined fit: single Sérsic only
+            if method == "ref" and "ref_bd_mag" not in merged:  # measured before the bulge + disk refinement
                 if kind != "bulge-disk":
                     single = merged[merged["model"] == "sersic"] if kind == "cutouts" else merged
                     entry["sersic"] = _stats(single, SERSIC_EVALUATED, method="ref")
             elif kind == "sersic":
-                entry["sersic"] = _stats(merged, SERSIC_EVALUATED)
+                entry["sersic"] = _stats(merged, SERSIC_EVALUATED, method=method)
             elif kind == "bulge-disk":
-                entry["bulge_disk"] = _stats(merged, BULGE_DISK_EVALUATED, {"bd_mag", "bt"})
+                entry["bulge_disk"] = _stats(merged, BULGE_DISK_EVALUATED, _BD_NAMES, method=method)
             else:
-                entry["sersic"] = _stats(merged[merged.model == "sersic"], SERSIC_EVALUATED)
+                entry["sersic"] = _stats(merged[merged.model == "sersic"], SERSIC_EVALUATED, method=method)
                 entry["bulge_disk"] = _stats(merged[merged.model == "bulge-disk"], BULGE_DISK_EVALUATED,
-                                             {"bd_mag", "bt"})
-                entry["classes"] = _confusion(merged)
+                                             _BD_NAMES, method=method)
+                if method == "cnn":
+                    entry["classes"] = _confusion(merged)
             result[label][name] = entry
     out.mkdir(parents=True, exist_ok=True)
     (out / "conditions.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -285,9 +291,9 @@ def markdown(result: dict, labels: list[str]) -> str:
                 lines.append(f"| {name} | {label} | {p} | " + " | ".join(
                     f"{e['sersic'][p][f'{lo:g}-{hi:g}']['dispersion']:.3f}"
                     for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True)) + " |")
-    lines += ["", "### Bulge + disk: B/T σ68 at 18–21 mag and total-magnitude bias", "",
-              "| set | model | B/T σ68 18–19 | 19–20 | 20–21 | B/T cov | mag bias (18–23) |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", "### Bulge + disk: B/T σ68 at 18–21 mag, total-magnitude bias, ±1σ coverage (18–23)", "",
+              "| set | model | B/T σ68 18–19 | 19–20 | 20–21 | B/T cov | mag bias (18–23) | mag cov | disk re cov "
+              "| bulge re cov |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, *_ in test_sets():
         for label in labels:
             e = result[label].get(name)
@@ -296,7 +302,9 @@ def markdown(result: dict, labels: list[str]) -> str:
             b = e["bulge_disk"]
             lines.append(f"| {name} | {label} | " + " | ".join(f"{b['bt'][k]['dispersion']:.3f}"
                                                              for k in ("18-19", "19-20", "20-21"))
-                         + f" | {b['bt']['all']['coverage']:.2f} | {b['bd_mag']['all']['bias']:+.3f} |")
+                         + f" | {b['bt']['all']['coverage']:.2f} | {b['bd_mag']['all']['bias']:+.3f} | "
+                         + " | ".join(f"{b[p]['all']['coverage']:.2f}" if p in b else "—"
+                                      for p in ("bd_mag", "disk_re", "bulge_re")) + " |")
     lines += ["", "### Classifier on pipeline cutouts, 18–23 mag (share of each true class called ...)", "",
               "| set | model | star/galaxy acc | star→star | sersic→sersic | sersic→bulge_disk | "
               "B/T 0.2–0.8 →bulge_disk |", "|---|---|---|---|---|---|---|"]

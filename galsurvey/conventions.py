@@ -32,6 +32,7 @@ __all__ = [
     "STAMP_CENTER",
     "STAMP_SIZE",
     "bulge_disk_total_re",
+    "bulge_disk_total_re_many",
     "flux_to_mag",
     "galsim_beta_deg_to_pa",
     "imfit_to_sersic",
@@ -256,15 +257,12 @@ def imfit_to_sersic(params: dict, *, zero_point, pixel_scale_arcsec):
     }
 
 
-def _enclosed_fraction_in_ellipse(radius, *, re, n, q, pa_deg, q_ap, pa_ap_deg, n_phi=180):
-    """Fraction of a Sérsic's light inside ellipses of semi-major ``radius`` and shape (q_ap, pa_ap).
-
-    Integrates along rays of the aperture ellipse: in the direction at angle phi the ray
-    meets the Sérsic's own isophote of elliptical radius ``radius * g(phi)``; the light in
-    the wedge is the Sérsic's enclosed-light function there.
-    """
-    b = gammaincinv(2.0 * n, 0.5)
-    dpa = np.deg2rad(pa_deg - pa_ap_deg)
+def _ellipse_rays(q, pa_deg, q_ap, pa_ap_deg, n_phi: int):
+    """Rays of aperture ellipses of shape (q_ap, pa_ap) through Sérsics of shape (q, pa): per ray the elliptical
+    radius ``g`` of its unit point in the Sérsic's frame and the share of the Sérsic's light its wedge spans,
+    both (..., n_phi) for (...) shaped arguments."""
+    q, q_ap = np.asarray(q, dtype=float)[..., None], np.asarray(q_ap, dtype=float)[..., None]
+    dpa = np.deg2rad(np.asarray(pa_deg, dtype=float) - np.asarray(pa_ap_deg, dtype=float))[..., None]
 
     def galaxy_frame(phi):
         # Point of the unit aperture ellipse (major axis along +y) in the galaxy's frame.
@@ -275,11 +273,22 @@ def _enclosed_fraction_in_ellipse(radius, *, re, n, q, pa_deg, q_ap, pa_ap_deg, 
     # hold equal light; weight each aperture ray by the circularized angle it spans.
     edges = np.linspace(0.0, 2 * np.pi, n_phi + 1)
     xe, ye = galaxy_frame(edges)
-    dtheta = np.diff(np.unwrap(np.arctan2(ye, xe / q))) / (2 * np.pi)
+    share = np.diff(np.unwrap(np.arctan2(ye, xe / q), axis=-1), axis=-1) / (2 * np.pi)
     x, y = galaxy_frame(0.5 * (edges[1:] + edges[:-1]))
-    g = np.sqrt((x / q) ** 2 + y**2)  # elliptical radius of the ray's unit point
+    return np.sqrt((x / q) ** 2 + y**2), share
+
+
+def _enclosed_fraction_in_ellipse(radius, *, re, n, q, pa_deg, q_ap, pa_ap_deg, n_phi=180):
+    """Fraction of a Sérsic's light inside ellipses of semi-major ``radius`` and shape (q_ap, pa_ap).
+
+    Integrates along rays of the aperture ellipse: in the direction at angle phi the ray
+    meets the Sérsic's own isophote of elliptical radius ``radius * g(phi)``; the light in
+    the wedge is the Sérsic's enclosed-light function there.
+    """
+    b = gammaincinv(2.0 * n, 0.5)
+    g, share = _ellipse_rays(q, pa_deg, q_ap, pa_ap_deg, n_phi)
     r = np.multiply.outer(np.atleast_1d(radius), g) / re
-    return np.sum(gammainc(2.0 * n, b * r ** (1.0 / n)) * dtheta, axis=-1)
+    return np.sum(gammainc(2.0 * n, b * r ** (1.0 / n)) * share, axis=-1)
 
 
 def bulge_disk_total_re(p: dict) -> float:
@@ -309,3 +318,71 @@ def bulge_disk_total_re(p: dict) -> float:
 
     hi = 20.0 * max(p["bulge_re"], p["disk_re"])
     return float(brentq(half_light_gap, 1e-4, hi, xtol=1e-6))
+
+
+def bulge_disk_total_re_many(p: dict, gradient: bool = False, n_phi: int = 180):
+    """:func:`bulge_disk_total_re` of many galaxies at once (bisection in log radius, to 1e-7 relative), and its
+    derivatives with respect to B/T and the components' radii, n and shapes (implicit derivatives of the enclosed
+    light).
+
+    Parameters
+    ----------
+    p : dict of (N,) arrays
+        As for :func:`bulge_disk_total_re`.
+    gradient : bool
+        Also return the derivatives.
+    n_phi : int
+        Rays of the bulge's angular integral (the disk's ellipse is the aperture: no integral there).
+
+    Returns
+    -------
+    (N,) float array, or with ``gradient`` the pair of it and a dict of (N,) arrays ``d total_re / d x`` for ``x``
+    in ``bt, bulge_re, disk_re, bulge_n, bulge_q, disk_q`` and, per degree, ``bulge_pa, disk_pa``
+    """
+    p = {k: np.asarray(v, dtype=float) for k, v in p.items()}
+
+    def rays(**changed):  # the bulge's rays through the disk's ellipse (with some of the four shapes changed)
+        shape = {k: p[k] for k in ("bulge_q", "bulge_pa", "disk_q", "disk_pa")} | changed
+        g, share = _ellipse_rays(shape["bulge_q"], shape["bulge_pa"], shape["disk_q"], shape["disk_pa"], n_phi)
+        return g / p["bulge_re"][:, None], share
+
+    base_rays = rays()
+
+    def bulge_light(radius, n=p["bulge_n"], ray=base_rays):  # the bulge's share inside the ellipse
+        (g, share), n = ray, n[:, None]
+        return np.sum(gammainc(2.0 * n, gammaincinv(2.0 * n, 0.5) * (radius[:, None] * g) ** (1.0 / n)) * share, -1)
+
+    def disk_light(radius):
+        n = p["disk_n"]
+        return gammainc(2.0 * n, gammaincinv(2.0 * n, 0.5) * (radius / p["disk_re"]) ** (1.0 / n))
+
+    bt = p["bt"]
+    lo = np.full(len(bt), np.log(1e-4))
+    hi = np.log(20.0 * np.maximum(p["bulge_re"], p["disk_re"]))
+    for _ in range(36):
+        mid = 0.5 * (lo + hi)
+        radius = np.exp(mid)
+        inside = bt * bulge_light(radius) + (1.0 - bt) * disk_light(radius) > 0.5
+        hi, lo = np.where(inside, mid, hi), np.where(inside, lo, mid)
+    total = np.exp(0.5 * (lo + hi))
+    if not gradient:
+        return total
+    # At the solution L(R) = bt B(R) + (1 - bt) D(R) = 1/2; dR/dθ = -(dL/dθ) / (dL/dR). B depends on R / re_b,
+    # D on R / re_d, so d/d ln re = -d/d ln R for each component's own term. The shapes move the bulge's light
+    # through the aperture, the disk's own ellipse (the disk's light in it does not change); B depends on the
+    # two PAs through their difference only.
+    h = 1e-4
+    bulge, disk = bulge_light(total), disk_light(total)
+    d_bulge = (bulge_light(total * (1 + h)) - bulge) / h  # d B / d ln R
+    d_disk = (disk_light(total * (1 + h)) - disk) / h
+    slope = bt * d_bulge + (1 - bt) * d_disk  # d L / d ln R
+    dn = h * p["bulge_n"]
+    partial = {"bt": bulge - disk, "bulge_re": -bt * d_bulge / p["bulge_re"],
+               "disk_re": -(1 - bt) * d_disk / p["disk_re"],
+               "bulge_n": bt * (bulge_light(total, p["bulge_n"] + dn) - bulge) / dn}
+    for key in ("bulge_q", "disk_q", "bulge_pa"):  # per unit of q, per degree
+        step = h if key.endswith("_q") else 1e-2
+        partial[key] = bt * (bulge_light(total, ray=rays(**{key: p[key] + step})) - bulge) / step
+    partial["disk_pa"] = -partial["bulge_pa"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return total, {k: -total * v / slope for k, v in partial.items()}

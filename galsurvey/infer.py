@@ -4,7 +4,8 @@
 bulge + disk and the class) on a :class:`~galsurvey.io.stamp_inputs.StampInput` in batches,
 renders each stamp's single-Sérsic answer with the PSF for the model-consistency check
 ``cnn_chi2nu``, optionally refines it by a batched model fit started from it
-(:func:`~galsurvey.refine.sersic.refine_sersic`, the ``ref_*`` columns), and sets
+(:func:`~galsurvey.refine.sersic.refine_sersic`, and for bulge + disk galaxies
+:func:`~galsurvey.refine.bulge_disk.refine_bulge_disk`: the ``ref_*`` columns), and sets
 ``cnn_flags``; stars and empty stamps get no galaxy parameters, and
 stamps whose noise or PSF lie outside the models' training domain
 (:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``.
@@ -25,7 +26,7 @@ from .io.stamp_inputs import StampInput
 from .moments import weighted_centroids
 from .nets.predict import Conditions
 from .nets.render import chi2nu, render_sersic
-from .refine.sersic import RefineSettings, refine_sersic
+from .refine import RefineSettings, refine_bulge_disk, refine_sersic
 
 __all__ = ["Inference", "infer", "null_refine_columns"]
 
@@ -64,25 +65,44 @@ def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice, x, 
 def _refine(images, masks, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
             settings: RefineSettings) -> dict:
     """The ``ref_*`` columns of a batch (its ``masks`` None or bool): the galaxies ``fit`` (a boolean mask)
-    refined, the rest null."""
+    refined with a single Sérsic and, as ``settings.bulge_disk`` says, with a bulge + disk; the rest null."""
     out = null_refine_columns(len(images))
+    bulge_disk = {"all": fit, "classified": fit & (pred["class"] == "bulge_disk"),
+                  "none": np.zeros_like(fit)}[settings.bulge_disk]
     rms = np.asarray(stamps.background_rms[rows], dtype=float)
     exposures = stamps.exposure_times(rows)
-    for psf, k in stamps.psf_groups(rows):
-        k = k[fit[k]]
-        if len(k) == 0:
-            continue
-        start = {key: pred[key][k] for key in (*SERSIC_PARAMETERS, *(f"{p}_err" for p in SERSIC_PARAMETERS))}
-        start["x"], start["y"] = x[k], y[k]
-        result = refine_sersic(images[k], start, psf=psf, background_rms=rms[k], zero_point=stamps.zero_point,
-                               pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                               exposure_time_s=exposures if exposures is None or np.ndim(exposures) == 0
-                               else exposures[k], masks=None if masks is None else masks[k], settings=settings)
-        for name in REFINE_COLUMNS:
-            out[name][k] = result[name.removeprefix("ref_")]
-        out["ref_status"][k] = result["status"]
-        out["ref_iterations"][k] = result["iterations"]
+    for psf, group in stamps.psf_groups(rows):
+        for refine, members, keys, column in ((refine_sersic, fit, SERSIC_PARAMETERS, _sersic_column),
+                                              (refine_bulge_disk, bulge_disk, BULGE_DISK_COLUMNS, _bulge_disk_column)):
+            k = group[members[group]]
+            if len(k) == 0:
+                continue
+            start = {key: pred[key][k] for key in (*keys, *(f"{p}_err" for p in keys))}
+            start["x"], start["y"] = x[k], y[k]
+            result = refine(images[k], start, psf=psf, background_rms=rms[k], zero_point=stamps.zero_point,
+                            pixel_scale_arcsec=stamps.pixel_scale_arcsec,
+                            exposure_time_s=exposures if exposures is None or np.ndim(exposures) == 0
+                            else exposures[k], masks=None if masks is None else masks[k], settings=settings)
+            for key, value in result.items():
+                if key not in _NOT_IN_CATALOG:
+                    out[column(key)][k] = value
     return out
+
+
+#: Result keys of the refined fits without a catalog column: the centres (the detection's are the catalog's),
+#: the sky's error and the bulge's PA (the CNN gives none to compare with).
+_NOT_IN_CATALOG = {"x", "y", "sky_err", "bulge_pa", "bulge_pa_err"}
+
+
+def _sersic_column(key: str) -> str:
+    """The catalog column of a :func:`~galsurvey.refine.sersic.refine_sersic` result key."""
+    return f"ref_{key}"
+
+
+def _bulge_disk_column(key: str) -> str:
+    """The catalog column of a :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk` result key: the bulge + disk
+    parameters as the CNN's (``ref_bt``, ``ref_disk_re``), the fit's own with ``ref_bd_`` (``ref_bd_status``)."""
+    return f"ref_{key}" if key.removesuffix("_err") in BULGE_DISK_COLUMNS else f"ref_bd_{key}"
 
 
 def null_refine_columns(n: int) -> dict:
@@ -93,8 +113,9 @@ def null_refine_columns(n: int) -> dict:
     n : int
     """
     out = {name: np.full(n, np.nan) for name in REFINE_COLUMNS}
-    out["ref_status"] = np.full(n, None, dtype=object)
-    out["ref_iterations"] = np.zeros(n, dtype=np.int32)
+    for family in ("ref", "ref_bd"):
+        out[f"{family}_status"] = np.full(n, None, dtype=object)
+        out[f"{family}_iterations"] = np.zeros(n, dtype=np.int32)
     return out
 
 
@@ -112,7 +133,8 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
         Stamps per forward pass.
     refine : RefineSettings, optional
         Also refine the single-Sérsic answers of the galaxies (not stars or empty stamps) by a model fit started
-        from them: the ``ref_*`` columns (None: no refinement, no such columns).
+        from them, and the bulge + disk answers of those ``refine.bulge_disk`` names: the ``ref_*`` columns
+        (None: no refinement, no such columns).
     refine_rows : (N,) bool array, optional
         Refine only these stamps' galaxies (default: all); the others get null ``ref_*`` columns.
 
@@ -163,8 +185,9 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
             refine_seconds += time.perf_counter() - t1
     seconds = time.perf_counter() - t0 - refine_seconds
     if n == 0:
-        return Inference({c.name: np.zeros(0, object if c.name in ("class", "ref_status") else np.int32
-                                           if c.name in ("cnn_flags", "ref_iterations") else float)
+        return Inference({c.name: np.zeros(0, object if c.name in ("class", "ref_status", "ref_bd_status") else np.int32
+                                           if c.name in ("cnn_flags", "ref_iterations", "ref_bd_iterations")
+                                           else float)
                           for c in measure_schema(baseline=False, refine=refine is not None)
                           if c.name != "stamp_index"}, seconds)
     return Inference({k: np.concatenate(v) for k, v in columns.items()}, seconds, refine_seconds)

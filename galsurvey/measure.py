@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .config import PipelineConfig
+from .config import BULGE_DISK_CHOICES, PipelineConfig
 from .errors import InputError
 from .fit.batch import fit_stamps
 from .fit.dispatch import fit_columns, fit_starts
@@ -33,7 +33,7 @@ from .io.stamp_inputs import StampInput, read_stamp_input
 from .io.tables import write_table
 from .nets.device import set_threads
 from .nets.predict import ModelSet
-from .refine.sersic import RefineSettings
+from .refine import RefineSettings
 
 __all__ = ["MeasureResult", "fit_rows", "measure"]
 
@@ -89,7 +89,8 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
             model_dir=None, bd_model_dir=None,
             fit_init: str = "moments", first: int | None = None, fit_time_limit_s: float | None = 60.0,
             force_domain: bool = False, workers: int | None = None, overwrite: bool = False,
-            progress: bool = True, refine: bool = True, refine_prior: bool = True) -> MeasureResult:
+            progress: bool = True, refine: bool = True, refine_prior: bool = True,
+            refine_bulge_disk: str = "classified") -> MeasureResult:
     """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
     into the Parquet table ``out_path``.
 
@@ -130,6 +131,8 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         columns).
     refine_prior : bool
         Use the CNN's estimate and σ as the refinement's Gaussian prior (False: the start only).
+    refine_bulge_disk : {"classified", "all", "none"}
+        Which refined galaxies are also refined with a bulge + disk model (:attr:`RefineSettings.bulge_disk`).
 
     Raises
     ------
@@ -144,13 +147,17 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     if fit_time_limit_s is not None and not fit_time_limit_s > 0:
         raise InputError(f"fit_time_limit_s must be a positive number of seconds, got {fit_time_limit_s}",
                          arguments=("fit_time_limit_s",))
+    if refine_bulge_disk not in BULGE_DISK_CHOICES:
+        raise InputError(f"refine_bulge_disk must be one of {', '.join(BULGE_DISK_CHOICES)}, got "
+                         f"{refine_bulge_disk!r}", arguments=("refine_bulge_disk",))
+    refine_settings = RefineSettings(prior=refine_prior, bulge_disk=refine_bulge_disk) if refine else None
     with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
         return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point,
                              background_rms=background_rms, instrument=(config or PipelineConfig()).instrument,
                              model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
                              fit_time_limit_s=fit_time_limit_s, force_domain=force_domain, workers=workers,
-                             progress=progress, refine=RefineSettings(prior=refine_prior) if refine else None)
+                             progress=progress, refine=refine_settings)
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,

@@ -93,6 +93,7 @@ run:
   cutout_chunk: 16
   refine: true
   refine_prior: true
+  refine_bulge_disk: classified
   hats: true
 cluster:
   jobs: 2

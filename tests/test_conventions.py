@@ -45,3 +45,23 @@ def test_imfit_round_trip_and_conventions():
 def test_stamp_centre():
     assert cv.STAMP_SIZE == 128
     assert cv.STAMP_CENTER == 64
+
+
+def test_total_re_of_many_bulge_disks_agrees_with_one_at_a_time():
+    """The vectorized total radius (the refined fit's) against the scalar one (the classical fit's and the truth
+    tables'), and its derivatives against finite differences of the scalar one."""
+    rng = np.random.default_rng(1)
+    n = 40
+    p = {"bt": rng.uniform(0, 1, n), "bulge_re": rng.uniform(0.03, 0.5, n), "bulge_n": rng.uniform(1.5, 6, n),
+         "bulge_q": rng.uniform(0.5, 1, n), "bulge_pa": rng.uniform(0, 180, n), "disk_re": rng.uniform(0.15, 1.9, n),
+         "disk_n": np.ones(n), "disk_q": rng.uniform(0.2, 0.8, n), "disk_pa": rng.uniform(0, 180, n)}
+    p["bt"][:3] = (0.0, 1.0, 0.5)
+    total, grad = cv.bulge_disk_total_re_many(p, gradient=True)
+    one = [{k: float(v[i]) for k, v in p.items()} for i in range(n)]
+    np.testing.assert_allclose(total, [cv.bulge_disk_total_re(g) for g in one], rtol=1e-5)
+    for i in (2, 5, 17):
+        for key in ("bt", "bulge_re", "disk_re", "bulge_n", "bulge_q", "disk_q", "bulge_pa", "disk_pa"):
+            step = 1e-2 if key.endswith("_pa") else 1e-4 * (1.0 if key in ("bt", "bulge_q", "disk_q") else p[key][i])
+            slope = (cv.bulge_disk_total_re({**one[i], key: one[i][key] + step})
+                     - cv.bulge_disk_total_re({**one[i], key: one[i][key] - step})) / (2 * step)
+            assert grad[key][i] == pytest.approx(slope, rel=0.02, abs=1e-4), (i, key)

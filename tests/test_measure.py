@@ -72,6 +72,8 @@ def test_measure_bad_inputs(tmp_path):
         measure(wrong, tmp_path / "x.parquet", progress=False)
     with pytest.raises(InputError, match="does not exist"):
         measure(tmp_path / "missing.fits", tmp_path / "x.parquet", progress=False)
+    with pytest.raises(InputError, match="refine_bulge_disk must be one of classified, all, none"):
+        measure(wrong, tmp_path / "x.parquet", refine_bulge_disk="some", progress=False)
     assert not (tmp_path / "x.parquet").exists()
 
 
@@ -114,6 +116,11 @@ def test_measure_gives_both_models_and_keeps_stars_out_of_the_fits(measured):
     assert galaxies[["cnn_bt", "cnn_bulge_re", "fit_bt", "fit_total_re", "fit_delta_bic"]].notna().all().all()
     assert set(galaxies.fit_class) <= {"sersic", "bulge_disk"}
     assert set(galaxies.fit_bd_status) <= {"converged", "hit_bound", "failed"}
+    # The refined bulge + disk fit: by default for the galaxies the CNN classifies bulge_disk, and only them.
+    classified = galaxies["class"] == "bulge_disk"
+    assert classified.any() and set(galaxies.ref_bd_status[classified]) <= {"converged", "max_iter"}
+    assert galaxies.loc[classified, ["ref_bt", "ref_bt_err", "ref_disk_re", "ref_total_re"]].notna().all().all()
+    assert galaxies.ref_bd_status[~classified].isna().all() and stars.ref_bd_status.isna().all()
 
 
 def test_measure_writes_the_ref_columns_by_default(config, tmp_path):

@@ -11,7 +11,7 @@ from .checks import check_positive
 from .instrument import Instrument, NoiseModel
 from .simulation import BulgeDiskPriors, ConditionsConfig, MosaicConfig, SersicPriors, StarPriors
 
-__all__ = ["BASELINE_MODES", "ClusterConfig", "DetectionConfig", "PipelineConfig", "RunConfig"]
+__all__ = ["BASELINE_MODES", "BULGE_DISK_CHOICES", "ClusterConfig", "DetectionConfig", "PipelineConfig", "RunConfig"]
 
 @dataclass(frozen=True)
 class DetectionConfig:
@@ -66,6 +66,8 @@ class DetectionConfig:
 
 
 BASELINE_MODES = ("none", "sample", "all")
+#: Which refined galaxies are also refined with a bulge + disk model (``run.refine_bulge_disk``).
+BULGE_DISK_CHOICES = ("classified", "all", "none")
 
 
 @dataclass(frozen=True)
@@ -98,6 +100,9 @@ class RunConfig:
     off (``false``), and for the other sources: those columns are null."""
     refine_prior: bool = True
     """The refinement uses the CNN's estimate and σ as a Gaussian prior (false: as the start only)."""
+    refine_bulge_disk: str = "classified"
+    """Which of the refined galaxies are also refined with a bulge + disk model (the ``ref_`` bulge + disk
+    columns): ``classified`` (those the CNN classifies ``bulge_disk``), ``all`` or ``none``."""
     hats: bool = True
     """Also write the catalog as HATS (``OUTDIR/catalog.hats``) when the optional ``galsurvey[hats]`` libraries
     are installed (without them, nothing happens)."""
@@ -122,6 +127,9 @@ class RunConfig:
         for name in ("refine", "refine_prior", "hats"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"run.{name}", getattr(self, name), "expected true or false")
+        if self.refine_bulge_disk not in BULGE_DISK_CHOICES:
+            raise ConfigError("run.refine_bulge_disk", self.refine_bulge_disk,
+                              f"expected one of {', '.join(BULGE_DISK_CHOICES)}")
 
 
 @dataclass(frozen=True)

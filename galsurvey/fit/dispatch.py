@@ -84,6 +84,14 @@ def fit_starts(columns: dict, model: str, rows) -> list:
     return starts
 
 
+#: The ``fit_*`` columns of the single-Sérsic fit and the keys of its results they hold.
+SERSIC_FIT_COLUMNS = {f"fit_{key}": key
+                      for key in [f"{p}{e}" for p in SERSIC_PARAMETERS for e in ("", "_err")] + ["chi2nu", "time_s"]}
+#: The same for the bulge + disk fit.
+BULGE_DISK_FIT_COLUMNS = {**{f"fit_{p}{e}": ("mag" if p == "bd_mag" else p) + e for p in BULGE_DISK_COLUMNS
+                             for e in ("", "_err")}, "fit_bd_chi2nu": "chi2nu", "fit_bd_time_s": "time_s"}
+
+
 def fit_columns(fits_sersic: list[dict], fits_bd: list[dict], n: int, rows) -> dict:
     """The ``fit_*`` columns of ``n`` stamps from the fits of the stamps ``rows`` (null for the others).
 
@@ -101,11 +109,8 @@ def fit_columns(fits_sersic: list[dict], fits_bd: list[dict], n: int, rows) -> d
         column[rows] = values
         return column
 
-    sersic = {f"fit_{key}": key
-              for key in [f"{p}{e}" for p in SERSIC_PARAMETERS for e in ("", "_err")] + ["chi2nu", "time_s"]}
-    bd = {f"fit_{p}{e}": ("mag" if p == "bd_mag" else p) + e for p in BULGE_DISK_COLUMNS for e in ("", "_err")}
-    bd.update({"fit_bd_chi2nu": "chi2nu", "fit_bd_time_s": "time_s"})
-    cols = {column: spread([f[key] for f in fits]) for names, fits in ((sersic, fits_sersic), (bd, fits_bd))
+    cols = {column: spread([f[key] for f in fits])
+            for names, fits in ((SERSIC_FIT_COLUMNS, fits_sersic), (BULGE_DISK_FIT_COLUMNS, fits_bd))
             for column, key in names.items()}
     cols["fit_status"] = spread([f["status"] for f in fits_sersic], object)
     cols["fit_bd_status"] = spread([f["status"] for f in fits_bd], object)

@@ -35,7 +35,7 @@ __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 
 #: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
 ID_SHIFT = 20
@@ -168,7 +168,7 @@ _BULGE_DISK = (
     ("disk_pa", "deg", "disk position angle from +y, counter-clockwise"),
     ("total_re", "arcsec", "semi-major half-light radius of the summed light, in ellipses of the disk's q and PA"),
 )
-#: Outcomes of the refined fit (``ref_status``), see :mod:`galsurvey.refine.sersic`.
+#: Outcomes of the refined fits (``ref_status``, ``ref_bd_status``), see :mod:`galsurvey.refine.lm`.
 REFINE_STATUSES = ("converged", "max_iter", "diverged", "no_signal")
 
 #: The bulge + disk parameters of a ``measure`` table or catalog (each also with ``_err``), without prefix.
@@ -195,6 +195,8 @@ _UCDS = {
     "cnn_flags": "meta.code.qual", "flags": "meta.code.qual", "fit_status": "meta.code.status",
     "fit_bd_status": "meta.code.status", "fit_time_s": "time.processing", "fit_bd_time_s": "time.processing",
     "fit_delta_bic": "stat.fit.goodness", "ref_status": "meta.code.status", "ref_iterations": "meta.number",
+    "ref_bd_status": "meta.code.status", "ref_bd_iterations": "meta.number",
+    "ref_bd_sky": "phot.flux.sb;instr.skyLevel",
     "ref_mag_re_corr": "stat.correlation", "ref_mask_share": "phys.angArea;arith.ratio",
     "ref_sky": "phot.flux.sb;instr.skyLevel",
 }
@@ -233,8 +235,10 @@ def _with_ucds(columns: list[Column]) -> list[Column]:
 
 
 def refine_columns() -> list[Column]:
-    """The ``ref_*`` columns: the refined single-Sérsic fit (:mod:`galsurvey.refine`)."""
+    """The ``ref_*`` columns: the refined single-Sérsic fit, then the refined bulge + disk fit
+    (:mod:`galsurvey.refine`)."""
     who = "refined fit (CNN-started, batched)"
+    bd = "refined bulge + disk fit (CNN-started, batched)"
     return [*_method_columns("ref", who),
             Column("ref_mag_re_corr", "", f"{who}: correlation coefficient of the errors of ref_mag and log ref_re "
                    "(they are strongly correlated: a brighter fit is a larger one)"),
@@ -246,11 +250,18 @@ def refine_columns() -> list[Column]:
                    "calibrated factor (docs/refine.md)"),
             Column("ref_status", "", f"{who}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter"),
-            Column("ref_iterations", "", f"{who}: Levenberg-Marquardt iterations taken")]
+            Column("ref_iterations", "", f"{who}: Levenberg-Marquardt iterations taken"),
+            *_bulge_disk_columns("ref", bd),
+            Column("ref_bd_chi2nu", "", f"{bd}: reduced chi² of the PSF-convolved model against the stamp"),
+            Column("ref_bd_sky", "electron/s", f"{bd}: the constant sky fitted beside the galaxy, per pixel"),
+            Column("ref_bd_status", "", f"{bd}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
+                   "converged or max_iter; by default only the galaxies the CNN classifies bulge_disk are fitted "
+                   "(run.refine_bulge_disk)"),
+            Column("ref_bd_iterations", "", f"{bd}: Levenberg-Marquardt iterations taken")]
 
 
-#: The float columns of :func:`refine_columns` (the others: ``ref_status``, ``ref_iterations``).
-REFINE_COLUMNS = tuple(c.name for c in refine_columns() if c.name not in ("ref_status", "ref_iterations"))
+#: The float columns of :func:`refine_columns` (the others: the statuses and the iteration counts).
+REFINE_COLUMNS = tuple(c.name for c in refine_columns() if not c.name.endswith(("_status", "_iterations")))
 
 
 def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
@@ -288,7 +299,8 @@ def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
 
 
 _FIT_TYPES = {"fit_status": "string", "fit_bd_status": "string", "fit_class": "string", "class": "string",
-              "cnn_flags": "int32", "stamp_index": "int64", "ref_status": "string", "ref_iterations": "int32"}
+              "cnn_flags": "int32", "stamp_index": "int64", "ref_status": "string", "ref_iterations": "int32",
+              "ref_bd_status": "string", "ref_bd_iterations": "int32"}
 
 
 def catalog_schema() -> list[Column]:
@@ -405,7 +417,10 @@ def schema_markdown() -> str:
         "Null means no value: `fit_*` are null for objects the classical fit was not run on",
         "(`--baseline none|sample`), `ref_*` where the refined fit was off (`run.refine: false`), for stars",
         "and for sources outside the measurement range (flag RANGE), or where it gave no numbers",
-        "(`ref_status`); any measurement that could not be made is null. Conventions",
+        "(`ref_status`), and the refined bulge + disk columns (`ref_bd_*`, `ref_bt`, `ref_bulge_*`,",
+        "`ref_disk_*`, `ref_total_re`) also for the galaxies `run.refine_bulge_disk` does not select",
+        "(by default those the CNN does not classify `bulge_disk`; `ref_bd_status`); any measurement",
+        "that could not be made is null. Conventions",
         "(magnitudes, radii, q, PA, 0-based pixels) are those of [conventions.md](conventions.md).",
         f"The machine-readable form is `catalogs/{SCHEMA_NAME}-v{SCHEMA_VERSION}.yaml`.",
         "",

@@ -27,7 +27,7 @@ from ..io.stamp_inputs import StampInput
 from ..nets.device import set_threads
 from ..nets.predict import ModelSet
 from ..progress import Progress
-from ..refine.sersic import RefineSettings
+from ..refine import RefineSettings
 from .columns import catalog_flags, detection_columns, in_measurement_range
 from .inputs import RunInputs, read_tile
 
@@ -155,7 +155,8 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs, in_range: np.ndarray) -
                         masks=cutouts.masks != 0)
     models = _models(inputs.model_dir, inputs.bd_model_dir)
     run_cfg = inputs.config.run
-    refine = RefineSettings(prior=run_cfg.refine_prior) if run_cfg.refine else None
+    refine = RefineSettings(prior=run_cfg.refine_prior, bulge_disk=run_cfg.refine_bulge_disk) if run_cfg.refine \
+        else None
     columns = infer(models, stamps, batch_size=run_cfg.batch_size, refine=refine, refine_rows=in_range).columns
     return columns if refine else {**columns, **null_refine_columns(len(object_ids))}
 

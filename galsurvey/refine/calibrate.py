@@ -21,7 +21,7 @@ from ..io.stamp_inputs import read_stamp_input
 from ..io.stamps import open_stamps
 from ..nets.predict import ModelSet
 from .calibration import PARAMETERS, SHARE_GROUPS, TABLE_PATH, share_group
-from .sersic import RefineSettings
+from .lm import RefineSettings
 
 __all__ = ["calibrate"]
 

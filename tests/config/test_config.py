@@ -34,6 +34,11 @@ def test_sersic_n_outside_galsim_range_is_refused(n_range):
         SersicPriors(n_range=n_range)
 
 
+def test_refine_bulge_disk_choice_is_checked():
+    with pytest.raises(ConfigError, match=r"run\.refine_bulge_disk.*classified, all, none"):
+        config_from_dict({"run": {"refine_bulge_disk": "yes"}})
+
+
 def test_bad_yaml_value_names_file_and_field(tmp_path):
     path = tmp_path / "bad.yaml"
     path.write_text("sersic:\n  n_range: [0.1, 6.0]\n")
