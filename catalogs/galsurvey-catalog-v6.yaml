@@ -505,6 +505,11 @@ columns:
   unit: electron/s
   ucd: phot.flux.sb;instr.skyLevel
   description: 'refined bulge + disk fit (CNN-started, batched): the constant sky fitted beside the galaxy, per pixel (null where not fitted)'
+- name: ref_bd_mask_share
+  dtype: float64
+  unit: ''
+  ucd: phys.angArea;arith.ratio
+  description: 'refined bulge + disk fit (CNN-started, batched): share of the pixels within 3 ref_total_re + 5 px of the centre that are masked; the errors of masked cutouts are scaled by their group''s calibrated factor (null where not fitted)'
 - name: ref_bd_status
   dtype: string
   unit: ''

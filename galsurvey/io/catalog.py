@@ -196,7 +196,7 @@ _UCDS = {
     "fit_bd_status": "meta.code.status", "fit_time_s": "time.processing", "fit_bd_time_s": "time.processing",
     "fit_delta_bic": "stat.fit.goodness", "ref_status": "meta.code.status", "ref_iterations": "meta.number",
     "ref_bd_status": "meta.code.status", "ref_bd_iterations": "meta.number",
-    "ref_bd_sky": "phot.flux.sb;instr.skyLevel",
+    "ref_bd_sky": "phot.flux.sb;instr.skyLevel", "ref_bd_mask_share": "phys.angArea;arith.ratio",
     "ref_mag_re_corr": "stat.correlation", "ref_mask_share": "phys.angArea;arith.ratio",
     "ref_sky": "phot.flux.sb;instr.skyLevel",
 }
@@ -254,6 +254,8 @@ def refine_columns() -> list[Column]:
             *_bulge_disk_columns("ref", bd),
             Column("ref_bd_chi2nu", "", f"{bd}: reduced chi² of the PSF-convolved model against the stamp"),
             Column("ref_bd_sky", "electron/s", f"{bd}: the constant sky fitted beside the galaxy, per pixel"),
+            Column("ref_bd_mask_share", "", f"{bd}: share of the pixels within 3 ref_total_re + 5 px of the centre "
+                   "that are masked; the errors of masked cutouts are scaled by their group's calibrated factor"),
             Column("ref_bd_status", "", f"{bd}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter; by default only the galaxies the CNN classifies bulge_disk are fitted "
                    "(run.refine_bulge_disk)"),

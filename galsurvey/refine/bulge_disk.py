@@ -4,9 +4,9 @@
 B/T, the bulge's ``re, n, q, PA``, the disk's ``re, q, PA`` (its n fixed at 1, as in the
 simulation priors and the classical fit of :mod:`galsurvey.fit.bulge_disk`) and a constant sky,
 with the engine of :mod:`galsurvey.refine.lm` (the single-Sérsic fit's weights, masks, sky and
-windows). The model is linear in the two components, so its
-spectrum and derivatives are two of :func:`~galsurvey.nets.render.model_spectra`'s, weighted by
-the components' fluxes ``F·B/T`` and ``F·(1 − B/T)``.
+windows). The model is linear in the two components, so its spectrum and derivatives are two of
+:func:`~galsurvey.nets.render.model_spectra`'s, weighted by the components' fluxes ``F·B/T`` and
+``F·(1 − B/T)``.
 
 - **Parameters**: ``ln F`` (total flux), ``x, y``, ``B/T`` (bounded to 0–1: at 0 the bulge's
   shape is held, having no light to measure it by, and its magnitude is inf; at 1 likewise the
@@ -19,10 +19,11 @@ the components' fluxes ``F·B/T`` and ``F·(1 − B/T)``.
   the simulator draws 5°), which keeps a round or faint bulge's PA from wandering.
 - **Errors** from the sandwich covariance of :mod:`~galsurvey.refine.lm`; those of the
   component magnitudes include the covariance of the total flux and B/T, that of ``total_re``
-  the covariance of B/T, the radii and the bulge's n (through the derivatives of
+  the covariance of B/T and the components' radii, n and shapes (through the derivatives of
   :func:`~galsurvey.conventions.bulge_disk_total_re_many`). A parameter the data and the prior
-  leave unmeasured (the bulge's shape at B/T = 0 without prior) has a NaN error. No cutout
-  calibration yet (the single-Sérsic fit's factors are for its own parameters).
+  leave unmeasured (the bulge's shape at B/T = 0 without prior) has a NaN error. On stamps given
+  with masks (cutouts) the errors are scaled by the bulge + disk factors of
+  :mod:`~galsurvey.refine.calibration`, by the share masked within 3 ``total_re`` + 5 px.
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ import torch
 
 from ..conventions import bulge_disk_total_re_many, flux_to_mag, mag_to_flux
 from ..nets.render import N_RANGE, model_spectra
+from .calibration import scale_errors
 from .lm import Q_RANGE, Family, RefineSettings, fit_arguments, fit_stamps, usable_pixels, usable_status, windows
+from .sersic import mask_share
 
 __all__ = ["BULGE_DISK", "BULGE_N_RANGE", "BULGE_PA_PRIOR_DEG", "refine_bulge_disk"]
 
@@ -80,14 +83,14 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
         arcsec, degrees from +y) and their ``*_err`` (the prior's σ), and the centre ``x, y`` (0-based pixels):
         the bulge + disk CNN's columns without their ``cnn_`` prefix.
     psf, background_rms, zero_point, pixel_scale_arcsec, exposure_time_s, masks, settings
-        As for :func:`~galsurvey.refine.sersic.refine_sersic` (``settings.cutout_calibration`` does not apply).
+        As for :func:`~galsurvey.refine.sersic.refine_sersic`.
 
     Returns
     -------
     dict of (N,) arrays
         :data:`~galsurvey.io.catalog.BULGE_DISK_COLUMNS` with ``*_err``, ``bulge_pa`` with ``bulge_pa_err``,
         ``x, y``, ``chi2nu``, ``status`` (:data:`~galsurvey.io.catalog.REFINE_STATUSES`), ``iterations``,
-        ``sky, sky_err``; parameters NaN unless the status is
+        ``sky, sky_err``, ``mask_share`` (within 3 ``total_re`` + 5 px); parameters NaN unless the status is
         ``converged`` or ``max_iter``.
     """
     settings = settings or RefineSettings()
@@ -112,7 +115,11 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
                              rms, images.shape[-1])
     fitted = fit_stamps(BULGE_DISK, images, good, **fit_arguments(theta0, sigma, rms, exposure_time_s, settings),
                         psf=psf, sides=window, grids=length)
-    return _result(fitted, theta0, zero_point, pixel_scale_arcsec)
+    out = _result(fitted, theta0, zero_point, pixel_scale_arcsec)
+    out["mask_share"] = mask_share(~good, out["x"], out["y"], out["total_re"] / pixel_scale_arcsec)
+    if masks is not None and settings.cutout_calibration:
+        scale_errors(out, "bulge_disk")
+    return out
 
 
 def _result(fitted, theta0, zero_point: float, scale: float) -> dict:

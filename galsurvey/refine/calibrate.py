@@ -16,11 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..evaluate.metrics import BULGE_DISK_EVALUATED, parameter_errors, scaled_sigma
 from ..infer import infer
 from ..io.stamp_inputs import read_stamp_input
 from ..io.stamps import open_stamps
 from ..nets.predict import ModelSet
-from .calibration import PARAMETERS, SHARE_GROUPS, TABLE_PATH, share_group
+from .calibration import BULGE_DISK_PARAMETERS, PARAMETERS, SHARE_GROUPS, TABLE_PATH, share_group
 from .lm import RefineSettings
 
 __all__ = ["calibrate"]
@@ -36,8 +37,38 @@ def _residuals(ref: dict, truth) -> dict[str, tuple[np.ndarray, np.ndarray]]:
             "pa": (pa, ref["ref_pa_err"])}
 
 
+def _bulge_disk_pulls(columns: dict, truth, keep: np.ndarray) -> dict[str, np.ndarray]:
+    """Per bulge + disk parameter |error| / σ of the galaxies ``keep``, in the sense of the evaluation
+    (:func:`~galsurvey.evaluate.metrics.parameter_errors`; a component's parameters NaN where it holds less
+    than 20% of the light, as there)."""
+    pulls = {}
+    for spec in BULGE_DISK_EVALUATED:
+        pred = np.asarray(columns[f"ref_{spec.name}"], dtype=float)[keep]
+        sigma = np.asarray(columns[f"ref_{spec.name}_err"], dtype=float)[keep]
+        true = truth[spec.truth].to_numpy(float)[keep]
+        pull = np.abs(parameter_errors(pred, true, spec.kind)) / scaled_sigma(sigma, true, spec.kind)
+        pulls[spec.name] = np.where(spec.rows(truth[keep].reset_index(drop=True)), pull, np.nan)
+    return pulls
+
+
+def _factors(pulls: dict, groups: np.ndarray, min_count: int) -> tuple[dict, dict]:
+    """Per parameter the factor of each share group that makes 68% of the pulls < 1 (at least 1; a group with
+    fewer than ``min_count`` pulls takes the group before it), and the coverage before."""
+    scale, before = {}, {}
+    for p, z_all in pulls.items():
+        factors, cover = [], []
+        for g in range(len(SHARE_GROUPS)):
+            z = z_all[(groups == g) & np.isfinite(z_all)]
+            cover.append(round(float(np.mean(z < 1)), 3) if len(z) else None)
+            factors.append(max(1.0, float(np.percentile(z, 68.27))) if len(z) >= min_count
+                           else (factors[-1] if factors else 1.0))
+        scale[p], before[p] = [round(f, 3) for f in factors], cover
+    return scale, before
+
+
 def calibrate(sets, mag_range=(18.0, 23.0), min_count: int = 30) -> dict:
-    """The factors, measured on cutout sets (their single Sérsics in ``mag_range`` whose refinement converged).
+    """The factors, measured on cutout sets: of the single-Sérsic fit on their single Sérsics, of the bulge + disk
+    fit on their bulge + disks, in ``mag_range``, where the refinement converged.
 
     Parameters
     ----------
@@ -51,36 +82,37 @@ def calibrate(sets, mag_range=(18.0, 23.0), min_count: int = 30) -> dict:
     Returns
     -------
     dict
-        ``scale`` (per parameter a list over :data:`SHARE_GROUPS`), ``count`` per group and ``coverage_before``.
+        ``scale`` (per parameter a list over :data:`SHARE_GROUPS`), ``count`` per group and ``coverage_before``,
+        and the same for the bulge + disk fit under ``bulge_disk``.
     """
     models = ModelSet.load()
     residuals, groups = {p: [] for p in PARAMETERS}, []
+    bd_pulls, bd_groups = {p: [] for p in BULGE_DISK_PARAMETERS}, []
     for path in sets:
         stamps = read_stamp_input(path)
         if stamps.masks is None:
             raise ValueError(f"{path} has no masks; simulate it again with galsurvey simulate cutouts")
         truth = open_stamps(path).truth()
-        columns = infer(models, stamps, refine=RefineSettings(cutout_calibration=False)).columns
-        keep = ((truth["model"] == "sersic") & truth["mag"].between(*mag_range)).to_numpy() \
-            & (np.asarray(columns["ref_status"]) == "converged")
+        columns = infer(models, stamps, refine=RefineSettings(cutout_calibration=False, bulge_disk="all")).columns
+        in_range = truth["mag"].between(*mag_range).to_numpy()
+        keep = (truth["model"] == "sersic").to_numpy() & in_range & (np.asarray(columns["ref_status"]) == "converged")
         ref = {k: np.asarray(v, dtype=float)[keep] for k, v in columns.items() if k.startswith("ref_")
-               and k not in ("ref_status", "ref_iterations")}
+               and not k.endswith(("_status", "_iterations"))}
         for p, (resid, err) in _residuals(ref, truth[keep]).items():
             residuals[p].append(np.abs(resid) / err)
         groups.append(share_group(ref["ref_mask_share"]))
-    groups = np.concatenate(groups)
-    count = [int(np.sum(groups == g)) for g in range(len(SHARE_GROUPS))]
-    scale, before = {}, {}
-    for p in PARAMETERS:
-        pulls = np.concatenate(residuals[p])
-        factors, cover = [], []
-        for g in range(len(SHARE_GROUPS)):
-            z = pulls[(groups == g) & np.isfinite(pulls)]
-            cover.append(round(float(np.mean(z < 1)), 3) if len(z) else None)
-            factors.append(max(1.0, float(np.percentile(z, 68.27))) if len(z) >= min_count
-                           else (factors[-1] if factors else 1.0))
-        scale[p], before[p] = [round(f, 3) for f in factors], cover
-    return {"scale": scale, "count": count, "coverage_before": before}
+        keep = (truth["model"] == "bulge-disk").to_numpy() & in_range \
+            & (np.asarray(columns["ref_bd_status"]) == "converged")
+        for p, pull in _bulge_disk_pulls(columns, truth, keep).items():
+            bd_pulls[p].append(pull)
+        bd_groups.append(share_group(np.asarray(columns["ref_bd_mask_share"], dtype=float)[keep]))
+    out = {}
+    for key, pulls, group in (("sersic", residuals, groups), ("bulge_disk", bd_pulls, bd_groups)):
+        group = np.concatenate(group)
+        scale, before = _factors({p: np.concatenate(v) for p, v in pulls.items()}, group, min_count)
+        out[key] = {"scale": scale, "count": [int(np.sum(group == g)) for g in range(len(SHARE_GROUPS))],
+                    "coverage_before": before}
+    return {**out.pop("sersic"), **out}
 
 
 def main(argv=None) -> None:

@@ -9,6 +9,9 @@ parameter and per group of ``mask_share`` (:data:`SHARE_GROUPS`), the factor tha
 ±1σ interval hold 68% of the truths (at least 1: the errors are only ever widened).
 :func:`~galsurvey.refine.sersic.refine_sersic` applies them to stamps given with masks.
 
+The bulge + disk fit's errors are scaled the same way, by their own factors (the ``bulge_disk`` part of
+the table, per parameter of :data:`BULGE_DISK_PARAMETERS`) and the share masked within 3 ``total_re`` + 5 px.
+
 The shipped table (``error_scale.json`` beside this module) is measured by
 :mod:`galsurvey.refine.calibrate`::
 
@@ -24,10 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["PARAMETERS", "SHARE_GROUPS", "TABLE_PATH", "error_scales", "scale_errors", "share_group"]
+from ..io.catalog import BULGE_DISK_COLUMNS
 
-#: The parameters whose errors are scaled.
+__all__ = ["BULGE_DISK_PARAMETERS", "PARAMETERS", "SHARE_GROUPS", "TABLE_PATH", "error_scales", "scale_errors",
+           "share_group"]
+
+#: The parameters whose errors are scaled: of the single-Sérsic fit, and of the bulge + disk fit.
 PARAMETERS = ("mag", "re", "n", "q", "pa")
+BULGE_DISK_PARAMETERS = BULGE_DISK_COLUMNS
 #: Upper edges of the ``mask_share`` groups: none masked, up to 5%, up to 20%, more.
 SHARE_GROUPS = (0.0, 0.05, 0.2, 1.0)
 #: The shipped factors.
@@ -46,17 +53,23 @@ def share_group(share) -> np.ndarray:
     return np.where(np.isfinite(share), group, -1)
 
 
-@lru_cache(maxsize=1)
-def error_scales() -> dict[str, np.ndarray]:
-    """The shipped factors: per parameter an array over :data:`SHARE_GROUPS`."""
+@lru_cache(maxsize=2)
+def error_scales(family: str = "sersic") -> dict[str, np.ndarray]:
+    """The shipped factors of a family (``sersic`` or ``bulge_disk``): per parameter an array over
+    :data:`SHARE_GROUPS`."""
     table = json.loads(TABLE_PATH.read_text())
+    if family == "bulge_disk":
+        return {p: np.asarray(table["bulge_disk"]["scale"][p], dtype=float) for p in BULGE_DISK_PARAMETERS}
     return {p: np.asarray(table["scale"][p], dtype=float) for p in PARAMETERS}
 
 
-def scale_errors(result: dict) -> None:
-    """Scale ``result``'s ``*_err`` (a :func:`~galsurvey.refine.sersic.refine_sersic` result) in place by the
-    factor of each stamp's ``mask_share`` group."""
+def scale_errors(result: dict, family: str = "sersic") -> None:
+    """Scale ``result``'s ``*_err`` (a :func:`~galsurvey.refine.sersic.refine_sersic` result, or with ``family``
+    ``bulge_disk`` a :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk` one) in place by the factor of each
+    stamp's ``mask_share`` group."""
     group = share_group(result["mask_share"])
-    for p, factors in error_scales().items():
+    for p, factors in error_scales(family).items():
         result[f"{p}_err"] = result[f"{p}_err"] * np.where(group >= 0, factors[np.clip(group, 0, None)], 1.0)
-    result["pa_err"] = np.minimum(result["pa_err"], 90.0)  # a PA is known modulo 180°
+    for pa in ("pa_err", "disk_pa_err"):  # a PA is known modulo 180°
+        if pa in result:
+            result[pa] = np.minimum(result[pa], 90.0)

@@ -87,9 +87,9 @@ class RefineSettings:
         magnitudes' σ68 on pipeline cutouts, 18-23 mag, 0.036 without the sky, 0.018 with it; on clean stamps
         it costs up to 1.3× at 20-22 mag).
     cutout_calibration : bool
-        Scale the single-Sérsic errors of stamps given with masks (pipeline cutouts) by the cutout calibration of
+        Scale the errors of stamps given with masks (pipeline cutouts) by the cutout calibration of
         :mod:`galsurvey.refine.calibration`, by the share of masked pixels near the galaxy (False: the
-        statistical errors, which the calibration itself starts from). The bulge + disk fit has none yet.
+        statistical errors, which the calibration itself starts from); the bulge + disk fit's by its own factors.
     batch_size : int
         Stamps fitted together on the 192-px grid of a full stamp (more on smaller grids, fewer on larger;
         memory: a few MB per stamp for a single Sérsic, about 3 times that for a bulge + disk).
