@@ -12,7 +12,6 @@ the parameters, the covariance, χ²ν and the statuses; :mod:`~galsurvey.refine
   (:data:`WINDOWS`: the smallest at whose edge the starting model has fallen below
   :data:`EDGE_SNR` of the noise) and its model drawn on a periodic grid 1.5–3 times the window,
   as the galaxy's wings require.
-
 - **Weights** ``1 / (rms² + model / t_exp)`` (the source Poisson term only with an exposure
   time; the weights follow the model from one iteration to the next), masked and non-finite
   pixels left out.
@@ -20,9 +19,10 @@ the parameters, the covariance, χ²ν and the statuses; :mod:`~galsurvey.refine
   as a flat image, with a Gaussian prior about 0 of σ :data:`SKY_PRIOR_RMS` × the rms.
 - **Convergence**: where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton
   decrement), or no step lowers it; parameters that sit on a bound and are pushed beyond it are
-  held there, and so are those the data and the prior leave without curvature (a bulge's shape
-  at B/T = 0). Hopeless fits stop early: a flux the data alone measure at less than
-  :data:`MIN_FLUX_SNR` σ after two iterations (``no_signal``), a centre run away (``diverged``).
+  held there, and so are those the data and the prior leave unmeasured (:data:`UNMEASURED`: a
+  bulge's shape at B/T = 0 without prior), whose errors are NaN. Hopeless fits stop early: a flux
+  the data alone measure at less than :data:`MIN_FLUX_SNR` σ after two iterations
+  (``no_signal``), a centre run away (``diverged``).
 - **Errors**: the sandwich ``A⁻¹ (Jᵀ W Σ W J + P) A⁻¹`` (``A`` the curvature with the prior
   ``P``), ``Σ`` the noise covariance measured from each stamp's own residuals at lags up to
   :data:`NOISE_LAGS` px: drizzled mosaics have correlated noise, which the curvature alone
@@ -44,8 +44,8 @@ from ..config import BULGE_DISK_CHOICES
 from ..nets.render import N_RANGE, fft_length, psf_spectrum
 
 __all__ = ["EDGE_SNR", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "NOISE_LAGS", "Q_RANGE", "SKY_PRIOR_RMS", "UNMEASURED",
-           "WINDOWS", "Family",
-           "Fitted", "RefineSettings", "fit_arguments", "fit_stamps", "usable_pixels", "usable_status", "windows"]
+           "WINDOWS", "Family", "Fitted", "RefineSettings", "fit_arguments", "fit_stamps", "usable_pixels",
+           "usable_status", "windows"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -54,7 +54,7 @@ MIN_FLUX_SNR = 3.0
 #: Lags (pixels) of the noise autocovariance measured from the residuals for the errors.
 NOISE_LAGS = 4
 #: A parameter whose curvature (data and prior, in its own units) is below this is unmeasured (σ > 1000: a
-#: bulge's shape at B/T = 0, the PA of a round galaxy without prior): held at its start, its error NaN.
+#: bulge's shape at B/T = 0, the PA of a round galaxy without prior): held where it is, its error NaN.
 UNMEASURED = 1e-6
 #: Window sides (pixels) a stamp's fit may be cut down to, and the noise fraction the galaxy must have fallen to
 #: at the window's edge.
@@ -64,7 +64,7 @@ WINDOWS, EDGE_SNR = (32, 48, 64, 96), 0.2
 #: survey's box background leaves under galaxies (the fitted sky on pipeline cutouts at the Wide depth: median
 #: -0.068, 16-84% from -0.14 to +0.08 of the rms; on clean stamps -0.010, -0.048 to +0.033; docs/refine.md).
 SKY_PRIOR_RMS = 0.1
-
+#: Bounds of the axis ratio q.
 Q_RANGE = (0.05, 1.0)
 
 

@@ -10,8 +10,8 @@ from galsurvey.evaluate import evaluate, evaluate_classes, match_catalog
 @pytest.mark.e2e
 def test_evaluate_bulge_disk_and_classes(measured, mixed_stores, tmp_path):
     report = evaluate(measured["bd_val"], mixed_stores / "bd_val" / "truth.parquet", tmp_path / "bd")
-    assert report["model"] == "bulge-disk" and report["methods"] == ["fit", "cnn"]
-    assert {"cnn_bt", "fit_bulge_re", "cnn_total_re"} <= set(report["overall"])
+    assert report["model"] == "bulge-disk" and report["methods"] == ["fit", "cnn", "ref"]
+    assert {"cnn_bt", "fit_bulge_re", "cnn_total_re", "ref_bt", "ref_total_re"} <= set(report["overall"])
     assert (tmp_path / "bd" / "bulge_disk_true_vs_predicted.png").stat().st_size > 10_000
     pairs = [(measured[n], mixed_stores / n / "truth.parquet") for n in ("bd_val", "sersic_val", "star_val")]
     classes = evaluate_classes(pairs, tmp_path / "classes")
