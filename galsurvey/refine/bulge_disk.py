@@ -34,7 +34,7 @@ import torch
 from ..conventions import bulge_disk_total_re_many, flux_to_mag, mag_to_flux
 from ..nets.render import N_RANGE, model_spectra
 from .calibration import scale_errors
-from .lm import Q_RANGE, Family, RefineSettings, fit_arguments, fit_stamps, usable_pixels, usable_status, windows
+from .lm import Q_RANGE, Family, RefineSettings, common_results, fit_arguments, fit_stamps, usable_pixels, windows
 from .sersic import mask_share
 
 __all__ = ["BULGE_DISK", "BULGE_N_RANGE", "BULGE_PA_PRIOR_DEG", "refine_bulge_disk"]
@@ -125,12 +125,8 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
 def _result(fitted, theta0, zero_point: float, scale: float) -> dict:
     """:func:`refine_bulge_disk`'s result dict from the engine's."""
     theta, cov = fitted.theta, fitted.cov
+    out, err, nan = common_results(fitted, theta0, BULGE_DISK)
     var = np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None)
-    err = np.sqrt(var)
-    status = usable_status(fitted, theta0)
-    nan = np.where((status == "converged") | (status == "max_iter"), 1.0, np.nan)
-    out = {"status": status, "iterations": fitted.iterations, "chi2nu": fitted.chi2nu * nan,
-           "x": theta[:, 1] * nan, "y": theta[:, 2] * nan}
     mag_scale = 2.5 / np.log(10)
     flux, bt = np.exp(theta[:, 0]), theta[:, 3]
     out["bd_mag"], out["bd_mag_err"] = flux_to_mag(flux, zero_point) * nan, mag_scale * err[:, 0] * nan
@@ -153,9 +149,6 @@ def _result(fitted, theta0, zero_point: float, scale: float) -> dict:
         out[name] = np.degrees(np.remainder(theta[:, k], np.pi)) * nan
         out[f"{name}_err"] = np.minimum(np.degrees(err[:, k]), 90.0) * nan
     out["total_re"], out["total_re_err"] = _total_re(out, cov)
-    sky = theta.shape[1] > len(BULGE_DISK.lower)
-    out["sky"] = theta[:, -1] * nan if sky else np.full(len(theta), np.nan)
-    out["sky_err"] = err[:, -1] * nan if sky else np.full(len(theta), np.nan)
     return out
 
 

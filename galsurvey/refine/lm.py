@@ -44,8 +44,8 @@ from ..config import BULGE_DISK_CHOICES
 from ..nets.render import N_RANGE, fft_length, psf_spectrum
 
 __all__ = ["EDGE_SNR", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "NOISE_LAGS", "Q_RANGE", "SKY_PRIOR_RMS", "UNMEASURED",
-           "WINDOWS", "Family", "Fitted", "RefineSettings", "fit_arguments", "fit_stamps", "usable_pixels",
-           "usable_status", "windows"]
+           "WINDOWS", "Family", "Fitted", "RefineSettings", "common_results", "fit_arguments", "fit_stamps",
+           "usable_pixels", "usable_status", "windows"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -444,6 +444,22 @@ def fit_stamps(family: Family, images: np.ndarray, good: np.ndarray, *, rms: np.
             out.chi2nu[k], out.flux_snr[k] = batch.chi2nu, batch.flux_snr
             out.status[k], out.iterations[k] = status, iterations
     return out
+
+
+def common_results(fitted: Fitted, theta0: np.ndarray, family: Family) -> tuple[dict, np.ndarray, np.ndarray]:
+    """What every family's result dict holds: ``status`` (:func:`usable_status`), ``iterations``, ``chi2nu``, the
+    centre ``x, y`` and ``sky, sky_err`` (NaN without the sky), and for the family's own columns each parameter's
+    marginal σ (N, P) and the (N,) factor, 1 or NaN, that nulls the values of stamps without parameters."""
+    theta = fitted.theta
+    status = usable_status(fitted, theta0)
+    usable = np.where((status == "converged") | (status == "max_iter"), 1.0, np.nan)
+    err = np.sqrt(np.clip(np.diagonal(fitted.cov, axis1=1, axis2=2), 0, None))
+    sky = theta.shape[1] > len(family.lower)
+    nothing = np.full(len(theta), np.nan)
+    out = {"status": status, "iterations": fitted.iterations, "chi2nu": fitted.chi2nu * usable,
+           "x": theta[:, 1] * usable, "y": theta[:, 2] * usable,
+           "sky": theta[:, -1] * usable if sky else nothing, "sky_err": err[:, -1] * usable if sky else nothing}
+    return out, err, usable
 
 
 def usable_status(fitted: Fitted, theta0: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from ..conventions import flux_to_mag, mag_to_flux
 from ..io.catalog import REFINE_STATUSES as STATUSES
 from ..nets.render import N_RANGE, model_spectra
 from .calibration import scale_errors
-from .lm import Q_RANGE, Family, RefineSettings, fit_arguments, fit_stamps, usable_pixels, usable_status, windows
+from .lm import Q_RANGE, Family, RefineSettings, common_results, fit_arguments, fit_stamps, usable_pixels, windows
 
 __all__ = ["MASK_SHARE_RADIUS", "SERSIC", "STATUSES", "mask_share", "refine_sersic"]
 
@@ -119,13 +119,9 @@ def mask_share(unusable: np.ndarray, x, y, re_px) -> np.ndarray:
 def _sersic_result(fitted, theta0, zero_point: float, scale: float) -> dict:
     """:func:`refine_sersic`'s result dict from the engine's (without ``mask_share``)."""
     theta, cov = fitted.theta, fitted.cov
-    err = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
-    status = usable_status(fitted, theta0)
-    nan = np.where((status == "converged") | (status == "max_iter"), 1.0, np.nan)
-    out = {"status": status, "iterations": fitted.iterations, "chi2nu": fitted.chi2nu * nan}
+    out, err, nan = common_results(fitted, theta0, SERSIC)
     out["mag"] = flux_to_mag(np.exp(theta[:, 0]), zero_point) * nan
     out["mag_err"] = 2.5 / np.log(10) * err[:, 0] * nan
-    out["x"], out["y"] = theta[:, 1] * nan, theta[:, 2] * nan
     out["re"] = np.exp(theta[:, 3]) * scale * nan
     out["re_err"] = out["re"] * err[:, 3]
     out["n"] = np.exp(theta[:, 4]) * nan
@@ -134,7 +130,4 @@ def _sersic_result(fitted, theta0, zero_point: float, scale: float) -> dict:
     out["pa"] = np.degrees(np.remainder(theta[:, 6], np.pi)) * nan
     out["pa_err"] = np.minimum(np.degrees(err[:, 6]), 90.0) * nan
     out["mag_re_corr"] = cov[:, 0, 3] / np.clip(err[:, 0] * err[:, 3], 1e-300, None) * nan
-    sky = theta.shape[1] > len(SERSIC.lower)
-    out["sky"] = theta[:, 7] * nan if sky else np.full(len(theta), np.nan)
-    out["sky_err"] = err[:, 7] * nan if sky else np.full(len(theta), np.nan)
     return out
