@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["N_RANGE", "PARAMETERS", "TABLE_PATH", "SersicTransform", "chi2nu", "fft_length", "grid_length",
-           "model_spectra", "psf_spectrum", "render_sersic", "sersic_transform", "tabulate"]
+__all__ = ["N_RANGE", "PARAMETERS", "TABLE_PATH", "SersicTransform", "centred_spectra", "chi2nu", "fft_length",
+           "grid_length", "model_spectra", "profile_factors", "psf_spectrum", "render_sersic", "sersic_transform",
+           "tabulate"]
 
 #: Sérsic indices GalSim can transform (and the simulator draws).
 N_RANGE = (0.3, 6.2)
@@ -43,6 +44,8 @@ _N_NODES, _U_NODES = 97, 640
 _U_RANGE = (np.log(1e-4), np.log(2e3))
 #: Parameters of :func:`model_spectra`, in the order of the derivative axis.
 PARAMETERS = ("ln_flux", "x", "y", "ln_re", "ln_n", "q", "pa")
+#: b₁ of the exponential (n = 1): its half-light radius over its scale length.
+_B_EXPONENTIAL = 1.6783469900166612  # scipy.special.gammaincinv(2, 0.5)
 
 
 def _position(value: torch.Tensor, start: float, step: float, nodes: int):
@@ -146,6 +149,90 @@ def grid_length(size: int) -> int:
     return fft_length(int(np.ceil(1.5 * size)))
 
 
+def profile_factors(ln_re: torch.Tensor, ln_n: torch.Tensor | None, q: torch.Tensor, pa: torch.Tensor, length: int,
+                    derivatives: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The Fourier-space profiles of unit-flux Sérsics on the grid, real, and their derivatives.
+
+    Parameters
+    ----------
+    ln_re, q, pa : (B,) float tensors
+        ``ln re`` (semi-major, pixels), axis ratio, PA (radians from +y, counter-clockwise).
+    ln_n : (B,) float tensor or None
+        ``ln n``; None for exponentials (n = 1, whose transform ``(1 + (k re / b₁)²)^(-3/2)`` is drawn
+        analytically and has no n to derive by).
+    length : int
+        The grid ``L``.
+    derivatives : bool
+
+    Returns
+    -------
+    s : (B, L, L//2 + 1) tensor
+        ``S_n(k_ell re)``: 1 at k = 0.
+    ds : (B, 4, L, L//2 + 1) tensor (3 for exponentials) or None
+        Its derivatives with respect to ``ln re``, ``ln n`` (not for exponentials), ``q`` and ``pa``.
+    """
+    ln_re, q, pa = (v[:, None, None] for v in (ln_re, q, pa))
+    kx, ky = _wavenumbers(length)
+    sin, cos = torch.sin(pa), torch.cos(pa)
+    k_major = -kx * sin + ky * cos
+    k_minor = kx * cos + ky * sin
+    k2 = k_major**2 + (q * k_minor) ** 2
+    if ln_n is None:
+        t = k2 * torch.exp(2 * ln_re) / _B_EXPONENTIAL**2  # (k_ell re / b1)^2
+        s = (1 + t) ** -1.5
+        s_du = -3 * t * s / (1 + t) if derivatives else None  # d S / d ln(k_ell re)
+        s_dn = None
+    else:
+        ln_k = 0.5 * torch.log(torch.clamp(k2, min=1e-30))
+        s, s_dn, s_du = sersic_transform()(ln_n, ln_k + ln_re, derivatives)
+    if not derivatives:
+        return s, None
+    inv_k2 = torch.where(k2 > 0, 1.0 / torch.clamp(k2, min=1e-30), torch.zeros(()))
+    shape = [s_du * (q * k_minor**2 * inv_k2), s_du * (-(1 - q**2) * k_major * k_minor * inv_k2)]
+    return s, torch.stack([s_du, *([] if s_dn is None else [s_dn]), *shape], dim=1)
+
+
+def centred_spectra(ln_flux: torch.Tensor, x: torch.Tensor, y: torch.Tensor, factors: torch.Tensor,
+                    psf_hat: torch.Tensor, length: int, derivatives: bool = True) -> torch.Tensor:
+    """Spectra of PSF-convolved models of total flux ``exp(ln_flux)`` centred at ``x, y``, from their real profiles.
+
+    Parameters
+    ----------
+    ln_flux, x, y : (B,) float tensors
+        ``ln flux`` and the centre (0-based pixels of the grid).
+    factors : (B, C, L, L//2 + 1) real tensor
+        The unit-flux profile (index 0, as :func:`profile_factors`' ``s``, or a sum of several) and any number of
+        its derivatives.
+    psf_hat, length
+        As for :func:`model_spectra`.
+    derivatives : bool
+        Also the derivatives with respect to the centre.
+
+    Returns
+    -------
+    (B, C + 2, L, L//2 + 1) complex tensor (``derivatives``) or (B, C, ...)
+        The model, its derivatives with respect to ``x`` and ``y``, then ``factors[:, 1:]`` in the same units
+        (their products with the centred, PSF-convolved flux); without ``derivatives``, ``factors`` products.
+    """
+    kx, ky = _wavenumbers(length)
+    # exp(-i k·x0) as the product of two 1-D ramps, the flux folded into one of them.
+    phase = torch.polar(torch.exp(ln_flux)[:, None, None], -kx * x[:, None, None]) * \
+        torch.polar(torch.ones_like(y)[:, None, None], -ky * y[:, None, None])
+    base = torch.view_as_real(phase * psf_hat)  # (B, L, K, 2): complex x real products in real arithmetic
+    if not derivatives:
+        return torch.view_as_complex((base[:, None] * factors[..., None]).contiguous())
+    count, channels = factors.shape[:2]
+    out = torch.empty((count, channels + 2, *base.shape[1:]), dtype=base.dtype)
+    torch.mul(base, factors[:, 0, ..., None], out=out[:, 0])
+    torch.mul(base[:, None], factors[:, 1:, ..., None], out=out[:, 3:])
+    # d/dx0 = -i kx · model: (a + ib)(-i kx) = kx b - i kx a; likewise for y.
+    re, im = out[:, 0, ..., 0], out[:, 0, ..., 1]
+    for axis, k in ((1, kx[0]), (2, ky[0])):
+        torch.mul(im, k, out=out[:, axis, ..., 0])
+        torch.mul(re, -k, out=out[:, axis, ..., 1])
+    return torch.view_as_complex(out)
+
+
 def model_spectra(params: torch.Tensor, psf_hat: torch.Tensor, length: int, derivatives: bool = True
                   ) -> torch.Tensor:
     """Spectra of PSF-convolved Sérsic models and of their derivatives.
@@ -168,29 +255,10 @@ def model_spectra(params: torch.Tensor, psf_hat: torch.Tensor, length: int, deri
         The model, then its derivatives with respect to ``x, y, ln re, ln n, q, pa`` (that with respect to
         ``ln flux`` is the model itself).
     """
-    ln_flux, x, y, ln_re, ln_n, q, pa = (params[:, k, None, None] for k in range(7))
-    kx, ky = _wavenumbers(length)
-    sin, cos = torch.sin(pa), torch.cos(pa)
-    k_major = -kx * sin + ky * cos
-    k_minor = kx * cos + ky * sin
-    k2 = k_major**2 + (q * k_minor) ** 2
-    ln_k = 0.5 * torch.log(torch.clamp(k2, min=1e-30))
-    s, s_dn, s_du = sersic_transform()(ln_n[:, 0, 0], ln_k + ln_re, derivatives)
-    # exp(-i k·x0) as the product of two 1-D ramps, the flux folded into one of them.
-    phase = torch.polar(torch.exp(ln_flux), -kx * x) * torch.polar(torch.ones_like(y), -ky * y)
-    base = torch.view_as_real(phase * psf_hat)  # (B, L, K, 2): complex x real products in real arithmetic
-    if not derivatives:
-        return torch.view_as_complex((base * s[..., None]).contiguous())[:, None]
-    inv_k2 = torch.where(k2 > 0, 1.0 / torch.clamp(k2, min=1e-30), torch.zeros(()))
-    factors = torch.stack([s, s, s, s_du, s_dn, s_du * (q * k_minor**2 * inv_k2),
-                           s_du * (-(1 - q**2) * k_major * k_minor * inv_k2)], dim=1)
-    out = base[:, None] * factors[..., None]  # (B, 7, L, K, 2)
-    # d/dx0 = -i kx · model: (a + ib)(-i kx) = kx b - i kx a; likewise for y.
-    for axis, k in ((1, kx[0]), (2, ky[0])):
-        re, im = out[:, axis, ..., 0].clone(), out[:, axis, ..., 1].clone()
-        out[:, axis, ..., 0], out[:, axis, ..., 1] = k * im, -k * re
-    return torch.view_as_complex(out)
-
+    ln_flux, x, y, ln_re, ln_n, q, pa = params.unbind(1)
+    s, ds = profile_factors(ln_re, ln_n, q, pa, length, derivatives)
+    factors = s[:, None] if ds is None else torch.cat([s[:, None], ds], 1)
+    return centred_spectra(ln_flux, x, y, factors, psf_hat, length, derivatives)
 
 
 def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int = 128, length: int | None = None

@@ -4,9 +4,9 @@
 B/T, the bulge's ``re, n, q, PA``, the disk's ``re, q, PA`` (its n fixed at 1, as in the
 simulation priors and the classical fit of :mod:`galsurvey.fit.bulge_disk`) and a constant sky,
 with the engine of :mod:`galsurvey.refine.lm` (the single-Sérsic fit's weights, masks, sky and
-windows). The model is linear in the two components, so its spectrum and derivatives are two of
-:func:`~galsurvey.nets.render.model_spectra`'s, weighted by the components' fluxes ``F·B/T`` and
-``F·(1 − B/T)``.
+windows). The model is linear in the two components: its spectrum and derivatives are the
+components' Fourier-space profiles (:func:`~galsurvey.nets.render.profile_factors`), weighted by
+``B/T`` and ``1 − B/T``, through one phase and PSF product of the total flux ``F``.
 
 - **Parameters**: ``ln F`` (total flux), ``x, y``, ``B/T`` (bounded to 0–1: at 0 the bulge's
   shape is held, having no light to measure it by, and its magnitude is inf; at 1 likewise the
@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from ..conventions import bulge_disk_total_re_many, flux_to_mag, mag_to_flux
-from ..nets.render import N_RANGE, model_spectra
+from ..nets.render import N_RANGE, centred_spectra, profile_factors
 from .calibration import scale_errors
 from .lm import Q_RANGE, Family, RefineSettings, common_results, fit_arguments, fit_stamps, usable_pixels, windows
 from .sersic import mask_share
@@ -46,17 +46,17 @@ BULGE_PA_PRIOR_DEG = 10.0
 
 
 def _spectra(theta: torch.Tensor, psf_hat: torch.Tensor, length: int) -> torch.Tensor:
-    """Spectra of bulge + disk models and their 10 derivatives: (B, 11, L, L//2 + 1)."""
-    ln_f, x, y, bt = theta[:, 0], theta[:, 1], theta[:, 2], theta[:, 3]
-    zero = torch.zeros_like(ln_f)
-    bulge = model_spectra(torch.stack([zero, x, y, *theta[:, 4:8].unbind(1)], 1), psf_hat, length)
-    disk = model_spectra(torch.stack([zero, x, y, theta[:, 8], zero, theta[:, 9], theta[:, 10]], 1), psf_hat, length)
-    flux = torch.exp(ln_f)[:, None, None]
-    f_bulge, f_disk = flux * bt[:, None, None], flux * (1 - bt)[:, None, None]
-    centre = [f_bulge * bulge[:, k] + f_disk * disk[:, k] for k in (0, 1, 2)]  # model, d/dx, d/dy
-    return torch.stack([*centre, flux * (bulge[:, 0] - disk[:, 0]),
-                        *(f_bulge * bulge[:, k] for k in (3, 4, 5, 6)),  # bulge ln re, ln n, q, pa
-                        *(f_disk * disk[:, k] for k in (3, 5, 6))], 1)  # disk ln re, q, pa
+    """Spectra of bulge + disk models and their 10 derivatives: (B, 11, L, L//2 + 1).
+
+    The two components share the centre and the PSF, so their real profiles are combined first and put through
+    the centre's phase and the PSF once (:func:`~galsurvey.nets.render.centred_spectra`); the disk, an
+    exponential, is drawn analytically."""
+    ln_f, x, y, bt = theta[:, 0], theta[:, 1], theta[:, 2], theta[:, 3, None, None]
+    bulge, d_bulge = profile_factors(*theta[:, 4:8].unbind(1), length)  # ln re, ln n, q, pa
+    disk, d_disk = profile_factors(theta[:, 8], None, theta[:, 9], theta[:, 10], length)  # ln re, q, pa
+    factors = torch.cat([(bt * bulge + (1 - bt) * disk)[:, None], (bulge - disk)[:, None],
+                         bt[:, None] * d_bulge, (1 - bt)[:, None] * d_disk], 1)
+    return centred_spectra(ln_f, x, y, factors, psf_hat, length)
 
 
 #: Bounds of the components' ``ln re`` (pixels): a component with little light and no prior has little to hold

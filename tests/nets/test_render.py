@@ -8,6 +8,7 @@ from galsurvey.conventions import mag_to_flux
 from galsurvey.nets.render import (
     chi2nu,
     model_spectra,
+    profile_factors,
     psf_spectrum,
     render_sersic,
     sersic_transform,
@@ -82,3 +83,24 @@ def test_derivatives_are_those_of_the_model(config, psf):
                    model_spectra(theta - step, psf_hat, length, False))[:, 0] / (2 * h)
         analytic = spectra[:, 0] if k == 0 else spectra[:, k]
         assert float((numeric - analytic).abs().max() / analytic.abs().max()) < 3e-3, k
+
+
+def test_exponential_profile_is_galsims_and_its_derivatives_are_exact():
+    """The disk's analytic n = 1 transform: GalSim's Sersic(n=1) to 1e-5, its derivatives those of finite steps."""
+    import galsim
+
+    length = 64
+    theta = torch.tensor([[np.log(4.0), 0.6, 0.7]], dtype=torch.float64)  # ln re, q, pa
+    s, ds = profile_factors(theta[:, 0], None, theta[:, 1], theta[:, 2], length)
+    kx = 2 * np.pi * np.fft.rfftfreq(length)
+    ky = 2 * np.pi * np.fft.fftfreq(length)
+    # GalSim's shear keeps the area: its radius is the circularized one; its PA is from +x, ours from +y.
+    profile = galsim.Sersic(n=1, half_light_radius=4.0 * np.sqrt(0.6)).shear(q=0.6, beta=(0.7 + np.pi / 2) * galsim.radians)
+    for iy, ix in ((0, 1), (3, 2), (60, 5), (10, 0)):
+        assert float(s[0, iy, ix]) == pytest.approx(profile.kValue(kx[ix], ky[iy]).real, abs=1e-5)
+    for k, h in enumerate((1e-4, 1e-4, 1e-4)):
+        step = torch.zeros(1, 3, dtype=torch.float64)
+        step[0, k] = h
+        up, _ = profile_factors(*(theta + step).unbind(1)[:1], None, *(theta + step).unbind(1)[1:], length, False)
+        down, _ = profile_factors(*(theta - step).unbind(1)[:1], None, *(theta - step).unbind(1)[1:], length, False)
+        assert torch.allclose((up - down) / (2 * h), ds[:, k], atol=1e-7), k

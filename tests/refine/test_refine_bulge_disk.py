@@ -2,9 +2,11 @@
 
 import numpy as np
 import pytest
+import torch
 
 from galsurvey.refine import RefineSettings
-from galsurvey.refine.bulge_disk import refine_bulge_disk
+from galsurvey.nets.render import psf_spectrum
+from galsurvey.refine.bulge_disk import BULGE_DISK, refine_bulge_disk
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp
@@ -45,6 +47,23 @@ def _refine(config, images, start, **kw):
                              background_rms=background_rms(config.noise, inst), zero_point=inst.zero_point,
                              pixel_scale_arcsec=inst.pixel_scale_arcsec,
                              exposure_time_s=config.noise.exposure_time_s, **kw)
+
+
+def test_the_spectra_derivatives_are_those_of_the_model(config):
+    """Each of the 10 derivative spectra against a central difference of the model's (the bulge's n, the disk's
+    analytic exponential and B/T included)."""
+    length = 96
+    psf_hat = psf_spectrum(build_psf(config.instrument).image, length)
+    theta = torch.tensor([[np.log(800.0), 40.3, 39.6, 0.35, np.log(3.0), np.log(3.2), 0.8, 1.2, np.log(8.0), 0.45,
+                           1.05]], dtype=torch.float64)
+    spectra = BULGE_DISK.spectra(theta, psf_hat, length)
+    for k in range(1, 11):
+        h = 1e-5
+        step = torch.zeros_like(theta)
+        step[0, k] = h
+        numeric = (BULGE_DISK.spectra(theta + step, psf_hat, length)[:, 0] -
+                   BULGE_DISK.spectra(theta - step, psf_hat, length)[:, 0]) / (2 * h)
+        assert float((numeric - spectra[:, k]).abs().max() / spectra[:, k].abs().max()) < 1e-3, k
 
 
 @pytest.fixture(scope="module")
