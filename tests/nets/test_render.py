@@ -90,17 +90,21 @@ def test_exponential_profile_is_galsims_and_its_derivatives_are_exact():
     import galsim
 
     length = 64
-    theta = torch.tensor([[np.log(4.0), 0.6, 0.7]], dtype=torch.float64)  # ln re, q, pa
-    s, ds = profile_factors(theta[:, 0], None, theta[:, 1], theta[:, 2], length)
+    theta = torch.tensor([np.log(4.0), 0.6, 0.7], dtype=torch.float64)  # ln re, q, pa
+
+    def profile(t, derivatives=True):
+        return profile_factors(t[None, 0], None, t[None, 1], t[None, 2], length, derivatives)
+
+    s, ds = profile(theta)
     kx = 2 * np.pi * np.fft.rfftfreq(length)
     ky = 2 * np.pi * np.fft.fftfreq(length)
-    # GalSim's shear keeps the area: its radius is the circularized one; its PA is from +x, ours from +y.
-    profile = galsim.Sersic(n=1, half_light_radius=4.0 * np.sqrt(0.6)).shear(q=0.6, beta=(0.7 + np.pi / 2) * galsim.radians)
+    # GalSim's shear keeps the area (its radius is the circularized one) and its PA is from +x, ours from +y.
+    disk = galsim.Sersic(n=1, half_light_radius=4.0 * np.sqrt(0.6))
+    disk = disk.shear(q=0.6, beta=(0.7 + np.pi / 2) * galsim.radians)
     for iy, ix in ((0, 1), (3, 2), (60, 5), (10, 0)):
-        assert float(s[0, iy, ix]) == pytest.approx(profile.kValue(kx[ix], ky[iy]).real, abs=1e-5)
-    for k, h in enumerate((1e-4, 1e-4, 1e-4)):
-        step = torch.zeros(1, 3, dtype=torch.float64)
-        step[0, k] = h
-        up, _ = profile_factors(*(theta + step).unbind(1)[:1], None, *(theta + step).unbind(1)[1:], length, False)
-        down, _ = profile_factors(*(theta - step).unbind(1)[:1], None, *(theta - step).unbind(1)[1:], length, False)
-        assert torch.allclose((up - down) / (2 * h), ds[:, k], atol=1e-7), k
+        assert float(s[0, iy, ix]) == pytest.approx(disk.kValue(kx[ix], ky[iy]).real, abs=1e-5)
+    for k in range(3):
+        step = torch.zeros(3, dtype=torch.float64)
+        step[k] = 1e-4
+        numeric = (profile(theta + step, False)[0] - profile(theta - step, False)[0]) / 2e-4
+        assert torch.allclose(numeric, ds[:, k], atol=1e-7), k

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from galsurvey.refine import RefineSettings
 from galsurvey.nets.render import psf_spectrum
+from galsurvey.refine import RefineSettings
 from galsurvey.refine.bulge_disk import BULGE_DISK, refine_bulge_disk
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
