@@ -14,7 +14,10 @@ running them again, for a re-measurement of the CNN and the refinement alone.
 Writes ``OUT_DIR/pred.parquet`` (a ``measure`` table, so ``galsurvey evaluate`` reads it),
 ``metrics.md``/``metrics.json``/``error_vs_mag.png`` of ``galsurvey evaluate`` on the
 fitted stamps (three methods side by side), ``metrics_all.md``/``.json`` for the CNN and the
-refined fit on all ``N``, and ``timing.json`` (wall seconds per galaxy of each method, the
+refined fit on all ``N``, ``ratios.md``/``ratios.json`` (per parameter and 1-mag bin the refined
+fit's σ68 over the classical fit's and over the CNN's, on the stamps all three measured, with
+16–84% bootstrap intervals: how far a bin's ratio is from its target beyond the noise of a few
+dozen galaxies) and ``timing.json`` (wall seconds per galaxy of each method, the
 CPU, the ratio). Timings are wall time on the whole machine: the CNN and the refinement use
 torch's threads, the fits one process per core.
 """
@@ -128,6 +131,48 @@ def main() -> None:
               f"{prefix}_iterations_median": float(np.median(columns[f"{prefix}_iterations"][rows]))}
     (args.out / "timing.json").write_text(json.dumps(timing, indent=2) + "\n")
     print(json.dumps(timing, indent=2))
+    write_ratios(pd.read_parquet(args.out / "pred.parquet"), pd.read_parquet(truth), args.family, args.out)
+
+
+def _dispersion(err: np.ndarray) -> np.ndarray:
+    """σ68 as ``galsurvey evaluate`` defines it (68th percentile of |error − median|), along the last axis."""
+    return np.percentile(np.abs(err - np.median(err, axis=-1, keepdims=True)), 68, axis=-1)
+
+
+def write_ratios(pred: pd.DataFrame, truth: pd.DataFrame, family: str, out: Path, draws: int = 2000) -> None:
+    """``ratios.md`` / ``ratios.json``: the refined σ68 over the fit's and the CNN's per parameter and 1-mag bin,
+    on the stamps where all three are finite, with 16–84% bootstrap intervals (the same resampled stamps for
+    the three methods)."""
+    from galsurvey.evaluate.metrics import BULGE_DISK_EVALUATED, MAG_BINS, SERSIC_EVALUATED, parameter_errors
+
+    specs = BULGE_DISK_EVALUATED if family == "bulge-disk" else SERSIC_EVALUATED
+    data = pred.merge(truth, on="stamp_index", suffixes=("", "_true"))
+    rng = np.random.default_rng(0)
+    rows, table = [], {}
+    for spec in specs:
+        true = data[spec.truth + "_true" if spec.truth + "_true" in data else spec.truth].to_numpy(float)
+        errors = {m: parameter_errors(data[f"{m}_{spec.name}"], true, spec.kind) for m in ("fit", "cnn", "ref")}
+        magnitude = data["mag_true" if "mag_true" in data else "mag"].to_numpy(float)
+        for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
+            use = spec.rows(data) & (magnitude >= lo) & (magnitude < hi)
+            use &= np.all([np.isfinite(e) for e in errors.values()], axis=0)
+            if use.sum() < 10:
+                continue
+            e = {m: v[use] for m, v in errors.items()}
+            draw = rng.integers(0, use.sum(), (draws, use.sum()))
+            cell = {"n": int(use.sum())}
+            for other in ("fit", "cnn"):
+                ratio = _dispersion(e["ref"]) / _dispersion(e[other])
+                boot = _dispersion(e["ref"][draw]) / _dispersion(e[other][draw])
+                cell[f"ref_over_{other}"] = [float(ratio), *map(float, np.percentile(boot, [16, 84]))]
+            table[f"{spec.name}_{lo:g}-{hi:g}"] = cell
+            rows.append(f"| {spec.name} | {lo:g}–{hi:g} | {cell['n']} | " + " | ".join(
+                "{:.2f} [{:.2f}, {:.2f}]".format(*cell[f"ref_over_{o}"]) for o in ("fit", "cnn")) + " |")
+    (out / "ratios.json").write_text(json.dumps(table, indent=1) + "\n")
+    (out / "ratios.md").write_text(
+        "Refined σ68 over the classical fit's and over the CNN's, stamps all three measured; [16%, 84%] of "
+        f"{draws} bootstrap draws. Errors as in metrics.md.\n\n| parameter | mag | n | ref / fit | ref / CNN |\n"
+        "|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 if __name__ == "__main__":

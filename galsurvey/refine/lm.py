@@ -320,9 +320,12 @@ def _fit_batch(batch: _Batch, max_iter: int):
         converged = (decrement < 0.01) | ((~better) & (lam[rows] > 1e8))
         done = converged | torch.from_numpy(faint | away)
         lam[rows] = torch.where(better, torch.clamp(lam[rows] / 3, min=1e-7), lam[rows] * 4)
-        theta = torch.where(better[:, None], trial, theta)
-        model = torch.where(better[:, None, None], t_model, model)
-        jac = torch.where(better[:, None, None, None], t_jac, jac)
+        if bool(better.all()):  # the usual case: no copies of the Jacobian
+            theta, model, jac = trial, t_model, t_jac
+        else:
+            theta = torch.where(better[:, None], trial, theta)
+            model = torch.where(better[:, None, None], t_model, model)
+            jac = torch.where(better[:, None, None, None], t_jac, jac)
         w = batch.weights(model, rows)  # the weights follow the model (the source's Poisson term)
         cost = batch.cost(theta, model, w, rows)
         if done.any():
