@@ -21,7 +21,10 @@ differences — which is what makes the batched fit of :mod:`galsurvey.refine` c
 The model lives on a periodic grid larger than the image (1.5 times by default; the refined
 fit chooses 1.5 to 3 times, as the galaxy's wings require), so that light beyond the grid
 wraps into the padding, not into the image. :func:`render_sersic` draws models for
-``cnn_chi2nu``, :func:`model_spectra` gives the spectra and derivatives to the refined fit,
+``cnn_chi2nu``, :func:`model_spectra` gives the spectra and derivatives to the refined fit (built
+from :func:`profile_factors`, a component's real profile and its shape derivatives, and
+:func:`centred_spectra`, which applies the flux, centre and PSF: a model of several components
+sharing one centre, such as a bulge + disk, combines their profiles before that product), and
 :func:`chi2nu` compares models with stamps.
 """
 

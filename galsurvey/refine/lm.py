@@ -1,8 +1,8 @@
 """The batched Levenberg-Marquardt engine of the refined fits, for any family of PSF-convolved models.
 
 A :class:`Family` says how to draw a model and its derivatives in Fourier space
-(:func:`~galsurvey.nets.render.model_spectra` for one Sérsic, a sum of two for a bulge + disk),
-where its parameters are bounded and which of them are position angles. :func:`fit_stamps` fits
+(:func:`~galsurvey.nets.render.model_spectra` for one Sérsic, two profiles about one centre for a
+bulge + disk), where its parameters are bounded and which of them are position angles. :func:`fit_stamps` fits
 every stamp of a set with it, in batches of stamps that share a window and a grid, and returns
 the parameters, the covariance, χ²ν and the statuses; :mod:`~galsurvey.refine.sersic` and
 :mod:`~galsurvey.refine.bulge_disk` build the starts and priors from the CNN's answers
