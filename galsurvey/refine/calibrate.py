@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..evaluate.metrics import BULGE_DISK_EVALUATED, parameter_errors, scaled_sigma
+from ..evaluate.metrics import BULGE_DISK_EVALUATED, SERSIC_EVALUATED, parameter_errors, scaled_sigma
 from ..infer import infer
 from ..io.stamp_inputs import read_stamp_input
 from ..io.stamps import open_stamps
@@ -27,22 +27,13 @@ from .lm import RefineSettings
 __all__ = ["calibrate"]
 
 
-def _residuals(ref: dict, truth) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """Per parameter (residual, error) in the same units: magnitudes, log re and n, q, PA in degrees."""
-    pa = (ref["ref_pa"] - truth["pa"].to_numpy() + 90.0) % 180.0 - 90.0
-    return {"mag": (ref["ref_mag"] - truth["mag"].to_numpy(), ref["ref_mag_err"]),
-            "re": (np.log(ref["ref_re"] / truth["re"].to_numpy()), ref["ref_re_err"] / ref["ref_re"]),
-            "n": (np.log(ref["ref_n"] / truth["n"].to_numpy()), ref["ref_n_err"] / ref["ref_n"]),
-            "q": (ref["ref_q"] - truth["q"].to_numpy(), ref["ref_q_err"]),
-            "pa": (pa, ref["ref_pa_err"])}
-
-
-def _bulge_disk_pulls(columns: dict, truth, keep: np.ndarray) -> dict[str, np.ndarray]:
-    """Per bulge + disk parameter |error| / σ of the galaxies ``keep``, in the sense of the evaluation
-    (:func:`~galsurvey.evaluate.metrics.parameter_errors`; a component's parameters NaN where it holds less
-    than 20% of the light, as there)."""
+def _pulls(columns: dict, truth, keep: np.ndarray, evaluated) -> dict[str, np.ndarray]:
+    """Per evaluated parameter |error| / σ of the galaxies ``keep``, in the sense of the evaluation
+    (:func:`~galsurvey.evaluate.metrics.parameter_errors` and :func:`~galsurvey.evaluate.metrics.scaled_sigma`:
+    radii and indices relative to the truth; NaN outside the rows it evaluates, such as the PA of a galaxy
+    rounder than q = 0.8 or a component with less than 20% of the light)."""
     pulls = {}
-    for spec in BULGE_DISK_EVALUATED:
+    for spec in evaluated:
         pred = np.asarray(columns[f"ref_{spec.name}"], dtype=float)[keep]
         sigma = np.asarray(columns[f"ref_{spec.name}_err"], dtype=float)[keep]
         true = truth[spec.truth].to_numpy(float)[keep]
@@ -86,7 +77,7 @@ def calibrate(sets, mag_range=(18.0, 23.0), min_count: int = 30) -> dict:
         and the same for the bulge + disk fit under ``bulge_disk``.
     """
     models = ModelSet.load()
-    residuals, groups = {p: [] for p in PARAMETERS}, []
+    pulls, groups = {p: [] for p in PARAMETERS}, []
     bd_pulls, bd_groups = {p: [] for p in BULGE_DISK_PARAMETERS}, []
     for path in sets:
         stamps = read_stamp_input(path)
@@ -96,20 +87,18 @@ def calibrate(sets, mag_range=(18.0, 23.0), min_count: int = 30) -> dict:
         columns = infer(models, stamps, refine=RefineSettings(cutout_calibration=False, bulge_disk="all")).columns
         in_range = truth["mag"].between(*mag_range).to_numpy()
         keep = (truth["model"] == "sersic").to_numpy() & in_range & (np.asarray(columns["ref_status"]) == "converged")
-        ref = {k: np.asarray(v, dtype=float)[keep] for k, v in columns.items() if k.startswith("ref_")
-               and not k.endswith(("_status", "_iterations"))}
-        for p, (resid, err) in _residuals(ref, truth[keep]).items():
-            residuals[p].append(np.abs(resid) / err)
-        groups.append(share_group(ref["ref_mask_share"]))
+        for p, pull in _pulls(columns, truth, keep, SERSIC_EVALUATED).items():
+            pulls[p].append(pull)
+        groups.append(share_group(np.asarray(columns["ref_mask_share"], dtype=float)[keep]))
         keep = (truth["model"] == "bulge-disk").to_numpy() & in_range \
             & (np.asarray(columns["ref_bd_status"]) == "converged")
-        for p, pull in _bulge_disk_pulls(columns, truth, keep).items():
+        for p, pull in _pulls(columns, truth, keep, BULGE_DISK_EVALUATED).items():
             bd_pulls[p].append(pull)
         bd_groups.append(share_group(np.asarray(columns["ref_bd_mask_share"], dtype=float)[keep]))
     out = {}
-    for key, pulls, group in (("sersic", residuals, groups), ("bulge_disk", bd_pulls, bd_groups)):
+    for key, family_pulls, group in (("sersic", pulls, groups), ("bulge_disk", bd_pulls, bd_groups)):
         group = np.concatenate(group)
-        scale, before = _factors({p: np.concatenate(v) for p, v in pulls.items()}, group, min_count)
+        scale, before = _factors({p: np.concatenate(v) for p, v in family_pulls.items()}, group, min_count)
         out[key] = {"scale": scale, "count": [int(np.sum(group == g)) for g in range(len(SHARE_GROUPS))],
                     "coverage_before": before}
     return {**out.pop("sersic"), **out}
