@@ -1,13 +1,16 @@
 """An exploration for issue 12 (not shipped): choose single Sérsic or bulge + disk from the two refined fits.
 
     python benchmarks/explore_model_choice.py VAL_SERSIC VAL_BD TEST_SERSIC TEST_BD
+    python benchmarks/explore_model_choice.py --threshold T SET [SET ...]
 
 Each argument is ``PRED.parquet:STAMPS``: a ``galsurvey measure STAMPS --refine-bd all -o PRED.parquet`` table
 (both refined fits for every galaxy) and its stamp store (``truth.parquet`` read from it), of single-Sérsic or
 bulge + disk truths. The rule: a galaxy is ``bulge_disk`` if the CNN classifies it so **and**
 ``ref_chi2nu / ref_bd_chi2nu`` exceeds a threshold, else ``sersic``. The threshold is chosen on the validation
 pair (the largest single-Sérsic success rate that keeps ≥ 90% of the 0.2 ≤ B/T ≤ 0.8 bulge + disks), then
-applied unchanged to the test pair. 18–23 mag, galaxies the CNN calls ``sersic`` or ``bulge_disk``.
+applied unchanged to the test pair; with ``--threshold`` a given threshold is applied to each SET alone (single
+Sérsic, bulge + disk, or cutout sets with both, whose truth says each object's model), e.g. the conditions sweep's
+tables. 18–23 mag, galaxies the CNN calls ``sersic`` or ``bulge_disk``.
 
 The two fits have different windows, so their χ²ν ratio is an ad hoc statistic; a Δχ² on the same pixels
 would be the principled one (docs/results.md names what shipping this would take).
@@ -22,11 +25,13 @@ import numpy as np
 import pandas as pd
 
 
-def _load(spec: str, kind: str) -> pd.DataFrame:
+def _load(spec: str, kind: str | None = None) -> pd.DataFrame:
+    """A measure table with its truth's model (``kind``, or the truth's ``model`` column), magnitude and B/T."""
     pred_path, stamps = spec.split(":", 1)
     pred = pd.read_parquet(pred_path)
     truth = pd.read_parquet(Path(stamps) / "truth.parquet").set_index("stamp_index").loc[pred.stamp_index]
-    return pred.assign(truth=kind, mag_true=truth.mag.to_numpy(),
+    model = truth.model.str.replace("-", "_").to_numpy() if kind is None and "model" in truth else kind
+    return pred.assign(truth=model, mag_true=truth.mag.to_numpy(),
                        bt_true=truth.bt.to_numpy() if "bt" in truth else np.nan)
 
 
@@ -40,18 +45,30 @@ def rates(table: pd.DataFrame, threshold: float) -> dict:
     sersic = (t.truth == "sersic").to_numpy()
     bulge_disk = ((t.truth == "bulge_disk") & t.bt_true.between(0.2, 0.8)).to_numpy()
     cnn = t["class"].to_numpy()
+
+    def share(called, truly, name):
+        return float(np.mean(called[truly] == name)) if truly.any() else np.nan
+
     return {"n_sersic": int(sersic.sum()), "n_bulge_disk": int(bulge_disk.sum()),
-            "cnn_sersic": float(np.mean(cnn[sersic] == "sersic")),
-            "cnn_bulge_disk": float(np.mean(cnn[bulge_disk] == "bulge_disk")),
-            "rule_sersic": float(np.mean(rule[sersic] == "sersic")),
-            "rule_bulge_disk": float(np.mean(rule[bulge_disk] == "bulge_disk"))}
+            "cnn_sersic": share(cnn, sersic, "sersic"), "cnn_bulge_disk": share(cnn, bulge_disk, "bulge_disk"),
+            "rule_sersic": share(rule, sersic, "sersic"), "rule_bulge_disk": share(rule, bulge_disk, "bulge_disk")}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    for name in ("val_sersic", "val_bd", "test_sersic", "test_bd"):
-        parser.add_argument(name)
+    parser.add_argument("sets", nargs="+", help="PRED.parquet:STAMPS")
+    parser.add_argument("--threshold", type=float, help="apply this threshold to each set")
     args = parser.parse_args()
+    if args.threshold is not None:
+        for spec in args.sets:
+            r = rates(_load(spec), args.threshold)
+            print(f"{Path(spec.split(':')[0]).name}: sersic -> sersic CNN {r['cnn_sersic']:.3f}, rule "
+                  f"{r['rule_sersic']:.3f} ({r['n_sersic']}); bulge + disk -> bulge_disk CNN "
+                  f"{r['cnn_bulge_disk']:.3f}, rule {r['rule_bulge_disk']:.3f} ({r['n_bulge_disk']})")
+        return
+    if len(args.sets) != 4:
+        parser.error("give VAL_SERSIC VAL_BD TEST_SERSIC TEST_BD, or --threshold and the sets")
+    args.val_sersic, args.val_bd, args.test_sersic, args.test_bd = args.sets
     validation = pd.concat([_load(args.val_sersic, "sersic"), _load(args.val_bd, "bulge_disk")], ignore_index=True)
     test = pd.concat([_load(args.test_sersic, "sersic"), _load(args.test_bd, "bulge_disk")], ignore_index=True)
     candidates = [(float(t), rates(validation, float(t))) for t in np.arange(1.0, 1.01, 0.0005)]
