@@ -134,16 +134,17 @@ def main() -> None:
     write_ratios(pd.read_parquet(args.out / "pred.parquet"), pd.read_parquet(truth), args.family, args.out)
 
 
-def _dispersion(err: np.ndarray) -> np.ndarray:
-    """σ68 as ``galsurvey evaluate`` defines it (68th percentile of |error − median|), along the last axis."""
-    return np.percentile(np.abs(err - np.median(err, axis=-1, keepdims=True)), 68, axis=-1)
-
-
 def write_ratios(pred: pd.DataFrame, truth: pd.DataFrame, family: str, out: Path, draws: int = 2000) -> None:
     """``ratios.md`` / ``ratios.json``: the refined σ68 over the fit's and the CNN's per parameter and 1-mag bin,
     on the stamps where all three are finite, with 16–84% bootstrap intervals (the same resampled stamps for
     the three methods)."""
-    from galsurvey.evaluate.metrics import BULGE_DISK_EVALUATED, MAG_BINS, SERSIC_EVALUATED, parameter_errors
+    from galsurvey.evaluate.metrics import (
+        BULGE_DISK_EVALUATED,
+        MAG_BINS,
+        SERSIC_EVALUATED,
+        dispersion,
+        parameter_errors,
+    )
 
     specs = BULGE_DISK_EVALUATED if family == "bulge-disk" else SERSIC_EVALUATED
     data = pred.merge(truth, on="stamp_index", suffixes=("", "_true"))
@@ -162,8 +163,8 @@ def write_ratios(pred: pd.DataFrame, truth: pd.DataFrame, family: str, out: Path
             draw = rng.integers(0, use.sum(), (draws, use.sum()))
             cell = {"n": int(use.sum())}
             for other in ("fit", "cnn"):
-                ratio = _dispersion(e["ref"]) / _dispersion(e[other])
-                boot = _dispersion(e["ref"][draw]) / _dispersion(e[other][draw])
+                ratio = dispersion(e["ref"]) / dispersion(e[other])
+                boot = dispersion(e["ref"][draw]) / dispersion(e[other][draw])
                 cell[f"ref_over_{other}"] = [float(ratio), *map(float, np.percentile(boot, [16, 84]))]
             table[f"{spec.name}_{lo:g}-{hi:g}"] = cell
             rows.append(f"| {spec.name} | {lo:g}–{hi:g} | {cell['n']} | " + " | ".join(

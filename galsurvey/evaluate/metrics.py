@@ -21,8 +21,8 @@ import pandas as pd
 from ..conventions import SERSIC_PARAMETERS, wrap_pa_difference
 
 __all__ = ["BULGE_DISK_EVALUATED", "COMPONENT_MIN_FRACTION", "ERRORS", "MAG_BINS", "OUTLIER", "PA_Q_MAX",
-           "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "error_stats", "parameter_errors",
-           "scaled_sigma"]
+           "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "dispersion", "error_stats",
+           "parameter_errors", "scaled_sigma"]
 
 PARAMETERS = SERSIC_PARAMETERS
 ERRORS = {"mag": "Δmag", "re": "Δre/re", "n": "Δn/n", "q": "Δq", "pa": "ΔPA [deg]", "bt": "ΔB/T"}
@@ -130,6 +130,12 @@ def scaled_sigma(sigma, true, parameter: str) -> np.ndarray:
     return sigma / true if parameter.rsplit("_", 1)[-1] in ("re", "n") else sigma
 
 
+def dispersion(err: np.ndarray) -> np.ndarray:
+    """The dispersion of errors: the 68th percentile of |error − median|, along the last axis (a float for 1-D
+    ``err``; one per row for a stack of resampled sets)."""
+    return np.percentile(np.abs(err - np.median(err, axis=-1, keepdims=True)), 68, axis=-1)
+
+
 def error_stats(err: np.ndarray, kind: str) -> dict:
     """Statistics of the finite errors; ``missing`` counts the non-finite (null) measurements.
 
@@ -152,7 +158,7 @@ def error_stats(err: np.ndarray, kind: str) -> dict:
     if len(err) == 0:
         return {"n": 0, "bias": np.nan, "dispersion": np.nan, "outliers": np.nan, "missing": missing}
     med = float(np.median(err))
-    return {"n": int(len(err)), "bias": med, "dispersion": float(np.percentile(np.abs(err - med), 68)),
+    return {"n": int(len(err)), "bias": med, "dispersion": float(dispersion(err)),
             "outliers": float(np.mean(np.abs(err) > OUTLIER[kind])), "missing": missing}
 
 

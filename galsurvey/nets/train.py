@@ -26,7 +26,7 @@ from tqdm import tqdm
 from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
-from ..evaluate.metrics import parameter_errors, scaled_sigma
+from ..evaluate.metrics import dispersion, parameter_errors, scaled_sigma
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from ..psf_image import psf_fwhm_arcsec
@@ -408,9 +408,8 @@ def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sig
     weights = _class_weights(data.labels, len(task.classes)) if task.classes else None
     metrics = {"loss": float(task_loss(outputs, data.targets, data.has_targets, data.labels, task, weights))}
     for p, err, sigma in _errors_and_sigmas(outputs, data, task, sigma_scale):
-        med = np.median(err)
-        metrics[f"{p}_bias"] = float(med)
-        metrics[f"{p}_dispersion"] = float(np.percentile(np.abs(err - med), 68))
+        metrics[f"{p}_bias"] = float(np.median(err))
+        metrics[f"{p}_dispersion"] = float(dispersion(err))
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
     if task.classes:
         chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature).argmax(axis=1)
