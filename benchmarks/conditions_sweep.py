@@ -146,8 +146,9 @@ def _cell(err, sigma, kind) -> dict:
     return stats
 
 
-def _confusion(data: pd.DataFrame) -> dict:
-    """Class recall on cutouts of 18-23 mag (stars, single Sérsics, bulge + disks with 0.2 <= B/T <= 0.8)."""
+def _confusion(data: pd.DataFrame, column: str = "class") -> dict:
+    """Class recall on cutouts of 18-23 mag (stars, single Sérsics, bulge + disks with 0.2 <= B/T <= 0.8), of the
+    CNN's ``class`` or the refined fits' ``ref_class``."""
     sel = data.mag.between(18, 23)
     truth = data.model.map({"star": "star", "sersic": "sersic", "bulge-disk": "bulge_disk"})
     out = {}
@@ -155,11 +156,11 @@ def _confusion(data: pd.DataFrame) -> dict:
         rows = sel & (truth == cls)
         if cls == "bulge_disk":
             rows &= data.bt.between(0.2, 0.8)
-        called = data.loc[rows, "class"].value_counts(normalize=True)
+        called = data.loc[rows, column].value_counts(normalize=True)
         out[cls] = {"n": int(rows.sum()), **{k: float(v) for k, v in called.items()}}
     galaxy = sel & (truth != "star")
-    star_ok = (data.loc[sel & (truth == "star"), "class"] == "star").sum()
-    gal_ok = (data.loc[galaxy, "class"] != "star").sum()
+    star_ok = (data.loc[sel & (truth == "star"), column] == "star").sum()
+    gal_ok = (data.loc[galaxy, column] != "star").sum()
     out["star_galaxy_accuracy"] = float((star_ok + gal_ok) / max(int(sel.sum()), 1))
     return out
 
@@ -194,8 +195,8 @@ def report(data: Path, labels: list[str], out: Path) -> None:
                 entry["sersic"] = _stats(merged[merged.model == "sersic"], SERSIC_EVALUATED, method=method)
                 entry["bulge_disk"] = _stats(merged[merged.model == "bulge-disk"], BULGE_DISK_EVALUATED,
                                              _BD_NAMES, method=method)
-                if method == "cnn":
-                    entry["classes"] = _confusion(merged)
+                if method == "cnn" or "ref_class" in merged:
+                    entry["classes"] = _confusion(merged, "class" if method == "cnn" else "ref_class")
             result[label][name] = entry
     out.mkdir(parents=True, exist_ok=True)
     (out / "conditions.json").write_text(json.dumps(result, indent=1) + "\n")

@@ -26,7 +26,7 @@ from .io.stamp_inputs import StampInput
 from .moments import weighted_centroids
 from .nets.predict import Conditions
 from .nets.render import chi2nu, render_sersic
-from .refine import RefineSettings, refine_bulge_disk, refine_sersic
+from .refine import RefineSettings, delta_bic, refine_bulge_disk, refine_sersic, refined_class
 
 __all__ = ["Inference", "infer", "null_refine_columns"]
 
@@ -65,13 +65,15 @@ def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice, x, 
 def _refine(images, masks, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
             settings: RefineSettings) -> dict:
     """The ``ref_*`` columns of a batch (its ``masks`` None or bool): the galaxies ``fit`` (a boolean mask)
-    refined with a single Sérsic and, as ``settings.bulge_disk`` says, with a bulge + disk; the rest null."""
+    refined with a single Sérsic and, as ``settings.bulge_disk`` says, with a bulge + disk, the two compared where
+    both ran (``ref_delta_bic``, ``ref_class``); the rest null."""
     out = null_refine_columns(len(images))
     bulge_disk = {"all": fit, "classified": fit & (pred["class"] == "bulge_disk"),
                   "none": np.zeros_like(fit)}[settings.bulge_disk]
     rms = np.asarray(stamps.background_rms[rows], dtype=float)
     exposures = stamps.exposure_times(rows)
     for psf, group in stamps.psf_groups(rows):
+        results = {}
         for refine, members, keys, column in ((refine_sersic, fit, SERSIC_PARAMETERS, _sersic_column),
                                               (refine_bulge_disk, bulge_disk, BULGE_DISK_COLUMNS, _bulge_disk_column)):
             k = group[members[group]]
@@ -79,19 +81,30 @@ def _refine(images, masks, pred: dict, stamps: StampInput, rows: slice, x, y, fi
                 continue
             start = {key: pred[key][k] for key in (*keys, *(f"{p}_err" for p in keys))}
             start["x"], start["y"] = x[k], y[k]
-            result = refine(images[k], start, psf=psf, background_rms=rms[k], zero_point=stamps.zero_point,
-                            pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                            exposure_time_s=exposures if exposures is None or np.ndim(exposures) == 0
-                            else exposures[k], masks=None if masks is None else masks[k], settings=settings)
+            arguments = {"psf": psf, "background_rms": rms[k], "masks": None if masks is None else masks[k],
+                         "exposure_time_s": exposures if exposures is None or np.ndim(exposures) == 0
+                         else exposures[k]}
+            result = refine(images[k], start, zero_point=stamps.zero_point,
+                            pixel_scale_arcsec=stamps.pixel_scale_arcsec, settings=settings, **arguments)
+            results[refine] = k, result, arguments
             for key, value in result.items():
                 if key not in _NOT_IN_CATALOG:
                     out[column(key)][k] = value
+        if refine_bulge_disk in results:  # the bulge + disks are among the single Sérsics (bulge_disk ⊆ fit)
+            (k_one, one, _), (k_two, two, arguments) = results[refine_sersic], results[refine_bulge_disk]
+            pick = np.searchsorted(k_one, k_two)
+            out["ref_delta_bic"][k_two] = delta_bic(images[k_two], {key: one[key][pick] for key in _REDRAW}, two,
+                                                    **arguments)
+    out["ref_class"] = refined_class(pred["class"], np.isfinite(out["ref_mag"]), np.isfinite(out["ref_bd_mag"]),
+                                     out["ref_delta_bic"])
     return out
 
 
 #: Result keys of the refined fits without a catalog column: the centres (the detection's are the catalog's),
-#: the sky's error and the bulge's PA (the CNN gives none to compare with).
-_NOT_IN_CATALOG = {"x", "y", "sky_err", "bulge_pa", "bulge_pa_err"}
+#: the sky's error, the bulge's PA (the CNN gives none to compare with) and what :func:`delta_bic` draws the
+#: models again from.
+_REDRAW = ("theta", "window", "grid")
+_NOT_IN_CATALOG = {"x", "y", "sky_err", "bulge_pa", "bulge_pa_err", *_REDRAW}
 
 
 def _sersic_column(key: str) -> str:
@@ -116,6 +129,7 @@ def null_refine_columns(n: int) -> dict:
     for family in ("ref", "ref_bd"):
         out[f"{family}_status"] = np.full(n, None, dtype=object)
         out[f"{family}_iterations"] = np.zeros(n, dtype=np.int32)
+    out["ref_class"] = np.full(n, None, dtype=object)
     return out
 
 
@@ -171,7 +185,8 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
                     *[f"{p}{e}" for p in BULGE_DISK_COLUMNS for e in ("", "_err")]):
             columns.setdefault(f"cnn_{key}", []).append(np.where(no_galaxy, np.nan, pred[key]))
         unusable = (flags & CnnFlag.EMPTY) != 0
-        columns.setdefault("class", []).append(np.where(unusable, None, pred["class"]))
+        pred["class"] = np.where(unusable, None, pred["class"])
+        columns.setdefault("class", []).append(pred["class"])
         for c in CLASSES:
             columns.setdefault(f"p_{c}", []).append(np.where(unusable, np.nan, pred[f"p_{c}"]))
         columns.setdefault("cnn_flags", []).append(flags.astype(np.int32))
@@ -185,7 +200,8 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
             refine_seconds += time.perf_counter() - t1
     seconds = time.perf_counter() - t0 - refine_seconds
     if n == 0:
-        return Inference({c.name: np.zeros(0, object if c.name in ("class", "ref_status", "ref_bd_status") else np.int32
+        return Inference({c.name: np.zeros(0, object if c.name in ("class", "ref_status", "ref_bd_status", "ref_class")
+                                           else np.int32
                                            if c.name in ("cnn_flags", "ref_iterations", "ref_bd_iterations")
                                            else float)
                           for c in measure_schema(baseline=False, refine=refine is not None)

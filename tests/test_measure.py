@@ -121,6 +121,10 @@ def test_measure_gives_both_models_and_keeps_stars_out_of_the_fits(measured):
     assert classified.any() and set(galaxies.ref_bd_status[classified]) <= {"converged", "max_iter"}
     assert galaxies.loc[classified, ["ref_bt", "ref_bt_err", "ref_disk_re", "ref_total_re"]].notna().all().all()
     assert galaxies.ref_bd_status[~classified].isna().all() and stars.ref_bd_status.isna().all()
+    # Where both refined fits ran they are compared, and only the CNN's bulge + disks may become single Sérsics.
+    assert galaxies.ref_delta_bic[classified].notna().all() and galaxies.ref_delta_bic[~classified].isna().all()
+    assert (galaxies.ref_class[~classified] == galaxies["class"][~classified]).all()
+    assert set(galaxies.ref_class[classified]) <= {"sersic", "bulge_disk"} and (stars.ref_class == "star").all()
 
 
 def test_measure_writes_the_ref_columns_by_default(config, tmp_path):

@@ -29,7 +29,7 @@ def _share(mask: np.ndarray) -> dict:
 
 
 def evaluate_classes(pairs, out_dir) -> dict:
-    """Score ``class`` (and ``fit_class`` where present) on ``(measure table, truth table)`` pairs.
+    """Score ``class`` (and ``ref_class``, ``fit_class`` where present) on ``(measure table, truth table)`` pairs.
 
     Each truth table's ``model`` column gives the true class. Writes ``classes.json`` and
     ``classes.md`` into ``out_dir``.
@@ -87,7 +87,7 @@ def evaluate_classes(pairs, out_dir) -> dict:
     }
     galaxies = ~is_star & in_range & (chosen != "star")
     per_bt = {}
-    for method, column in (("cnn", "class"), ("fit", "fit_class")):
+    for method, column in (("cnn", "class"), ("ref", "ref_class"), ("fit", "fit_class")):
         if column not in data or data[column].isna().all():
             continue
         said = data[column].to_numpy()
@@ -131,7 +131,7 @@ def classes_markdown(result: dict) -> str:
     if per:
         methods = list(per)
         lines += ["", "Single Sérsic vs bulge + disk (galaxies of 18–23 mag not called stars): share given the true "
-                  "class; fit = the classical fits' choice by BIC.", "",
+                  "class; ref = the refined fits' choice (ref_class), fit = the classical fits' choice by BIC.", "",
                   "| true class | " + " | ".join(f"{m} N | {m} accuracy" for m in methods) + " |",
                   "|---|" + "---|---|" * len(methods)]
         for key in per[methods[0]]:

@@ -35,7 +35,7 @@ __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 6
+SCHEMA_VERSION = 7
 
 #: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
 ID_SHIFT = 20
@@ -198,7 +198,7 @@ _UCDS = {
     "ref_bd_status": "meta.code.status", "ref_bd_iterations": "meta.number",
     "ref_bd_sky": "phot.flux.sb;instr.skyLevel", "ref_bd_mask_share": "phys.angArea;arith.ratio",
     "ref_mag_re_corr": "stat.correlation", "ref_mask_share": "phys.angArea;arith.ratio",
-    "ref_sky": "phot.flux.sb;instr.skyLevel",
+    "ref_sky": "phot.flux.sb;instr.skyLevel", "ref_delta_bic": "stat.fit.goodness", "ref_class": "src.class",
 }
 #: UCD1+ of the model parameters, by the name after the method prefix (``cnn_``, ``fit_``).
 _PARAMETER_UCDS = {
@@ -259,11 +259,17 @@ def refine_columns() -> list[Column]:
             Column("ref_bd_status", "", f"{bd}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter; by default only the galaxies the CNN classifies bulge_disk are fitted "
                    "(run.refine_bulge_disk)"),
-            Column("ref_bd_iterations", "", f"{bd}: Levenberg-Marquardt iterations taken")]
+            Column("ref_bd_iterations", "", f"{bd}: Levenberg-Marquardt iterations taken"),
+            Column("ref_delta_bic", "", "BIC of the refined Sérsic fit minus BIC of the refined bulge + disk fit, "
+                   "on the same pixels (> 0 favours bulge + disk); null unless both ran (docs/refine.md)"),
+            Column("ref_class", "", "the class after the refined fits' choice, which columns to use: the CNN's "
+                   "class, but sersic where it says bulge_disk and ref_delta_bic is not above the threshold of "
+                   "galsurvey.refine.choice (or only the single Sérsic fit gave parameters)")]
 
 
-#: The float columns of :func:`refine_columns` (the others: the statuses and the iteration counts).
-REFINE_COLUMNS = tuple(c.name for c in refine_columns() if not c.name.endswith(("_status", "_iterations")))
+#: The float columns of :func:`refine_columns` (the others: the statuses, the iteration counts and the class).
+REFINE_COLUMNS = tuple(c.name for c in refine_columns()
+                       if not c.name.endswith(("_status", "_iterations", "_class")))
 
 
 def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
@@ -302,7 +308,7 @@ def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
 
 _FIT_TYPES = {"fit_status": "string", "fit_bd_status": "string", "fit_class": "string", "class": "string",
               "cnn_flags": "int32", "stamp_index": "int64", "ref_status": "string", "ref_iterations": "int32",
-              "ref_bd_status": "string", "ref_bd_iterations": "int32"}
+              "ref_bd_status": "string", "ref_bd_iterations": "int32", "ref_class": "string"}
 
 
 def catalog_schema() -> list[Column]:

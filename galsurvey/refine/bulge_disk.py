@@ -45,17 +45,20 @@ BULGE_N_RANGE = (1.5, N_RANGE[1])
 BULGE_PA_PRIOR_DEG = 10.0
 
 
-def _spectra(theta: torch.Tensor, psf_hat: torch.Tensor, length: int) -> torch.Tensor:
-    """Spectra of bulge + disk models and their 10 derivatives: (B, 11, L, L//2 + 1).
+def _spectra(theta: torch.Tensor, psf_hat: torch.Tensor, length: int, derivatives: bool = True) -> torch.Tensor:
+    """Spectra of bulge + disk models and their 10 derivatives: (B, 11, L, L//2 + 1) (without ``derivatives``
+    the model alone, (B, 1, ...)).
 
     The two components share the centre and the PSF, so their real profiles are combined first and put through
     the centre's phase and the PSF once (:func:`~galsurvey.nets.render.centred_spectra`); the disk, an
     exponential, is drawn analytically."""
     ln_f, x, y, bt = theta[:, 0], theta[:, 1], theta[:, 2], theta[:, 3, None, None]
-    bulge, d_bulge = profile_factors(*theta[:, 4:8].unbind(1), length)  # ln re, ln n, q, pa
-    disk, d_disk = profile_factors(theta[:, 8], None, theta[:, 9], theta[:, 10], length)  # ln re, q, pa
-    factors = torch.cat([(bt * bulge + (1 - bt) * disk)[:, None], (bulge - disk)[:, None],
-                         bt[:, None] * d_bulge, (1 - bt)[:, None] * d_disk], 1)
+    bulge, d_bulge = profile_factors(*theta[:, 4:8].unbind(1), length, derivatives)  # ln re, ln n, q, pa
+    disk, d_disk = profile_factors(theta[:, 8], None, theta[:, 9], theta[:, 10], length, derivatives)  # ln re, q, pa
+    model = (bt * bulge + (1 - bt) * disk)[:, None]
+    if not derivatives:
+        return centred_spectra(ln_f, x, y, model, psf_hat, length, derivatives=False)
+    factors = torch.cat([model, (bulge - disk)[:, None], bt[:, None] * d_bulge, (1 - bt)[:, None] * d_disk], 1)
     return centred_spectra(ln_f, x, y, factors, psf_hat, length)
 
 
@@ -90,8 +93,9 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
     dict of (N,) arrays
         :data:`~galsurvey.io.catalog.BULGE_DISK_COLUMNS` with ``*_err``, ``bulge_pa`` with ``bulge_pa_err``,
         ``x, y``, ``chi2nu``, ``status`` (:data:`~galsurvey.io.catalog.REFINE_STATUSES`), ``iterations``,
-        ``sky, sky_err``, ``mask_share`` (within 3 ``total_re`` + 5 px); parameters NaN unless the status is
-        ``converged`` or ``max_iter``.
+        ``sky, sky_err``, ``mask_share`` (within 3 ``total_re`` + 5 px), ``theta``, ``window``, ``grid`` (as
+        :func:`~galsurvey.refine.sersic.refine_sersic`'s); parameters NaN unless the status is ``converged`` or
+        ``max_iter``.
     """
     settings = settings or RefineSettings()
     images = np.asarray(images, dtype=np.float32)

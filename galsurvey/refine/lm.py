@@ -45,7 +45,7 @@ from ..nets.render import N_RANGE, fft_length, psf_spectrum
 
 __all__ = ["EDGE_SNR", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "NOISE_LAGS", "Q_RANGE", "SKY_PRIOR_RMS", "UNMEASURED",
            "WINDOWS", "Family", "Fitted", "RefineSettings", "common_results", "fit_arguments", "fit_stamps",
-           "usable_pixels", "usable_status", "windows"]
+           "usable_pixels", "usable_status", "window_chi2", "windows"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -119,9 +119,10 @@ class Family:
     ----------
     name : str
     spectra : callable
-        ``spectra(theta, psf_hat, length)``: (B, P) parameters to the (B, P, L, L//2 + 1) spectra of the model
-        (index 0, which is also its derivative with respect to parameter 0, ``ln flux``) and of its derivatives
-        with respect to parameters 1 .. P-1.
+        ``spectra(theta, psf_hat, length, derivatives=True)``: (B, P) parameters to the (B, P, L, L//2 + 1)
+        spectra of the model (index 0, which is also its derivative with respect to parameter 0, ``ln flux``) and
+        of its derivatives with respect to parameters 1 .. P-1 (without ``derivatives``: the model alone,
+        (B, 1, L, L//2 + 1)).
     lower, upper : tuple of float
         Bounds of the P parameters (±inf where free).
     angles : tuple of int
@@ -143,7 +144,8 @@ class Family:
 @dataclass
 class Fitted:
     """What :func:`fit_stamps` gives per stamp: ``theta`` (N, P) in stamp pixels, ``cov`` (N, P, P), ``chi2nu``,
-    ``flux_snr`` (the flux over its error from the data alone), ``status`` and ``iterations``."""
+    ``flux_snr`` (the flux over its error from the data alone), ``status``, ``iterations``, and the ``sides`` and
+    ``grids`` of the window and the grid it was fitted on."""
 
     theta: np.ndarray
     cov: np.ndarray
@@ -151,6 +153,8 @@ class Fitted:
     flux_snr: np.ndarray
     status: np.ndarray
     iterations: np.ndarray
+    sides: np.ndarray
+    grids: np.ndarray
 
 
 def windows(components, rms, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -425,17 +429,13 @@ def fit_stamps(family: Family, images: np.ndarray, good: np.ndarray, *, rms: np.
     count, size = len(images), images.shape[-1]
     p = theta0.shape[1]
     out = Fitted(np.full((count, p), np.nan), np.full((count, p, p), np.nan), np.full(count, np.nan),
-                 np.zeros(count), np.full(count, "diverged", dtype=object), np.zeros(count, dtype=np.int32))
-    valid = np.all(np.isfinite(theta0), axis=1)
-    for window, length in sorted(set(zip(sides.tolist(), grids.tolist(), strict=True))):
-        psf_hat = psf_spectrum(psf, length)
-        members = np.flatnonzero((sides == window) & (grids == length) & valid)
-        cut = slice((size - window) // 2, (size - window) // 2 + window)
+                 np.zeros(count), np.full(count, "diverged", dtype=object), np.zeros(count, dtype=np.int32),
+                 sides, grids)
+    for cut, length, psf_hat, batches in _window_groups(sides, grids, np.all(np.isfinite(theta0), axis=1), psf,
+                                                        size, batch_size):
         origin = np.zeros(p)
         origin[1:3] = cut.start  # the window's corner in stamp pixels
-        step = max(1, int(batch_size * (192 / length) ** 2))
-        for i in range(0, len(members), step):
-            k = members[i:i + step]
+        for k in batches:
             batch = _Batch(family, sky, torch.from_numpy(np.nan_to_num(images[k, cut, cut])),
                            torch.from_numpy(good[k, cut, cut].astype(np.float32)),
                            torch.as_tensor(rms[k], dtype=torch.float32),
@@ -449,10 +449,71 @@ def fit_stamps(family: Family, images: np.ndarray, good: np.ndarray, *, rms: np.
     return out
 
 
+def _window_groups(sides, grids, valid, psf, size: int, batch_size: int):
+    """Per (window, grid) pair of the stamps: the window's slice of the stamp, the grid, the PSF's spectrum on it
+    and the index arrays of the ``valid`` stamps' batches (``batch_size`` stamps on a 192-px grid, more on
+    smaller grids, fewer on larger)."""
+    for window, length in sorted(set(zip(sides.tolist(), grids.tolist(), strict=True))):
+        members = np.flatnonzero((sides == window) & (grids == length) & valid)
+        step = max(1, int(batch_size * (192 / length) ** 2))
+        yield (slice((size - window) // 2, (size - window) // 2 + window), length, psf_spectrum(psf, length),
+               [members[i:i + step] for i in range(0, len(members), step)])
+
+
+def window_chi2(family: Family, theta: np.ndarray, images: np.ndarray, good: np.ndarray, *, rms: np.ndarray,
+                exposure_time_s, psf: np.ndarray, sides: np.ndarray, grids: np.ndarray,
+                batch_size: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """χ² of models fitted by :func:`fit_stamps` on given windows: to compare two families' fits of the same
+    stamps on the same pixels.
+
+    Parameters
+    ----------
+    family : Family
+    theta : (N, P) float array
+        As :attr:`Fitted.theta` (stamp pixels; a constant sky last, if P exceeds the family's parameters).
+    images, good, rms, exposure_time_s, psf
+        As for :func:`fit_stamps`.
+    sides, grids : (N,) int arrays
+        The centred window to sum over and the periodic grid to draw the model on.
+    batch_size : int
+
+    Returns
+    -------
+    chi2 : (N,) float array
+        ``Σ w (image − model)²`` over the window's good pixels, with the fit's weights (``w = 1 / (rms² +
+        model / t_exp)``), without the prior; NaN where ``theta`` is not finite.
+    pixels : (N,) int array
+        The good pixels summed over.
+    """
+    count, size = len(images), images.shape[-1]
+    chi2, pixels = np.full(count, np.nan), np.zeros(count, dtype=np.int64)
+    p = len(family.lower)
+    for cut, length, psf_hat, batches in _window_groups(sides, grids, np.all(np.isfinite(theta), axis=1), psf,
+                                                        size, batch_size):
+        origin = np.zeros(theta.shape[1])
+        origin[1:3] = cut.start
+        for k in batches:
+            t = torch.as_tensor(theta[k] - origin, dtype=torch.float32)
+            model = _inverse(family.spectra(t[:, :p], psf_hat, length, derivatives=False), length,
+                             cut.stop - cut.start)[:, 0]
+            if theta.shape[1] > p:
+                model = model + t[:, p, None, None]
+            var = torch.as_tensor(rms[k], dtype=torch.float32)[:, None, None] ** 2
+            if exposure_time_s is not None:
+                var = var + torch.clamp(model, min=0.0) / torch.as_tensor(exposure_time_s[k])[:, None, None]
+            use = torch.from_numpy(good[k, cut, cut])
+            resid = torch.from_numpy(np.nan_to_num(images[k, cut, cut])) - model
+            chi2[k] = torch.where(use, resid**2 / var, 0.0).double().sum((1, 2)).numpy()
+            pixels[k] = use.sum((1, 2)).numpy()
+    return chi2, pixels
+
+
 def common_results(fitted: Fitted, theta0: np.ndarray, family: Family) -> tuple[dict, np.ndarray, np.ndarray]:
     """What every family's result dict holds: ``status`` (:func:`usable_status`), ``iterations``, ``chi2nu``, the
-    centre ``x, y`` and ``sky, sky_err`` (NaN without the sky), and for the family's own columns each parameter's
-    marginal σ (N, P) and the (N,) factor, 1 or NaN, that nulls the values of stamps without parameters."""
+    centre ``x, y``, ``sky, sky_err`` (NaN without the sky), and to draw the model again (:func:`window_chi2`)
+    ``theta`` (N, P) with the ``window`` and ``grid`` it was fitted on; and for the family's own columns each
+    parameter's marginal σ (N, P) and the (N,) factor, 1 or NaN, that nulls the values of stamps without
+    parameters."""
     theta = fitted.theta
     status = usable_status(fitted, theta0)
     usable = np.where((status == "converged") | (status == "max_iter"), 1.0, np.nan)
@@ -461,7 +522,8 @@ def common_results(fitted: Fitted, theta0: np.ndarray, family: Family) -> tuple[
     nothing = np.full(len(theta), np.nan)
     out = {"status": status, "iterations": fitted.iterations, "chi2nu": fitted.chi2nu * usable,
            "x": theta[:, 1] * usable, "y": theta[:, 2] * usable,
-           "sky": theta[:, -1] * usable if sky else nothing, "sky_err": err[:, -1] * usable if sky else nothing}
+           "sky": theta[:, -1] * usable if sky else nothing, "sky_err": err[:, -1] * usable if sky else nothing,
+           "theta": theta * usable[:, None], "window": fitted.sides, "grid": fitted.grids}
     return out, err, usable
 
 

@@ -70,8 +70,9 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     dict of (N,) arrays
         ``mag, re, n, q, pa`` with ``*_err`` (marginal σ of the posterior, covariances included), ``x, y``,
         ``chi2nu``, ``status`` (:data:`STATUSES`), ``iterations``, ``mag_re_corr`` (the correlation of the
-        magnitude and log-radius errors), ``sky, sky_err`` (e-/s per pixel; NaN without ``settings.sky``) and
-        ``mask_share`` (:func:`mask_share`).
+        magnitude and log-radius errors), ``sky, sky_err`` (e-/s per pixel; NaN without ``settings.sky``),
+        ``mask_share`` (:func:`mask_share`), and the engine's parameters ``theta`` (N, P) with the ``window`` and
+        ``grid`` they were fitted on (:func:`~galsurvey.refine.choice.delta_bic` draws the model again from them).
     """
     settings = settings or RefineSettings()
     images = np.asarray(images, dtype=np.float32)

@@ -35,7 +35,7 @@ def write_report(outdir) -> Path:
     outdir = Path(outdir)
     run = json.loads((outdir / "run.json").read_text())
     manifest = json.loads((outdir / "manifest.json").read_text())
-    columns = ["x", "y", "mag_kron", "cutout_index", "flags", "fit_status", "class",
+    columns = ["x", "y", "mag_kron", "cutout_index", "flags", "fit_status", "class", "ref_class",
                *[f"{m}_{p}" for m in ("cnn", "fit") for p in ("mag", "re", "n", "q", "pa")]]
     cat = pd.read_parquet(outdir / "catalog.parquet", columns=columns)
     figdir = outdir / "report"
@@ -56,6 +56,8 @@ def write_report(outdir) -> Path:
     rows = [("mosaic", f"{m['path']} (HDU {m['hdu']}, {m['nx']} x {m['ny']} px)"),
             ("objects", f"{len(cat)}"),
             ("classes", ", ".join(f"{k} {v}" for k, v in cat["class"].value_counts().items())),
+            ("classes after the refined fits' choice (ref_class)",
+             ", ".join(f"{k} {v}" for k, v in cat["ref_class"].value_counts().items()) or "not refined"),
             ("fitted (classical baseline)", f"{int(cat.fit_status.notna().sum())}"),
             ("tiles", f"{manifest['n_tiles']}"), ("model", f"{run['model']} (sha256 {run['model_sha256'][:12]}…)"),
             ("bulge + disk model", f"{run['bd_model']} (sha256 {run['bd_model_sha256'][:12]}…)"),
