@@ -13,14 +13,23 @@ from __future__ import annotations
 import contextlib
 import os
 
+import dask
+
 from .config import ClusterConfig
 from .errors import InputError
 
-__all__ = ["BATCH_SYSTEMS", "batch_cluster", "connect", "job_script"]
+__all__ = ["BATCH_SYSTEMS", "WORKER_ENVIRON", "batch_cluster", "connect", "job_script"]
 
 BATCH_SYSTEMS = ("slurm", "pbs")
 #: Seconds to wait for the first worker of a batch cluster or an existing scheduler.
 WORKER_TIMEOUT_S = 600
+#: Dask configuration for the local cluster's worker processes: glibc's allocation thresholds. Dask sets only
+#: ``MALLOC_TRIM_THRESHOLD_`` (65536), which also fixes the mmap threshold at 128 KiB, so that every mid-sized array
+#: the CNN and the refined fits allocate and free is a fresh ``mmap`` of zeroed pages: on 2 cores that made the
+#: CNN stage 2 x slower (docs/benchmarks.md). Arrays up to 32 MiB come from the heap instead, which keeps up to
+#: 64 MiB free for reuse, in at most 2 arenas per process (a bound on what the workers hold beyond their data).
+WORKER_ENVIRON = {f"distributed.nanny.pre-spawn-environ.{name}": value for name, value in (
+    ("MALLOC_TRIM_THRESHOLD_", 64 << 20), ("MALLOC_MMAP_THRESHOLD_", 32 << 20), ("MALLOC_ARENA_MAX", 2))}
 
 
 def _jobqueue_class(kind: str):
@@ -138,7 +147,8 @@ def connect(*, scheduler: str | None = None, cluster: str | None = None, workers
             yield client
         return
     n = workers or len(os.sched_getaffinity(0))
-    with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0") as local, \
+    with dask.config.set(WORKER_ENVIRON), \
+            LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0") as local, \
             Client(local) as client:
         echo(f"local cluster: {n} workers; dashboard {client.dashboard_link}")
         yield client
