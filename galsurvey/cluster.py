@@ -1,7 +1,8 @@
 """Where a run's tasks execute: a local cluster, an existing scheduler, or a batch system.
 
 - nothing given: a :class:`distributed.LocalCluster` with one single-threaded worker
-  process per core (``--workers N`` to choose), dashboard on a free port;
+  process per core (``--workers N`` to choose), dashboard on a free port, its workers started
+  with glibc allocation thresholds that reuse freed memory (:data:`WORKER_ENVIRON`);
 - ``scheduler="tcp://host:port"``: a running Dask scheduler and its workers;
 - ``cluster="slurm"`` or ``"pbs"``: dask-jobqueue submits ``cluster.jobs`` batch jobs, each
   running ``cluster.processes`` Dask workers of ``cores / processes`` threads each, from the
