@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from .bulge_disk import BULGE_DISK
-from .lm import usable_pixels, window_chi2
+from .lm import per_stamp_exposure, usable_pixels, window_chi2
 from .sersic import SERSIC
 
 __all__ = ["DELTA_BIC_THRESHOLD", "delta_bic", "refined_class"]
@@ -51,13 +51,13 @@ def delta_bic(images, sersic: dict, bulge_disk: dict, *, psf, background_rms, ex
     """
     images = np.asarray(images, dtype=np.float32)
     rms = np.broadcast_to(np.asarray(background_rms, dtype=np.float64), (len(images),))
-    t_exp = None if exposure_time_s is None else \
-        np.broadcast_to(np.asarray(exposure_time_s, np.float32), (len(images),)).copy()
+    t_exp = per_stamp_exposure(exposure_time_s, len(images))
     good = usable_pixels(images, masks)
     sides = np.maximum(sersic["window"], bulge_disk["window"])
     grids = np.maximum(sersic["grid"], bulge_disk["grid"])
     chi2 = {}
     for name, family, result in (("sersic", SERSIC, sersic), ("bulge_disk", BULGE_DISK, bulge_disk)):
+        # the same window and mask for both: the same pixels counted
         chi2[name], pixels = window_chi2(family, result["theta"], images, good, rms=rms, exposure_time_s=t_exp,
                                          psf=psf, sides=sides, grids=grids)
     extra = bulge_disk["theta"].shape[1] - sersic["theta"].shape[1]

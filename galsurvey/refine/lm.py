@@ -45,7 +45,7 @@ from ..nets.render import N_RANGE, fft_length, psf_spectrum
 
 __all__ = ["EDGE_SNR", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "NOISE_LAGS", "Q_RANGE", "SKY_PRIOR_RMS", "UNMEASURED",
            "WINDOWS", "Family", "Fitted", "RefineSettings", "common_results", "fit_arguments", "fit_stamps",
-           "usable_pixels", "usable_status", "window_chi2", "windows"]
+           "per_stamp_exposure", "usable_pixels", "usable_status", "window_chi2", "windows"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -213,10 +213,21 @@ def fit_arguments(theta0: np.ndarray, sigma: np.ndarray, rms: np.ndarray, exposu
     if settings.sky:  # starts at 0, Gaussian prior of σ SKY_PRIOR_RMS x the noise
         theta0 = np.concatenate([theta0, np.zeros((count, 1))], axis=1)
         prior_weight = np.concatenate([prior_weight, 1.0 / (SKY_PRIOR_RMS * rms[:, None]) ** 2], axis=1)
-    t_exp = None if exposure_time_s is None else \
-        np.broadcast_to(np.asarray(exposure_time_s, np.float32), (count,)).copy()
-    return {"theta0": theta0, "prior_weight": prior_weight, "rms": rms, "exposure_time_s": t_exp,
+    return {"theta0": theta0, "prior_weight": prior_weight, "rms": rms,
+            "exposure_time_s": per_stamp_exposure(exposure_time_s, count),
             "sky": settings.sky, "max_iter": settings.max_iter, "batch_size": settings.batch_size}
+
+
+def per_stamp_exposure(exposure_time_s, count: int):
+    """The exposure time of each of ``count`` stamps as a (count,) float32 array (None stays None)."""
+    return None if exposure_time_s is None else \
+        np.broadcast_to(np.asarray(exposure_time_s, np.float32), (count,)).copy()
+
+
+def _variance(model: torch.Tensor, rms2: torch.Tensor, exposure_time_s) -> torch.Tensor:
+    """The per-pixel variance the fits weight by, ``rms² + model / t_exp`` (the source Poisson term only with an
+    exposure time), of (B, S, S) models; ``rms2`` and ``exposure_time_s`` (B, 1, 1) or None."""
+    return rms2 if exposure_time_s is None else rms2 + torch.clamp(model, min=0.0) / exposure_time_s
 
 
 def _inverse(spectra: torch.Tensor, length: int, size: int) -> torch.Tensor:
@@ -252,10 +263,8 @@ class _Batch:
         return images[:, 0] + theta[:, p, None, None], torch.cat([images, torch.ones_like(images[:, :1])], 1)
 
     def weights(self, model, rows):
-        var = self.rms2[rows]
-        if self.exposure_time_s is not None:
-            var = var + torch.clamp(model, min=0.0) / self.exposure_time_s[rows, None, None]
-        return self.good[rows] / var
+        t_exp = None if self.exposure_time_s is None else self.exposure_time_s[rows, None, None]
+        return self.good[rows] / _variance(model, self.rms2[rows], t_exp)
 
     def prior_residual(self, theta, rows):
         d = theta - self.prior_mean[rows]
@@ -498,9 +507,8 @@ def window_chi2(family: Family, theta: np.ndarray, images: np.ndarray, good: np.
                              cut.stop - cut.start)[:, 0]
             if theta.shape[1] > p:
                 model = model + t[:, p, None, None]
-            var = torch.as_tensor(rms[k], dtype=torch.float32)[:, None, None] ** 2
-            if exposure_time_s is not None:
-                var = var + torch.clamp(model, min=0.0) / torch.as_tensor(exposure_time_s[k])[:, None, None]
+            var = _variance(model, torch.as_tensor(rms[k], dtype=torch.float32)[:, None, None] ** 2,
+                            None if exposure_time_s is None else torch.as_tensor(exposure_time_s[k])[:, None, None])
             use = torch.from_numpy(good[k, cut, cut])
             resid = torch.from_numpy(np.nan_to_num(images[k, cut, cut])) - model
             chi2[k] = torch.where(use, resid**2 / var, 0.0).double().sum((1, 2)).numpy()
