@@ -63,7 +63,7 @@ def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: 
     return {"side": int(path.stem.removeprefix("mosaic")), "workers": workers, "baseline": baseline,
             "refine": refine, "objects": n,
             "tiles": manifest["n_tiles"], "seconds": round(seconds, 1), "objects_per_s": round(n / seconds, 1),
-            "peak_rss_gib": round(mem.peak_gib, 2),
+            "peak_rss_gib": round(mem.peak_gib, 2), "rss_at_peak_gib": mem.at_peak,
             "task_seconds": {k: round(v, 1) for k, v in stages.items()}}
 
 
@@ -94,6 +94,8 @@ def main():
                         help="side of a mosaic without weight map to simulate (timed) and run, e.g. 40000 (0 to skip)")
     parser.add_argument("--without-refine", action="store_true",
                         help="also run each --sizes mosaic with run.refine off (the CNN alone, no ref_* columns)")
+    parser.add_argument("--only-without-refine", action="store_true",
+                        help="run each --sizes mosaic only with run.refine off")
     parser.add_argument("--output", type=Path, default=None, help="also write the results as JSON here")
     args = parser.parse_args()
 
@@ -112,10 +114,11 @@ def main():
     for side in args.sizes:
         path = mosaic(args.workdir, side)
         out = args.workdir / f"run{side}"
-        record(run(path, out, workers=args.workers))
-        if side == 16384:
-            results["accuracy_16384"] = accuracy(path, out)
-        if args.without_refine:
+        if not args.only_without_refine:
+            record(run(path, out, workers=args.workers))
+            if side == 16384:
+                results["accuracy_16384"] = accuracy(path, out)
+        if args.without_refine or args.only_without_refine:
             record(run(path, args.workdir / f"run{side}-cnn", workers=args.workers, refine=False))
             if side == 16384:
                 results["accuracy_16384_cnn"] = accuracy(path, args.workdir / f"run{side}-cnn")
@@ -141,12 +144,14 @@ def main():
             "fit_seconds_per_object_one_core": round(float(fitted.fit_time_s.mean()), 3),
             "fit_status": fitted.fit_status.value_counts().to_dict()}
     if args.scale:
+        simulated = not (args.workdir / f"mosaic{args.scale}.fits").exists()
         t0 = time.perf_counter()
         with PeakRSS() as mem:
             path = mosaic(args.workdir, args.scale, weight=False)
-        results["scale_simulation"] = {"side": args.scale, "seconds": round(time.perf_counter() - t0, 1),
-                                       "peak_rss_gib": round(mem.peak_gib, 2),
-                                       "file_gib": round(path.stat().st_size / 2**30, 2)}
+        if simulated:  # (an existing mosaic is used as it is)
+            results["scale_simulation"] = {"side": args.scale, "seconds": round(time.perf_counter() - t0, 1),
+                                           "peak_rss_gib": round(mem.peak_gib, 2),
+                                           "file_gib": round(path.stat().st_size / 2**30, 2)}
         record(run(path, args.workdir / f"run{args.scale}", workers=args.workers))
     if args.output:
         args.output.write_text(json.dumps(results, indent=2) + "\n")

@@ -66,7 +66,8 @@ def run_survey(workdir: Path, fields: list[dict], workers: int) -> dict:
     for cutouts in (out / "fields").glob("*/cutouts.zarr"):  # (the disk; the catalogs stay)
         shutil.rmtree(cutouts)
     return {"fields": len(fields), "objects": n, "seconds": round(seconds, 1),
-            "objects_per_s": round(n / seconds, 1), "peak_rss_gib": round(mem.peak_gib, 2)}
+            "objects_per_s": round(n / seconds, 1), "peak_rss_gib": round(mem.peak_gib, 2),
+            "rss_at_peak_gib": mem.at_peak}
 
 
 def main() -> None:

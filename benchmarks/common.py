@@ -15,24 +15,28 @@ __all__ = ["PeakRSS", "machine"]
 class PeakRSS:
     """Samples the RSS of this process tree (itself and all children) in a thread; ``peak_gib`` after ``stop()``.
 
-    The sum of RSS counts shared pages once per process, so it is an upper bound.
+    The sum of RSS counts shared pages once per process, so it is an upper bound. ``at_peak`` says where the
+    peak sat: GiB per process, keyed by its role (the benchmark itself, a Dask nanny or worker, or the command).
     """
 
     def __init__(self, interval: float = 0.2):
-        self.interval, self.peak = interval, 0
+        self.interval, self.peak, self.at_peak = interval, 0, {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
         me = psutil.Process()
         while not self._stop.is_set():
-            total = 0
+            sizes = {}
             for p in [me, *me.children(recursive=True)]:
                 try:
-                    total += p.memory_info().rss
+                    sizes[f"{_role(p, me)} {p.pid}"] = p.memory_info().rss
                 except psutil.Error:
                     pass
-            self.peak = max(self.peak, total)
+            total = sum(sizes.values())
+            if total > self.peak:
+                self.peak = total
+                self.at_peak = {name: round(rss / 2**30, 2) for name, rss in sizes.items()}
             time.sleep(self.interval)
 
     def __enter__(self):
@@ -46,6 +50,23 @@ class PeakRSS:
     @property
     def peak_gib(self) -> float:
         return self.peak / 2**30
+
+
+def _role(process: psutil.Process, me: psutil.Process) -> str:
+    if process.pid == me.pid:
+        return "benchmark"
+    try:
+        command = " ".join(process.cmdline())
+    except psutil.Error:
+        return "process"
+    for role in ("nanny", "worker", "scheduler"):
+        if f"distributed.cli.dask_{role}" in command or f"dask {role}" in command:
+            return role
+    if "resource_tracker" in command:
+        return "resource tracker"
+    if "multiprocessing" in command:  # a nanny's worker process (spawned by multiprocessing)
+        return "worker"
+    return "command"
 
 
 def machine() -> str:

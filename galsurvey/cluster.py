@@ -12,6 +12,8 @@
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import os
 
 import dask
@@ -19,7 +21,7 @@ import dask
 from .config import ClusterConfig
 from .errors import InputError
 
-__all__ = ["BATCH_SYSTEMS", "WORKER_ENVIRON", "batch_cluster", "connect", "job_script"]
+__all__ = ["BATCH_SYSTEMS", "WORKER_ENVIRON", "batch_cluster", "connect", "job_script", "trim_heap"]
 
 BATCH_SYSTEMS = ("slurm", "pbs")
 #: Seconds to wait for the first worker of a batch cluster or an existing scheduler.
@@ -31,6 +33,26 @@ WORKER_TIMEOUT_S = 600
 #: 64 MiB free for reuse, in at most 2 arenas per process (a bound on what the workers hold beyond their data).
 WORKER_ENVIRON = {f"distributed.nanny.pre-spawn-environ.{name}": value for name, value in (
     ("MALLOC_TRIM_THRESHOLD_", 64 << 20), ("MALLOC_MMAP_THRESHOLD_", 32 << 20), ("MALLOC_ARENA_MAX", 2))}
+
+
+@functools.cache
+def _malloc_trim():
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+def trim_heap() -> None:
+    """Give the free pages of this process's heap back to the system: glibc's ``malloc_trim(0)`` (elsewhere nothing).
+
+    With :data:`WORKER_ENVIRON`'s thresholds freed memory stays in the heap for reuse, and a tile leaves it
+    fragmented: the tile task calls this when it is done, so a worker holds only what the next tile needs. It
+    locks the process's arenas while it walks them (milliseconds; the local workers run one thread each).
+    """
+    trim = _malloc_trim()
+    if trim is not None:
+        trim(0)
 
 
 def _jobqueue_class(kind: str):

@@ -52,6 +52,19 @@ class Inference:
     refine_seconds: float = 0.0
 
 
+def _predict_and_check(models, images, stamps: StampInput, conditions, rows: slice, masks) -> dict:
+    """The network's answers for ``images`` (the stamps ``rows``), with ``x``, ``y`` where the consistency check
+    drew the single Sérsic and its ``chi2nu``."""
+    pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=len(images),
+                          conditions=conditions[rows])
+    # The CNN does not predict the centre: the model sits at the light's weighted centroid.
+    pred["x"], pred["y"] = weighted_centroids(images)
+    rendered = _render_predictions(images, pred, stamps, rows, pred["x"], pred["y"])
+    pred["chi2nu"] = chi2nu(images, rendered, background_rms=stamps.background_rms[rows],
+                            exposure_time_s=stamps.exposure_times(rows), mask=masks)
+    return pred
+
+
 def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice, x, y):
     """The single-Sérsic answers rendered with each stamp's PSF at ``x, y``, for ``cnn_chi2nu``."""
     rendered = torch.zeros(images.shape, dtype=torch.float32)
@@ -133,6 +146,12 @@ def null_refine_columns(n: int) -> dict:
     return out
 
 
+#: Stamps per forward pass of the network and its consistency check at most: on a CPU smaller passes keep their
+#: arrays in cache (64 instead of 256 stamps: a tile's CNN stage ~10% faster and 0.1-0.2 GiB less at its peak,
+#: docs/benchmarks.md, "Memory back under 3 GB").
+FORWARD_BATCH = 64
+
+
 def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineSettings | None = None,
           refine_rows: np.ndarray | None = None) -> Inference:
     """Both CNNs' parameters and errors, the class, flags and cnn_chi2nu of every stamp, in batches.
@@ -144,7 +163,8 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
     stamps : StampInput
         The stamps with their pixel scale, zero point, PSF, background rms and masks.
     batch_size : int
-        Stamps per forward pass.
+        Stamps per chunk: the refined fits take them together, the network and its consistency check in passes
+        of at most :data:`FORWARD_BATCH`.
     refine : RefineSettings, optional
         Also refine the single-Sérsic answers of the galaxies (not stars or empty stamps) by a model fit started
         from them, and the bulge + disk answers of those ``refine.bulge_disk`` names: the ``ref_*`` columns
@@ -166,21 +186,18 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
         rows = slice(i, i + len(images))
         masks = None if stamps.masks is None else np.asarray(stamps.masks[rows], dtype=bool)
-        pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=batch_size,
-                              conditions=conditions[rows])
-        # The CNN does not predict the centre: the model sits at the light's weighted centroid.
-        x, y = weighted_centroids(images)
-        rendered = _render_predictions(images, pred, stamps, rows, x, y)
-        chi2 = chi2nu(images, rendered, background_rms=stamps.background_rms[i:i + batch_size],
-                      exposure_time_s=stamps.exposure_times(rows),
-                      mask=masks)
+        parts = [_predict_and_check(models, images[j:j + FORWARD_BATCH], stamps, conditions,
+                                    slice(i + j, min(i + j + FORWARD_BATCH, rows.stop)),
+                                    None if masks is None else masks[j:j + FORWARD_BATCH])
+                 for j in range(0, len(images), FORWARD_BATCH)]
+        pred = {key: np.concatenate([part[key] for part in parts]) for key in parts[0]}
+        x, y = pred.pop("x"), pred.pop("y")
         empty = pred["nan_fraction"] >= 1
         flags = (np.where(pred["nan_fraction"] > 0, CnnFlag.NAN_PIXELS, 0)
                  | np.where(empty, CnnFlag.EMPTY, 0)
                  | np.where(pred["class"] == "star", CnnFlag.STAR, 0)
                  | np.where(inside[i:i + batch_size] | empty, 0, CnnFlag.DOMAIN))  # an empty stamp has no numbers
         no_galaxy = (flags & NO_GALAXY) != 0
-        pred["chi2nu"] = chi2
         for key in (*[f"{p}{e}" for p in SERSIC_PARAMETERS for e in ("", "_err")], "chi2nu",
                     *[f"{p}{e}" for p in BULGE_DISK_COLUMNS for e in ("", "_err")]):
             columns.setdefault(f"cnn_{key}", []).append(np.where(no_galaxy, np.nan, pred[key]))

@@ -17,7 +17,7 @@ from scipy import ndimage
 
 from ..config import DetectionConfig
 
-__all__ = ["Detections", "background_maps", "detect"]
+__all__ = ["Detections", "background_maps", "detect", "peak_counts", "splittable", "windowed_centroids"]
 
 #: A box needs this fraction of usable pixels for its own background estimate.
 MIN_BOX_COVERAGE = 0.5
@@ -161,53 +161,135 @@ def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
     return ndimage.correlate1d(out, k, axis=1, mode="constant", cval=0.0)
 
 
+#: How far (in window sigmas) beyond its largest shift a windowed centroid reads the image.
+WINDOW_EXTENT_SIGMA = 4.3
+
+
 def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: np.ndarray, *,
-                       iterations: int = 16, max_shift_px: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+                       iterations: int = 16, max_shift_px: float = 3.0,
+                       tolerance_px: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
     """Gaussian-windowed centroids (SExtractor's XWIN/YWIN), iterated from ``x, y``.
 
     Each source has its own window ``sigma`` (pixels); the result stays within
-    ``max_shift_px`` of the start. ``image`` has bad pixels set to 0.
+    ``max_shift_px`` of the start. ``image`` has bad pixels set to 0. A source reads the
+    pixels within ``max_shift_px`` + :data:`WINDOW_EXTENT_SIGMA` ``sigma`` of its start
+    (beyond, its window is below 1e-4 of its peak); the sources that read equal patches are
+    iterated together, each until it moves by less than ``tolerance_px``.
     """
-    n = len(x)
-    if n == 0:
-        return x, y
-    half = int(np.ceil(3 * sigma.max() + max_shift_px)) + 1
-    padded = np.pad(image, half)
+    xw, yw = x.astype(float).copy(), y.astype(float).copy()
+    if len(x) == 0:
+        return xw, yw
+    halves = np.ceil(WINDOW_EXTENT_SIGMA * sigma + max_shift_px).astype(int) + 1
+    padded = np.pad(image, int(halves.max()))
+    for half in np.unique(halves):
+        rows = np.flatnonzero(halves == half)
+        xw[rows], yw[rows] = _windowed_centroids(padded, int(halves.max()), xw[rows], yw[rows], sigma[rows], half,
+                                                 iterations, max_shift_px, tolerance_px)
+    return xw, yw
+
+
+def _windowed_centroids(padded, pad, x, y, sigma, half, iterations, max_shift_px, tolerance_px):
+    """:func:`windowed_centroids` of sources whose patches are ``2 half + 1`` pixels wide; ``padded`` is the image with
+    ``pad`` pixels of zeros on every side."""
     cx, cy = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
     offsets = np.arange(-half, half + 1)
-    patches = padded[(cy + half)[:, None, None] + offsets[None, :, None],
-                     (cx + half)[:, None, None] + offsets[None, None, :]].astype(np.float64)
+    patches = padded[(cy + pad)[:, None, None] + offsets[None, :, None],
+                     (cx + pad)[:, None, None] + offsets[None, None, :]].astype(np.float64)
     gx = cx[:, None] + offsets[None, :]
     gy = cy[:, None] + offsets[None, :]
-    wx0, wy0 = x.astype(float).copy(), y.astype(float).copy()
-    xw, yw = wx0.copy(), wy0.copy()
+    xw, yw = x.copy(), y.copy()
+    active = np.arange(len(x))  # the sources still moving
     for _ in range(iterations):
-        wx = np.exp(-0.5 * ((gx - xw[:, None]) / sigma[:, None]) ** 2)
-        wy = np.exp(-0.5 * ((gy - yw[:, None]) / sigma[:, None]) ** 2)
-        weight = patches * wy[:, :, None] * wx[:, None, :]
+        xa, ya, sa, gxa, gya = xw[active], yw[active], sigma[active, None], gx[active], gy[active]
+        wx = np.exp(-0.5 * ((gxa - xa[:, None]) / sa) ** 2)
+        wy = np.exp(-0.5 * ((gya - ya[:, None]) / sa) ** 2)
+        weight = patches[active] * wy[:, :, None] * wx[:, None, :]
         total = weight.sum(axis=(1, 2))
         ok = total > 0
         safe = np.where(ok, total, 1.0)
         # SExtractor's step: twice the offset of the windowed mean (exact in one step for a Gaussian
         # source as wide as its window; plain fixed-point iteration only halves the error).
-        xn = np.where(ok, xw + 2.0 * (np.einsum("nyx,nx->n", weight, gx) / safe - xw), xw)
-        yn = np.where(ok, yw + 2.0 * (np.einsum("nyx,ny->n", weight, gy) / safe - yw), yw)
-        xw = np.clip(xn, wx0 - max_shift_px, wx0 + max_shift_px)
-        yw = np.clip(yn, wy0 - max_shift_px, wy0 + max_shift_px)
+        xn = np.where(ok, xa + 2.0 * (np.einsum("nyx,nx->n", weight, gxa) / safe - xa), xa)
+        yn = np.where(ok, ya + 2.0 * (np.einsum("nyx,ny->n", weight, gya) / safe - ya), ya)
+        xn = np.clip(xn, x[active] - max_shift_px, x[active] + max_shift_px)
+        yn = np.clip(yn, y[active] - max_shift_px, y[active] + max_shift_px)
+        xw[active], yw[active] = xn, yn
+        active = active[np.maximum(np.abs(xn - xa), np.abs(yn - ya)) >= tolerance_px]
+        if not len(active):
+            break
     return xw, yw
 
 
-def peak_counts(convolved: np.ndarray, segm: np.ndarray, max_label: int) -> np.ndarray:
-    """(max_label + 1,) the number of local maxima (pixels not lower than any of their 8 neighbours in a
-    segment; segments are 8-connected, so never neighbours) of ``convolved`` in each segment.
+def peak_counts(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices: list) -> np.ndarray:
+    """(len(labels),) the number of local maxima (pixels not lower than any of their 8 neighbours in the
+    segment) of ``convolved`` in each segment of ``labels``; ``slices`` are ``ndimage.find_objects(segm)``.
 
     Multi-threshold deblending cannot split a segment with one: each component above any threshold
-    holds at least one such pixel (its brightest), so two components need two. Deblending only the
-    segments with more gives the same segmentation, and most faint segments have one.
+    holds at least one such pixel (its brightest), so two components need two. Most faint segments have
+    one; the others are left to :func:`splittable`.
     """
-    inside = np.where(segm > 0, convolved, -np.inf)  # pixels of no segment (masked ones too) never outshine
-    peaks = (inside >= ndimage.maximum_filter(inside, size=3, mode="constant", cval=-np.inf)) & (segm > 0)
-    return np.bincount(segm[peaks], minlength=max_label + 1)
+    counts = np.zeros(len(labels), int)
+    for i, label in enumerate(labels):
+        box = slices[label - 1]
+        inside = segm[box] == label
+        values = np.where(inside, convolved[box], -np.inf)  # other pixels (masked ones too) never outshine
+        peaks = (values >= ndimage.maximum_filter(values, size=3, mode="constant", cval=-np.inf)) & inside
+        counts[i] = np.count_nonzero(peaks)
+    return counts
+
+
+def splittable(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices: list, *, n_pixels: int,
+               n_levels: int) -> np.ndarray:
+    """(len(labels),) bool: whether photutils' multi-threshold deblending (``deblend_sources``, exponential levels,
+    8-connected) can split each segment of ``labels`` in two.
+
+    It can only where, at one of the segment's ``n_levels`` thresholds (its own, as ``deblend_sources`` computes
+    them), two 8-connected groups of at least ``n_pixels`` of its pixels lie above it; elsewhere it leaves the
+    segment as it is, so only these need it. All the levels of a segment are labelled in one call: stacked, and
+    not connected to each other. ``slices`` are ``ndimage.find_objects(segm)``.
+    """
+    stacked = np.zeros((3, 3, 3), bool)
+    stacked[1] = True  # 8-connected within a level only
+    out = np.zeros(len(labels), bool)
+    for i, label in enumerate(labels):
+        data, inside = convolved[slices[label - 1]], segm[slices[label - 1]] == label
+        lo, hi = np.nanmin(data[inside]), np.nanmax(data[inside])
+        if lo == hi:
+            continue
+        thresholds = _deblend_thresholds(lo, hi, n_levels)
+        step = max(1, MAX_STACKED_PIXELS // data.size)  # levels labelled together
+        out[i] = any(_two_groups_at_a_level(data, inside, thresholds[k:k + step], stacked, n_pixels)
+                     for k in range(0, len(thresholds), step))
+    return out
+
+
+#: Pixels of the stacked levels :func:`splittable` labels in one call at most (a long thin segment's
+#: bounding box is large).
+MAX_STACKED_PIXELS = 1 << 23
+
+
+def _two_groups_at_a_level(data, inside, thresholds, stacked, n_pixels: int) -> bool:
+    """Whether at one of ``thresholds`` two 8-connected groups of at least ``n_pixels`` pixels ``inside`` lie above
+    it."""
+    # One comparison per level with the threshold as a scalar, as photutils makes it (the same dtype rules).
+    above = np.stack([data > t for t in thresholds]) & inside
+    groups, n = ndimage.label(above, stacked)
+    if n < 2:
+        return False
+    # ndimage.label numbers the groups in scan order, so level by level: level k holds labels last[k-1]+1..last[k].
+    last = np.maximum.accumulate(groups.reshape(len(above), -1).max(axis=1))
+    big = np.concatenate([[0], np.cumsum(np.bincount(groups.ravel(), minlength=n + 1)[1:] >= n_pixels)])
+    return bool((np.diff(big[last], prepend=0) >= 2).any())
+
+
+def _deblend_thresholds(lo, hi, n_levels: int) -> np.ndarray:
+    """The thresholds of photutils' ``deblend_sources`` between a segment's lowest and highest value (its
+    ``_SingleSourceDeblender.compute_thresholds``, same operations, so the same numbers): exponential, linear where
+    the lowest is not positive."""
+    linear = np.linspace(lo, hi, n_levels + 2)
+    if lo <= 0:
+        return linear[1:-1]
+    return (lo * (hi / lo) ** ((linear - lo) / (hi - lo)))[1:-1]
 
 
 def _segment_moments(values: np.ndarray, segm: np.ndarray, labels: np.ndarray):
@@ -274,16 +356,19 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     big_pixels = too_big[segm.data]
     parent = {}
     if config.deblend:
+        slices = ndimage.find_objects(segm.data)
         reach = np.ones(segm.max_label + 1, bool)
         if core is not None:
             x0, y0, x1, y1 = core
-            for label, (sy, sx) in _bbox_of_labels(segm.data).items():
-                reach[label] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
+            for label, (sy, sx) in enumerate(slices, start=1):
+                if sy is not None:
+                    reach[label] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
         large_enough = np.zeros(segm.max_label + 1, bool)
         large_enough[segm.labels] = segm.areas >= config.deblend_min_area_px
-        several_peaks = peak_counts(convolved, segm.data, segm.max_label) > 1
-        to_deblend = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]
-                                 & several_peaks[segm.labels]]
+        candidates = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]]
+        candidates = candidates[peak_counts(convolved, segm.data, candidates, slices) > 1]
+        to_deblend = candidates[splittable(convolved, segm.data, candidates, slices, n_pixels=config.min_pixels,
+                                           n_levels=config.deblend_levels)]
         if len(to_deblend):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # photutils' warnings about unsplittable sources

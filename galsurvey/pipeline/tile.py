@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..cluster import trim_heap
 from ..cutouts import find_sources
 from ..detect.tiles import Tile
 from ..errors import GalSurveyError
@@ -104,6 +105,13 @@ def process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     TileError
         If the tile holds more sources than ``run.max_sources_per_tile``.
     """
+    try:
+        return _process_tile(tile, inputs)
+    finally:
+        trim_heap()  # the tile's arrays are freed by now (unless an exception's traceback still holds them)
+
+
+def _process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     cfg = inputs.config
     t = {"start": time.perf_counter()}
     data, bad, map_rms = read_tile(tile, inputs)

@@ -4,10 +4,19 @@ import warnings
 
 import numpy as np
 from astropy.stats import sigma_clipped_stats
+from scipy import ndimage
 
 from galsurvey.config import DetectionConfig, PipelineConfig
 from galsurvey.conventions import STAMP_CENTER
-from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, peak_counts, windowed_centroids
+from galsurvey.detect.segment import (
+    _clipped_median_std,
+    background_maps,
+    detect,
+    peak_counts,
+    smooth,
+    splittable,
+    windowed_centroids,
+)
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.sim.stamps import render_stamp
 
@@ -30,6 +39,21 @@ def test_windowed_centroid_of_a_gaussian():
     image = np.exp(-0.5 * ((xx - 30.3) ** 2 + (yy - 33.8) ** 2) / 2.0**2)
     x, y = windowed_centroids(image, np.array([31.0]), np.array([33.0]), np.array([2.0]))
     assert abs(x[0] - 30.3) < 1e-3 and abs(y[0] - 33.8) < 1e-3
+
+
+def test_windowed_centroid_depends_only_on_its_own_source():
+    """A source's windowed centroid is the same alone as beside a far larger one (each reads its own patch), and
+    within 1e-4 px of one iterated the full 16 times."""
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[:96, :96]
+    image = (np.exp(-0.5 * ((xx - 20.4) ** 2 + (yy - 22.7) ** 2) / 1.5**2)
+             + 3 * np.exp(-0.5 * ((xx - 65.2) ** 2 + (yy - 60.1) ** 2) / 7.0**2) + rng.normal(0, 0.01, xx.shape))
+    alone = windowed_centroids(image, np.array([21.0]), np.array([22.0]), np.array([1.5]))
+    both = windowed_centroids(image, np.array([21.0, 64.0]), np.array([22.0, 61.0]), np.array([1.5, 8.0]))
+    assert (both[0][0], both[1][0]) == (alone[0][0], alone[1][0])
+    full = windowed_centroids(image, np.array([21.0, 64.0]), np.array([22.0, 61.0]), np.array([1.5, 8.0]),
+                              tolerance_px=0.0)
+    np.testing.assert_allclose(np.concatenate(both), np.concatenate(full), atol=1e-4)
 
 
 def test_detect_finds_a_rendered_galaxy_where_it_is():
@@ -64,6 +88,42 @@ def test_only_segments_with_several_peaks_are_given_to_the_deblender():
     lone = np.exp(-((xx - 65) ** 2 + (yy - 20) ** 2) / 8.0)
     image = (blobs + lone).astype(np.float32)
     segm = np.where(blobs > 0.05, 1, 0) + np.where(lone > 0.05, 2, 0)
-    assert peak_counts(image, segm, 2)[1:].tolist() == [2, 1]
+    slices = ndimage.find_objects(segm)
+    assert peak_counts(image, segm, np.array([1, 2]), slices).tolist() == [2, 1]
     image[20, 57] = 5.0  # just outside segment 2, brighter than its peak
-    assert segm[20, 57] == 0 and peak_counts(image, segm, 2)[2] == 1
+    assert segm[20, 57] == 0 and peak_counts(image, segm, np.array([2]), slices)[0] == 1
+
+
+def test_splittable_segments_are_those_photutils_deblends(monkeypatch):
+    """splittable is exact: on noisy segments with several local maxima (pairs of blobs at several separations,
+    lone blobs with noise bumps, three noise levels) photutils' deblend_sources without a contrast criterion
+    splits a segment exactly where splittable says it can, also when it labels the levels one at a time."""
+    from photutils.segmentation import deblend_sources, detect_sources
+
+    from galsurvey.detect import segment
+
+    can, one_by_one, split = [], [], []
+    for noise in (0.08, 0.15, 0.25):
+        rng = np.random.default_rng(12)
+        yy, xx = np.mgrid[:120, :600]
+        image = np.zeros(xx.shape)
+        for k, separation in enumerate([0, 0, 3, 4, 5, 6, 8, 10, 14, 0, 5, 9]):
+            cx, cy = 25 + 48 * k, 60
+            image += 2.0 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 18.0)
+            image += rng.uniform(0.2, 2.0) * np.exp(-((xx - cx - separation) ** 2 + (yy - cy - 2) ** 2) / 12.0)
+        image = smooth((image + rng.normal(0, noise, image.shape)).astype(np.float32), 3.0)
+        segm = detect_sources(image, noise, n_pixels=10)
+        slices = ndimage.find_objects(segm.data)
+        labels = segm.labels[peak_counts(image, segm.data, segm.labels, slices) > 1]
+        can += splittable(image, segm.data, labels, slices, n_pixels=10, n_levels=32).tolist()
+        with monkeypatch.context() as patched:
+            patched.setattr(segment, "MAX_STACKED_PIXELS", 1)
+            one_by_one += splittable(image, segm.data, labels, slices, n_pixels=10, n_levels=32).tolist()
+        for label in labels:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                one = deblend_sources(image, segm, n_pixels=10, labels=[label], n_levels=32, contrast=0.0,
+                                      progress_bar=False)
+            split.append(one.n_labels > segm.n_labels)
+    assert len(can) >= 8 and 0 < sum(split) < len(split)
+    assert can == split == one_by_one
