@@ -20,34 +20,15 @@ import itertools
 import json
 import shutil
 import tempfile
-import threading
-import time
 from pathlib import Path
 from unittest import mock
 
-import psutil
-from common import machine
+from common import PeakRSS, machine
 
 from galsurvey import infer
 from galsurvey.config import PipelineConfig, RunConfig
 from galsurvey.pipeline import driver, tile
 from galsurvey.pipeline.inputs import prepare_inputs
-
-
-class _Peak:
-    """The largest RSS of this process since the last ``reset()``, sampled every 10 ms."""
-
-    def __init__(self):
-        self.value, self._me = 0, psutil.Process()
-        threading.Thread(target=self._run, daemon=True).start()
-
-    def _run(self):
-        while True:
-            self.value = max(self.value, self._me.memory_info().rss)
-            time.sleep(0.01)
-
-    def reset(self):
-        self.value = 0
 
 
 def main() -> None:
@@ -61,7 +42,6 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads, as a worker of that many threads")
     parser.add_argument("--without-refine", action="store_true", help="run.refine off (the CNN alone)")
     args = parser.parse_args()
-    peak = _Peak()
     print(json.dumps({"machine": machine(), "tiles": args.tiles, "refine": not args.without_refine}))
     with tempfile.TemporaryDirectory() as scratch:
         for repeat in range(args.repeat):
@@ -74,16 +54,16 @@ def main() -> None:
                 driver._new_stores(out, inputs)
                 tiles = driver._tiles_of(inputs)
                 seconds: dict[str, float] = {}
-                peak.reset()
                 with mock.patch.object(infer, "FORWARD_BATCH", forward), \
                         mock.patch.object(tile, "trim_heap", tile.trim_heap if trim == "on" else lambda: None), \
-                        mock.patch.object(tile, "_worker_threads", lambda: args.threads):
+                        mock.patch.object(tile, "_worker_threads", lambda: args.threads), PeakRSS(0.01) as peak:
                     for index in args.tiles:
                         for stage, s in tile.process_tile(tiles[index], inputs).seconds.items():
                             seconds[stage] = seconds.get(stage, 0.0) + s
                 print(json.dumps({"repeat": repeat, "forward_batch": forward, "trim": trim,
                                   "seconds": {k: round(v, 2) for k, v in seconds.items()},
-                                  "peak_rss_gib": round(peak.value / 2**30, 2)}), flush=True)
+                                  "peak_rss_gib": round(peak.peak_gib, 2)}), flush=True)
+
 
 if __name__ == "__main__":
     main()
