@@ -21,7 +21,6 @@ def test_job_script_for_a_batch_cluster(tmp_path):
         assert line in script, script
 
 
-
 _WORKER_ENV = """
 import os
 from galsurvey.cluster import connect

@@ -180,10 +180,11 @@ def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: n
     if len(x) == 0:
         return xw, yw
     halves = np.ceil(WINDOW_EXTENT_SIGMA * sigma + max_shift_px).astype(int) + 1
-    padded = np.pad(image, int(halves.max()))
+    pad = int(halves.max())
+    padded = np.pad(image, pad)
     for half in np.unique(halves):
         rows = np.flatnonzero(halves == half)
-        xw[rows], yw[rows] = _windowed_centroids(padded, int(halves.max()), xw[rows], yw[rows], sigma[rows], half,
+        xw[rows], yw[rows] = _windowed_centroids(padded, pad, xw[rows], yw[rows], sigma[rows], half,
                                                  iterations, max_shift_px, tolerance_px)
     return xw, yw
 
@@ -252,7 +253,8 @@ def splittable(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slic
     stacked[1] = True  # 8-connected within a level only
     out = np.zeros(len(labels), bool)
     for i, label in enumerate(labels):
-        data, inside = convolved[slices[label - 1]], segm[slices[label - 1]] == label
+        box = slices[label - 1]
+        data, inside = convolved[box], segm[box] == label
         lo, hi = np.nanmin(data[inside]), np.nanmax(data[inside])
         if lo == hi:
             continue
