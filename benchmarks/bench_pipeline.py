@@ -7,7 +7,8 @@ Run from the repository root; mosaics are simulated under --workdir once and reu
 For each mosaic side in --sizes: a CANDELS-like mosaic with a weight map (seed = side), then
 ``galsurvey run`` with the baseline off on a local cluster of --workers processes. Wall time
 is end to end (cluster start, every tile, the report), peak memory the largest sum of the
-RSS of the run and all its children (sampled every 0.2 s). Then the --speedup-size mosaic
+RSS of the run and all its children (sampled every 0.2 s; this benchmark's own process is not counted,
+since 2026-12-17: it was, ~0.1–0.2 GiB, before). Then the --speedup-size mosaic
 with one worker, the --baseline-size mosaic with ``--baseline all``, and the CNN's accuracy
 on the isolated galaxies of the 16384² mosaic against the stamp-level test set
 (docs/results/sersic/metrics.json). Not a test: CI never runs it.
@@ -24,7 +25,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
-from common import PeakRSS, machine
+from common import PeakRSS, machine, run_command
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,10 +51,8 @@ def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: 
         config = out.with_name(out.name + "-cnn.yaml")
         config.write_text(dump_config(PipelineConfig(run=RunConfig(refine=False))))
         command += ["--config", str(config)]
-    with PeakRSS() as mem:
-        t0 = time.perf_counter()
-        subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-        seconds = time.perf_counter() - t0
+    with PeakRSS(count_self=False) as mem:
+        seconds, printed = run_command(command)
     manifest = json.loads((out / "manifest.json").read_text())
     stages: dict[str, float] = {}
     for entry in manifest["completed"].values():
@@ -63,8 +62,8 @@ def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: 
     return {"side": int(path.stem.removeprefix("mosaic")), "workers": workers, "baseline": baseline,
             "refine": refine, "objects": n,
             "tiles": manifest["n_tiles"], "seconds": round(seconds, 1), "objects_per_s": round(n / seconds, 1),
-            "peak_rss_gib": round(mem.peak_gib, 2), "rss_at_peak_gib": mem.at_peak,
-            "task_seconds": {k: round(v, 1) for k, v in stages.items()}}
+            "peak_rss_gib": round(mem.peak_gib, 2), "rss_at_peak_gib": mem.at_peak, "peak_s": mem.peak_s,
+            "printed": printed, "task_seconds": {k: round(v, 1) for k, v in stages.items()}}
 
 
 def accuracy(path: Path, out: Path) -> dict:

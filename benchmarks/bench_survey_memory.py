@@ -7,8 +7,9 @@ The fields are copies of one simulated 16384² mosaic (bench_pipeline.py's, seed
 map, each moved to its own patch of sky (CRVAL1 shifted by 2° per field: no overlaps, so every object
 is kept), written once under --workdir. For each count a survey YAML lists the first fields and
 ``galsurvey run`` runs it with the default pipeline on --workers local workers, baseline off; the peak is
-the largest sum of the RSS of the run and all its children (sampled every 0.2 s), with the wall time
-and the number of objects. Not a test: CI never runs it.
+the largest sum of the RSS of the run and all its children (sampled every 0.2 s; not this benchmark's own
+process since 2026-12-17, ~0.1–0.2 GiB), when it was (and what the run printed when: tiles, survey
+catalog, HATS), with the wall time and the number of objects. Not a test: CI never runs it.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -25,7 +25,7 @@ import numpy as np
 import yaml
 from astropy.io import fits
 from bench_pipeline import mosaic
-from common import PeakRSS, machine
+from common import PeakRSS, machine, run_command
 
 #: Sky offset between the fields (degrees of RA): far more than a 16384² field's 16.4′.
 FIELD_STEP_DEG = 2.0
@@ -56,10 +56,8 @@ def run_survey(workdir: Path, fields: list[dict], workers: int) -> dict:
     shutil.rmtree(out, ignore_errors=True)
     command = [sys.executable, "-m", "galsurvey.cli", "run", str(survey), "-o", str(out), "--workers", str(workers),
                "--baseline", "none", "--quiet"]
-    with PeakRSS() as mem:
-        t0 = time.perf_counter()
-        subprocess.run(command, check=True, stdout=subprocess.DEVNULL)
-        seconds = time.perf_counter() - t0
+    with PeakRSS(count_self=False) as mem:
+        seconds, printed = run_command(command)
     import pyarrow.parquet as pq
 
     n = pq.ParquetDataset(out / "catalog.parquet").read(columns=["object_id"]).num_rows
@@ -67,7 +65,7 @@ def run_survey(workdir: Path, fields: list[dict], workers: int) -> dict:
         shutil.rmtree(cutouts)
     return {"fields": len(fields), "objects": n, "seconds": round(seconds, 1),
             "objects_per_s": round(n / seconds, 1), "peak_rss_gib": round(mem.peak_gib, 2),
-            "rss_at_peak_gib": mem.at_peak}
+            "rss_at_peak_gib": mem.at_peak, "peak_s": mem.peak_s, "printed": printed}
 
 
 def main() -> None:

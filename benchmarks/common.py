@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+import subprocess
 import threading
 import time
 
@@ -16,19 +17,21 @@ class PeakRSS:
     """Samples the RSS of this process tree (itself and all children) in a thread; ``peak_gib`` after ``stop()``.
 
     The sum of RSS counts shared pages once per process, so it is an upper bound. ``at_peak`` says where the
-    peak sat: GiB per process, keyed by its role (the benchmark itself, a Dask nanny or worker, or the command).
+    peak sat: GiB per process, keyed by its role (the benchmark itself, a Dask nanny or worker, or the command);
+    ``peak_s`` when, in seconds from the start. ``count_self=False`` leaves this process out (a benchmark that
+    runs a command: the command's peak alone).
     """
 
-    def __init__(self, interval: float = 0.2):
-        self.interval, self.peak, self.at_peak = interval, 0, {}
+    def __init__(self, interval: float = 0.2, *, count_self: bool = True):
+        self.interval, self.count_self, self.peak, self.at_peak, self.peak_s = interval, count_self, 0, {}, 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self):
-        me = psutil.Process()
+        me, start = psutil.Process(), time.perf_counter()
         while not self._stop.is_set():
             sizes = {}
-            for p in [me, *me.children(recursive=True)]:
+            for p in [me, *me.children(recursive=True)] if self.count_self else me.children(recursive=True):
                 try:
                     sizes[f"{_role(p, me)} {p.pid}"] = p.memory_info().rss
                 except psutil.Error:
@@ -37,6 +40,7 @@ class PeakRSS:
             if total > self.peak:
                 self.peak = total
                 self.at_peak = {name: round(rss / 2**30, 2) for name, rss in sizes.items()}
+                self.peak_s = round(time.perf_counter() - start, 1)
             time.sleep(self.interval)
 
     def __enter__(self):
@@ -50,6 +54,19 @@ class PeakRSS:
     @property
     def peak_gib(self) -> float:
         return self.peak / 2**30
+
+
+def run_command(command: list[str]) -> tuple[float, list]:
+    """Run ``command``; its wall seconds and what it printed, each line with the second it came (to place a
+    :class:`PeakRSS` peak among a run's steps: tiles, survey catalog, HATS)."""
+    printed = []
+    t0 = time.perf_counter()
+    with subprocess.Popen(command, stdout=subprocess.PIPE, text=True) as process:
+        for line in process.stdout:
+            printed.append([round(time.perf_counter() - t0, 1), line.strip()])
+    if process.returncode:
+        raise subprocess.CalledProcessError(process.returncode, command)
+    return time.perf_counter() - t0, printed
 
 
 def _role(process: psutil.Process, me: psutil.Process) -> str:

@@ -21,7 +21,7 @@ import dask
 from .config import ClusterConfig
 from .errors import InputError
 
-__all__ = ["BATCH_SYSTEMS", "WORKER_ENVIRON", "batch_cluster", "connect", "job_script", "trim_heap"]
+__all__ = ["BATCH_SYSTEMS", "WORKER_ENVIRON", "batch_cluster", "connect", "job_script", "local_workers", "trim_heap"]
 
 BATCH_SYSTEMS = ("slurm", "pbs")
 #: Seconds to wait for the first worker of a batch cluster or an existing scheduler.
@@ -116,6 +116,11 @@ def job_script(kind: str, config: ClusterConfig) -> str:
         cluster.close()
 
 
+def local_workers(workers: int | None = None) -> int:
+    """Worker processes of a local cluster: ``workers``, or one per core this process may use."""
+    return workers or len(os.sched_getaffinity(0))
+
+
 @contextlib.contextmanager
 def connect(*, scheduler: str | None = None, cluster: str | None = None, workers: int | None = None,
             config: ClusterConfig | None = None, echo=print):
@@ -169,7 +174,7 @@ def connect(*, scheduler: str | None = None, cluster: str | None = None, workers
             client.wait_for_workers(1, timeout=WORKER_TIMEOUT_S)
             yield client
         return
-    n = workers or len(os.sched_getaffinity(0))
+    n = local_workers(workers)
     with dask.config.set(WORKER_ENVIRON), \
             LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0") as local, \
             Client(local) as client:

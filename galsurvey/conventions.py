@@ -27,6 +27,7 @@ import numpy as np
 from scipy.special import gammainc, gammaincinv
 
 __all__ = [
+    "ASINH_SCALE",
     "CLASSES",
     "SERSIC_PARAMETERS",
     "STAMP_CENTER",
@@ -48,6 +49,9 @@ __all__ = [
 
 STAMP_SIZE = 128
 STAMP_CENTER = STAMP_SIZE // 2
+#: Softening of the networks' input stretch ``asinh(image / ASINH_SCALE)``, e-/s per pixel (about twice the
+#: CANDELS-Wide rms); the condition vector gives the noise against it (galsurvey.nets.conditions).
+ASINH_SCALE = 0.01
 
 #: The single-Sérsic parameters every table and method reports, in this order.
 SERSIC_PARAMETERS = ("mag", "re", "n", "q", "pa")

@@ -79,8 +79,11 @@ def find_sources(data, bad, map_rms, origin: tuple[int, int], mosaic_shape: tupl
     rx0, ry0 = origin
     bkg, bkg_rms = background_maps(data, bad, origin, detection)
     rms = map_rms if map_rms is not None else bkg_rms
+    del bkg_rms  # (a tile holds a dozen arrays of the read region's size: each one freed as soon as used)
     bad |= ~np.isfinite(rms)
-    image = np.where(bad, np.nan, data - bkg).astype(np.float32)
+    image = np.subtract(data, bkg, dtype=np.float32)
+    del bkg
+    image[bad] = 0.0  # what detect() reads; extract_cutouts() makes them NaN in the stamps
 
     def keep(x, y):
         inside = np.isfinite(x) & np.isfinite(y)
@@ -112,7 +115,7 @@ def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segment
     Parameters
     ----------
     image : (H, W) float32 array, e-/s
-        Background-subtracted read region, NaN where bad.
+        Background-subtracted read region; bad pixels may hold anything (NaN in the stamps).
     rms : (H, W) float32 array, e-/s
         Background rms of each pixel (the stamps' noise maps).
     bad : (H, W) bool array

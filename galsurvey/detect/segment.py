@@ -61,10 +61,13 @@ def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
     h, w = data.shape
     nby, nbx = -(-h // box), -(-w // box)
     padded = np.full((nby * box, nbx * box), np.nan, np.float32)
-    padded[:h, :w] = np.where(bad, np.nan, data)
+    padded[:h, :w] = data
+    padded[:h, :w][bad] = np.nan
     boxes = padded.reshape(nby, box, nbx, box).transpose(0, 2, 1, 3).reshape(nby, nbx, box * box)
+    del padded
     # Every BOX_SAMPLING-th pixel of a box is plenty for its median and rms, at a quarter of the cost.
     level, rms, count = _clipped_median_std(boxes[..., ::BOX_SAMPLING])
+    del boxes
     level[count < MIN_BOX_COVERAGE * box * box / BOX_SAMPLING] = np.nan
     good = np.isfinite(level) & np.isfinite(rms)
     if not good.any():
@@ -343,14 +346,17 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     from photutils.segmentation import SourceCatalog, deblend_sources, detect_sources
 
     empty = Detections(np.zeros(image.shape, np.int32), {})
-    clean = np.where(bad, 0.0, image).astype(np.float32)
     if bad.all():
         return empty
+    # Zero at the bad pixels; the image itself when they are already (it is only read).
+    zeroed = image.dtype == np.float32 and not image[bad].any()
+    clean = image if zeroed else np.where(bad, 0.0, image).astype(np.float32)
     convolved = smooth(clean, config.kernel_fwhm_px)
     threshold = np.where(bad, np.inf, config.threshold_sigma * rms)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # photutils: "no sources found"
         segm = detect_sources(convolved, threshold, n_pixels=config.min_pixels, mask=bad)
+    del threshold
     if segm is None:
         return empty
     too_big = np.zeros(segm.max_label + 1, bool)
@@ -384,12 +390,16 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     x, y = windowed_centroids(clean, mx, my, np.clip(size, 1.0, 8.0))
     chosen = np.ones(len(labels), bool) if keep is None else np.asarray(keep(x, y), bool)
     if not chosen.any():
-        return Detections(segm.data.astype(np.int32), {})
-    error = rms if not exposure_time_s else np.sqrt(rms**2 + np.clip(clean, 0, None) / exposure_time_s)
+        return Detections(segm.data.astype(np.int32, copy=False), {})
+    error = np.asarray(rms, np.float32)
+    if exposure_time_s:  # sqrt(rms² + source / t), in place
+        error = np.clip(clean, 0, None)
+        error /= exposure_time_s
+        error += rms**2
+        np.sqrt(error, out=error)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Kron apertures of edge sources
-        cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error.astype(np.float32),
-                            mask=bad)[np.flatnonzero(chosen)]
+        cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error, mask=bad)[np.flatnonzero(chosen)]
         table = {
             "label": np.atleast_1d(np.asarray(cat.label)),
             "x": x[chosen],
@@ -409,4 +419,4 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     table["too_big_to_deblend"] = lab_big[kept]
     boxes = _bbox_of_labels(segm.data)
     table["bbox"] = [boxes[int(k)] for k in kept]
-    return Detections(segm.data.astype(np.int32), table)
+    return Detections(segm.data.astype(np.int32, copy=False), table)

@@ -7,6 +7,9 @@ and cone searches and cross-matches read only the pixels they need. It is made w
 cluster; its columns keep their units, descriptions and UCDs (the Parquet field metadata of the
 parts), and its ``hats.properties`` names galsurvey, the schema version and the models.
 
+hats-import gathers all the rows of a HEALPix pixel in one task, so the memory of a worker grows with
+the rows a pixel may hold (:data:`PIXEL_THRESHOLD`), not with the size of the survey.
+
 The libraries are the optional extra ``galsurvey[hats]``. With it installed ``galsurvey run``
 writes ``catalog.hats/`` after the tiles; ``galsurvey catalog hats OUTDIR`` converts an existing
 run.
@@ -28,8 +31,10 @@ __all__ = ["HATS_DIR", "hats_available", "write_hats"]
 HATS_DIR = "catalog.hats"
 #: The HATS catalog's name (``obs_collection`` in its hats.properties).
 CATALOG_NAME = "galsurvey"
-#: Most rows in one HEALPix pixel of the catalog before hats-import splits it.
-PIXEL_THRESHOLD = 1_000_000
+#: Most rows in one HEALPix pixel of the catalog before hats-import splits it. The task that writes a pixel
+#: holds all its rows: ~0.9 GiB for 135,000 rows of the catalog, so 50,000 keep a worker near a third of
+#: that whatever the survey's size (hats-import's default, 1,000,000, would need ~7 GiB).
+PIXEL_THRESHOLD = 50_000
 
 
 def hats_available() -> bool:

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..conventions import ASINH_SCALE
 from ..psf_image import psf_fwhm_arcsec
-from .targets import ASINH_SCALE
 
 __all__ = ["N_CONDITIONS", "bin_index", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_table",
            "signal_magnitude", "stamp_vectors"]

@@ -11,17 +11,24 @@ class probabilities). :class:`ModelSet` is what ``measure`` and ``run`` use.
 from __future__ import annotations
 
 import functools
-import json
 import os
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..errors import InputError
 from .architectures import build_network, is_conditioned
+from .cards import (
+    SHIPPED_BULGE_DISK_MODEL,
+    SHIPPED_MODEL,
+    SHIPPED_MODELS,
+    ModelCards,
+    check_stamps,
+    read_card,
+    shipped_model_dir,
+    task_name,
+)
 from .conditions import cell_sigma_scale, psf_table, stamp_vectors
 from .device import autocast, bf16_available, float32_state
 from .domain import TrainingDomain
@@ -29,28 +36,6 @@ from .targets import TASKS, Task, class_probabilities, preprocess
 
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "Conditions", "ModelSet", "Predictor",
            "shipped_model_dir"]
-
-#: Name of the default shipped model (a directory under galsurvey/nets/weights/): the one-pass ``survey`` model,
-#: told each stamp's noise and PSF and trained on pipeline cutouts across depths and PSFs (docs/results.md). The
-#: older two-model set (galsurvey 0.1, one depth and PSF) is ``"sersic"`` with :data:`SHIPPED_BULGE_DISK_MODEL`.
-SHIPPED_MODEL = "survey"
-#: The shipped models, by the name ``Predictor.load`` and ``--model`` accept.
-SHIPPED_MODELS = ("sersic", "bulge_disk", "survey")
-#: Name of the shipped bulge + disk model with the star / sersic / bulge_disk class head.
-SHIPPED_BULGE_DISK_MODEL = "bulge_disk"
-
-
-def shipped_model_dir(name: str = SHIPPED_MODEL) -> Path:
-    """Directory of a model shipped with the package.
-
-    Parameters
-    ----------
-    name : str
-        One of :data:`SHIPPED_MODELS`: ``"survey"`` (:data:`SHIPPED_MODEL`), ``"sersic"`` or ``"bulge_disk"``
-        (:data:`SHIPPED_BULGE_DISK_MODEL`).
-    """
-    return Path(str(resources.files("galsurvey.nets") / "weights" / name))
-
 
 @dataclass
 class Predictor:
@@ -72,7 +57,7 @@ class Predictor:
     @property
     def task(self) -> Task:
         """The card's task; cards of galsurvey 0.1 describe the single-Sérsic task in prose."""
-        return TASKS.get(self.card.get("task"), TASKS["sersic"])
+        return TASKS[task_name(self.card)]
 
     @classmethod
     def load(cls, model_dir: str | os.PathLike | None = None, *, bf16: bool | None = None) -> Predictor:
@@ -91,20 +76,9 @@ class Predictor:
         InputError
             If the directory holds no model, or its weights do not match the card's sha256.
         """
-        from ..io.outputs import sha256_file
-
-        if model_dir is None or (str(model_dir) in SHIPPED_MODELS and not Path(model_dir).exists()):
-            model_dir = shipped_model_dir(SHIPPED_MODEL if model_dir is None else str(model_dir))
-        model_dir = Path(model_dir)
-        card_path = model_dir / "model_card.json"
-        if not card_path.exists():
-            raise InputError(f"{model_dir} holds no model_card.json; give a directory made by 'galsurvey train'")
-        card = json.loads(card_path.read_text())
-        weights = model_dir / card["weights"]
-        if sha256_file(weights) != card["sha256"]:
-            raise InputError(f"{weights} does not match the sha256 of its model card; the file is damaged")
+        model_dir, card = read_card(model_dir)
         net = build_network(card["architecture"], **card.get("architecture_kwargs", {}))
-        state = torch.load(weights, weights_only=True)
+        state = torch.load(model_dir / card["weights"], weights_only=True)
         net.load_state_dict(float32_state(state))
         net.eval()
         net = net.to(memory_format=torch.channels_last)
@@ -132,14 +106,7 @@ class Predictor:
         ------
         InputError
         """
-        s = self.stamp_size
-        if len(shape) != 3 or shape[1:] != (s, s):
-            raise InputError(f"stamps of shape {tuple(shape[1:]) if len(shape) == 3 else tuple(shape)} do not match "
-                             f"the model's {s}x{s}; cut {s}x{s} stamps centred on the sources")
-        if pixel_scale_arcsec is not None and not np.isclose(pixel_scale_arcsec, self.pixel_scale_arcsec,
-                                                             rtol=1e-3):
-            raise InputError(f"pixel scale {pixel_scale_arcsec:.4g}″ does not match the model's "
-                             f"{self.pixel_scale_arcsec}″; resample the images or train a model for this scale")
+        check_stamps(self.card, shape, pixel_scale_arcsec)
 
     @torch.inference_mode()
     def predict(self, images, *, pixel_scale_arcsec: float | None = None, batch_size: int = 512,
@@ -286,14 +253,9 @@ class ModelSet:
 
         Parameters
         ----------
-        sersic_dir : path-like, optional
-            A one-pass (``survey``) model, or a single-Sérsic model: a directory or a shipped model's name
-            (default: :data:`SHIPPED_MODEL`; with ``bulge_disk_dir`` alone, the shipped single-Sérsic
-            ``"sersic"``).
-        bulge_disk_dir : path-like, optional
-            With a single-Sérsic model: a bulge + disk model with its class head (default: the shipped
-            :data:`SHIPPED_BULGE_DISK_MODEL`).
-            Not with a one-pass model.
+        sersic_dir, bulge_disk_dir : path-like, optional
+            The models, as :meth:`ModelCards.load <galsurvey.nets.cards.ModelCards.load>` takes them (which
+            checks that they go together).
         bf16 : bool, optional
             Run under bf16 autocast (default: where the CPU has bf16 matrix units).
 
@@ -302,93 +264,43 @@ class ModelSet:
         InputError
             If a directory holds no model, the wrong task, or damaged weights.
         """
-        if sersic_dir is None and bulge_disk_dir is not None:
-            sersic_dir = "sersic"  # a bulge + disk model goes with a single-Sérsic one
-        first = Predictor.load(sersic_dir, bf16=bf16)
-        if first.task.name == "survey":
-            if bulge_disk_dir is not None:
-                raise InputError("the model given with sersic_dir is a one-pass survey model that also measures "
-                                 "bulge + disk and the class; drop bulge_disk_dir, or give a single-Sérsic model "
-                                 "with sersic_dir", arguments=("bulge_disk_dir",))
-            return cls(first)
-        bulge_disk = Predictor.load(bulge_disk_dir if bulge_disk_dir is not None
-                                    else shipped_model_dir(SHIPPED_BULGE_DISK_MODEL), bf16=bf16)
-        for predictor, name, argument in ((first, "sersic", "sersic_dir"),
-                                          (bulge_disk, "bulge_disk", "bulge_disk_dir")):
-            if predictor.task.name != name:
-                raise InputError(f"the model given with {argument} is a {predictor.task.name} model; "
-                                 f"give a {name} model", arguments=(argument,))
-        if not np.isclose(first.pixel_scale_arcsec, bulge_disk.pixel_scale_arcsec) or \
-                first.stamp_size != bulge_disk.stamp_size:
-            raise InputError("the single-Sérsic and bulge + disk models were trained for different stamps; "
-                             "give models trained on the same instrument")
-        return cls(first, bulge_disk)
+        cards = ModelCards.load(sersic_dir, bulge_disk_dir)
+        return cls(*(Predictor.load(d, bf16=bf16) for d in cards.dirs))
 
     @property
     def predictors(self) -> tuple[Predictor, ...]:
         """The networks of the set (one for a one-pass model set)."""
         return (self.sersic,) if self.bulge_disk is None else (self.sersic, self.bulge_disk)
 
+    @functools.cached_property
+    def model_cards(self) -> ModelCards:
+        """The set's cards, and the checks they make (:class:`~galsurvey.nets.cards.ModelCards`)."""
+        return ModelCards(*(p.card for p in self.predictors))
+
     def provenance(self) -> dict:
-        """Names and sha256 of the networks, as catalogs and measure tables record them (``bd_model`` is the
-        one-pass model itself when there is one)."""
-        bd = self.predictors[-1].card
-        return {"model": self.sersic.card["name"], "model_sha256": self.sersic.card["sha256"],
-                "bd_model": bd["name"], "bd_model_sha256": bd["sha256"]}
+        """Names and sha256 of the networks, as catalogs and measure tables record them
+        (:meth:`ModelCards.provenance <galsurvey.nets.cards.ModelCards.provenance>`)."""
+        return self.model_cards.provenance()
 
     @property
     def cards(self) -> dict:
         """The model cards, by task name."""
         return {p.task.name: p.card for p in self.predictors}
 
-    @functools.cached_property
+    @property
     def domain(self) -> TrainingDomain:
         """Where the models were trained: the intersection of their cards' domains."""
-        domains = [TrainingDomain.from_card(p.card) for p in self.predictors]
-        return functools.reduce(TrainingDomain.intersection, domains)
+        return self.model_cards.domain
 
     def check_domain(self, psf, pixel_scale_arcsec: float, background_rms=(), *, force: bool = False) -> None:
-        """Refuse an input wholly outside the models' training domain (its PSF, or the typical noise of its
-        stamps, far from what they were trained on), unless ``force``.
-
-        Parameters
-        ----------
-        psf : (P, P) or (F, P, P) float array
-            The PSF in force, or one per field (then their median FWHM is judged).
-        pixel_scale_arcsec : float
-        background_rms : (N,) float array, optional
-            The stamps' background rms per pixel, e-/s, where known.
-        force : bool
-            Measure anyway (every stamp is then flagged out of the domain).
-
-        Raises
-        ------
-        InputError
-            Saying what lies outside, and what to do.
-        """
-        fwhm = float(np.median(psf_table(psf, pixel_scale_arcsec)[0]))
-        reason = self.domain.refusal(background_rms, fwhm)
-        if reason is not None and not force:
-            survey = "" if self.sersic.task.name == "survey" else "use the survey model (model 'survey'), "
-            raise InputError(f"{reason}; {survey}train models for these data (galsurvey train) or pass "
-                             f"force_domain to measure anyway, every object flagged", arguments=("force_domain",))
+        """Refuse an input wholly outside the models' training domain, unless ``force``
+        (:meth:`ModelCards.check_domain <galsurvey.nets.cards.ModelCards.check_domain>`)."""
+        self.model_cards.check_domain(psf, pixel_scale_arcsec, background_rms, force=force)
 
     def check_stamps(self, shape, pixel_scale_arcsec) -> None:
-        """Refuse stamps the models were not trained for (see :meth:`Predictor.check_stamps`).
-
-        Parameters
-        ----------
-        shape : tuple of int
-            Shape of the stamps array, (N, S, S).
-        pixel_scale_arcsec : float or None
-            Pixel scale of the stamps, arcsec/pixel (None: not checked).
-
-        Raises
-        ------
-        InputError
-            If the stamp size or pixel scale differ from the models'.
-        """
-        self.sersic.check_stamps(shape, pixel_scale_arcsec)
+        """Refuse stamps the models were not trained for
+        (:meth:`ModelCards.check_stamps <galsurvey.nets.cards.ModelCards.check_stamps>`)."""
+        self.model_cards.check_stamps(shape, pixel_scale_arcsec)
 
     @torch.inference_mode()
     def predict(self, images, *, pixel_scale_arcsec: float | None = None, batch_size: int = 512,

@@ -34,13 +34,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..conventions import CLASSES, SERSIC_PARAMETERS
+from ..conventions import ASINH_SCALE, CLASSES, SERSIC_PARAMETERS
 
 __all__ = ["ASINH_SCALE", "CLASSES", "PARAMETERS", "N_TARGETS", "TASKS", "Task", "class_probabilities", "decode",
            "decode_bulge_disk", "encode", "encode_bulge_disk", "encode_sersic", "preprocess"]
-
-#: Softening of the input stretch, e-/s per pixel (about twice the CANDELS-Wide rms).
-ASINH_SCALE = 0.01
 
 PARAMETERS = SERSIC_PARAMETERS
 N_TARGETS = 6

@@ -24,7 +24,16 @@ Output directory::
 
 from .driver import EXIT_INCOMPLETE, RunResult, run
 from .inputs import RunInputs, prepare_inputs
-from .tile import TileError, TileSummary, process_tile
 
 __all__ = ["EXIT_INCOMPLETE", "RunInputs", "RunResult", "TileError", "TileSummary", "prepare_inputs", "process_tile",
            "run"]
+
+
+def __getattr__(name: str):
+    # The tile task's names, imported on first use: they bring torch and the detection libraries, which the
+    # driver of a run does not need.
+    if name in ("TileError", "TileSummary", "process_tile"):
+        from . import tile
+
+        return getattr(tile, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

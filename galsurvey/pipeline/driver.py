@@ -14,7 +14,7 @@ from pathlib import Path
 
 from distributed import as_completed
 
-from ..cluster import connect
+from ..cluster import connect, local_workers
 from ..config import PipelineConfig, load_config
 from ..detect.tiles import Tile, make_tiles
 from ..errors import InputError, OutputExistsError
@@ -25,13 +25,15 @@ from ..io.outputs import sha256_file
 from ..progress import Progress
 from ..report import write_report
 from .inputs import RunInputs, prepare_inputs
-from .tile import process_tile
 
 __all__ = ["EXIT_INCOMPLETE", "RunResult", "run"]
 
 #: Exit status of a run that finished with some tiles failed (rerun with --resume).
 EXIT_INCOMPLETE = 3
 RUN_FORMAT = "galsurvey.run"
+#: Seconds between two writes of a mosaic's manifest.json while its tiles finish (and once at the end): a
+#: manifest of 10,000 tiles takes ~0.5 s to write. A run killed in between redoes those tiles on --resume.
+MANIFEST_INTERVAL_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -230,8 +232,11 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     skipped = len(tiles) - len(todo)
     with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster, echo=echo) as client:
         _run_tiles(client, [TileJob(inputs, todo, manifest, outdir)], progress)
-        if not manifest["failed"] and config.run.hats and hats_available():
+        hats = not manifest["failed"] and config.run.hats and hats_available()
+        if hats and not own_cluster(scheduler, cluster):
             echo(f"wrote {write_hats(outdir, client=client)}")
+    if hats and own_cluster(scheduler, cluster):
+        echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
     done = manifest["completed"].values()
     n_objects = sum(e["n_objects"] for e in done)
     report_path = None
@@ -251,31 +256,55 @@ class TileJob:
     outdir: Path
 
 
+def _tile_task(tile: Tile, inputs: RunInputs) -> dict:
+    """:func:`galsurvey.pipeline.tile.process_tile`, imported where it runs, and its summary as a plain dict (the
+    manifest's entry): the driver never imports the tile module, so it never loads torch and the detection
+    libraries (~0.2 GiB)."""
+    from .tile import process_tile
+
+    return dataclasses.asdict(process_tile(tile, inputs))
+
+
+def own_cluster(scheduler, cluster) -> bool:
+    """Whether the run starts its own local cluster (neither a scheduler nor a batch cluster given).
+
+    Its tile workers hold the networks and what the tiles left in their heaps (~1 GiB each), so the run
+    closes them before it builds ``catalog.hats/`` on fresh local workers; a scheduler's or batch
+    cluster's workers build it where they are.
+    """
+    return scheduler is None and cluster is None
+
+
 def _run_tiles(client, jobs: list[TileJob], progress: bool) -> None:
     """Submit the tiles of every job at once (one graph over all mosaics), record each as it finishes (its
     mosaic's manifest.json), keep going past failed tiles."""
     job_of = {}
     for job in jobs:
         token = _fingerprint(job.inputs)[:12]
-        for tile in job.todo:
-            future = client.submit(process_tile, tile, job.inputs, key=f"{tile.name}-{token}", pure=False)
-            job_of[future] = (job, tile)
+        futures = client.map(_tile_task, job.todo, [job.inputs] * len(job.todo),
+                             key=[f"{tile.name}-{token}" for tile in job.todo], pure=False)
+        job_of.update((future, (job, tile)) for future, tile in zip(futures, job.todo, strict=True))
     bar = Progress("run", len(job_of), "tiles", enabled=progress)
     objects = failed = 0
+    written = {id(job): time.monotonic() for job in jobs}  # when each manifest was last written
     try:
         for future in as_completed(list(job_of)):
             job, tile = job_of.pop(future)
             key = f"{tile.index:05d}"
             if future.status == "finished":
                 summary = future.result()
-                job.manifest["completed"][key] = dataclasses.asdict(summary)
-                objects += summary.n_objects
+                job.manifest["completed"][key] = summary
+                objects += summary["n_objects"]
             else:
                 exc = future.exception()
                 job.manifest["failed"][key] = f"{type(exc).__name__}: {exc}"
                 failed += 1
             future.release()
-            _write_json(job.outdir / "manifest.json", job.manifest)
+            if time.monotonic() - written[id(job)] >= MANIFEST_INTERVAL_S:
+                _write_json(job.outdir / "manifest.json", job.manifest)
+                written[id(job)] = time.monotonic()
             bar.update(1, objects=objects, failed=failed)
     finally:
+        for job in jobs:
+            _write_json(job.outdir / "manifest.json", job.manifest)
         bar.close()

@@ -16,7 +16,7 @@ from ..errors import InputError
 from ..io.fits import read_psf_image
 from ..io.mosaic import MosaicImage, noise_map_rms, open_mosaic, pixel_scale_arcsec
 from ..io.mosaic import zero_point as mosaic_zero_point
-from ..nets.predict import ModelSet
+from ..nets.cards import ModelCards
 
 __all__ = ["RunInputs", "prepare_inputs", "read_tile"]
 
@@ -101,7 +101,7 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         if (noise_map.nx, noise_map.ny) != (mosaic.nx, mosaic.ny):
             raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
                              f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
-    models = ModelSet.load(model_dir, bd_model_dir)
+    models = ModelCards.load(model_dir, bd_model_dir)  # the cards only: the workers load the networks
     with _naming(mosaic.path):
         models.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
     if psf is not None:

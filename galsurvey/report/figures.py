@@ -11,7 +11,6 @@ import zarr
 from ..conventions import mag_to_flux
 from ..io.mosaic import open_mosaic
 from ..moments import weighted_centroids
-from ..nets.render import render_sersic
 
 __all__ = ["figure_baseline", "figure_distributions", "figure_gallery", "figure_overview"]
 
@@ -148,6 +147,8 @@ def figure_gallery(outdir: Path, cat, run: dict, path: Path) -> bool:
         False (and nothing written) if no unflagged object has a CNN magnitude.
     """
     import matplotlib.pyplot as plt
+
+    from ..nets.render import render_sersic  # torch: imported where a report is drawn, not with the driver
 
     good = cat[cat.cnn_mag.notna() & (cat["flags"] == 0)].sort_values("cnn_mag")
     if good.empty:

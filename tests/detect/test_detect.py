@@ -70,6 +70,27 @@ def test_detect_finds_a_rendered_galaxy_where_it_is():
     assert abs(-2.5 * np.log10(det.table["kron_flux"][k]) + 25.9463 - 20.0) < 0.15
 
 
+def test_detect_gives_the_same_whether_bad_pixels_hold_nan_or_zero_and_leaves_the_image_alone():
+    # find_sources hands detect() an image that is already zero where bad (detect then reads it in place).
+    config = PipelineConfig()
+    truth = {"mag": 20.0, "re": 0.3, "n": 1.5, "q": 0.5, "pa": 30.0, "dx": 0.4, "dy": -0.3}
+    image = render_stamp("sersic", truth, config, rng=np.random.default_rng(2)).astype(np.float32)
+    bad = np.zeros(image.shape, bool)
+    bad[10:20, 30:90] = True
+    bkg, rms = background_maps(image, bad, (0, 0), DetectionConfig())
+    with_nan = np.where(bad, np.nan, image - bkg).astype(np.float32)
+    zeroed = np.where(bad, 0.0, image - bkg).astype(np.float32)
+    before = zeroed.copy()
+    a = detect(with_nan, rms, bad, DetectionConfig(), exposure_time_s=2100.0)
+    b = detect(zeroed, rms, bad, DetectionConfig(), exposure_time_s=2100.0)
+    np.testing.assert_array_equal(zeroed, before)
+    np.testing.assert_array_equal(a.segmentation, b.segmentation)
+    assert a.table.keys() == b.table.keys() and len(a.table["x"]) >= 1
+    for key in a.table:
+        if key != "bbox":
+            np.testing.assert_array_equal(a.table[key], b.table[key])
+
+
 def test_owner_rule_partitions_the_mosaic():
     tiles = make_tiles(1000, 700, 256, 128)
     rng = np.random.default_rng(0)

@@ -1,6 +1,8 @@
 """The models' training domain: the card records it, stamps outside it are flagged, inputs far outside are refused."""
 
 import dataclasses
+import subprocess
+import sys
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -11,6 +13,7 @@ from galsurvey.config import Instrument, NoiseModel, PipelineConfig
 from galsurvey.errors import InputError
 from galsurvey.io.catalog import CnnFlag
 from galsurvey.measure import measure
+from galsurvey.nets.cards import ModelCards, task_name
 from galsurvey.nets.domain import TrainingDomain
 from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.psf_image import psf_fwhm_arcsec
@@ -33,6 +36,27 @@ def test_psf_fwhm_without_galsim():
     assert narrow == pytest.approx(0.2, rel=0.03) and wide == pytest.approx(2 * narrow, rel=0.03)
     psf = build_psf(Instrument()).image
     assert psf_fwhm_arcsec(psf, 0.06) == pytest.approx(measure_fwhm_arcsec(psf, 0.06), rel=0.03)
+
+
+@pytest.mark.parametrize("dirs", [(None, None), ("sersic", None), (None, "bulge_disk")])
+def test_the_cards_alone_check_as_the_loaded_networks_do(dirs):
+    cards, models = ModelCards.load(*dirs), ModelSet.load(*dirs)
+    assert cards.provenance() == models.provenance() and cards.domain == models.domain
+    assert [task_name(c) for c in cards.all] == [p.task.name for p in models.predictors]
+    wide = _gaussian_psf(0.6)
+    for check in (cards, models):
+        with pytest.raises(InputError, match="force_domain"):
+            check.check_domain(wide, 0.06)
+        with pytest.raises(InputError, match="pixel scale"):
+            check.check_stamps((1, 128, 128), 0.1)
+
+
+def test_the_run_driver_checks_its_inputs_without_torch():
+    # The driver process holds no network: torch and the detection libraries load only in the tile workers.
+    code = ("import sys; from galsurvey.pipeline import driver, survey; from galsurvey.nets.cards import ModelCards; "
+            "ModelCards.load(); print(sorted(m for m in ('torch', 'photutils', 'pyimfit') if m in sys.modules))")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout.strip() == "[]"
 
 
 def test_the_two_model_sets_domain_holds_its_training_condition_and_not_the_issues_examples():
