@@ -391,12 +391,13 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     chosen = np.ones(len(labels), bool) if keep is None else np.asarray(keep(x, y), bool)
     if not chosen.any():
         return Detections(segm.data.astype(np.int32, copy=False), {})
-    error = np.asarray(rms, np.float32)
     if exposure_time_s:  # sqrt(rms² + source / t), in place
         error = np.clip(clean, 0, None)
         error /= exposure_time_s
         error += rms**2
         np.sqrt(error, out=error)
+    else:
+        error = np.asarray(rms, np.float32)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # Kron apertures of edge sources
         cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error, mask=bad)[np.flatnonzero(chosen)]

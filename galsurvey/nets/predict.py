@@ -13,6 +13,7 @@ from __future__ import annotations
 import functools
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -76,7 +77,11 @@ class Predictor:
         InputError
             If the directory holds no model, or its weights do not match the card's sha256.
         """
-        model_dir, card = read_card(model_dir)
+        return cls._from_card(*read_card(model_dir), bf16=bf16)
+
+    @classmethod
+    def _from_card(cls, model_dir: Path, card: dict, *, bf16: bool | None) -> Predictor:
+        """The network of a model card already read and checked (:func:`~galsurvey.nets.cards.read_card`)."""
         net = build_network(card["architecture"], **card.get("architecture_kwargs", {}))
         state = torch.load(model_dir / card["weights"], weights_only=True)
         net.load_state_dict(float32_state(state))
@@ -264,8 +269,8 @@ class ModelSet:
         InputError
             If a directory holds no model, the wrong task, or damaged weights.
         """
-        cards = ModelCards.load(sersic_dir, bulge_disk_dir)
-        return cls(*(Predictor.load(d, bf16=bf16) for d in cards.dirs))
+        cards = ModelCards.load(sersic_dir, bulge_disk_dir)  # (each weights file hashed once, here)
+        return cls(*(Predictor._from_card(d, c, bf16=bf16) for d, c in zip(cards.dirs, cards.all, strict=True)))
 
     @property
     def predictors(self) -> tuple[Predictor, ...]:
