@@ -63,6 +63,7 @@ def run(path: Path, out: Path, *, workers: int, baseline: str = "none", refine: 
             "refine": refine, "objects": n,
             "tiles": manifest["n_tiles"], "seconds": round(seconds, 1), "objects_per_s": round(n / seconds, 1),
             "peak_rss_gib": round(mem.peak_gib, 2), "rss_at_peak_gib": mem.at_peak, "peak_s": mem.peak_s,
+            "each_peak_gib": mem.each_peak,
             "printed": printed, "task_seconds": {k: round(v, 1) for k, v in stages.items()}}
 
 

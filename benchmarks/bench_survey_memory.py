@@ -65,7 +65,8 @@ def run_survey(workdir: Path, fields: list[dict], workers: int) -> dict:
         shutil.rmtree(cutouts)
     return {"fields": len(fields), "objects": n, "seconds": round(seconds, 1),
             "objects_per_s": round(n / seconds, 1), "peak_rss_gib": round(mem.peak_gib, 2),
-            "rss_at_peak_gib": mem.at_peak, "peak_s": mem.peak_s, "printed": printed}
+            "rss_at_peak_gib": mem.at_peak, "peak_s": mem.peak_s,
+            "each_peak_gib": mem.each_peak, "printed": printed}
 
 
 def main() -> None:

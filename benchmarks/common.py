@@ -18,12 +18,14 @@ class PeakRSS:
 
     The sum of RSS counts shared pages once per process, so it is an upper bound. ``at_peak`` says where the
     peak sat: GiB per process, keyed by its role (the benchmark itself, a Dask nanny or worker, or the command);
-    ``peak_s`` when, in seconds from the start. ``count_self=False`` leaves this process out (a benchmark that
-    runs a command: the command's peak alone).
+    ``peak_s`` when, in seconds from the start; ``each_peak`` each process's own largest RSS, whenever it was
+    (two workers' peaks that fall together make the sum's). ``count_self=False`` leaves this process out (a
+    benchmark that runs a command: the command's peak alone).
     """
 
     def __init__(self, interval: float = 0.2, *, count_self: bool = True):
         self.interval, self.count_self, self.peak, self.at_peak, self.peak_s = interval, count_self, 0, {}, 0.0
+        self._each: dict[str, int] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -36,6 +38,8 @@ class PeakRSS:
                     sizes[f"{_role(p, me)} {p.pid}"] = p.memory_info().rss
                 except psutil.Error:
                     pass
+            for name, rss in sizes.items():
+                self._each[name] = max(rss, self._each.get(name, 0))
             total = sum(sizes.values())
             if total > self.peak:
                 self.peak = total
@@ -54,6 +58,10 @@ class PeakRSS:
     @property
     def peak_gib(self) -> float:
         return self.peak / 2**30
+
+    @property
+    def each_peak(self) -> dict[str, float]:
+        return {name: round(rss / 2**30, 2) for name, rss in self._each.items() if rss >= 2**20}  # (not exiting ones)
 
 
 def run_command(command: list[str]) -> tuple[float, list]:

@@ -24,6 +24,9 @@ DEMO_MARKER = "galsurvey-demo.json"
 DEMO_SEED = 2017
 #: Fraction of the measurable galaxies the demo fits classically (a handful on the 1024² mosaic).
 DEMO_BASELINE_FRACTION = 0.25
+#: Seconds a classical fit of the demo may take (the pipeline's default is 60): its fits run beside each other
+#: on the workers, so the slowest one sets the demo's pace; one that stops there says ``timed_out``.
+DEMO_FIT_TIME_LIMIT_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -48,7 +51,8 @@ class DemoResult:
 def demo(outdir="galsurvey-demo", *, size: int = 1024, workers: int | None = None, progress: bool = True,
          echo=print) -> DemoResult:
     """Simulate a ``size``² mosaic in ``outdir``, run the pipeline on it (classical fits of a quarter of the
-    galaxies in the measurement range) and compare the catalog with the truth.
+    galaxies in the measurement range, at most :data:`DEMO_FIT_TIME_LIMIT_S` each) and compare the catalog with
+    the truth.
 
     Parameters
     ----------
@@ -79,7 +83,8 @@ def demo(outdir="galsurvey-demo", *, size: int = 1024, workers: int | None = Non
     echo(f"simulated {sim.path} ({sim.nx}x{sim.ny} px, {sim.n_objects} objects; truth {sim.truth_path})")
     config = PipelineConfig()
     config = config.replace(run=dataclasses.replace(config.run, baseline="sample",
-                                                    baseline_fraction=DEMO_BASELINE_FRACTION))
+                                                    baseline_fraction=DEMO_BASELINE_FRACTION,
+                                                    fit_time_limit_s=DEMO_FIT_TIME_LIMIT_S))
     result = run(sim.path, outdir / "run", config=config, weight=sim.noise_map_path, workers=workers,
                  overwrite=True, progress=progress, echo=echo)
     accuracy = mosaic_accuracy(pd.read_parquet(result.catalog), pd.read_parquet(sim.truth_path), sim.nx, sim.ny,

@@ -5,7 +5,7 @@ Every error a user can cause by what they give us (a file, an option, a config) 
 status 2, without a traceback; anything else is a bug and keeps its traceback.
 """
 
-__all__ = ["ConfigError", "GalSurveyError", "InputError", "OutputExistsError"]
+__all__ = ["ConfigError", "GalSurveyError", "InputError", "OutputExistsError", "TileError"]
 
 
 class GalSurveyError(Exception):
@@ -50,3 +50,11 @@ class ConfigError(InputError):
 
 class OutputExistsError(GalSurveyError, FileExistsError):
     """An output path already exists and we were not asked to replace it."""
+
+
+class TileError(GalSurveyError):
+    """A tile of a run that cannot be processed (the message names the tile and the reason).
+
+    Raised in a worker and unpickled in the driver of the run, so it lives here and not beside the tile task,
+    whose module brings torch.
+    """

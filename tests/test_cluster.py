@@ -38,3 +38,13 @@ def test_local_workers_get_allocation_thresholds_that_reuse_memory():
     result = subprocess.run([sys.executable, "-c", _WORKER_ENV], capture_output=True, text=True, timeout=120, env=env)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip().splitlines()[-1] == str([[str(64 << 20), str(32 << 20), "2", "1"]])
+
+
+def test_catalog_hats_gets_fresh_workers_only_after_a_large_run_of_its_own_local_cluster():
+    from galsurvey.io.hats import PIXEL_THRESHOLD
+    from galsurvey.pipeline.driver import hats_on_fresh_workers
+
+    assert hats_on_fresh_workers(None, None, PIXEL_THRESHOLD + 1)
+    assert not hats_on_fresh_workers(None, None, PIXEL_THRESHOLD)  # the demo: on the tile workers
+    assert not hats_on_fresh_workers("tcp://127.0.0.1:8786", None, 10 * PIXEL_THRESHOLD)
+    assert not hats_on_fresh_workers(None, "slurm", 10 * PIXEL_THRESHOLD)

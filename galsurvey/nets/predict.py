@@ -38,6 +38,12 @@ from .targets import TASKS, Task, class_probabilities, preprocess
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "Conditions", "ModelSet", "Predictor",
            "shipped_model_dir"]
 
+#: A forward pass takes a multiple of this many stamps (the last of a batch padded with blank ones). oneDNN keeps
+#: the kernels it built for every input shape it has seen, up to 1024 of them and ~10 MiB for each batch size
+#: of 32-64 stamps, so the last passes of a worker's tiles, of every size from 1 to 63, grew its memory by
+#: ~0.4 GiB over a run (docs/benchmarks.md); in multiples of 16 a worker sees four sizes, for <= 15 blank stamps.
+PASS_MULTIPLE = 16
+
 @dataclass
 class Predictor:
     """A loaded network and its model card.
@@ -160,10 +166,13 @@ class Predictor:
         vectors = None if conditions is None else torch.from_numpy(conditions.vectors(self.pixel_scale_arcsec))
         outs = []
         for i in range(0, len(x), batch_size):
+            inputs = [x[i:i + batch_size]] + ([vectors[i:i + batch_size]] if self.conditioned else [])
+            n = len(inputs[0])
+            if n % PASS_MULTIPLE:
+                inputs = [torch.cat([a, a.new_zeros((-n % PASS_MULTIPLE, *a.shape[1:]))]) for a in inputs]
+            inputs[0] = inputs[0].contiguous(memory_format=torch.channels_last)
             with autocast(self.bf16):
-                batch = x[i:i + batch_size].contiguous(memory_format=torch.channels_last)
-                outs.append((self.net(batch, vectors[i:i + batch_size]) if self.conditioned
-                             else self.net(batch)).float())
+                outs.append(self.net(*inputs)[:n].float())
         out = torch.cat(outs).numpy() if outs else np.zeros((0, task.n_outputs), np.float32)
         scales = self._sigma_scales(conditions, out)
         result = {}

@@ -22,6 +22,7 @@ Output directory::
       report.html, report/*.png
 """
 
+from ..errors import TileError
 from .driver import EXIT_INCOMPLETE, RunResult, run
 from .inputs import RunInputs, prepare_inputs
 
@@ -32,7 +33,7 @@ __all__ = ["EXIT_INCOMPLETE", "RunInputs", "RunResult", "TileError", "TileSummar
 def __getattr__(name: str):
     # The tile task's names, imported on first use: they bring torch and the detection libraries, which the
     # driver of a run does not need.
-    if name in ("TileError", "TileSummary", "process_tile"):
+    if name in ("TileSummary", "process_tile"):
         from . import tile
 
         return getattr(tile, name)

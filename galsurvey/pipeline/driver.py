@@ -20,7 +20,7 @@ from ..detect.tiles import Tile, make_tiles
 from ..errors import InputError, OutputExistsError
 from ..io.catalog import SCHEMA_VERSION
 from ..io.cutouts import create_cutout_store
-from ..io.hats import hats_available, write_hats
+from ..io.hats import PIXEL_THRESHOLD, hats_available, write_hats
 from ..io.outputs import sha256_file
 from ..progress import Progress
 from ..report import write_report
@@ -232,13 +232,14 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     skipped = len(tiles) - len(todo)
     with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster, echo=echo) as client:
         _run_tiles(client, [TileJob(inputs, todo, manifest, outdir)], progress)
+        done = manifest["completed"].values()
+        n_objects = sum(e["n_objects"] for e in done)
         hats = not manifest["failed"] and config.run.hats and hats_available()
-        if hats and not own_cluster(scheduler, cluster):
+        fresh = hats_on_fresh_workers(scheduler, cluster, n_objects)
+        if hats and not fresh:
             echo(f"wrote {write_hats(outdir, client=client)}")
-    if hats and own_cluster(scheduler, cluster):
+    if hats and fresh:
         echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
-    done = manifest["completed"].values()
-    n_objects = sum(e["n_objects"] for e in done)
     report_path = None
     if report and not manifest["failed"]:
         report_path = write_report(outdir)
@@ -265,14 +266,17 @@ def _tile_task(tile: Tile, inputs: RunInputs) -> dict:
     return dataclasses.asdict(process_tile(tile, inputs))
 
 
-def own_cluster(scheduler, cluster) -> bool:
-    """Whether the run starts its own local cluster (neither a scheduler nor a batch cluster given).
+def hats_on_fresh_workers(scheduler, cluster, n_objects: int) -> bool:
+    """Whether ``catalog.hats/`` is built on fresh local workers once the tile cluster is closed: for the run's
+    own local cluster (neither a scheduler nor a batch cluster given) and a catalog of more than
+    :data:`~galsurvey.io.hats.PIXEL_THRESHOLD` rows.
 
-    Its tile workers hold the networks and what the tiles left in their heaps (~1 GiB each), so the run
-    closes them before it builds ``catalog.hats/`` on fresh local workers; a scheduler's or batch
-    cluster's workers build it where they are.
+    The tile workers hold the networks and what the tiles left in their heaps (~1 GiB each), and a HATS pixel
+    task up to that many rows (~0.3 GiB), so a large catalog gets workers of its own. A smaller one (a few MiB)
+    is built where the tiles ran, which saves starting a cluster (the demo), as is any catalog on a
+    scheduler's or batch cluster's workers.
     """
-    return scheduler is None and cluster is None
+    return scheduler is None and cluster is None and n_objects > PIXEL_THRESHOLD
 
 
 def _run_tiles(client, jobs: list[TileJob], progress: bool) -> None:

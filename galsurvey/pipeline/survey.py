@@ -52,7 +52,7 @@ from ..io.catalog import survey_catalog_schema
 from ..io.hats import hats_available, write_hats
 from ..io.tables import read_table_metadata, write_table
 from ..report import write_report
-from .driver import TileJob, _claim_outdir, _run_tiles, _tiles_of, _write_json, own_cluster, resolved_config
+from .driver import TileJob, _claim_outdir, _run_tiles, _tiles_of, _write_json, hats_on_fresh_workers, resolved_config
 from .inputs import RunInputs, prepare_inputs
 
 __all__ = ["DUPLICATE_RADIUS_PX", "FIELD_SHIFT", "SurveyField", "SurveyResult", "fields_of_mosaics", "load_survey",
@@ -221,9 +221,10 @@ def run_survey(fields: list[SurveyField], outdir, *, baseline=None, config=None,
             n_objects, n_duplicates = write_survey_catalog(outdir, [inputs[n] for n in order])
             catalog = outdir / "catalog.parquet"
         hats = catalog is not None and config.run.hats and hats_available()
-        if hats and not own_cluster(scheduler, cluster):
+        fresh = hats_on_fresh_workers(scheduler, cluster, n_objects)
+        if hats and not fresh:
             echo(f"wrote {write_hats(outdir, client=client)}")
-    if hats and own_cluster(scheduler, cluster):
+    if hats and fresh:
         echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
     if report:
         for job in jobs:

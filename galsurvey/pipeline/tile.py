@@ -17,7 +17,7 @@ import numpy as np
 from ..cluster import trim_heap
 from ..cutouts import find_sources
 from ..detect.tiles import Tile
-from ..errors import GalSurveyError
+from ..errors import TileError
 from ..fit.dispatch import baseline_sample, fit_columns
 from ..fit.guarded import shared_fitter
 from ..infer import infer, null_refine_columns
@@ -33,10 +33,6 @@ from .columns import catalog_flags, detection_columns, in_measurement_range
 from .inputs import RunInputs, read_tile
 
 __all__ = ["TileError", "TileSummary", "process_tile"]
-
-
-class TileError(GalSurveyError):
-    """A tile that cannot be processed (the message names the tile and the reason)."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,7 @@
 """The models' training domain: the card records it, stamps outside it are flagged, inputs far outside are refused."""
 
 import dataclasses
+import pickle
 import subprocess
 import sys
 
@@ -51,12 +52,17 @@ def test_the_cards_alone_check_as_the_loaded_networks_do(dirs):
             check.check_stamps((1, 128, 128), 0.1)
 
 
-def test_the_run_driver_checks_its_inputs_without_torch():
+def test_the_run_driver_checks_its_inputs_and_hears_of_a_failed_tile_without_torch():
     # The driver process holds no network: torch and the detection libraries load only in the tile workers.
-    code = ("import sys; from galsurvey.pipeline import driver, survey; from galsurvey.nets.cards import ModelCards; "
-            "ModelCards.load(); print(sorted(m for m in ('torch', 'photutils', 'pyimfit') if m in sys.modules))")
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          check=True).stdout.strip() == "[]"
+    from galsurvey.pipeline.tile import TileError
+
+    failed = pickle.dumps(TileError("tile-00005 has 8 sources"))  # as a worker sends it
+    code = ("import pickle, sys; from galsurvey.pipeline import driver, survey; "
+            "from galsurvey.nets.cards import ModelCards; ModelCards.load(); "
+            "print(pickle.loads(sys.stdin.buffer.read()), "
+            "sorted(m for m in ('torch', 'photutils', 'pyimfit') if m in sys.modules))")
+    assert subprocess.run([sys.executable, "-c", code], input=failed, capture_output=True,
+                          check=True).stdout.decode().strip() == "tile-00005 has 8 sources []"
 
 
 def test_the_two_model_sets_domain_holds_its_training_condition_and_not_the_issues_examples():

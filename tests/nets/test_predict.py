@@ -5,7 +5,7 @@ import pytest
 
 from galsurvey.conventions import wrap_pa_difference
 from galsurvey.errors import InputError
-from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
+from galsurvey.nets.predict import PASS_MULTIPLE, Conditions, ModelSet, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS
 from galsurvey.sim.noise import noise_field
 from galsurvey.sim.psf import build_psf
@@ -71,6 +71,23 @@ def test_the_default_one_pass_model_tells_the_star_from_the_galaxies_and_measure
     assert pred["class"][0] == "star" and pred["p_star"][0] > 0.9 and (pred["p_star"][1:] < 0.1).all()
     assert pred["class"][2] == "bulge_disk"
     assert pred["bt"][2] == pytest.approx(BULGE_DISK["bt"], abs=0.15)
+
+
+def test_the_network_sees_passes_of_a_multiple_of_16_stamps_and_the_padding_changes_no_answer(config):
+    """(oneDNN keeps kernels for every batch shape it sees: a worker's memory grew with the tails of its tiles.)"""
+    images, conditions = _star_galaxy_bulge_disk(config)
+    models = ModelSet.load()
+    shapes = []
+    hook = models.predictors[0].net.register_forward_pre_hook(lambda _, args: shapes.append(args[0].shape[0]))
+    try:
+        alone = models.predict(images[:1], pixel_scale_arcsec=0.06, conditions=conditions[:1])
+        together = models.predict(images, pixel_scale_arcsec=0.06, conditions=conditions, batch_size=2)
+    finally:
+        hook.remove()
+    assert shapes == [PASS_MULTIPLE] * 3  # 1 stamp, then 2 + 1 (batch_size 2)
+    assert len(together["mag"]) == 3
+    for key in ("mag", "re", "mag_err", "bt", "p_star"):
+        assert together[key][0] == pytest.approx(alone[key][0], rel=1e-4, abs=1e-5)
 
 
 def test_shipped_bulge_disk_card():
