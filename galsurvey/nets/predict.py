@@ -39,10 +39,12 @@ __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "Condi
            "shipped_model_dir"]
 
 #: A forward pass takes a multiple of this many stamps (the last of a batch padded with blank ones). oneDNN keeps
-#: the kernels it built for every input shape it has seen, up to 1024 of them and ~10 MiB for each batch size
-#: of 32-64 stamps, so the last passes of a worker's tiles, of every size from 1 to 63, grew its memory by
-#: ~0.4 GiB over a run (docs/benchmarks.md); in multiples of 16 a worker sees four sizes, for <= 15 blank stamps.
+#: the kernels it built for every input shape it has seen, and the last passes of a worker's tiles come in every
+#: size from 1 to 63: passes of all 64 sizes left a process 34 MiB larger (2 MiB in multiples of 16), and
+#: without the padding each worker of a four-field run peaked 0.05-0.1 GiB higher (docs/benchmarks.md). In
+#: multiples of 16 a worker sees four sizes, for at most 15 blank stamps a batch.
 PASS_MULTIPLE = 16
+
 
 @dataclass
 class Predictor:
