@@ -31,6 +31,7 @@ import pandas as pd
 from galsurvey.config import PipelineConfig
 from galsurvey.evaluate.metrics import (
     BULGE_DISK_EVALUATED,
+    COMPONENT_MIN_FRACTION,
     MAG_BINS,
     SERSIC_EVALUATED,
     error_stats,
@@ -155,7 +156,7 @@ def _confusion(data: pd.DataFrame, column: str = "class") -> dict:
     for cls in ("star", "sersic", "bulge_disk"):
         rows = sel & (truth == cls)
         if cls == "bulge_disk":
-            rows &= data.bt.between(0.2, 0.8)
+            rows &= data.bt.between(COMPONENT_MIN_FRACTION, 1.0 - COMPONENT_MIN_FRACTION)
         called = data.loc[rows, column].value_counts(normalize=True)
         out[cls] = {"n": int(rows.sum()), **{k: float(v) for k, v in called.items()}}
     galaxy = sel & (truth != "star")

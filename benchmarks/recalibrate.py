@@ -1,12 +1,13 @@
-"""A one-pass (survey) model's weights with its errors calibrated anew on a validation cutout set.
+"""A one-pass (survey) model's weights with its errors and classes calibrated anew on a validation cutout set.
 
     python benchmarks/recalibrate.py MODEL_DIR VAL_STORE OUT_DIR
 
-Copies MODEL_DIR's weights to OUT_DIR and writes a card whose ``sigma_scale`` and ``sigma_scale_cells``
-come from galsurvey.nets.train's calibration (per noise × PSF cell and along the signal) on VAL_STORE,
-as ``galsurvey train`` makes them at the end of a training. Used to separate the effect of the
-calibration from that of training (docs/results.md, "Across depths and PSFs": survey-v1 with the
-signal axis). Not a test: CI never runs it.
+Copies MODEL_DIR's weights to OUT_DIR and writes a card whose ``sigma_scale``, ``sigma_scale_cells``,
+``class_temperature`` and ``class_log_prior`` come from galsurvey.nets.train's calibration (per noise × PSF
+cell and along the signal; the class prior that recovers single Sérsics and two-component bulge + disks
+equally often) on VAL_STORE, as ``galsurvey train`` makes them at the end of a training. Used to separate
+the effect of the calibration from that of training (docs/results.md, "Across depths and PSFs": survey-v1
+with the signal axis, the third stage with the class prior). Not a test: CI never runs it.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ def main() -> None:
     card = dict(predictor.card)
     card["sigma_scale"] = T.calibrate_sigmas(outputs, val, task)
     card["sigma_scale_cells"] = T.calibrate_sigmas_per_condition(outputs, val, task, card["sigma_scale"])
+    if task.classes:
+        card["class_temperature"] = T.calibrate_temperature(outputs, val, task)
+        card["class_log_prior"] = T.calibrate_class_prior(outputs, val, task, card["class_temperature"])
     args.out_dir.mkdir(parents=True, exist_ok=True)
     shutil.copy(args.model_dir / card["weights"], args.out_dir / card["weights"])
     (args.out_dir / "model_card.json").write_text(json.dumps(card, indent=2) + "\n")

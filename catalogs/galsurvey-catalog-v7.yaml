@@ -289,17 +289,17 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.probability;src.class
-  description: CNN probability that the source is star (the three sum to 1)
+  description: CNN probability that the source is star, with the model card's class priors (the three sum to 1)
 - name: p_sersic
   dtype: float64
   unit: ''
   ucd: stat.probability;src.class
-  description: CNN probability that the source is sersic (the three sum to 1)
+  description: CNN probability that the source is sersic, with the model card's class priors (the three sum to 1)
 - name: p_bulge_disk
   dtype: float64
   unit: ''
   ucd: stat.probability;src.class
-  description: CNN probability that the source is bulge_disk (the three sum to 1)
+  description: CNN probability that the source is bulge_disk, with the model card's class priors (the three sum to 1)
 - name: cnn_flags
   dtype: int32
   unit: ''

@@ -14,7 +14,6 @@ the Parquet field metadata; timings and provenance in the file metadata.
 
 from __future__ import annotations
 
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .cluster import local_workers
 from .config import BULGE_DISK_CHOICES, PipelineConfig
 from .errors import InputError
 from .fit.batch import fit_stamps
@@ -196,7 +196,7 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
             "refine_prior": refine.prior if refine else None,
             "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),
             "fit_init": fit_init if baseline else None, "fit_time_limit_s": fit_time_limit_s if baseline else None,
-            "workers": workers or len(os.sched_getaffinity(0)), "training_domain": models.domain.to_dict(),
+            "workers": local_workers(workers), "training_domain": models.domain.to_dict(),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
     write_table(columns, tmp, schema=measure_schema(baseline, refine=refine is not None), metadata=meta)
     return MeasureResult(out_path, n, cnn_seconds, fit_seconds, inference.refine_seconds if refine else None)

@@ -1,9 +1,10 @@
-# Third and last stage of the shipped one-pass model set (galsurvey/nets/weights/survey): the second stage
-# (pipelines/train_survey_finetune.yaml, written to models/survey-stage2) continued for 10 epochs, one-cycle
-# to 0.0007, on a third independent cutout set, so that the network has seen 72,000 different cutouts.
+# Third stage of the shipped one-pass model set (the fourth, train_survey_stage4.yaml, starts from it; this
+# stage was shipped until 2026-12-18): the second stage (pipelines/train_survey_finetune.yaml, written to
+# models/survey-stage2) continued for 10 epochs, one-cycle to 0.0007, on a third independent cutout set, so
+# that the network has seen 72,000 different cutouts.
 # From the repository root, after the first two stages:
 #   galsurvey simulate cutouts data/cut_train3 --n 24000 --seed 504
-#   galsurvey train pipelines/train_survey_stage3.yaml -o galsurvey/nets/weights/survey
+#   galsurvey train pipelines/train_survey_stage3.yaml -o models/survey-stage3
 # Store and model paths are relative to pipelines/.
 training:
   task: survey

@@ -48,6 +48,15 @@ class TrainingConfig:
     """Seed of the simulated training set; the validation set takes ``simulate_seed + 1``."""
     class_loss_weight: float = 1.0
     """Weight of the class head's cross-entropy beside the regression's Gaussian NLL."""
+    class_bt_range: tuple[float, float] = (0.0, 1.0)
+    """``survey`` task: the bulge + disks whose B/T lies in this range train the class head as ``bulge_disk``;
+    the others, whose bulge or disk carries too little of the light for two components to be told from
+    one, train only the bulge + disk regression (their class is left unlabelled). Default: all of them."""
+    freeze_batchnorm: bool = False
+    """Hold the BatchNorm layers in evaluation mode, their statistics recomputed over the training set before
+    the first epoch: the network is trained as it is evaluated (a last fine-tune, with ``init_from``). Trained
+    with batch statistics, a network's evaluated outputs depend on the running statistics of the last batches
+    of its training; held, they do not."""
     architecture: str = "galnet"
     """``galnet`` (default) or ``paper`` (Tuccillo et al. 2017)."""
     width: int = 32
@@ -113,6 +122,13 @@ class TrainingConfig:
                 raise ConfigError(f"training.{name}", value, "expected a non-negative integer")
         check_positive("training.learning_rate", self.learning_rate)
         check_positive("training.class_loss_weight", self.class_loss_weight)
+        bt = self.class_bt_range
+        if not (isinstance(bt, tuple) and len(bt) == 2 and all(isinstance(v, int | float) for v in bt)
+                and 0 <= bt[0] < bt[1] <= 1):
+            raise ConfigError("training.class_bt_range", bt, "expected [lo, hi] with 0 <= lo < hi <= 1")
+        if self.task != "survey" and bt != (0.0, 1.0):
+            raise ConfigError("training.class_bt_range", self.class_bt_range,
+                              "only the survey task trains on bulge + disks of known B/T in cutout sets; remove it")
         if not (isinstance(self.weight_decay, int | float) and 0 <= self.weight_decay < 1):
             raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
         if not isinstance(self.init_from, str):

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from functools import partial
 
 import dask
 import numpy as np
 
+from ..cluster import local_workers
 from ..parallel import compute
 from .dispatch import fit_or_fail
 from .guarded import shared_fitter
@@ -77,5 +77,5 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
                                       starts[i:i + chunk], rms[i:i + chunk], kwargs, model, time_limit_s)
              for i in range(0, n, chunk)]
-    parts = compute(tasks, workers or len(os.sched_getaffinity(0)), progress, "fit")
+    parts = compute(tasks, local_workers(workers), progress, "fit")
     return [r for part in parts for r in part]

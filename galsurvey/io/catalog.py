@@ -287,7 +287,8 @@ def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
             *_bulge_disk_columns("cnn", "bulge + disk CNN"),
             Column("class", "", "CNN classification: star, sersic (one component) or bulge_disk; says which "
                    "model's columns to trust"),
-            *[Column(f"p_{c}", "", f"CNN probability that the source is {c} (the three sum to 1)") for c in CLASSES],
+            *[Column(f"p_{c}", "", f"CNN probability that the source is {c}, with the model card's class priors "
+                                   "(the three sum to 1)") for c in CLASSES],
             Column("cnn_flags", "", f"bit flags: {flags}")]
     if refine:
         cols += refine_columns()

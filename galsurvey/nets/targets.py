@@ -121,8 +121,12 @@ def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = Non
     return out
 
 
-def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
-    """Softmax of (N, K) class logits divided by the calibration temperature.
+def class_probabilities(logits, temperature: float = 1.0, log_prior=None) -> np.ndarray:
+    """Softmax of (N, K) class logits divided by the calibration temperature, plus the log-prior offsets.
+
+    The class heads train with every class weighted equally (equal priors); ``log_prior`` moves the
+    probabilities to the priors under which the card's classes are recovered as its ``class_log_prior``
+    says (:func:`galsurvey.nets.train.calibrate_class_prior`).
 
     Parameters
     ----------
@@ -130,6 +134,8 @@ def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
         The class head's outputs, in the order of the task's ``classes``.
     temperature : float
         Calibration temperature (the model card's ``class_temperature``); 1 leaves the logits as they are.
+    log_prior : (K,) float array, optional
+        Added to the tempered logits (the card's ``class_log_prior``, in the order of ``classes``); None adds 0.
 
     Returns
     -------
@@ -137,6 +143,8 @@ def class_probabilities(logits, temperature: float = 1.0) -> np.ndarray:
         Class probabilities; each row sums to 1.
     """
     z = np.asarray(logits, dtype=np.float64) / temperature
+    if log_prior is not None:
+        z = z + np.asarray(log_prior, dtype=np.float64)
     z = np.exp(z - z.max(axis=1, keepdims=True))
     return z / z.sum(axis=1, keepdims=True)
 

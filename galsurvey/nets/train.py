@@ -26,7 +26,7 @@ from tqdm import tqdm
 from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
-from ..evaluate.metrics import dispersion, parameter_errors, scaled_sigma
+from ..evaluate.metrics import COMPONENT_MIN_FRACTION, MAG_BINS, dispersion, parameter_errors, scaled_sigma
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from ..psf_image import psf_fwhm_arcsec
@@ -58,6 +58,10 @@ CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "model.pt"
 CARD = "model_card.json"
 _LOG_VAR_RANGE = (-12.0, 6.0)
+#: Class label of a stamp that does not train the class head (torch's cross-entropy ``ignore_index``).
+UNLABELLED = -100
+#: Sersic log-priors (relative to bulge_disk's; star's stays 0) tried by :func:`calibrate_class_prior`.
+_CLASS_PRIOR_GRID = np.linspace(-3.0, 3.0, 121)
 
 
 @dataclass(frozen=True)
@@ -65,7 +69,8 @@ class TrainingSet:
     """Stretched images (N, 1, 128, 128) with what the task learns from them.
 
     ``targets`` (N, T) are NaN, and ``has_targets`` False, for stamps that only train the
-    class head; ``labels`` (N,) are the class indices (-1 for a task without classes);
+    class head; ``labels`` (N,) are the class indices (-1 for a task without classes, :data:`UNLABELLED` for a
+    stamp that does not train the class head);
     ``pa`` is the truth PA that augmentation transforms (NaN where there are no targets).
     """
 
@@ -80,6 +85,8 @@ class TrainingSet:
     condition_vectors: torch.Tensor | None = None  # (N, N_CONDITIONS) for a conditioned network
     background_rms: np.ndarray | None = None  # (N,) per stamp, e-/s (cutout sets)
     psf_fwhm_arcsec: np.ndarray | None = None  # (N,) per stamp (cutout sets)
+    mag: np.ndarray | None = None  # (N,) true total AB magnitude (cutout sets)
+    bt: np.ndarray | None = None  # (N,) true B/T, NaN but for bulge + disks (cutout sets)
 
 
 @dataclass(frozen=True)
@@ -93,8 +100,8 @@ class TrainResult:
     seconds: float
 
 
-def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_stores=(), n_class: int = 0
-                      ) -> TrainingSet:
+def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_stores=(), n_class: int = 0,
+                      class_bt_range=(0.0, 1.0)) -> TrainingSet:
     """Read the first ``n`` (0 = all) stamps of a stamp store with their targets.
 
     For a task with a class head, the first ``n_class`` stamps of each of ``class_stores``
@@ -112,6 +119,9 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
         Star or sersic stamp stores for the class head only (same pixel scale and zero point).
     n_class : int
         Stamps to read from each class store (0 = all).
+    class_bt_range : (float, float)
+        A cutout set's bulge + disks label the class head only where B/T lies in this range
+        (``training.class_bt_range``); the others are :data:`UNLABELLED`.
 
     Returns
     -------
@@ -124,7 +134,7 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
     """
     stamps = open_stamps(store)
     if task.parts:
-        return _load_cutout_set(stamps, store, n, task)
+        return _load_cutout_set(stamps, store, n, task, class_bt_range)
     if stamps.attrs.get("model") != task.stamp_model:
         raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the {task.name} CNN trains on "
                          f"{task.stamp_model} stamps")
@@ -153,9 +163,10 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
                        torch.cat(parts_pa), stamps.attrs, class_info, conditions)
 
 
-def _load_cutout_set(stamps, store, n: int, task: Task) -> TrainingSet:
-    """A cutout set (``simulate cutouts``) for the one-pass task: every stamp trains the class head, its
-    model's regression head, and comes with its condition vector."""
+def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range) -> TrainingSet:
+    """A cutout set (``simulate cutouts``) for the one-pass task: every stamp trains its model's regression
+    head and (bulge + disks only where B/T lies in ``class_bt_range``) the class head, and comes with its
+    condition vector."""
     if stamps.attrs.get("model") != task.stamp_model:
         raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the {task.name} model trains on "
                          f"cutout sets (galsurvey simulate cutouts)")
@@ -163,6 +174,10 @@ def _load_cutout_set(stamps, store, n: int, task: Task) -> TrainingSet:
     truth = stamps.truth().iloc[:count]
     targets = torch.from_numpy(task.encode(truth))
     labels = torch.tensor([CLASS_OF_STAMP_MODEL[m] for m in truth["model"]], dtype=torch.long)
+    bt = truth["bt"].to_numpy(float) if "bt" in truth else np.full(count, np.nan)
+    lo, hi = class_bt_range
+    one_component = (truth["model"] == "bulge-disk").to_numpy() & ~((bt >= lo) & (bt <= hi))
+    labels[torch.from_numpy(one_component)] = UNLABELLED
     scale = stamps.pixel_scale_arcsec
     rms = truth["background_rms"].to_numpy(float)
     psf_index = truth["psf_index"].to_numpy(np.int64)
@@ -170,7 +185,8 @@ def _load_cutout_set(stamps, store, n: int, task: Task) -> TrainingSet:
     has = torch.isfinite(targets).any(dim=1)
     return TrainingSet(preprocess(stamps.images[:count]), targets, has, labels,
                        torch.from_numpy(truth["pa"].to_numpy(np.float32)), stamps.attrs, [], [],
-                       torch.from_numpy(vectors), rms, truth["psf_fwhm_arcsec"].to_numpy(float))
+                       torch.from_numpy(vectors), rms, truth["psf_fwhm_arcsec"].to_numpy(float),
+                       truth["mag"].to_numpy(float), bt)
 
 
 def _conditions(stamps) -> dict:
@@ -240,7 +256,7 @@ def task_loss(output: torch.Tensor, targets: torch.Tensor, has_targets: torch.Te
 
 def _class_weights(labels: torch.Tensor, n_classes: int) -> torch.Tensor:
     """Weights that make every class count equally in the cross-entropy (equal priors)."""
-    counts = torch.bincount(labels, minlength=n_classes).float().clamp(min=1.0)
+    counts = torch.bincount(labels[labels >= 0], minlength=n_classes).float().clamp(min=1.0)
     return counts.sum() / (n_classes * counts)
 
 
@@ -278,6 +294,29 @@ def _optimizer(config: TrainingConfig, net, steps_total: int):
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=config.learning_rate, total_steps=steps_total,
                                                 pct_start=0.15)
     return opt, sched
+
+
+def _batchnorms(net) -> list:
+    return [m for m in net.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+
+
+@torch.no_grad()
+def recompute_batchnorm(net, data: TrainingSet, bf16: bool, batch_size: int = 256) -> None:
+    """Set every BatchNorm layer's running statistics to the average over ``data``'s batches (not the
+    exponential average of the last batches of training), as ``training.freeze_batchnorm`` holds them."""
+    layers = _batchnorms(net)
+    momenta = [m.momentum for m in layers]
+    for m in layers:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    net.train()
+    for i in range(0, len(data.images), batch_size):
+        conditions = None if data.condition_vectors is None else data.condition_vectors[i:i + batch_size]
+        with autocast(bf16):
+            forward(net, data.images[i:i + batch_size], conditions)
+    for m, momentum in zip(layers, momenta, strict=True):
+        m.momentum = momentum
+    net.eval()
 
 
 def forward(net, images: torch.Tensor, conditions: torch.Tensor | None):
@@ -392,8 +431,9 @@ def calibrate_sigmas_per_condition(outputs: torch.Tensor, data: TrainingSet, tas
 
 def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) -> float:
     """The temperature that minimizes the class-balanced cross-entropy of the validation set."""
-    logits = outputs[:, task.class_offset:].numpy()
-    labels = data.labels.numpy()
+    labelled = data.labels.numpy() >= 0
+    logits = outputs[:, task.class_offset:].numpy()[labelled]
+    labels = data.labels.numpy()[labelled]
     weights = _class_weights(data.labels, len(task.classes)).numpy()[labels]
     grid = np.exp(np.linspace(np.log(0.25), np.log(4.0), 121))
     nll = [-(weights * np.log(class_probabilities(logits, t)[np.arange(len(labels)), labels] + 1e-12)).sum()
@@ -401,8 +441,46 @@ def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) 
     return float(grid[int(np.argmin(nll))])
 
 
+def calibrate_class_prior(outputs: torch.Tensor, data: TrainingSet, task: Task, temperature: float
+                          ) -> dict | None:
+    """The class log-priors (the card's ``class_log_prior``) under which the (validation) single Sérsics and
+    two-component bulge + disks of the targets' magnitudes are each called their class as often as can be.
+
+    The class head trains with every class weighted equally, and the galaxies that neither model describes
+    better than the other (a faint bulge, two components of one size, too little signal) then fall to either
+    side as the training set's mix has it. The sersic log-prior (star's and bulge_disk's stay 0) is the one
+    that maximizes the smaller of two recalls, over the cutouts of ``MAG_BINS``' range (18-23 mag): single
+    Sérsics called sersic, and bulge + disks with ``COMPONENT_MIN_FRACTION <= B/T <= 1 -
+    COMPONENT_MIN_FRACTION`` called bulge_disk (the galaxies that ``benchmarks/conditions_sweep.py`` scores).
+
+    Returns
+    -------
+    dict or None
+        ``{class: log-prior}``; None for a set without true magnitudes (stamp stores) or a task without the
+        sersic and bulge_disk classes.
+    """
+    if data.mag is None or not {"sersic", "bulge_disk"} <= set(task.classes):
+        return None
+    s, b = task.classes.index("sersic"), task.classes.index("bulge_disk")
+    labels = data.labels.numpy()
+    scored = (data.mag >= MAG_BINS[0]) & (data.mag <= MAG_BINS[-1])
+    sersic = scored & (labels == s)
+    two_components = scored & (data.bt >= COMPONENT_MIN_FRACTION) & (data.bt <= 1.0 - COMPONENT_MIN_FRACTION)
+    if not (sersic.any() and two_components.any()):
+        return None
+    z = outputs[:, task.class_offset:].numpy().astype(np.float64) / temperature
+    worst = []
+    for offset in _CLASS_PRIOR_GRID:
+        chosen = (z + offset * (np.arange(z.shape[1]) == s)).argmax(axis=1)
+        worst.append(min(np.mean(chosen[sersic] == s), np.mean(chosen[two_components] == b)))
+    worst = np.array(worst)
+    best = np.flatnonzero(worst == worst.max())
+    offset = float(_CLASS_PRIOR_GRID[best[np.argmin(np.abs(_CLASS_PRIOR_GRID[best]))]])  # ties: the smallest shift
+    return {c: (offset if k == s else 0.0) for k, c in enumerate(task.classes)}
+
+
 def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sigma_scale: dict | None = None,
-                       temperature: float = 1.0) -> dict:
+                       temperature: float = 1.0, log_prior: dict | None = None) -> dict:
     """Loss; per parameter the bias, dispersion (68th percentile of |err - median|) and ±1σ coverage;
     for a class head the class-balanced accuracy and each class's recall."""
     weights = _class_weights(data.labels, len(task.classes)) if task.classes else None
@@ -412,7 +490,8 @@ def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sig
         metrics[f"{p}_dispersion"] = float(dispersion(err))
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
     if task.classes:
-        chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature).argmax(axis=1)
+        prior = None if log_prior is None else [log_prior[c] for c in task.classes]
+        chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature, prior).argmax(axis=1)
         labels = data.labels.numpy()
         recalls = [float(np.mean(chosen[labels == k] == k)) for k in range(len(task.classes))]
         metrics["balanced_accuracy"] = float(np.mean(recalls))
@@ -470,15 +549,19 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     torch.manual_seed(config.seed)
     task = TASKS[config.task]
     train_set = load_training_set(base_dir / config.train_store, config.n_train, task,
-                                  [base_dir / s for s in config.class_train_stores], config.n_class_train)
+                                  [base_dir / s for s in config.class_train_stores], config.n_class_train,
+                                  config.class_bt_range)
     val_set = load_training_set(base_dir / config.val_store, config.n_val, task,
-                                [base_dir / s for s in config.class_val_stores], config.n_class_val)
+                                [base_dir / s for s in config.class_val_stores], config.n_class_val,
+                                config.class_bt_range)
     _check_compatible(train_set.attrs, val_set.attrs)
     class_weights = _class_weights(train_set.labels, len(task.classes)) if task.classes else None
 
     net = _network(config, task).to(memory_format=torch.channels_last)
     if config.init_from and not (resume and checkpoint_path.exists()):
         _load_initial_weights(net, base_dir / config.init_from, config, task)
+    if config.freeze_batchnorm and not (resume and checkpoint_path.exists()):
+        recompute_batchnorm(net, train_set, bf16)
     steps_per_epoch = -(-len(train_set.images) // config.batch_size)
     opt, sched = _optimizer(config, net, steps_per_epoch * config.epochs)
     start_epoch, history, elapsed = 0, [], 0.0
@@ -500,6 +583,9 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
         generator = torch.Generator().manual_seed(config.seed * 100_003 + epoch)
         order = torch.randperm(len(train_set.images), generator=generator)
         net.train()
+        if config.freeze_batchnorm:
+            for module in _batchnorms(net):
+                module.eval()
         running = 0.0
         # The per-step bar only on a terminal; a batch log gets the line per epoch below.
         bar = tqdm(range(steps_per_epoch), desc=f"epoch {epoch + 1}/{config.epochs}", leave=False,
@@ -575,12 +661,13 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
     outputs = evaluate_outputs(net, val_set.images, bf16, conditions=val_set.condition_vectors)
     sigma_scale = calibrate_sigmas(outputs, val_set, task)
     temperature = calibrate_temperature(outputs, val_set, task) if task.classes else None
+    log_prior = calibrate_class_prior(outputs, val_set, task, temperature) if task.classes else None
     cells, per_stamp_scale = None, sigma_scale
     if task.parts:  # calibrated per condition: each stamp's factors are its cell's
         cells = calibrate_sigmas_per_condition(outputs, val_set, task, sigma_scale)
         per_stamp_scale = cell_sigma_scale(cells, val_set.background_rms, val_set.psf_fwhm_arcsec,
                                            task.predicted_magnitude(outputs.numpy()))
-    shipped_metrics = validation_metrics(outputs, val_set, task, per_stamp_scale, temperature or 1.0)
+    shipped_metrics = validation_metrics(outputs, val_set, task, per_stamp_scale, temperature or 1.0, log_prior)
     inst = train_set.attrs["instrument"]
     if task.parts:  # per stamp; the extreme 0.5% (edge cutouts, blends) do not widen the domain
         domain_rms = np.quantile(train_set.background_rms, [0.005, 0.995])
@@ -617,6 +704,7 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
         "sigma_scale": sigma_scale,
         "sigma_scale_cells": cells,
         "class_temperature": temperature,
+        "class_log_prior": log_prior,
         "validation": shipped_metrics,
         "history": history,
         "torch_version": torch.__version__,

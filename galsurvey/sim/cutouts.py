@@ -31,6 +31,7 @@ import dask
 import numpy as np
 
 from .. import __version__
+from ..cluster import local_workers
 from ..config import PipelineConfig
 from ..conventions import STAMP_CENTER, STAMP_SIZE
 from ..cutouts import find_sources
@@ -345,7 +346,7 @@ def simulate_cutouts(out: str | os.PathLike, n: int, seed: int, *, config: Pipel
     if config.instrument.psf_file is not None:
         raise InputError("a cutout set draws its PSFs from the instrument's model; remove instrument.psf_file "
                          "(use conditions.psf_fwhm_range_arcsec and moffat_fraction)", arguments=("config",))
-    workers = workers or len(os.sched_getaffinity(0))
+    workers = local_workers(workers)
     if config.conditions.moffat_fraction < 1:
         _broadening_table(config.instrument)  # refuses unreachable FWHMs before any work
         for end in config.conditions.psf_fwhm_range_arcsec:

@@ -22,6 +22,7 @@ import numpy as np
 from astropy.io import fits
 
 from .. import __version__
+from ..cluster import local_workers
 from ..config import PipelineConfig
 from ..conventions import bulge_disk_total_re, mag_to_flux
 from ..errors import InputError
@@ -296,7 +297,7 @@ def simulate_mosaic(out: str | os.PathLike, nx: int, ny: int, seed: int, *, conf
         raise InputError(f"seed must be a non-negative integer, got {seed}", arguments=("seed",))
     if noise_map not in (None, "rms", "weight"):
         raise InputError(f"noise_map must be rms or weight, got {noise_map!r}", arguments=("noise_map",))
-    workers = workers or len(os.sched_getaffinity(0))
+    workers = local_workers(workers)
     build_psf(config.instrument)  # validates a user PSF before any work
     noise = noise_field(config.noise, config.instrument)
     objects = draw_objects(nx, ny, seed, config)

@@ -16,6 +16,7 @@ import dask
 import numpy as np
 
 from .. import __version__
+from ..cluster import local_workers
 from ..config import PipelineConfig
 from ..conventions import STAMP_CENTER, STAMP_SIZE, bulge_disk_total_re, mag_to_flux
 from ..errors import InputError
@@ -209,7 +210,7 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
         raise InputError(f"model must be one of {', '.join(MODELS)}, got {model!r}", arguments=("model",))
     if not 1 <= chunk <= 4096:
         raise InputError(f"chunk must be 1..4096 stamps, got {chunk}")
-    workers = workers or len(os.sched_getaffinity(0))
+    workers = local_workers(workers)
     psf = build_psf(config.instrument)  # validates a user PSF before any work
     rms = noise_field(config.noise, config.instrument).sigma
     params = draw_parameters(model, n, seed, config)

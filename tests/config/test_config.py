@@ -72,3 +72,12 @@ def test_training_config_refuses_class_stores_for_the_sersic_task():
         TrainingConfig(class_train_stores=("stars",), class_val_stores=("stars_val",))
     with pytest.raises(ConfigError, match="validation stores"):
         TrainingConfig(task="bulge_disk", class_train_stores=("stars",))
+
+
+def test_training_config_checks_the_class_bt_range():
+    assert TrainingConfig(task="survey", architecture="conditioned_galnet", class_bt_range=(0.2, 0.8))
+    for bad in ((0.8, 0.2), (0.0, 1.5), (0.2,), ("a", 1.0)):
+        with pytest.raises(ConfigError, match="0 <= lo < hi <= 1"):
+            TrainingConfig(task="survey", architecture="conditioned_galnet", class_bt_range=bad)
+    with pytest.raises(ConfigError, match="only the survey task"):
+        TrainingConfig(task="bulge_disk", class_bt_range=(0.2, 0.8))

@@ -7,12 +7,15 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from astropy.io import fits
 
 from galsurvey.config import Instrument, load_training_config
 from galsurvey.errors import InputError
 from galsurvey.nets.conditions import cell_sigma_scale, condition_vectors
 from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
+from galsurvey.nets.targets import TASKS
+from galsurvey.nets.train import load_training_set, recompute_batchnorm
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp
 
@@ -145,3 +148,16 @@ def _fine_tune(tmp_path, training, card):
     assert tuned_card["history"][0]["loss"] == pytest.approx(card["validation"]["loss"], abs=0.05)
     with pytest.raises(InputError, match="another architecture"):
         train(dataclasses.replace(tuned, width=16), tmp_path / "wide", base_dir=tmp_path, progress=False)
+    # freeze_batchnorm: the BatchNorm statistics are those over the training set, held while the weights train.
+    train(dataclasses.replace(tuned, freeze_batchnorm=True, learning_rate=3e-3), tmp_path / "held",
+          base_dir=tmp_path, progress=False)
+    start, held = Predictor.load(tmp_path / "model").net, Predictor.load(tmp_path / "held").net
+    start_means = [m.running_mean.clone() for m in start.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    recompute_batchnorm(start, load_training_set(tmp_path / "data" / "train", task=TASKS["survey"]), bf16=False)
+    pairs = [(a, b) for a, b in zip(start.modules(), held.modules(), strict=True)
+             if isinstance(a, torch.nn.BatchNorm2d)]
+    assert pairs and not all(torch.allclose(m, a.running_mean) for m, (a, _) in zip(start_means, pairs, strict=True))
+    for a, b in pairs:  # equal to the recomputed ones (to the bf16 rounding of the shipped weights)
+        torch.testing.assert_close(b.running_mean, a.running_mean, rtol=1e-2, atol=1e-3)
+        torch.testing.assert_close(b.running_var, a.running_var, rtol=1e-2, atol=1e-3)
+    assert not torch.equal(start.stem[0].weight, held.stem[0].weight)  # while the weights trained
