@@ -3,6 +3,10 @@
     galsurvey simulate cutouts data/cut_cal --n 5000 --seed 505
     python -m galsurvey.refine.calibrate data/cut_cal [-o galsurvey/refine/error_scale.json]
 
+The shipped factors were measured so with the survey model's third stage. Seed 505 is also the start of the
+set its fourth and fifth stages trained on (``data/cut_train4``): calibrate the shipped model on another
+seed (e.g. 510).
+
 :mod:`galsurvey.refine.calibration` says what the factors are and applies them; this module measures
 them: the default models and the refinement (uncalibrated) on the sets' stamps, against their truth.
 """

@@ -17,6 +17,8 @@ The shipped table (``error_scale.json`` beside this module) is measured by
 
     galsurvey simulate cutouts data/cut_cal --n 5000 --seed 505
     python -m galsurvey.refine.calibrate data/cut_cal
+
+(with the survey model's third stage; see :mod:`galsurvey.refine.calibrate` for the seed of a new one).
 """
 
 from __future__ import annotations
