@@ -127,7 +127,7 @@ class TrainingConfig:
                 and 0 <= bt[0] < bt[1] <= 1):
             raise ConfigError("training.class_bt_range", bt, "expected [lo, hi] with 0 <= lo < hi <= 1")
         if self.task != "survey" and bt != (0.0, 1.0):
-            raise ConfigError("training.class_bt_range", self.class_bt_range,
+            raise ConfigError("training.class_bt_range", bt,
                               "only the survey task trains on bulge + disks of known B/T in cutout sets; remove it")
         if not (isinstance(self.weight_decay, int | float) and 0 <= self.weight_decay < 1):
             raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
