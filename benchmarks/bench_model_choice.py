@@ -76,7 +76,7 @@ def _rule(table: pd.DataFrame, threshold: float) -> np.ndarray:
 def choose(table: pd.DataFrame) -> None:
     groups = {name: table[table.noise == name] for name in NOISE_GROUPS if (table.noise == name).any()}
     rows = []
-    for threshold in np.arange(-40.0, 200.1, 5.0):
+    for threshold in np.arange(-100.0, 200.1, 5.0):
         per_group = {name: rates(g, _rule(g, threshold)) for name, g in groups.items()}
         rows.append((float(threshold), rates(table, _rule(table, threshold)), per_group))
     best = max(rows, key=lambda r: min(r[1]["sersic"], r[1]["bulge_disk"]))
