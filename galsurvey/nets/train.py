@@ -174,7 +174,7 @@ def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range) -> Train
     truth = stamps.truth().iloc[:count]
     targets = torch.from_numpy(task.encode(truth))
     labels = torch.tensor([CLASS_OF_STAMP_MODEL[m] for m in truth["model"]], dtype=torch.long)
-    bt = truth["bt"].to_numpy(float) if "bt" in truth else np.full(count, np.nan)
+    bt = truth["bt"].to_numpy(float)  # NaN but for bulge + disks
     lo, hi = class_bt_range
     one_component = (truth["model"] == "bulge-disk").to_numpy() & ~((bt >= lo) & (bt <= hi))
     labels[torch.from_numpy(one_component)] = UNLABELLED
