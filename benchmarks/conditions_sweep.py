@@ -1,7 +1,7 @@
 """The models across observing conditions: bias, σ68, outliers and ±1σ coverage per magnitude bin at each
 noise level and PSF, on stamps and on pipeline cutouts, and the classifier's confusion on cutouts.
 
-    python benchmarks/conditions_sweep.py simulate DATA [--n 500]      # test sets (stamps and cutouts)
+    python benchmarks/conditions_sweep.py simulate DATA [--n 500] [--kinds cutouts]  # test sets (stamps, cutouts)
     python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]] [--refine]
     python benchmarks/conditions_sweep.py report DATA NAME[:ref] [NAME ...] -o docs/results/conditions
 
@@ -43,6 +43,7 @@ GALSURVEY = (sys.executable, "-m", "galsurvey.cli")
 NOISE = (0.5, 1.0, 2.0, 3.0)
 FWHM = (0.16, None, 0.22)  # None: the instrument's own PSF
 MOFFAT = (1.0, 0.20, 3.0)  # noise factor, FWHM, beta
+KINDS = ("sersic", "bulge-disk", "cutouts")
 
 
 def _name(kind, factor, fwhm, beta=None):
@@ -68,7 +69,7 @@ def test_sets():
     return sets
 
 
-def simulate(data: Path, n: int) -> None:
+def simulate(data: Path, n: int, kinds=KINDS) -> None:
     from galsurvey.config import dump_config
     from galsurvey.sim.cutouts import condition_config, fixed_condition
 
@@ -76,7 +77,7 @@ def simulate(data: Path, n: int) -> None:
     base = PipelineConfig()
     for name, kind, f, fwhm, beta, seed in test_sets():
         out = data / name
-        if out.exists():
+        if out.exists() or kind not in kinds:
             continue
         condition = fixed_condition(base, f, fwhm, beta)
         config = condition_config(base, condition)
@@ -159,6 +160,13 @@ def _confusion(data: pd.DataFrame, column: str = "class") -> dict:
             rows &= data.bt.between(COMPONENT_MIN_FRACTION, 1.0 - COMPONENT_MIN_FRACTION)
         called = data.loc[rows, column].value_counts(normalize=True)
         out[cls] = {"n": int(rows.sum()), **{k: float(v) for k, v in called.items()}}
+        by_bin = {}
+        for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
+            in_bin = rows & data.mag.between(lo, hi, inclusive="left")
+            by_bin[f"{lo:g}-{hi:g}"] = {"n": int(in_bin.sum()),
+                                        "recall": float((data.loc[in_bin, column] == cls).mean()) if in_bin.any()
+                                        else float("nan")}
+        out[cls]["bins"] = by_bin
     galaxy = sel & (truth != "star")
     star_ok = (data.loc[sel & (truth == "star"), column] == "star").sum()
     gal_ok = (data.loc[galaxy, column] != "star").sum()
@@ -218,11 +226,11 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     stamps = {k: v for k, v in r.items() if k.startswith("sersic_")}
     rows = []
     limits = {"mag": 0.02, "re": 0.02, "n": 0.02, "q": 0.01}
-    for p, limit in limits.items():
+    for p, limit in limits.items() if stamps else ():
         worst = max(abs(e["sersic"][p][b]["bias"]) for e in stamps.values() for b in _BINS)
         rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)", f"{worst:.3f}",
                      "met" if worst <= limit else f"missed ({worst / limit:.1f}×)"))
-    for p in limits:
+    for p in limits if stamps else ():
         cov = [e["sersic"][p]["all"]["coverage"] for e in stamps.values()]
         ok = 0.63 <= min(cov) and max(cov) <= 0.73
         rows.append((f"{p} ±1σ coverage 0.63–0.73 in every cell (stamps, 18–23)", f"{min(cov):.2f}–{max(cov):.2f}",
@@ -253,6 +261,12 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
         rows.append(("B/T σ68 ≤ 0.1 at 18–21 mag at every noise level (stamps)", f"{max(bd):.3f}",
                      "met" if max(bd) <= 0.1 else "missed"))
     return rows
+
+
+def _recall(classes: dict, cls: str) -> str:
+    """``share ± binomial standard error (n)`` of the objects of true class ``cls`` called ``cls``."""
+    n, share = classes[cls]["n"], classes[cls].get(cls, 0.0)
+    return f"{share:.3f} ± {np.sqrt(share * (1 - share) / max(n, 1)):.3f} ({n})"
 
 
 def markdown(result: dict, labels: list[str]) -> str:
@@ -308,6 +322,7 @@ def markdown(result: dict, labels: list[str]) -> str:
                          + " | ".join(f"{b[p]['all']['coverage']:.2f}" if p in b else "—"
                                       for p in ("bd_mag", "disk_re", "bulge_re")) + " |")
     lines += ["", "### Classifier on pipeline cutouts, 18–23 mag (share of each true class called ...)", "",
+              "Recalls as share ± binomial standard error (objects of the class).", "",
               "| set | model | star/galaxy acc | star→star | sersic→sersic | sersic→bulge_disk | "
               "B/T 0.2–0.8 →bulge_disk |", "|---|---|---|---|---|---|---|"]
     for name, *_ in test_sets():
@@ -316,9 +331,20 @@ def markdown(result: dict, labels: list[str]) -> str:
             if not e or "classes" not in e:
                 continue
             c = e["classes"]
-            lines.append(f"| {name} | {label} | {c['star_galaxy_accuracy']:.3f} | {c['star'].get('star', 0):.3f} | "
-                         f"{c['sersic'].get('sersic', 0):.3f} | {c['sersic'].get('bulge_disk', 0):.3f} | "
-                         f"{c['bulge_disk'].get('bulge_disk', 0):.3f} |")
+            lines.append(f"| {name} | {label} | {c['star_galaxy_accuracy']:.3f} | {_recall(c, 'star')} | "
+                         f"{_recall(c, 'sersic')} | {c['sersic'].get('bulge_disk', 0):.3f} | "
+                         f"{_recall(c, 'bulge_disk')} |")
+    lines += ["", "### Recall per magnitude bin: single Sérsic → sersic, B/T 0.2–0.8 → bulge_disk (objects)", "",
+              "| set | model | class | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
+              "|---|---|---|" + "---|" * len(_BINS)]
+    for name, *_ in test_sets():
+        for label in labels:
+            c = (result[label].get(name) or {}).get("classes")
+            if not c or "bins" not in c["sersic"]:
+                continue
+            for cls in ("sersic", "bulge_disk"):
+                lines.append(f"| {name} | {label} | {cls} | " + " | ".join(
+                    f"{c[cls]['bins'][b]['recall']:.2f} ({c[cls]['bins'][b]['n']})" for b in _BINS) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -328,6 +354,8 @@ def main(argv=None):
     p = sub.add_parser("simulate")
     p.add_argument("data", type=Path)
     p.add_argument("--n", type=int, default=500)
+    p.add_argument("--kinds", nargs="+", choices=KINDS, default=KINDS,
+                   help="only these sets (e.g. cutouts: larger class samples in a directory of their own)")
     p = sub.add_parser("measure")
     p.add_argument("data", type=Path)
     p.add_argument("label")
@@ -340,7 +368,7 @@ def main(argv=None):
     p.add_argument("-o", "--out", type=Path, required=True)
     args = parser.parse_args(argv)
     if args.command == "simulate":
-        simulate(args.data, args.n)
+        simulate(args.data, args.n, args.kinds)
     elif args.command == "measure":
         measure(args.data, args.label, args.model_dir, args.bd_model_dir, args.refine)
     else:

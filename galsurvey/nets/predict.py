@@ -185,9 +185,8 @@ class Predictor:
             for key, value in decoded.items():
                 result[f"bd_{key}" if key in result else key] = value
         if task.classes:
-            prior = self.card.get("class_log_prior")  # cards without one: equal priors
             probs = class_probabilities(out[:, task.class_offset:], self.card.get("class_temperature") or 1.0,
-                                        None if prior is None else [prior[c] for c in task.classes])
+                                        self.card.get("class_log_prior"), task.classes)  # None: equal priors
             result.update({f"p_{name}": probs[:, k] for k, name in enumerate(task.classes)})
         return result
 

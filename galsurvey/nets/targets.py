@@ -121,7 +121,8 @@ def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = Non
     return out
 
 
-def class_probabilities(logits, temperature: float = 1.0, log_prior=None) -> np.ndarray:
+def class_probabilities(logits, temperature: float = 1.0, log_prior: dict | None = None,
+                        classes=CLASSES) -> np.ndarray:
     """Softmax of (N, K) class logits divided by the calibration temperature, plus the log-prior offsets.
 
     The class heads train with every class weighted equally (equal priors); ``log_prior`` moves the
@@ -134,8 +135,10 @@ def class_probabilities(logits, temperature: float = 1.0, log_prior=None) -> np.
         The class head's outputs, in the order of the task's ``classes``.
     temperature : float
         Calibration temperature (the model card's ``class_temperature``); 1 leaves the logits as they are.
-    log_prior : (K,) float array, optional
-        Added to the tempered logits (the card's ``class_log_prior``, in the order of ``classes``); None adds 0.
+    log_prior : dict, optional
+        Class name -> offset added to the tempered logits (the card's ``class_log_prior``); None adds 0.
+    classes : sequence of str
+        The class of each of the K logits (the task's ``classes``).
 
     Returns
     -------
@@ -144,7 +147,7 @@ def class_probabilities(logits, temperature: float = 1.0, log_prior=None) -> np.
     """
     z = np.asarray(logits, dtype=np.float64) / temperature
     if log_prior is not None:
-        z = z + np.asarray(log_prior, dtype=np.float64)
+        z = z + np.array([log_prior[c] for c in classes], dtype=np.float64)
     z = np.exp(z - z.max(axis=1, keepdims=True))
     return z / z.sum(axis=1, keepdims=True)
 

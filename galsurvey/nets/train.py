@@ -436,7 +436,7 @@ def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) 
     labels = data.labels.numpy()[labelled]
     weights = _class_weights(data.labels, len(task.classes)).numpy()[labels]
     grid = np.exp(np.linspace(np.log(0.25), np.log(4.0), 121))
-    nll = [-(weights * np.log(class_probabilities(logits, t)[np.arange(len(labels)), labels] + 1e-12)).sum()
+    nll = [-(weights * np.log(class_probabilities(logits, t, classes=task.classes)[np.arange(len(labels)), labels] + 1e-12)).sum()
            for t in grid]
     return float(grid[int(np.argmin(nll))])
 
@@ -490,8 +490,8 @@ def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sig
         metrics[f"{p}_dispersion"] = float(dispersion(err))
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
     if task.classes:
-        prior = None if log_prior is None else [log_prior[c] for c in task.classes]
-        chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature, prior).argmax(axis=1)
+        chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature, log_prior,
+                                     task.classes).argmax(axis=1)
         labels = data.labels.numpy()
         recalls = [float(np.mean(chosen[labels == k] == k)) for k in range(len(task.classes))]
         metrics["balanced_accuracy"] = float(np.mean(recalls))

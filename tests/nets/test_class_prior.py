@@ -68,8 +68,7 @@ def test_the_calibrated_prior_equalizes_the_recalls_of_the_scored_galaxies():
     prior = calibrate_class_prior(outputs, data, SURVEY, temperature=1.0)
     assert prior["star"] == prior["bulge_disk"] == 0.0
     assert prior["sersic"] == pytest.approx(0.75, abs=0.15)  # the midpoint of the two classes' logit gaps
-    chosen = class_probabilities(outputs[:, SURVEY.class_offset:].numpy(), 1.0,
-                                 [prior[c] for c in SURVEY.classes]).argmax(axis=1)
+    chosen = class_probabilities(outputs[:, SURVEY.class_offset:].numpy(), 1.0, prior, SURVEY.classes).argmax(axis=1)
     sersic, two = np.mean(chosen[kind == "sersic"] == 1), np.mean(chosen[kind == "bulge_disk"] == 2)
     assert abs(sersic - two) < 0.04 and min(sersic, two) > 0.75
     # Stamp stores (no true magnitudes) get no prior.
