@@ -1,11 +1,11 @@
-# Fifth and last stage of the shipped one-pass model set (galsurvey/nets/weights/survey): the fourth stage
+# Fifth stage of the shipped one-pass model set (shipped from 2026-12-18 until the seventh stage): the fourth stage
 # (pipelines/train_survey_stage4.yaml, written to models/survey-stage4) trained for 3 more epochs, one-cycle
 # to 0.0001, on the fourth cutout set with its BatchNorm statistics recomputed over that set and held
 # (freeze_batchnorm): trained with batch statistics, the network's evaluated magnitudes moved by several
 # 0.01 mag with the running statistics of the last batches of each epoch (docs/results.md, "The fourth and
 # fifth stages"). The card's class_log_prior is calibrated on the validation set.
 # From the repository root, after the first four stages:
-#   galsurvey train pipelines/train_survey_stage5.yaml -o galsurvey/nets/weights/survey
+#   galsurvey train pipelines/train_survey_stage5.yaml -o models/survey-stage5
 # Store and model paths are relative to pipelines/.
 training:
   task: survey

@@ -1,7 +1,7 @@
-# A sixth stage of the one-pass model set, tried on 2026-12-18 and not shipped (docs/results.md, "The fourth and fifth
-# stages"): the fifth stage (galsurvey/nets/weights/survey as of that date, copied to models/survey-stage5)
-# trained for 10 epochs, one-cycle to 0.0003, on a fifth independent cutout set, with the BatchNorm
-# statistics recomputed over that set and held throughout (freeze_batchnorm).
+# Sixth stage of the shipped one-pass model set (docs/results.md, "The sixth and seventh stages"; tried and
+# not shipped on its own on 2026-12-18): the fifth stage (pipelines/train_survey_stage5.yaml, in
+# models/survey-stage5) trained for 10 epochs, one-cycle to 0.0003, on a fifth independent cutout set, with
+# the BatchNorm statistics recomputed over that set and held throughout (freeze_batchnorm).
 # From the repository root:
 #   galsurvey simulate cutouts data/cut_train5 --n 24000 --seed 506
 #   galsurvey train pipelines/train_survey_stage6.yaml -o models/survey-stage6

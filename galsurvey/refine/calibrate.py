@@ -1,11 +1,12 @@
 """Measure the refined fit's error scale factors on validation cutout sets (``error_scale.json``).
 
-    galsurvey simulate cutouts data/cut_cal --n 5000 --seed 505
-    python -m galsurvey.refine.calibrate data/cut_cal [-o galsurvey/refine/error_scale.json]
+    galsurvey simulate cutouts data/cut_cal510 --n 5000 --seed 510
+    galsurvey simulate cutouts data/cut_cal511 --n 5000 --seed 511
+    python -m galsurvey.refine.calibrate data/cut_cal510 data/cut_cal511 [-o galsurvey/refine/error_scale.json]
 
-The shipped factors were measured so with the survey model's third stage. Seed 505 is also the start of the
-set its fourth and fifth stages trained on (``data/cut_train4``): calibrate the shipped model on another
-seed (e.g. 510).
+The shipped factors were measured so with the survey model's seventh stage (2026-12-18). The sets' seeds
+must be ones the shipped model never trained on (501 and 503-507 are its training sets, 502 its validation
+set; the factors of the third stage came from seed 505, the start of the fourth stage's training set).
 
 :mod:`galsurvey.refine.calibration` says what the factors are and applies them; this module measures
 them: the default models and the refinement (uncalibrated) on the sets' stamps, against their truth.
