@@ -436,7 +436,7 @@ def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) 
     labels = data.labels.numpy()[labelled]
     weights = _class_weights(data.labels, len(task.classes)).numpy()[labels]
     grid = np.exp(np.linspace(np.log(0.25), np.log(4.0), 121))
-    nll = [-(weights * np.log(class_probabilities(logits, t, classes=task.classes)[np.arange(len(labels)), labels] + 1e-12)).sum()
+    nll = [-(weights * np.log(class_probabilities(logits, t)[np.arange(len(labels)), labels] + 1e-12)).sum()
            for t in grid]
     return float(grid[int(np.argmin(nll))])
 
