@@ -1,4 +1,5 @@
-"""Shared by the benchmark scripts: peak memory of a process tree and a machine description."""
+"""Shared by the benchmark scripts: peak memory of a process tree, a machine description, the noise ranges of
+the per-depth tables."""
 
 from __future__ import annotations
 
@@ -10,7 +11,11 @@ import time
 
 import psutil
 
-__all__ = ["PeakRSS", "machine"]
+__all__ = ["NOISE_RANGES", "PeakRSS", "machine"]
+
+#: Ranges of background rms in units of CANDELS-Wide's (``sim.noise.background_rms`` of the default config)
+#: by which the per-depth tables split a cutout set (its noise factors run 0.4-3).
+NOISE_RANGES = ((0.0, 0.7), (0.7, 1.4), (1.4, 2.5), (2.5, 4.0))
 
 
 class PeakRSS:

@@ -5,10 +5,11 @@ noise level and PSF, on stamps and on pipeline cutouts, and the classifier's con
     python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]] [--refine]
     python benchmarks/conditions_sweep.py report DATA NAME[:ref] [NAME ...] -o docs/results/conditions
 
-Test sets (seeds 900+, never used in training): single-Sérsic stamps at noise 0.5, 1, 2, 3 × CANDELS-Wide and
-PSF FWHM 0.16″, the default (0.183″ by galsurvey.psf_image.psf_fwhm_arcsec) and 0.22″ (12 cells); bulge + disk
-stamps at the four noise levels (default PSF); cutout sets (stars, single Sérsic, bulge + disk of 18-23 mag
-and fainter neighbours in simulated fields, through the pipeline's detection) at the four noise levels
+Test sets (seeds 900+, never used in training; a set's seed is fixed by its name, and a cutout set simulated with a
+larger ``--n`` was checked to hold the smaller one's objects and more): single-Sérsic stamps at noise 0.5, 1, 2, 3
+× CANDELS-Wide and PSF FWHM 0.16″, the default (0.183″ by galsurvey.psf_image.psf_fwhm_arcsec) and 0.22″ (12
+cells); bulge + disk stamps at the four noise levels (default PSF); cutout sets (stars, single Sérsic, bulge + disk
+of 18-23 mag and fainter neighbours in simulated fields, through the pipeline's detection) at the four noise levels
 (default PSF) and at 1× with the two other PSFs, and one with a Moffat PSF (β = 3, FWHM 0.20″).
 ``measure`` runs ``galsurvey measure`` with a model set (default: the shipped one) on every set (``--refine``:
 with the refined fits too, the bulge + disk one on every galaxy whatever its class, ``--refine-bd all``, so that
@@ -69,9 +70,14 @@ def test_sets():
     return sets
 
 
-def simulate(data: Path, n: int, kinds=KINDS) -> None:
+def simulate(data: Path, n: int, kinds: tuple[str, ...] = KINDS) -> None:
+    """The test sets of ``kinds`` (of :data:`KINDS`) with ``n`` stamps or cutouts each, into ``data``; sets
+    already there are kept."""
     from galsurvey.config import dump_config
     from galsurvey.sim.cutouts import condition_config, fixed_condition
+
+    if unknown := set(kinds) - set(KINDS):
+        raise ValueError(f"unknown kinds of test set {sorted(unknown)}; expected some of {KINDS}")
 
     data.mkdir(parents=True, exist_ok=True)
     base = PipelineConfig()
@@ -150,8 +156,9 @@ def _cell(err, sigma, kind) -> dict:
 
 def _confusion(data: pd.DataFrame, column: str = "class") -> dict:
     """Class recall on cutouts of 18-23 mag (stars, single Sérsics, bulge + disks with 0.2 <= B/T <= 0.8), of the
-    CNN's ``class`` or the refined fits' ``ref_class``."""
-    sel = data.mag.between(18, 23)
+    CNN's ``class`` or the refined fits' ``ref_class``: per true class the number of objects, the share called
+    each class, and under ``bins`` the number and recall per 1-mag bin; the star/galaxy accuracy."""
+    sel = data.mag.between(MAG_BINS[0], MAG_BINS[-1], inclusive="left")
     truth = data.model.map({"star": "star", "sersic": "sersic", "bulge-disk": "bulge_disk"})
     out = {}
     for cls in ("star", "sersic", "bulge_disk"):
@@ -226,15 +233,16 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     stamps = {k: v for k, v in r.items() if k.startswith("sersic_")}
     rows = []
     limits = {"mag": 0.02, "re": 0.02, "n": 0.02, "q": 0.01}
-    for p, limit in limits.items() if stamps else ():
-        worst = max(abs(e["sersic"][p][b]["bias"]) for e in stamps.values() for b in _BINS)
-        rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)", f"{worst:.3f}",
-                     "met" if worst <= limit else f"missed ({worst / limit:.1f}×)"))
-    for p in limits if stamps else ():
-        cov = [e["sersic"][p]["all"]["coverage"] for e in stamps.values()]
-        ok = 0.63 <= min(cov) and max(cov) <= 0.73
-        rows.append((f"{p} ±1σ coverage 0.63–0.73 in every cell (stamps, 18–23)", f"{min(cov):.2f}–{max(cov):.2f}",
-                     "met" if ok else "missed"))
+    if stamps:  # (a directory of cutout sets only has none)
+        for p, limit in limits.items():
+            worst = max(abs(e["sersic"][p][b]["bias"]) for e in stamps.values() for b in _BINS)
+            rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)", f"{worst:.3f}",
+                         "met" if worst <= limit else f"missed ({worst / limit:.1f}×)"))
+        for p in limits:
+            cov = [e["sersic"][p]["all"]["coverage"] for e in stamps.values()]
+            ok = 0.63 <= min(cov) and max(cov) <= 0.73
+            rows.append((f"{p} ±1σ coverage 0.63–0.73 in every cell (stamps, 18–23)",
+                         f"{min(cov):.2f}–{max(cov):.2f}", "met" if ok else "missed"))
     wide = "sersic_noise1_psfdefault"
     if reference and wide in r and wide in result.get(reference, {}):
         ratio = max(r[wide]["sersic"][p][b]["dispersion"] / result[reference][wide]["sersic"][p][b]["dispersion"]
@@ -253,7 +261,7 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
                                  ("sersic", "single Sérsic called sersic", 0.90),
                                  ("bulge_disk", "bulge + disk (0.2 ≤ B/T ≤ 0.8) called bulge_disk", 0.90)):
             values = [c[key] if key == "star_galaxy_accuracy" else c[key].get(key, 0.0) for c in classes]
-            rows.append((f"{name} ≥ {limit:.0%} on cutouts, 18–23 mag, every set", f"{min(values):.3f}",
+            rows.append((f"{name} ≥ {limit:.0%} on cutouts, 18–23 mag, every set", f"{min(values):.4f}",
                          "met" if min(values) >= limit else "missed"))
     bd = [e["bulge_disk"]["bt"][b]["dispersion"] for k, e in r.items() if k.startswith("bd_") and "bulge_disk" in e
           for b in ("18-19", "19-20", "20-21")]
@@ -264,9 +272,13 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
 
 
 def _recall(classes: dict, cls: str) -> str:
-    """``share ± binomial standard error (n)`` of the objects of true class ``cls`` called ``cls``."""
+    """``share ± half-width (n)`` of the objects of true class ``cls`` called ``cls``: the half-width of the
+    68% Wilson score interval (the binomial standard error for shares away from 0 and 1, nonzero at them)."""
     n, share = classes[cls]["n"], classes[cls].get(cls, 0.0)
-    return f"{share:.3f} ± {np.sqrt(share * (1 - share) / max(n, 1)):.3f} ({n})"
+    if not n:
+        return "— (0)"
+    half = np.sqrt(share * (1 - share) / n + 1 / (4 * n * n)) / (1 + 1 / n)
+    return f"{share:.3f} ± {half:.3f} ({n})"
 
 
 def markdown(result: dict, labels: list[str]) -> str:
@@ -322,7 +334,7 @@ def markdown(result: dict, labels: list[str]) -> str:
                          + " | ".join(f"{b[p]['all']['coverage']:.2f}" if p in b else "—"
                                       for p in ("bd_mag", "disk_re", "bulge_re")) + " |")
     lines += ["", "### Classifier on pipeline cutouts, 18–23 mag (share of each true class called ...)", "",
-              "Recalls as share ± binomial standard error (objects of the class).", "",
+              "Recalls as share ± the half-width of its 68% Wilson interval (objects of the class).", "",
               "| set | model | star/galaxy acc | star→star | sersic→sersic | sersic→bulge_disk | "
               "B/T 0.2–0.8 →bulge_disk |", "|---|---|---|---|---|---|---|"]
     for name, *_ in test_sets():
@@ -335,6 +347,7 @@ def markdown(result: dict, labels: list[str]) -> str:
                          f"{_recall(c, 'sersic')} | {c['sersic'].get('bulge_disk', 0):.3f} | "
                          f"{_recall(c, 'bulge_disk')} |")
     lines += ["", "### Recall per magnitude bin: single Sérsic → sersic, B/T 0.2–0.8 → bulge_disk (objects)", "",
+              "With n objects a recall near 0.9 is known to about ±0.3 / √n.", "",
               "| set | model | class | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
               "|---|---|---|" + "---|" * len(_BINS)]
     for name, *_ in test_sets():
@@ -344,7 +357,7 @@ def markdown(result: dict, labels: list[str]) -> str:
                 continue
             for cls in ("sersic", "bulge_disk"):
                 lines.append(f"| {name} | {label} | {cls} | " + " | ".join(
-                    f"{c[cls]['bins'][b]['recall']:.2f} ({c[cls]['bins'][b]['n']})" for b in _BINS) + " |")
+                    f"{_fmt(c[cls]['bins'][b]['recall'], 2)} ({c[cls]['bins'][b]['n']})" for b in _BINS) + " |")
     return "\n".join(lines) + "\n"
 
 

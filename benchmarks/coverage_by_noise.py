@@ -4,10 +4,10 @@
 
 For each cutout store (e.g. data/cut_val, on which the card's error factors were fitted, and data/cut_cal510,
 which they never saw), the share of the single Sérsics whose truth lies within the card-calibrated ±1σ
-(``sigma_scale_cells``, as ``Predictor`` applies them) for mag, re, n and q, split by background rms in
-units of CANDELS-Wide's and into 18-23 mag and fainter. Prints a markdown table. Tells a calibration
-that does not carry to new data of the same kind from one that does but meets other data (the
-conditions sweep's fixed-condition sets, docs/results.md). Not a test: CI never runs it.
+(``sigma_scale`` overlaid by ``sigma_scale_cells``, as ``Predictor`` applies them) for mag, re, n and q,
+split by background rms in units of CANDELS-Wide's and into 18-23 mag and fainter. Prints a markdown table.
+Tells a calibration that does not carry to new data of the same kind from one that does but meets other
+data (the conditions sweep's fixed-condition sets, docs/results.md). Not a test: CI never runs it.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from common import NOISE_RANGES
 
 from galsurvey.config import PipelineConfig
 from galsurvey.nets import train as T
@@ -23,8 +24,6 @@ from galsurvey.nets.predict import Predictor
 from galsurvey.nets.targets import TASKS
 from galsurvey.sim.noise import background_rms
 
-#: Noise ranges, in units of the CANDELS-Wide background rms, and magnitude ranges.
-NOISE_RANGES = ((0.0, 0.7), (0.7, 1.4), (1.4, 2.5), (2.5, 4.0))
 MAG_RANGES = ((18.0, 23.0), (23.0, 30.0))
 PARAMETERS = ("mag", "re", "n", "q")
 
@@ -43,15 +42,18 @@ def main() -> None:
     for store in args.stores:
         data = T.load_training_set(store, task=task)
         outputs = T.evaluate_outputs(predictor.net, data.images, False, conditions=data.condition_vectors)
-        scale = cell_sigma_scale(predictor.card["sigma_scale_cells"], data.background_rms, data.psf_fwhm_arcsec,
-                                 task.predicted_magnitude(outputs.numpy()))
+        scale = dict(predictor.card["sigma_scale"])  # overlaid by the cells' factors, as Predictor does
+        scale.update(cell_sigma_scale(predictor.card["sigma_scale_cells"], data.background_rms,
+                                      data.psf_fwhm_arcsec, task.predicted_magnitude(outputs.numpy())))
         ratio = data.background_rms / wide
         for lo, hi in NOISE_RANGES:
             for mag_lo, mag_hi in MAG_RANGES:
                 rows = (ratio >= lo) & (ratio < hi) & (data.mag >= mag_lo) & (data.mag < mag_hi)
                 coverage = {name.split(".", 1)[1]: (float(np.mean(np.abs(err) <= sigma)), len(err))
                             for name, err, sigma in T._errors_and_sigmas(outputs, data, task, scale, rows_of=rows)
-                            if name.startswith("sersic.")}
+                            if name.startswith("sersic.") and len(err)}
+                if "mag" not in coverage:  # no single Sérsic here
+                    continue
                 print(f"| {store} | {lo:g}–{hi:g} | {mag_lo:g}–{mag_hi:g} | {coverage['mag'][1]} | "
                       + " | ".join(f"{coverage[p][0]:.2f}" for p in PARAMETERS) + " |")
 

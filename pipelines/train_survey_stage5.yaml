@@ -6,6 +6,8 @@
 # fifth stages"). The card's class_log_prior is calibrated on the validation set.
 # From the repository root, after the first four stages:
 #   galsurvey train pipelines/train_survey_stage5.yaml -o models/survey-stage5
+# (while it was shipped it was written to galsurvey/nets/weights/survey; the sixth stage starts from
+# models/survey-stage5)
 # Store and model paths are relative to pipelines/.
 training:
   task: survey

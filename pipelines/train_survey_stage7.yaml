@@ -6,7 +6,9 @@
 # calibrated on the validation set.
 # From the repository root:
 #   galsurvey simulate cutouts data/cut_train6 --n 24000 --seed 507
-#   galsurvey train pipelines/train_survey_stage7.yaml -o galsurvey/nets/weights/survey
+#   galsurvey train pipelines/train_survey_stage7.yaml -o models/survey-stage7
+#   cp models/survey-stage7/model.pt models/survey-stage7/model_card.json galsurvey/nets/weights/survey/
+# (the eighth stage, pipelines/train_survey_stage8.yaml, starts from models/survey-stage7)
 # Store and model paths are relative to pipelines/.
 training:
   task: survey

@@ -186,7 +186,7 @@ class Predictor:
                 result[f"bd_{key}" if key in result else key] = value
         if task.classes:
             probs = class_probabilities(out[:, task.class_offset:], self.card.get("class_temperature") or 1.0,
-                                        self.card.get("class_log_prior"), task.classes)  # None: equal priors
+                                        self.card.get("class_log_prior"), classes=task.classes)  # None: equal priors
             result.update({f"p_{name}": probs[:, k] for k, name in enumerate(task.classes)})
         return result
 

@@ -121,8 +121,8 @@ def decode(mean: np.ndarray, log_var: np.ndarray, sigma_scale: dict | None = Non
     return out
 
 
-def class_probabilities(logits, temperature: float = 1.0, log_prior: dict | None = None,
-                        classes=CLASSES) -> np.ndarray:
+def class_probabilities(logits, temperature: float = 1.0, log_prior: dict | None = None, *,
+                        classes=None) -> np.ndarray:
     """Softmax of (N, K) class logits divided by the calibration temperature, plus the log-prior offsets.
 
     The class heads train with every class weighted equally (equal priors); ``log_prior`` moves the
@@ -138,7 +138,7 @@ def class_probabilities(logits, temperature: float = 1.0, log_prior: dict | None
     log_prior : dict, optional
         Class name -> offset added to the tempered logits (the card's ``class_log_prior``); None adds 0.
     classes : sequence of str
-        The class of each of the K logits (the task's ``classes``).
+        The class of each of the K logits (the task's ``classes``); required with ``log_prior``.
 
     Returns
     -------
@@ -147,6 +147,9 @@ def class_probabilities(logits, temperature: float = 1.0, log_prior: dict | None
     """
     z = np.asarray(logits, dtype=np.float64) / temperature
     if log_prior is not None:
+        if classes is None or len(classes) != z.shape[1] or set(log_prior) != set(classes):
+            raise ValueError(f"a class prior for {sorted(log_prior)} needs the class of each of the "
+                             f"{z.shape[1]} logits (classes=...), the same names; got {classes}")
         z = z + np.array([log_prior[c] for c in classes], dtype=np.float64)
     z = np.exp(z - z.max(axis=1, keepdims=True))
     return z / z.sum(axis=1, keepdims=True)

@@ -469,14 +469,21 @@ def calibrate_class_prior(outputs: torch.Tensor, data: TrainingSet, task: Task, 
     if not (sersic.any() and two_components.any()):
         return None
     z = outputs[:, task.class_offset:].numpy().astype(np.float64) / temperature
+    offset = balanced_sersic_offset(z, sersic, two_components, s, b)
+    return {c: (offset if k == s else 0.0) for k, c in enumerate(task.classes)}
+
+
+def balanced_sersic_offset(z: np.ndarray, sersic: np.ndarray, two_components: np.ndarray, s: int, b: int) -> float:
+    """The sersic log-prior of :func:`calibrate_class_prior`'s grid that maximizes the smaller of the two recalls
+    (rows ``sersic`` called class ``s``, rows ``two_components`` called class ``b``) of the tempered logits ``z``;
+    of equal ones, the smallest shift."""
     worst = []
     for offset in _CLASS_PRIOR_GRID:
         chosen = (z + offset * (np.arange(z.shape[1]) == s)).argmax(axis=1)
         worst.append(min(np.mean(chosen[sersic] == s), np.mean(chosen[two_components] == b)))
     worst = np.array(worst)
     best = np.flatnonzero(worst == worst.max())
-    offset = float(_CLASS_PRIOR_GRID[best[np.argmin(np.abs(_CLASS_PRIOR_GRID[best]))]])  # ties: the smallest shift
-    return {c: (offset if k == s else 0.0) for k, c in enumerate(task.classes)}
+    return float(_CLASS_PRIOR_GRID[best[np.argmin(np.abs(_CLASS_PRIOR_GRID[best]))]])
 
 
 def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sigma_scale: dict | None = None,
@@ -491,7 +498,7 @@ def validation_metrics(outputs: torch.Tensor, data: TrainingSet, task: Task, sig
         metrics[f"{p}_coverage_1sigma"] = float(np.mean(np.abs(err) <= sigma))
     if task.classes:
         chosen = class_probabilities(outputs[:, task.class_offset:].numpy(), temperature, log_prior,
-                                     task.classes).argmax(axis=1)
+                                     classes=task.classes).argmax(axis=1)
         labels = data.labels.numpy()
         recalls = [float(np.mean(chosen[labels == k] == k)) for k in range(len(task.classes))]
         metrics["balanced_accuracy"] = float(np.mean(recalls))

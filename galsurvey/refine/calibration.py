@@ -15,10 +15,11 @@ the table, per parameter of :data:`BULGE_DISK_PARAMETERS`) and the share masked 
 The shipped table (``error_scale.json`` beside this module) is measured by
 :mod:`galsurvey.refine.calibrate`::
 
-    galsurvey simulate cutouts data/cut_cal --n 5000 --seed 505
-    python -m galsurvey.refine.calibrate data/cut_cal
+    galsurvey simulate cutouts data/cut_cal510 --n 5000 --seed 510
+    galsurvey simulate cutouts data/cut_cal511 --n 5000 --seed 511
+    python -m galsurvey.refine.calibrate data/cut_cal510 data/cut_cal511
 
-(with the survey model's third stage; see :mod:`galsurvey.refine.calibrate` for the seed of a new one).
+(with the survey model's seventh stage; see :mod:`galsurvey.refine.calibrate` for the seeds of a new one).
 """
 
 from __future__ import annotations

@@ -68,7 +68,8 @@ def test_the_calibrated_prior_equalizes_the_recalls_of_the_scored_galaxies():
     prior = calibrate_class_prior(outputs, data, SURVEY, temperature=1.0)
     assert prior["star"] == prior["bulge_disk"] == 0.0
     assert prior["sersic"] == pytest.approx(0.75, abs=0.15)  # the midpoint of the two classes' logit gaps
-    chosen = class_probabilities(outputs[:, SURVEY.class_offset:].numpy(), 1.0, prior, SURVEY.classes).argmax(axis=1)
+    chosen = class_probabilities(outputs[:, SURVEY.class_offset:].numpy(), 1.0, prior,
+                                 classes=SURVEY.classes).argmax(axis=1)
     sersic, two = np.mean(chosen[kind == "sersic"] == 1), np.mean(chosen[kind == "bulge_disk"] == 2)
     assert abs(sersic - two) < 0.04 and min(sersic, two) > 0.75
     # Stamp stores (no true magnitudes) get no prior.
@@ -98,3 +99,14 @@ def test_the_cards_class_log_prior_moves_the_probabilities(tmp_path, config):
     np.testing.assert_allclose(prior["p_star"] / prior["p_bulge_disk"], plain["p_star"] / plain["p_bulge_disk"],
                                rtol=1e-5)
     np.testing.assert_allclose(prior["mag"], plain["mag"])
+
+
+def test_a_class_prior_is_matched_to_the_logits_by_class_name():
+    logits = np.random.default_rng(5).normal(size=(6, 3))
+    classes = ("star", "sersic", "bulge_disk")
+    shuffled = {"bulge_disk": -0.5, "star": 0.2, "sersic": 1.0}  # not in the logits' order
+    np.testing.assert_allclose(class_probabilities(logits, 1.5, shuffled, classes=classes),
+                               class_probabilities(logits + np.array([0.2, 1.0, -0.5]) * 1.5, 1.5))
+    for wrong in (None, classes[:2], ("star", "sersic", "bulge+disk")):
+        with pytest.raises(ValueError, match="needs the class of each"):
+            class_probabilities(logits, 1.0, shuffled, classes=wrong)
