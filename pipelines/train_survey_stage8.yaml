@@ -1,5 +1,5 @@
-# An eighth stage of the one-pass model set, tried on 2026-12-18 (eleventh session; docs/results.md, "The sixth
-# and seventh stages"): the seventh stage (pipelines/train_survey_stage7.yaml, in models/survey-stage7) trained
+# An eighth stage of the one-pass model set, tried on 2026-12-18 and not shipped (eleventh session; no more
+# precise than the seventh: docs/results.md, "The sixth and seventh stages"): the seventh stage (pipelines/train_survey_stage7.yaml, in models/survey-stage7) trained
 # for 10 epochs more, one-cycle to 0.0003, on a seventh independent cutout set, with the BatchNorm statistics
 # recomputed over that set and held throughout (freeze_batchnorm): the sixth stage's recipe on new data.
 # From the repository root:
