@@ -17,14 +17,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from common import NOISE_RANGES
+from common import noise_ranges, outputs_on
 
-from galsurvey.config import PipelineConfig
-from galsurvey.evaluate.metrics import COMPONENT_MIN_FRACTION, MAG_BINS
 from galsurvey.nets import train as T
 from galsurvey.nets.predict import Predictor
-from galsurvey.nets.targets import TASKS, class_probabilities
-from galsurvey.sim.noise import background_rms
+from galsurvey.nets.targets import class_probabilities
 
 
 def _recalls(chosen, sersic, two, s, b) -> tuple[float, float]:
@@ -36,39 +33,29 @@ def main() -> None:
     parser.add_argument("val_store")
     parser.add_argument("model_dirs", nargs="+")
     args = parser.parse_args()
-    config = PipelineConfig()
-    wide = background_rms(config.noise, config.instrument)
     print("| model | noise / Wide | single Sérsics | bulge + disks | at the card's prior: sersic / bulge_disk "
           "| best prior of the range | its recalls |")
     print("|---|---|---|---|---|---|---|")
     for model_dir in args.model_dirs:
         predictor = Predictor.load(model_dir, bf16=False)
-        card, task = predictor.card, TASKS[predictor.card["task"]]
-        val = T.load_training_set(args.val_store, task=task)
-        outputs = T.evaluate_outputs(predictor.net, val.images, False, conditions=val.condition_vectors)
+        card = predictor.card
+        task, val, outputs = outputs_on(predictor, args.val_store)
         logits = outputs[:, task.class_offset:].numpy()
         z = logits.astype(np.float64) / card["class_temperature"]
         at_card = class_probabilities(logits, card["class_temperature"], card.get("class_log_prior"),
                                       classes=task.classes).argmax(axis=1)
         s, b = task.classes.index("sersic"), task.classes.index("bulge_disk")
-        labels = val.labels.numpy()
-        scored = (val.mag >= MAG_BINS[0]) & (val.mag <= MAG_BINS[-1])
-        sersic = scored & (labels == s)
-        two = scored & (val.bt >= COMPONENT_MIN_FRACTION) & (val.bt <= 1.0 - COMPONENT_MIN_FRACTION)
+        sersic, two = T.scored_galaxies(val, task)
         card_offset = (card.get("class_log_prior") or {}).get("sersic", 0.0)
-        ratio = val.background_rms / wide
-        for noise in (*NOISE_RANGES, None):  # None: all
-            rows = np.ones(len(ratio), bool) if noise is None else (ratio >= noise[0]) & (ratio < noise[1])
+        for name, rows in [*noise_ranges(val.background_rms), ("all", np.ones(len(val.labels), bool))]:
             if not (sersic & rows).any() or not (two & rows).any():
                 continue
             offset = T.balanced_sersic_offset(z, sersic & rows, two & rows, s, b)
             best = (z + offset * (np.arange(z.shape[1]) == s)).argmax(axis=1)
             here, there = (_recalls(c, sersic & rows, two & rows, s, b) for c in (at_card, best))
-            name = "all" if noise is None else f"{noise[0]:g}–{noise[1]:g}"
             print(f"| {model_dir} | {name} | {np.sum(sersic & rows)} | {np.sum(two & rows)} | "
                   f"{here[0]:.3f} / {here[1]:.3f} (prior {card_offset:+.2f}) | {offset:+.2f} | "
                   f"{there[0]:.3f} / {there[1]:.3f} |")
-
 
 if __name__ == "__main__":
     main()

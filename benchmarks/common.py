@@ -1,5 +1,5 @@
-"""Shared by the benchmark scripts: peak memory of a process tree, a machine description, the noise ranges of
-the per-depth tables."""
+"""Shared by the benchmark scripts: peak memory of a process tree, a machine description, a model's outputs on a
+stamp store, and the noise ranges of the per-depth tables."""
 
 from __future__ import annotations
 
@@ -11,11 +11,33 @@ import time
 
 import psutil
 
-__all__ = ["NOISE_RANGES", "PeakRSS", "machine"]
+__all__ = ["NOISE_RANGES", "PeakRSS", "machine", "noise_ranges", "outputs_on"]
 
 #: Ranges of background rms in units of CANDELS-Wide's (``sim.noise.background_rms`` of the default config)
 #: by which the per-depth tables split a cutout set (its noise factors run 0.4-3).
 NOISE_RANGES = ((0.0, 0.7), (0.7, 1.4), (1.4, 2.5), (2.5, 4.0))
+
+
+def noise_ranges(background_rms) -> list[tuple[str, object]]:
+    """``(label, rows)`` of each of :data:`NOISE_RANGES`: the label ``"lo–hi"`` and the boolean mask of the
+    stamps whose ``background_rms`` (e-/s) lies in that range of CANDELS-Wide's."""
+    from galsurvey.config import PipelineConfig
+    from galsurvey.sim.noise import background_rms as wide_rms
+
+    config = PipelineConfig()
+    ratio = background_rms / wide_rms(config.noise, config.instrument)
+    return [(f"{lo:g}–{hi:g}", (ratio >= lo) & (ratio < hi)) for lo, hi in NOISE_RANGES]
+
+
+def outputs_on(predictor, store):
+    """``(task, data, outputs)``: a loaded model's task, the stamp store ``store`` read for it
+    (``nets.train.load_training_set``) and the network's raw outputs on its stamps, in fp32."""
+    from galsurvey.nets import train
+    from galsurvey.nets.targets import TASKS
+
+    task = TASKS[predictor.card["task"]]
+    data = train.load_training_set(store, task=task)
+    return task, data, train.evaluate_outputs(predictor.net, data.images, False, conditions=data.condition_vectors)
 
 
 class PeakRSS:

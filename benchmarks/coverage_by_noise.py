@@ -15,14 +15,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from common import NOISE_RANGES
+from common import noise_ranges, outputs_on
 
-from galsurvey.config import PipelineConfig
 from galsurvey.nets import train as T
 from galsurvey.nets.conditions import cell_sigma_scale
 from galsurvey.nets.predict import Predictor
-from galsurvey.nets.targets import TASKS
-from galsurvey.sim.noise import background_rms
 
 MAG_RANGES = ((18.0, 23.0), (23.0, 30.0))
 PARAMETERS = ("mag", "re", "n", "q")
@@ -33,30 +30,24 @@ def main() -> None:
     parser.add_argument("model_dir")
     parser.add_argument("stores", nargs="+")
     args = parser.parse_args()
-    config = PipelineConfig()
-    wide = background_rms(config.noise, config.instrument)
     predictor = Predictor.load(args.model_dir, bf16=False)
-    task = TASKS[predictor.card["task"]]
     print("| store | noise / Wide | mag range | single Sérsics | " + " | ".join(f"{p} cov" for p in PARAMETERS) + " |")
     print("|---|---|---|---|" + "---|" * len(PARAMETERS))
     for store in args.stores:
-        data = T.load_training_set(store, task=task)
-        outputs = T.evaluate_outputs(predictor.net, data.images, False, conditions=data.condition_vectors)
+        task, data, outputs = outputs_on(predictor, store)
         scale = dict(predictor.card["sigma_scale"])  # overlaid by the cells' factors, as Predictor does
         scale.update(cell_sigma_scale(predictor.card["sigma_scale_cells"], data.background_rms,
                                       data.psf_fwhm_arcsec, task.predicted_magnitude(outputs.numpy())))
-        ratio = data.background_rms / wide
-        for lo, hi in NOISE_RANGES:
+        for name, in_range in noise_ranges(data.background_rms):
             for mag_lo, mag_hi in MAG_RANGES:
-                rows = (ratio >= lo) & (ratio < hi) & (data.mag >= mag_lo) & (data.mag < mag_hi)
-                coverage = {name.split(".", 1)[1]: (float(np.mean(np.abs(err) <= sigma)), len(err))
-                            for name, err, sigma in T._errors_and_sigmas(outputs, data, task, scale, rows_of=rows)
-                            if name.startswith("sersic.") and len(err)}
+                rows = in_range & (data.mag >= mag_lo) & (data.mag < mag_hi)
+                coverage = {key.split(".", 1)[1]: (float(np.mean(np.abs(err) <= sigma)), len(err))
+                            for key, err, sigma in T._errors_and_sigmas(outputs, data, task, scale, rows_of=rows)
+                            if key.startswith("sersic.") and len(err)}
                 if "mag" not in coverage:  # no single Sérsic here
                     continue
-                print(f"| {store} | {lo:g}–{hi:g} | {mag_lo:g}–{mag_hi:g} | {coverage['mag'][1]} | "
+                print(f"| {store} | {name} | {mag_lo:g}–{mag_hi:g} | {coverage['mag'][1]} | "
                       + " | ".join(f"{coverage[p][0]:.2f}" for p in PARAMETERS) + " |")
-
 
 if __name__ == "__main__":
     main()

@@ -17,9 +17,10 @@ import json
 import shutil
 from pathlib import Path
 
+from common import outputs_on
+
 from galsurvey.nets import train as T
 from galsurvey.nets.predict import Predictor
-from galsurvey.nets.targets import TASKS
 
 
 def main() -> None:
@@ -29,9 +30,7 @@ def main() -> None:
     parser.add_argument("out_dir", type=Path)
     args = parser.parse_args()
     predictor = Predictor.load(args.model_dir, bf16=False)
-    task = TASKS[predictor.card["task"]]
-    val = T.load_training_set(args.val_store, task=task)
-    outputs = T.evaluate_outputs(predictor.net, val.images, False, conditions=val.condition_vectors)
+    task, val, outputs = outputs_on(predictor, args.val_store)
     card = dict(predictor.card)
     card["sigma_scale"] = T.calibrate_sigmas(outputs, val, task)
     card["sigma_scale_cells"] = T.calibrate_sigmas_per_condition(outputs, val, task, card["sigma_scale"])

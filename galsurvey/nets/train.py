@@ -462,15 +462,21 @@ def calibrate_class_prior(outputs: torch.Tensor, data: TrainingSet, task: Task, 
     if data.mag is None or not {"sersic", "bulge_disk"} <= set(task.classes):
         return None
     s, b = task.classes.index("sersic"), task.classes.index("bulge_disk")
-    labels = data.labels.numpy()
-    scored = (data.mag >= MAG_BINS[0]) & (data.mag <= MAG_BINS[-1])
-    sersic = scored & (labels == s)
-    two_components = scored & (data.bt >= COMPONENT_MIN_FRACTION) & (data.bt <= 1.0 - COMPONENT_MIN_FRACTION)
+    sersic, two_components = scored_galaxies(data, task)
     if not (sersic.any() and two_components.any()):
         return None
     z = outputs[:, task.class_offset:].numpy().astype(np.float64) / temperature
     offset = balanced_sersic_offset(z, sersic, two_components, s, b)
     return {c: (offset if k == s else 0.0) for k, c in enumerate(task.classes)}
+
+
+def scored_galaxies(data: TrainingSet, task: Task) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) bool masks of the galaxies of a cutout set (with true magnitudes) whose classes
+    :func:`calibrate_class_prior` balances: single Sérsics of ``MAG_BINS``' range, and bulge + disks of that
+    range with ``COMPONENT_MIN_FRACTION <= B/T <= 1 - COMPONENT_MIN_FRACTION``."""
+    scored = (data.mag >= MAG_BINS[0]) & (data.mag <= MAG_BINS[-1])
+    sersic = scored & (data.labels.numpy() == task.classes.index("sersic"))
+    return sersic, scored & (data.bt >= COMPONENT_MIN_FRACTION) & (data.bt <= 1.0 - COMPONENT_MIN_FRACTION)
 
 
 def balanced_sersic_offset(z: np.ndarray, sersic: np.ndarray, two_components: np.ndarray, s: int, b: int) -> float:
