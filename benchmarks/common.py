@@ -30,13 +30,15 @@ def noise_ranges(background_rms) -> list[tuple[str, object]]:
 
 
 def outputs_on(predictor, store):
-    """``(task, data, outputs)``: a loaded model's task, the stamp store ``store`` read for it
-    (``nets.train.load_training_set``) and the network's raw outputs on its stamps, in fp32."""
+    """``(task, data, outputs)``: a loaded model's task, the stamp store ``store`` read for it as its training
+    read its validation set (``nets.train.load_training_set`` with the card's ``class_bt_range``) and the
+    network's raw outputs on its stamps, in fp32."""
     from galsurvey.nets import train
     from galsurvey.nets.targets import TASKS
 
     task = TASKS[predictor.card["task"]]
-    data = train.load_training_set(store, task=task)
+    bt_range = predictor.card.get("training_config", {}).get("class_bt_range", (0.0, 1.0))
+    data = train.load_training_set(store, task=task, class_bt_range=tuple(bt_range))
     return task, data, train.evaluate_outputs(predictor.net, data.images, False, conditions=data.condition_vectors)
 
 
