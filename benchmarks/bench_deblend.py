@@ -1,18 +1,19 @@
-"""Detection with and without the screens before deblending: same sources, and the time.
+"""Detection with photutils' deblender and with galsurvey's: same sources, and the time.
 
     python benchmarks/bench_deblend.py MOSAIC.fits [--repeat 3] [--crop 4096]
 
-Runs the pipeline's background and detection (galsurvey.detect) on the whole mosaic three times per repeat:
-giving photutils' deblend_sources every segment, only those with more than one local maximum
-(galsurvey.detect.segment.peak_counts), and only those of these that multi-threshold deblending can split
-(galsurvey.detect.segment.splittable: the default); checks that segmentations and source tables are identical,
-and prints the times.
+Runs the pipeline's background and detection (galsurvey.detect) on the mosaic (or its central CROP x CROP
+pixels), deblending in turn with photutils' ``deblend_sources`` (the segments with more than one local
+maximum, as before 2026-12-18) and with ``galsurvey.detect.deblend.deblend`` (the default: the same algorithm,
+a segment's levels labelled in one call); checks that segmentations and source tables are identical, and
+prints the best time of each.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+import warnings
 from unittest import mock
 
 import numpy as np
@@ -20,6 +21,17 @@ from astropy.io import fits
 
 from galsurvey.config import DetectionConfig
 from galsurvey.detect import segment
+
+
+def photutils_deblend(convolved, segm, labels, slices, *, n_pixels, n_levels, contrast):
+    """``galsurvey.detect.deblend.deblend``'s signature around photutils' ``deblend_sources``."""
+    from photutils.segmentation import SegmentationImage, deblend_sources
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        out = deblend_sources(convolved, SegmentationImage(segm), n_pixels=n_pixels, labels=labels,
+                              n_levels=n_levels, contrast=contrast, progress_bar=False)
+    return out.data, out.deblended_labels
 
 
 def main() -> None:
@@ -39,27 +51,24 @@ def main() -> None:
     bad = ~np.isfinite(data)
     bkg, rms = segment.background_maps(data, bad, (0, 0), cfg)
     image = np.where(bad, np.nan, data - bkg).astype(np.float32)
-    several = lambda convolved, segm, labels, slices: np.full(len(labels), 2)  # noqa: E731
-    every = lambda convolved, segm, labels, slices, **levels: np.ones(len(labels), bool)  # noqa: E731
-    screens = {"deblend every segment": (several, every), "only several peaks": (segment.peak_counts, every),
-               "several peaks and splittable": (segment.peak_counts, segment.splittable)}
-    times = {name: [] for name in screens}
+    deblenders = {"photutils deblend_sources": photutils_deblend, "galsurvey.detect.deblend": segment.deblend}
+    times = {name: [] for name in deblenders}
     tables = {}
     for _ in range(args.repeat):
-        for name, (peaks, split) in screens.items():
-            with mock.patch.object(segment, "peak_counts", peaks), mock.patch.object(segment, "splittable", split):
+        for name, deblender in deblenders.items():
+            with mock.patch.object(segment, "deblend", deblender):
                 t0 = time.perf_counter()
                 det = segment.detect(image, rms, bad, cfg)
                 times[name].append(time.perf_counter() - t0)
             tables[name] = det
-    first, *others = tables.values()
-    same = all(np.array_equal(first.segmentation, other.segmentation)
-               and all(np.array_equal(np.asarray(first.table[k]), np.asarray(other.table[k]), equal_nan=True)
-                       for k in first.table if k != "bbox")
-               for other in others)
-    print(f"{args.mosaic}: {data.shape[1]}x{data.shape[0]} px, {len(first.table['x'])} sources; identical: {same}")
+    first, other = tables.values()
+    same = np.array_equal(first.segmentation, other.segmentation) and all(
+        np.array_equal(np.asarray(first.table[k]), np.asarray(other.table[k]), equal_nan=True)
+        for k in first.table if k != "bbox") and first.table["bbox"] == other.table["bbox"]
+    print(f"{args.mosaic}: {data.shape[1]}x{data.shape[0]} px, {len(first.table['x'])} sources, "
+          f"{int(np.count_nonzero(first.table['deblended']))} of them deblended; identical: {same}")
     for name, t in times.items():
-        print(f"  {name}: best {min(t):.2f} s of {len(t)}")
+        print(f"  {name}: detection best {min(t):.2f} s of {len(t)}")
 
 
 if __name__ == "__main__":

@@ -33,13 +33,13 @@ class DetectionConfig:
     min_pixels: int = 10
     """Smallest number of connected pixels above the threshold for a detection."""
     deblend: bool = True
-    """Split blended sources (photutils ``deblend_sources``)."""
+    """Split blended sources (photutils' multi-threshold algorithm: :func:`galsurvey.detect.deblend.deblend`)."""
     deblend_levels: int = 32
     """Multi-thresholding levels of the deblending."""
     deblend_contrast: float = 0.005
     """Fraction of a segment's flux a component needs to be split off."""
     deblend_max_area_px: int = 40000
-    """Segments larger than this are not deblended (flagged): it bounds photutils' slowest case."""
+    """Segments larger than this are not deblended (flagged): it bounds the deblender's slowest case."""
     deblend_min_area_px: int = 40
     """Segments smaller than this are not deblended (their components would hardly be separable)."""
 

@@ -16,8 +16,9 @@ import numpy as np
 from scipy import ndimage
 
 from ..config import DetectionConfig
+from .deblend import deblend, peak_counts
 
-__all__ = ["Detections", "background_maps", "detect", "peak_counts", "splittable", "windowed_centroids"]
+__all__ = ["Detections", "background_maps", "detect", "windowed_centroids"]
 
 #: A box needs this fraction of usable pixels for its own background estimate.
 MIN_BOX_COVERAGE = 0.5
@@ -224,79 +225,6 @@ def _windowed_centroids(padded, pad, x, y, sigma, half, iterations, max_shift_px
     return xw, yw
 
 
-def peak_counts(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices: list) -> np.ndarray:
-    """(len(labels),) the number of local maxima (pixels not lower than any of their 8 neighbours in the
-    segment) of ``convolved`` in each segment of ``labels``; ``slices`` are ``ndimage.find_objects(segm)``.
-
-    Multi-threshold deblending cannot split a segment with one: each component above any threshold
-    holds at least one such pixel (its brightest), so two components need two. Most faint segments have
-    one; the others are left to :func:`splittable`.
-    """
-    counts = np.zeros(len(labels), int)
-    for i, label in enumerate(labels):
-        box = slices[label - 1]
-        inside = segm[box] == label
-        values = np.where(inside, convolved[box], -np.inf)  # other pixels (masked ones too) never outshine
-        peaks = (values >= ndimage.maximum_filter(values, size=3, mode="constant", cval=-np.inf)) & inside
-        counts[i] = np.count_nonzero(peaks)
-    return counts
-
-
-def splittable(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices: list, *, n_pixels: int,
-               n_levels: int) -> np.ndarray:
-    """(len(labels),) bool: whether photutils' multi-threshold deblending (``deblend_sources``, exponential levels,
-    8-connected) can split each segment of ``labels`` in two.
-
-    It can only where, at one of the segment's ``n_levels`` thresholds (its own, as ``deblend_sources`` computes
-    them), two 8-connected groups of at least ``n_pixels`` of its pixels lie above it; elsewhere it leaves the
-    segment as it is, so only these need it. All the levels of a segment are labelled in one call: stacked, and
-    not connected to each other. ``slices`` are ``ndimage.find_objects(segm)``.
-    """
-    stacked = np.zeros((3, 3, 3), bool)
-    stacked[1] = True  # 8-connected within a level only
-    out = np.zeros(len(labels), bool)
-    for i, label in enumerate(labels):
-        box = slices[label - 1]
-        data, inside = convolved[box], segm[box] == label
-        lo, hi = np.nanmin(data[inside]), np.nanmax(data[inside])
-        if lo == hi:
-            continue
-        thresholds = _deblend_thresholds(lo, hi, n_levels)
-        step = max(1, MAX_STACKED_PIXELS // data.size)  # levels labelled together
-        out[i] = any(_two_groups_at_a_level(data, inside, thresholds[k:k + step], stacked, n_pixels)
-                     for k in range(0, len(thresholds), step))
-    return out
-
-
-#: Pixels of the stacked levels :func:`splittable` labels in one call at most (a long thin segment's
-#: bounding box is large).
-MAX_STACKED_PIXELS = 1 << 23
-
-
-def _two_groups_at_a_level(data, inside, thresholds, stacked, n_pixels: int) -> bool:
-    """Whether at one of ``thresholds`` two 8-connected groups of at least ``n_pixels`` pixels ``inside`` lie above
-    it."""
-    # One comparison per level with the threshold as a scalar, as photutils makes it (the same dtype rules).
-    above = np.stack([data > t for t in thresholds]) & inside
-    groups, n = ndimage.label(above, stacked)
-    if n < 2:
-        return False
-    # ndimage.label numbers the groups in scan order, so level by level: level k holds labels last[k-1]+1..last[k].
-    last = np.maximum.accumulate(groups.reshape(len(above), -1).max(axis=1))
-    big = np.concatenate([[0], np.cumsum(np.bincount(groups.ravel(), minlength=n + 1)[1:] >= n_pixels)])
-    return bool((np.diff(big[last], prepend=0) >= 2).any())
-
-
-def _deblend_thresholds(lo, hi, n_levels: int) -> np.ndarray:
-    """The thresholds of photutils' ``deblend_sources`` between a segment's lowest and highest value (its
-    ``_SingleSourceDeblender.compute_thresholds``, same operations, so the same numbers): exponential, linear where
-    the lowest is not positive."""
-    linear = np.linspace(lo, hi, n_levels + 2)
-    if lo <= 0:
-        return linear[1:-1]
-    return (lo * (hi / lo) ** ((linear - lo) / (hi - lo)))[1:-1]
-
-
 def _segment_moments(values: np.ndarray, segm: np.ndarray, labels: np.ndarray):
     """Flux-weighted centroid and geometric-mean rms size of each segment (positive ``values`` only)."""
     flat = np.flatnonzero(segm)
@@ -343,7 +271,7 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         The segmentation of the whole image and the table of the kept sources: label,
         windowed centroid, segment and Kron photometry, shape, and deblending flags.
     """
-    from photutils.segmentation import SourceCatalog, deblend_sources, detect_sources
+    from photutils.segmentation import SegmentationImage, SourceCatalog, detect_sources
 
     empty = Detections(np.zeros(image.shape, np.int32), {})
     if bad.all():
@@ -362,7 +290,7 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     too_big = np.zeros(segm.max_label + 1, bool)
     too_big[segm.labels] = segm.areas > config.deblend_max_area_px
     big_pixels = too_big[segm.data]
-    parent = {}
+    children = np.zeros(0, int)
     if config.deblend:
         slices = ndimage.find_objects(segm.data)
         reach = np.ones(segm.max_label + 1, bool)
@@ -375,15 +303,10 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         large_enough[segm.labels] = segm.areas >= config.deblend_min_area_px
         candidates = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]]
         candidates = candidates[peak_counts(convolved, segm.data, candidates, slices) > 1]
-        to_deblend = candidates[splittable(convolved, segm.data, candidates, slices, n_pixels=config.min_pixels,
-                                           n_levels=config.deblend_levels)]
-        if len(to_deblend):
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # photutils' warnings about unsplittable sources
-                segm = deblend_sources(convolved, segm, n_pixels=config.min_pixels, labels=to_deblend,
-                                       n_levels=config.deblend_levels, contrast=config.deblend_contrast,
-                                       progress_bar=False)
-            parent = segm.deblended_label_to_parent if segm.deblended_labels.size else {}
+        data, children = deblend(convolved, segm.data, candidates, slices, n_pixels=config.min_pixels,
+                                 n_levels=config.deblend_levels, contrast=config.deblend_contrast)
+        if len(children):
+            segm = SegmentationImage(data)
     labels = segm.labels
     # Windowed centroids, started from the isophotal ones, with a window of the segment's size.
     mx, my, size = _segment_moments(convolved, segm.data, labels)
@@ -414,7 +337,7 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
             value = getattr(cat, prop)
             table[key] = np.atleast_1d(np.asarray(getattr(value, "value", value), dtype=float))
     kept = table["label"]
-    table["deblended"] = np.isin(kept, np.fromiter(parent.keys(), int, len(parent)))
+    table["deblended"] = np.isin(kept, children)
     lab_big = np.zeros(segm.max_label + 1, bool)
     np.logical_or.at(lab_big, segm.data[big_pixels], True)
     table["too_big_to_deblend"] = lab_big[kept]

@@ -8,15 +8,8 @@ from scipy import ndimage
 
 from galsurvey.config import DetectionConfig, PipelineConfig
 from galsurvey.conventions import STAMP_CENTER
-from galsurvey.detect.segment import (
-    _clipped_median_std,
-    background_maps,
-    detect,
-    peak_counts,
-    smooth,
-    splittable,
-    windowed_centroids,
-)
+from galsurvey.detect.deblend import deblend, peak_counts
+from galsurvey.detect.segment import _clipped_median_std, background_maps, detect, smooth, windowed_centroids
 from galsurvey.detect.tiles import make_tiles
 from galsurvey.sim.stamps import render_stamp
 
@@ -115,36 +108,43 @@ def test_only_segments_with_several_peaks_are_given_to_the_deblender():
     assert segm[20, 57] == 0 and peak_counts(image, segm, np.array([2]), slices)[0] == 1
 
 
-def test_splittable_segments_are_those_photutils_deblends(monkeypatch):
-    """splittable is exact: on noisy segments with several local maxima (pairs of blobs at several separations,
-    lone blobs with noise bumps, three noise levels) photutils' deblend_sources without a contrast criterion
-    splits a segment exactly where splittable says it can, also when it labels the levels one at a time."""
-    from photutils.segmentation import deblend_sources, detect_sources
+def test_deblend_is_photutils_deblend_sources(monkeypatch):
+    """deblend gives photutils' deblend_sources' segmentation label for label: on noisy segments with several
+    local maxima (pairs of blobs at several separations, lone blobs with noise bumps, triples whose markers split
+    twice; three noise levels), with and without the contrast criterion, with the levels labelled together or one
+    at a time, and with linear levels where a segment's lowest value is not positive (a box drawn around noise)."""
+    from photutils.segmentation import SegmentationImage, deblend_sources, detect_sources
 
-    from galsurvey.detect import segment
+    from galsurvey.detect import deblend as module
 
-    can, one_by_one, split = [], [], []
+    split = 0
     for noise in (0.08, 0.15, 0.25):
         rng = np.random.default_rng(12)
-        yy, xx = np.mgrid[:120, :600]
+        yy, xx = np.mgrid[:200, :600]
         image = np.zeros(xx.shape)
         for k, separation in enumerate([0, 0, 3, 4, 5, 6, 8, 10, 14, 0, 5, 9]):
             cx, cy = 25 + 48 * k, 60
             image += 2.0 * np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / 18.0)
             image += rng.uniform(0.2, 2.0) * np.exp(-((xx - cx - separation) ** 2 + (yy - cy - 2) ** 2) / 12.0)
+        for k, separation in enumerate([4, 5, 6, 7, 8, 10]):  # a pair beside a third blob: markers split twice
+            cx, cy = 25 + 96 * k, 160
+            for dx, amplitude in ((0, 2.0), (14, 1.5), (14 + separation, rng.uniform(0.5, 1.5))):
+                image += amplitude * np.exp(-((xx - cx - dx) ** 2 + (yy - cy) ** 2) / 12.0)
         image = smooth((image + rng.normal(0, noise, image.shape)).astype(np.float32), 3.0)
-        segm = detect_sources(image, noise, n_pixels=10)
-        slices = ndimage.find_objects(segm.data)
-        labels = segm.labels[peak_counts(image, segm.data, segm.labels, slices) > 1]
-        can += splittable(image, segm.data, labels, slices, n_pixels=10, n_levels=32).tolist()
-        with monkeypatch.context() as patched:
-            patched.setattr(segment, "MAX_STACKED_PIXELS", 1)
-            one_by_one += splittable(image, segm.data, labels, slices, n_pixels=10, n_levels=32).tolist()
-        for label in labels:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                one = deblend_sources(image, segm, n_pixels=10, labels=[label], n_levels=32, contrast=0.0,
-                                      progress_bar=False)
-            split.append(one.n_labels > segm.n_labels)
-    assert len(can) >= 8 and 0 < sum(split) < len(split)
-    assert can == split == one_by_one
+        boxed = np.zeros(image.shape, np.int32)
+        boxed[30:90, 100:220] = 1  # two pairs of blobs and the noise around them: linear levels
+        for segm in (detect_sources(image, noise, n_pixels=10).data, boxed):
+            slices = ndimage.find_objects(segm)
+            labels = np.unique(segm[segm > 0])
+            labels = labels[peak_counts(image, segm, labels, slices) > 1]
+            for contrast, stacked in ((0.0, module.MAX_STACKED_PIXELS), (0.005, module.MAX_STACKED_PIXELS), (0.005, 1)):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    theirs = deblend_sources(image, SegmentationImage(segm), n_pixels=10, labels=labels, n_levels=32,
+                                             contrast=contrast, progress_bar=False)
+                monkeypatch.setattr(module, "MAX_STACKED_PIXELS", stacked)
+                ours, children = deblend(image, segm, labels, slices, n_pixels=10, n_levels=32, contrast=contrast)
+                assert np.array_equal(ours, theirs.data)
+                assert sorted(children) == sorted(theirs.deblended_labels)
+                split += len(children)
+    assert split >= 20
