@@ -127,7 +127,10 @@ def main():
         one = run(path, args.workdir / "run-1worker", workers=1)
         record(one)
         many = next((r for r in results["runs"] if r["side"] == args.speedup_size and r["workers"] == args.workers
-                     and r["baseline"] == "none"), None) or run(path, args.workdir / "run-n", workers=args.workers)
+                     and r["baseline"] == "none" and r["refine"]), None)
+        if many is None:
+            many = run(path, args.workdir / "run-n", workers=args.workers)
+            record(many)
         results["speedup"] = {"side": args.speedup_size, "workers": args.workers,
                               "ratio": round(one["seconds"] / many["seconds"], 2)}
     if args.baseline_size:

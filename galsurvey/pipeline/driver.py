@@ -9,6 +9,7 @@ import json
 import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -230,21 +231,44 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     tiles = _tiles_of(inputs)
     todo = [t for t in tiles if f"{t.index:05d}" not in manifest["completed"]]
     skipped = len(tiles) - len(todo)
-    with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster, echo=echo) as client:
-        _run_tiles(client, [TileJob(inputs, todo, manifest, outdir)], progress)
-        done = manifest["completed"].values()
-        n_objects = sum(e["n_objects"] for e in done)
-        hats = not manifest["failed"] and config.run.hats and hats_available()
-        fresh = hats_on_fresh_workers(scheduler, cluster, n_objects)
-        if hats and not fresh:
-            echo(f"wrote {write_hats(outdir, client=client)}")
-    if hats and fresh:
-        echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
-    report_path = None
-    if report and not manifest["failed"]:
-        report_path = write_report(outdir)
+    with ReportsBeside() as reports:
+        with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster,
+                     echo=echo) as client:
+            _run_tiles(client, [TileJob(inputs, todo, manifest, outdir)], progress)
+            done = manifest["completed"].values()
+            n_objects = sum(e["n_objects"] for e in done)
+            if report and not manifest["failed"]:
+                reports.submit(outdir)
+            hats = not manifest["failed"] and config.run.hats and hats_available()
+            fresh = hats_on_fresh_workers(scheduler, cluster, n_objects)
+            if hats and not fresh:
+                echo(f"wrote {write_hats(outdir, client=client)}")
+        if hats and fresh:
+            echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
     return RunResult(outdir, len(tiles), n_objects, sum(e["n_fitted"] for e in done), time.perf_counter() - t0,
-                     {int(k): v for k, v in manifest["failed"].items()}, skipped, report_path)
+                     {int(k): v for k, v in manifest["failed"].items()}, skipped, next(iter(reports.paths), None))
+
+
+class ReportsBeside:
+    """Writes the ``report.html`` of finished runs on a thread of its own, beside what the driver does next (the
+    HATS build, whose work runs on Dask workers): the report's ~8 s at 16384² (torch imported for the gallery's
+    model images, the figures) no longer add to the run's wall time. Leaving the ``with`` block waits for
+    them; ``paths`` then holds the reports written, in the order submitted, and an exception of one is raised."""
+
+    def __enter__(self) -> ReportsBeside:
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="galsurvey-report")
+        self._futures = []
+        self.paths: list[Path] = []
+        return self
+
+    def submit(self, outdir: Path) -> None:
+        """Start writing ``outdir``'s report (after any submitted before)."""
+        self._futures.append(self._pool.submit(write_report, outdir))
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._pool.shutdown(wait=True)
+        if exc_type is None:
+            self.paths = [future.result() for future in self._futures]
 
 
 @dataclass

@@ -51,8 +51,16 @@ from ..errors import GalSurveyError, InputError, OutputExistsError
 from ..io.catalog import survey_catalog_schema
 from ..io.hats import hats_available, write_hats
 from ..io.tables import read_table_metadata, write_table
-from ..report import write_report
-from .driver import TileJob, _claim_outdir, _run_tiles, _tiles_of, _write_json, hats_on_fresh_workers, resolved_config
+from .driver import (
+    ReportsBeside,
+    TileJob,
+    _claim_outdir,
+    _run_tiles,
+    _tiles_of,
+    _write_json,
+    hats_on_fresh_workers,
+    resolved_config,
+)
 from .inputs import RunInputs, prepare_inputs
 
 __all__ = ["DUPLICATE_RADIUS_PX", "FIELD_SHIFT", "SurveyField", "SurveyResult", "fields_of_mosaics", "load_survey",
@@ -210,26 +218,27 @@ def run_survey(fields: list[SurveyField], outdir, *, baseline=None, config=None,
         manifest = _claim_outdir(inp.outdir, inp, resume=resume, overwrite=False)
         todo = [t for t in _tiles_of(inp) if f"{t.index:05d}" not in manifest["completed"]]
         jobs.append(TileJob(inp, todo, manifest, inp.outdir))
-    with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster, echo=echo) as client:
-        _run_tiles(client, jobs, progress)
-        failed = {job.inputs.outdir.name: {int(k): v for k, v in job.manifest["failed"].items()}
-                  for job in jobs if job.manifest["failed"]}
-        n_objects = n_duplicates = 0
-        catalog = None
-        if not failed and not skipped:
-            order = [f.name for f in fields]
-            n_objects, n_duplicates = write_survey_catalog(outdir, [inputs[n] for n in order])
-            catalog = outdir / "catalog.parquet"
-        hats = catalog is not None and config.run.hats and hats_available()
-        fresh = hats_on_fresh_workers(scheduler, cluster, n_objects)
-        if hats and not fresh:
-            echo(f"wrote {write_hats(outdir, client=client)}")
-    if hats and fresh:
-        echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
-    if report:
-        for job in jobs:
-            if not job.manifest["failed"]:
-                write_report(job.outdir)
+    with ReportsBeside() as reports:
+        with connect(scheduler=scheduler, cluster=cluster, workers=workers, config=config.cluster,
+                     echo=echo) as client:
+            _run_tiles(client, jobs, progress)
+            failed = {job.inputs.outdir.name: {int(k): v for k, v in job.manifest["failed"].items()}
+                      for job in jobs if job.manifest["failed"]}
+            for job in jobs:
+                if report and not job.manifest["failed"]:
+                    reports.submit(job.outdir)
+            n_objects = n_duplicates = 0
+            catalog = None
+            if not failed and not skipped:
+                order = [f.name for f in fields]
+                n_objects, n_duplicates = write_survey_catalog(outdir, [inputs[n] for n in order])
+                catalog = outdir / "catalog.parquet"
+            hats = catalog is not None and config.run.hats and hats_available()
+            fresh = hats_on_fresh_workers(scheduler, cluster, n_objects)
+            if hats and not fresh:
+                echo(f"wrote {write_hats(outdir, client=client)}")
+        if hats and fresh:
+            echo(f"wrote {write_hats(outdir, workers=local_workers(workers))}")
     return SurveyResult(outdir, len(fields), n_objects, n_duplicates, time.perf_counter() - t0, skipped, failed,
                         catalog)
 
