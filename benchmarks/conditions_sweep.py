@@ -2,7 +2,8 @@
 noise level and PSF, on stamps and on pipeline cutouts, and the classifier's confusion on cutouts.
 
     python benchmarks/conditions_sweep.py simulate DATA [--n 500] [--kinds cutouts]  # test sets (stamps, cutouts)
-    python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]] [--refine]
+    python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]] [--refine [--refine-bd none]
+        [--no-refine-prior]]
     python benchmarks/conditions_sweep.py report DATA NAME[:ref] [NAME ...] -o docs/results/conditions
 
 Test sets (seeds 900+, never used in training; a set's seed is fixed by its name, and a cutout set simulated with a
@@ -13,7 +14,8 @@ of 18-23 mag and fainter neighbours in simulated fields, through the pipeline's 
 (default PSF) and at 1× with the two other PSFs, and one with a Moffat PSF (β = 3, FWHM 0.20″).
 ``measure`` runs ``galsurvey measure`` with a model set (default: the shipped one) on every set (``--refine``:
 with the refined fits too, the bulge + disk one on every galaxy whatever its class, ``--refine-bd all``, so that
-it is evaluated on all bulge + disks); ``report`` writes ``conditions.json`` and ``conditions.md``, for
+it is evaluated on all bulge + disks; ``--refine-bd`` and ``--no-refine-prior`` pass other refinements on);
+``report`` writes ``conditions.json`` and ``conditions.md``, for
 ``NAME:ref`` from the refined fits' ``ref_*`` columns of ``NAME``'s tables instead of the CNN's.
 """
 
@@ -113,7 +115,8 @@ def simulate(data: Path, n: int, kinds: tuple[str, ...] = KINDS) -> None:
         subprocess.run(cmd, check=True)
 
 
-def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | None, refine: bool = False) -> None:
+def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | None, refine: bool = False,
+            refine_options: tuple[str, ...] = ("--refine-bd", "all")) -> None:
     for name, *_ in test_sets():
         out = data / f"{name}.{label}.parquet"
         if out.exists() or not (data / name).exists():
@@ -123,7 +126,7 @@ def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | N
             cmd += ["--model", model_dir]
         if bd_model_dir:
             cmd += ["--bd-model", bd_model_dir]
-        cmd += ["--refine", "--refine-bd", "all"] if refine else ["--no-refine"]
+        cmd += ["--refine", *refine_options] if refine else ["--no-refine"]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True)
 
@@ -375,6 +378,10 @@ def main(argv=None):
     p.add_argument("model_dir", nargs="?")
     p.add_argument("bd_model_dir", nargs="?")
     p.add_argument("--refine", action="store_true", help="also the refined fit's ref_* columns")
+    p.add_argument("--refine-bd", choices=["all", "classified", "none"], default="all",
+                   help="with --refine: which galaxies also get the bulge + disk refined fit (default all)")
+    p.add_argument("--no-refine-prior", action="store_true",
+                   help="with --refine: the CNN as the refined fit's start only, not its prior")
     p = sub.add_parser("report")
     p.add_argument("data", type=Path)
     p.add_argument("labels", nargs="+")
@@ -383,7 +390,8 @@ def main(argv=None):
     if args.command == "simulate":
         simulate(args.data, args.n, args.kinds)
     elif args.command == "measure":
-        measure(args.data, args.label, args.model_dir, args.bd_model_dir, args.refine)
+        options = ("--refine-bd", args.refine_bd, *(["--no-refine-prior"] if args.no_refine_prior else []))
+        measure(args.data, args.label, args.model_dir, args.bd_model_dir, args.refine, options)
     else:
         report(args.data, args.labels, args.out)
 

@@ -95,9 +95,9 @@ def deblend(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices:
         max_label += n
     if out is None:
         return segm, np.zeros(0, int)
-    kept = np.setdiff1d(present, split_labels)
+    remaining = np.concatenate([np.setdiff1d(present, split_labels), *children])  # ascending
     relabel = np.zeros(max_label + 1, out.dtype)
-    relabel[np.concatenate([kept, *children])] = np.arange(1, len(kept) + sum(map(len, children)) + 1)
+    relabel[remaining] = np.arange(1, len(remaining) + 1)
     return relabel[out], relabel[np.concatenate(children)]
 
 

@@ -253,7 +253,8 @@ class ReportsBeside:
     """Writes the ``report.html`` of finished runs on a thread of its own, beside what the driver does next (the
     HATS build, whose work runs on Dask workers): the report's ~8 s at 16384² (torch imported for the gallery's
     model images, the figures) no longer add to the run's wall time. Leaving the ``with`` block waits for
-    them; ``paths`` then holds the reports written, in the order submitted, and an exception of one is raised."""
+    them (after an error in the block, only the one being written); ``paths`` then holds the reports written, in
+    the order submitted, and an exception of one is raised."""
 
     def __enter__(self) -> ReportsBeside:
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="galsurvey-report")
@@ -266,7 +267,7 @@ class ReportsBeside:
         self._futures.append(self._pool.submit(write_report, outdir))
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        self._pool.shutdown(wait=True)
+        self._pool.shutdown(wait=True, cancel_futures=exc_type is not None)  # after an error, no report not begun
         if exc_type is None:
             self.paths = [future.result() for future in self._futures]
 
