@@ -1,6 +1,6 @@
 """The refined fits' choice of model (``ref_class``) against the CNN's ``class``, per set and per noise level.
 
-    python benchmarks/bench_model_choice.py choose PRED.parquet:STAMPS [...]          # validation sets
+    python benchmarks/bench_model_choice.py choose PRED.parquet:STAMPS [...] [--log-odds-weights 0 10]  # validation
     python benchmarks/bench_model_choice.py report PRED.parquet:STAMPS [...] -o DIR   # test sets
 
 Each argument is a ``galsurvey measure STAMPS -o PRED.parquet`` table (refined, so with ``ref_delta_bic`` and
@@ -13,7 +13,8 @@ groups of :data:`NOISE_GROUPS`).
 ``choose`` pools the sets and, for thresholds of ``ref_delta_bic`` on a grid, applies the rule of
 :func:`galsurvey.refine.choice.refined_class`; it prints the rates, pooled and per noise group, and chooses the
 threshold whose worse pooled rate (single Sérsics called ``sersic``, bulge + disks called ``bulge_disk``) is the
-highest.
+highest; with ``--log-odds-weights``, for rules on ΔBIC plus that multiple of the CNN's ln(p_bulge_disk / p_sersic)
+too; last, the CNN's own rates.
 ``report`` reads the shipped ``ref_class`` of each set and writes ``model_choice.json`` / ``.md``: the rates of
 the CNN and of ``ref_class``, overall and per 1-mag bin.
 """
@@ -68,28 +69,37 @@ def rates(table: pd.DataFrame, called: np.ndarray) -> dict:
             "bulge_disk": share(bulge_disk, "bulge_disk"), "n_bulge_disk": int(bulge_disk.sum())}
 
 
-def _rule(table: pd.DataFrame, threshold: float) -> np.ndarray:
+def _rule(table: pd.DataFrame, threshold: float, log_odds_weight: float = 0.0) -> np.ndarray:
+    """``refined_class`` at ``threshold``, its ΔBIC plus ``log_odds_weight`` × the CNN's ln(p_bulge_disk / p_sersic)
+    (0: the shipped rule)."""
+    score = table.ref_delta_bic.to_numpy()
+    if log_odds_weight:
+        score = score + log_odds_weight * (np.log(table.p_bulge_disk.to_numpy()) - np.log(table.p_sersic.to_numpy()))
     return refined_class(table["class"].to_numpy(), np.isfinite(table.ref_mag.to_numpy()),
-                         np.isfinite(table.ref_bd_mag.to_numpy()), table.ref_delta_bic.to_numpy(), threshold)
+                         np.isfinite(table.ref_bd_mag.to_numpy()), score, threshold)
 
 
-def choose(table: pd.DataFrame) -> None:
+def choose(table: pd.DataFrame, log_odds_weights=(0.0,)) -> None:
     groups = {name: table[table.noise == name] for name in NOISE_GROUPS if (table.noise == name).any()}
-    rows = []
-    for threshold in np.arange(-100.0, 200.1, 5.0):
-        per_group = {name: rates(g, _rule(g, threshold)) for name, g in groups.items()}
-        rows.append((float(threshold), rates(table, _rule(table, threshold)), per_group))
-    best = max(rows, key=lambda r: min(r[1]["sersic"], r[1]["bulge_disk"]))
-    print("threshold  all: sersic bulge_disk | per noise group (× Wide): sersic / bulge_disk")
-    for threshold, pooled, per_group in rows:
-        mark = "  <- chosen" if threshold == best[0] else ""
-        print(f"{threshold:8.1f}   {pooled['sersic']:.3f} {pooled['bulge_disk']:.3f} | " + "  ".join(
-            f"{name}: {g['sersic']} / {g['bulge_disk']}" for name, g in per_group.items()) + mark)
     cnn = {name: rates(g, g["class"].to_numpy()) for name, g in groups.items()}
-    print("CNN alone: " + "  ".join(f"{name}: {g['sersic']} / {g['bulge_disk']} ({g['n_sersic']} / "
-                                    f"{g['n_bulge_disk']})" for name, g in cnn.items()))
-    worse = min(best[1]["sersic"], best[1]["bulge_disk"])
-    print(f"chosen: {best[0]:g} (the worse of its two pooled rates, {worse:.3f}, is the highest)")
+    pooled_cnn = rates(table, table["class"].to_numpy())
+    for weight in log_odds_weights:
+        rows = []
+        for threshold in np.arange(-100.0, 200.1, 5.0):
+            per_group = {name: rates(g, _rule(g, threshold, weight)) for name, g in groups.items()}
+            rows.append((float(threshold), rates(table, _rule(table, threshold, weight)), per_group))
+        best = max(rows, key=lambda r: min(r[1]["sersic"], r[1]["bulge_disk"]))
+        print(f"log-odds weight {weight:g}; threshold  all: sersic bulge_disk | per noise group (× Wide): "
+              f"sersic / bulge_disk")
+        for threshold, pooled, per_group in rows:
+            mark = "  <- chosen" if threshold == best[0] else ""
+            print(f"{threshold:8.1f}   {pooled['sersic']:.3f} {pooled['bulge_disk']:.3f} | " + "  ".join(
+                f"{name}: {g['sersic']} / {g['bulge_disk']}" for name, g in per_group.items()) + mark)
+        worse = min(best[1]["sersic"], best[1]["bulge_disk"])
+        print(f"chosen: {best[0]:g} (the worse of its two pooled rates, {worse:.3f}, is the highest)")
+    print(f"CNN alone: {pooled_cnn['sersic']} / {pooled_cnn['bulge_disk']} pooled; " + "  ".join(
+        f"{name}: {g['sersic']} / {g['bulge_disk']} ({g['n_sersic']} / {g['n_bulge_disk']})"
+        for name, g in cnn.items()))
 
 
 def report(tables: list[pd.DataFrame], out: Path) -> None:
@@ -124,10 +134,12 @@ def main() -> None:
     parser.add_argument("mode", choices=["choose", "report"])
     parser.add_argument("sets", nargs="+", help="PRED.parquet:STAMPS")
     parser.add_argument("-o", "--output", type=Path, default=Path("docs/results/model_choice"))
+    parser.add_argument("--log-odds-weights", type=float, nargs="+", default=[0.0],
+                        help="choose: also rules that add this multiple of the CNN's log-odds to ΔBIC")
     args = parser.parse_args()
     tables = [load(spec) for spec in args.sets]
     if args.mode == "choose":
-        choose(pd.concat(tables, ignore_index=True))
+        choose(pd.concat(tables, ignore_index=True), args.log_odds_weights)
     else:
         report(tables, args.output)
 
