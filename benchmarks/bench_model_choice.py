@@ -74,7 +74,8 @@ def _rule(table: pd.DataFrame, threshold: float, log_odds_weight: float = 0.0) -
     (0: the shipped rule)."""
     score = table.ref_delta_bic.to_numpy()
     if log_odds_weight:
-        score = score + log_odds_weight * (np.log(table.p_bulge_disk.to_numpy()) - np.log(table.p_sersic.to_numpy()))
+        p_bd, p_sersic = (np.clip(table[c].to_numpy(float), 1e-12, 1.0) for c in ("p_bulge_disk", "p_sersic"))
+        score = score + log_odds_weight * (np.log(p_bd) - np.log(p_sersic))
     return refined_class(table["class"].to_numpy(), np.isfinite(table.ref_mag.to_numpy()),
                          np.isfinite(table.ref_bd_mag.to_numpy()), score, threshold)
 

@@ -124,10 +124,10 @@ def main():
                 results["accuracy_16384_cnn"] = accuracy(path, args.workdir / f"run{side}-cnn")
     if args.speedup_size:
         path = mosaic(args.workdir, args.speedup_size)
-        one = run(path, args.workdir / "run-1worker", workers=1)
-        record(one)
         many = next((r for r in results["runs"] if r["side"] == args.speedup_size and r["workers"] == args.workers
                      and r["baseline"] == "none" and r["refine"]), None)
+        one = run(path, args.workdir / "run-1worker", workers=1)
+        record(one)
         if many is None:
             many = run(path, args.workdir / "run-n", workers=args.workers)
             record(many)

@@ -20,7 +20,7 @@ import pandas as pd
 
 from galsurvey.evaluate.metrics import parameter_errors, scaled_sigma
 
-NOISE_EDGES = (0.0, 0.7, 1.4, 2.5, 4.0)
+NOISE_EDGES = (0.0, 0.7, 1.4, 2.5, np.inf)
 PARAMETERS = ("mag", "re", "n", "q")
 
 
@@ -34,9 +34,11 @@ def main() -> None:
         truth = pd.read_parquet(f"{store}/truth.parquet")
         tables.append(pd.read_parquet(pred_path).merge(truth, on="stamp_index", suffixes=("", "_true")))
     data = pd.concat(tables, ignore_index=True)
-    data = data[(data.model == "sersic") & data.mag.between(18.0, 23.0, inclusive="left") & data.cnn_mag.notna()]
+    # Galaxies without a refined fit (no ref_mask_share) are left out: their masking near the galaxy is not known.
+    data = data[(data.model == "sersic") & data.mag.between(18.0, 23.0, inclusive="left") & data.cnn_mag.notna()
+                & data.ref_mask_share.notna()]
     ranges = [f"{lo:g}–{hi:g}" for lo, hi in zip(NOISE_EDGES[:-1], NOISE_EDGES[1:], strict=True)]
-    data = data.assign(near=np.where(data.ref_mask_share.fillna(0.0) > 0, "masked", "clean"),
+    data = data.assign(near=np.where(data.ref_mask_share > 0, "masked", "clean"),
                        noise=pd.cut(data.noise_factor, NOISE_EDGES, labels=ranges))
     print("| noise / Wide | near the galaxy | single Sérsics | " + " | ".join(f"{p} cov" for p in PARAMETERS) + " |")
     print("|---|---|---|" + "---|" * len(PARAMETERS))
@@ -46,7 +48,7 @@ def main() -> None:
             err = parameter_errors(group[f"cnn_{p}"], group[p], p)
             sigma = scaled_sigma(group[f"cnn_{p}_err"].to_numpy(float), group[p].to_numpy(float), p)
             ok = np.isfinite(err) & np.isfinite(sigma)
-            cells.append(f"{np.mean(np.abs(err[ok]) <= sigma[ok]):.2f}")
+            cells.append(f"{np.mean(np.abs(err[ok]) <= sigma[ok]):.2f}" if ok.any() else "–")
         print(f"| {noise} | {near} | {len(group)} | " + " | ".join(cells) + " |")
 
 

@@ -53,7 +53,9 @@ def deblend(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices:
     The same as ``deblend_sources(convolved, SegmentationImage(segm), n_pixels, labels=labels,
     n_levels=n_levels, contrast=contrast, mode="exponential", connectivity=8, relabel=True)``: segments of
     fewer than ``2 n_pixels`` pixels are left alone, a split segment's parts take new labels after the
-    largest, in the order of ``labels``, and the result is relabelled 1, 2, ... in label order.
+    largest, in the order of ``labels``, and the result is relabelled 1, 2, ... in label order. The sums of
+    the contrast criterion are numpy's, as photutils' for float32 data (for float64 it uses bottleneck where
+    installed): give float32 ``convolved`` for the same result to the last digit.
 
     Parameters
     ----------
@@ -62,7 +64,7 @@ def deblend(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices:
     segm : (H, W) int array
         The segmentation, 0 = background.
     labels : (N,) int array
-        The segments to deblend, ascending.
+        The segments to deblend (their new labels follow this order).
     slices : list
         ``ndimage.find_objects(segm)``.
     n_pixels, n_levels, contrast
@@ -71,14 +73,21 @@ def deblend(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices:
     Returns
     -------
     segmentation : (H, W) int array
-        The deblended segmentation (``segm`` itself when nothing splits).
+        The deblended segmentation (``segm`` itself when nothing splits and it is numbered 1, 2, ...).
     children : (M,) int array
         The labels, in ``segmentation``, of the parts of split segments.
+
+    Raises
+    ------
+    ValueError
+        If a label of ``labels`` is not in ``segm``.
     """
     present = [label for label, box in enumerate(slices, start=1) if box is not None]
     out, max_label, split_labels, children = None, present[-1] if present else 0, [], []
     for label in labels:
-        box = slices[label - 1]
+        box = slices[label - 1] if 0 < label <= len(slices) else None
+        if box is None:
+            raise ValueError(f"label {label} is not in the segmentation")
         inside = segm[box] == label
         if np.count_nonzero(inside) < 2 * n_pixels:
             continue
@@ -94,11 +103,13 @@ def deblend(convolved: np.ndarray, segm: np.ndarray, labels: np.ndarray, slices:
         children.append(np.arange(max_label + 1, max_label + n + 1))
         max_label += n
     if out is None:
-        return segm, np.zeros(0, int)
+        if len(present) == max_label:  # 1, 2, ... already: nothing to renumber
+            return segm, np.zeros(0, int)
+        out = segm  # renumbered below, as photutils renumbers a segmentation with gaps
     remaining = np.concatenate([np.setdiff1d(present, split_labels), *children])  # ascending
     relabel = np.zeros(max_label + 1, out.dtype)
     relabel[remaining] = np.arange(1, len(remaining) + 1)
-    return relabel[out], relabel[np.concatenate(children)]
+    return relabel[out], relabel[np.concatenate(children)] if children else np.zeros(0, int)
 
 
 def _deblend_segment(data, inside, n_pixels: int, n_levels: int, contrast: float):
@@ -149,7 +160,8 @@ def _level_segments(data, inside, levels: np.ndarray, n_pixels: int) -> list:
         groups, n = ndimage.label(above, _LEVELWISE)
         big = np.bincount(groups.ravel(), minlength=n + 1) >= n_pixels
         big[0] = False
-        # ndimage.label numbers the groups in scan order, so level by level: level j holds first[j]+1 .. last[j].
+        # ndimage.label numbers the groups by their first pixel in raster order, so level by level (a level's
+        # groups are numbered as ndimage.label numbers them alone, plus an offset): level j holds first[j]+1 .. last[j].
         last = np.maximum.accumulate(groups.reshape(len(above), -1).max(axis=1))
         first = np.concatenate([[0], last[:-1]])
         n_big = np.cumsum(big)

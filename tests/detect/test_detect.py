@@ -117,7 +117,7 @@ def test_deblend_is_photutils_deblend_sources(monkeypatch):
 
     from galsurvey.detect import deblend as module
 
-    split = 0
+    split, stacked_default = 0, module.MAX_STACKED_PIXELS
     for noise in (0.08, 0.15, 0.25):
         rng = np.random.default_rng(12)
         yy, xx = np.mgrid[:200, :600]
@@ -137,7 +137,8 @@ def test_deblend_is_photutils_deblend_sources(monkeypatch):
             slices = ndimage.find_objects(segm)
             labels = np.unique(segm[segm > 0])
             labels = labels[peak_counts(image, segm, labels, slices) > 1]
-            for contrast, stacked in ((0.0, module.MAX_STACKED_PIXELS), (0.005, module.MAX_STACKED_PIXELS), (0.005, 1)):
+            # All levels in one call, in uneven chunks (about 5 levels of a 30x30 box), one at a time.
+            for contrast, stacked in ((0.0, stacked_default), (0.005, stacked_default), (0.005, 5000), (0.005, 1)):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
                     theirs = deblend_sources(image, SegmentationImage(segm), n_pixels=10, labels=labels, n_levels=32,
@@ -148,3 +149,48 @@ def test_deblend_is_photutils_deblend_sources(monkeypatch):
                 assert sorted(children) == sorted(theirs.deblended_labels)
                 split += len(children)
     assert split >= 20
+
+
+def test_deblend_falls_back_to_linear_levels_and_checks_its_labels():
+    """A flat noisy segment with n_pixels 1 makes more than 200 markers on exponential levels: deblend, like
+    photutils, starts again on linear ones (the same result); a label not in the segmentation is refused; a
+    segmentation with a gap in its labels comes back renumbered, as photutils renumbers it."""
+    import pytest
+    from photutils.segmentation import SegmentationImage, deblend_sources
+
+    from galsurvey.detect import deblend as module
+
+    image = (5.0 + np.random.default_rng(3).normal(0.0, 1.0, (90, 90))).astype(np.float32)
+    segm = np.ones(image.shape, np.int32)
+    slices = ndimage.find_objects(segm)
+    markers = module._markers(module._level_segments(image, segm == 1, module.thresholds(image.min(), image.max(), 32),
+                                                     1))
+    assert len(np.unique(markers)) - 1 > module.MAX_MARKERS  # the fallback's condition holds
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        theirs = deblend_sources(image, SegmentationImage(segm), n_pixels=1, n_levels=32, contrast=0.005,
+                                 progress_bar=False)
+    ours, children = deblend(image, segm, np.array([1]), slices, n_pixels=1, n_levels=32, contrast=0.005)
+    assert np.array_equal(ours, theirs.data) and sorted(children) == sorted(theirs.deblended_labels)
+    with pytest.raises(ValueError, match="label 2"):
+        deblend(image, segm, np.array([2]), slices, n_pixels=1, n_levels=32, contrast=0.005)
+    gaps = np.zeros((20, 40), np.int32)
+    gaps[2:8, 2:8], gaps[2:8, 20:26] = 1, 3  # flat: nothing splits, but photutils renumbers 1, 3 as 1, 2
+    flat = np.ones(gaps.shape, np.float32)
+    theirs = deblend_sources(flat, SegmentationImage(gaps), n_pixels=1, labels=[1, 3], progress_bar=False)
+    ours, children = deblend(flat, gaps, np.array([1, 3]), ndimage.find_objects(gaps), n_pixels=1, n_levels=32,
+                             contrast=0.005)
+    assert np.array_equal(ours, theirs.data) and set(np.unique(ours)) == {0, 1, 2} and len(children) == 0
+
+
+def test_detect_flags_the_parts_of_a_deblended_pair():
+    """detect()'s ``deblended`` column: both galaxies of a blended pair are parts of a split segment, a lone
+    galaxy is not."""
+    yy, xx = np.mgrid[:80, :160]
+    image = sum(a * np.exp(-((xx - cx) ** 2 + (yy - 40) ** 2) / 10.0) for a, cx in ((1.0, 40), (0.8, 50), (1.0, 120)))
+    image = (image + np.random.default_rng(4).normal(0.0, 0.01, image.shape)).astype(np.float32)
+    det = detect(image, np.full(image.shape, 0.01, np.float32), np.zeros(image.shape, bool), DetectionConfig())
+    x, deblended = det.table["x"], det.table["deblended"]
+    assert len(x) == 3
+    assert deblended[np.abs(x - 120) < 2].tolist() == [False]
+    assert deblended[np.abs(x - 45) < 8].tolist() == [True, True]
