@@ -5,10 +5,11 @@
 
 Each argument is a refined ``galsurvey measure`` table (its ``ref_mask_share``: the share of masked pixels within
 3 re + 5 px of the galaxy, the refined fit's calibration groups) and its cutout store. For the single Sérsics of
-18–23 mag, per range of background rms (× CANDELS-Wide) and for ``ref_mask_share`` 0 ("clean") or above
-("masked"): the share whose truth lies within the CNN's ±1σ (``cnn_*_err``), errors as ``galsurvey evaluate``
-defines them. The CNN's error factors are calibrated per noise and PSF cell, not per masking: this says what that
-leaves. Prints a markdown table. Not a test: CI never runs it.
+18–23 mag, per range of the stamp's background rms (× CANDELS-Wide, ``common.noise_ranges`` as in
+coverage_by_noise.py) and for ``ref_mask_share`` 0 ("clean") or above ("masked"): the share whose truth lies
+within the CNN's ±1σ (``cnn_*_err``), errors as ``galsurvey evaluate`` defines them. The CNN's error factors are
+calibrated per noise and PSF cell, not per masking: this says what that leaves. Prints a markdown table. Not a
+test: CI never runs it.
 """
 
 from __future__ import annotations
@@ -17,10 +18,10 @@ import argparse
 
 import numpy as np
 import pandas as pd
+from common import noise_ranges
 
 from galsurvey.evaluate.metrics import parameter_errors, scaled_sigma
 
-NOISE_EDGES = (0.0, 0.7, 1.4, 2.5, np.inf)
 PARAMETERS = ("mag", "re", "n", "q")
 
 
@@ -37,19 +38,21 @@ def main() -> None:
     # Galaxies without a refined fit (no ref_mask_share) are left out: their masking near the galaxy is not known.
     data = data[(data.model == "sersic") & data.mag.between(18.0, 23.0, inclusive="left") & data.cnn_mag.notna()
                 & data.ref_mask_share.notna()]
-    ranges = [f"{lo:g}–{hi:g}" for lo, hi in zip(NOISE_EDGES[:-1], NOISE_EDGES[1:], strict=True)]
-    data = data.assign(near=np.where(data.ref_mask_share > 0, "masked", "clean"),
-                       noise=pd.cut(data.noise_factor, NOISE_EDGES, labels=ranges))
+    masked = (data.ref_mask_share > 0).to_numpy()
     print("| noise / Wide | near the galaxy | single Sérsics | " + " | ".join(f"{p} cov" for p in PARAMETERS) + " |")
     print("|---|---|---|" + "---|" * len(PARAMETERS))
-    for (noise, near), group in data.groupby(["noise", "near"], observed=True):
-        cells = []
-        for p in PARAMETERS:
-            err = parameter_errors(group[f"cnn_{p}"], group[p], p)
-            sigma = scaled_sigma(group[f"cnn_{p}_err"].to_numpy(float), group[p].to_numpy(float), p)
-            ok = np.isfinite(err) & np.isfinite(sigma)
-            cells.append(f"{np.mean(np.abs(err[ok]) <= sigma[ok]):.2f}" if ok.any() else "–")
-        print(f"| {noise} | {near} | {len(group)} | " + " | ".join(cells) + " |")
+    for noise, in_range in noise_ranges(data.background_rms.to_numpy(float)):
+        for near, rows in (("clean", in_range & ~masked), ("masked", in_range & masked)):
+            group = data[rows]
+            if group.empty:
+                continue
+            cells = []
+            for p in PARAMETERS:
+                err = parameter_errors(group[f"cnn_{p}"], group[p], p)
+                sigma = scaled_sigma(group[f"cnn_{p}_err"].to_numpy(float), group[p].to_numpy(float), p)
+                ok = np.isfinite(err) & np.isfinite(sigma)
+                cells.append(f"{np.mean(np.abs(err[ok]) <= sigma[ok]):.2f}" if ok.any() else "–")
+            print(f"| {noise} | {near} | {len(group)} | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":
