@@ -17,6 +17,7 @@ from scipy import ndimage
 
 from ..config import DetectionConfig
 from .deblend import deblend, peak_counts
+from .photometry import source_photometry
 
 __all__ = ["Detections", "background_maps", "detect", "windowed_centroids"]
 
@@ -271,7 +272,7 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         The segmentation of the whole image and the table of the kept sources: label,
         windowed centroid, segment and Kron photometry, shape, and deblending flags.
     """
-    from photutils.segmentation import SegmentationImage, SourceCatalog, detect_sources
+    from photutils.segmentation import SegmentationImage, detect_sources
 
     empty = Detections(np.zeros(image.shape, np.int32), {})
     if bad.all():
@@ -321,21 +322,15 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         np.sqrt(error, out=error)
     else:
         error = np.asarray(rms, np.float32)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # Kron apertures of edge sources
-        cat = SourceCatalog(clean, segm, convolved_data=convolved, error=error, mask=bad)[np.flatnonzero(chosen)]
-        table = {
-            "label": np.atleast_1d(np.asarray(cat.label)),
-            "x": x[chosen],
-            "y": y[chosen],
-        }
-        for key, prop in (("area", "area"), ("segment_flux", "segment_flux"), ("segment_flux_err", "segment_flux_err"),
-                          ("kron_flux", "kron_flux"), ("kron_flux_err", "kron_flux_err"),
-                          ("kron_radius", "kron_radius"), ("semimajor_sigma", "semimajor_axis"),
-                          ("semiminor_sigma", "semiminor_axis"), ("orientation", "orientation"),
-                          ("max_value", "max_value")):
-            value = getattr(cat, prop)
-            table[key] = np.atleast_1d(np.asarray(getattr(value, "value", value), dtype=float))
+    # photutils' SourceCatalog(clean, segm, convolved_data=convolved, error=error, mask=bad) columns, vectorized.
+    measured = source_photometry(clean, segm.data, labels[chosen], convolved=convolved, error=error, mask=bad)
+    table = {"label": measured["label"], "x": x[chosen], "y": y[chosen]}
+    for key, column in (("area", "area"), ("segment_flux", "segment_flux"), ("segment_flux_err", "segment_flux_err"),
+                        ("kron_flux", "kron_flux"), ("kron_flux_err", "kron_flux_err"),
+                        ("kron_radius", "kron_radius"), ("semimajor_sigma", "semimajor_axis"),
+                        ("semiminor_sigma", "semiminor_axis"), ("orientation", "orientation"),
+                        ("max_value", "max_value")):
+        table[key] = np.asarray(measured[column], dtype=float)
     kept = table["label"]
     table["deblended"] = np.isin(kept, children)
     lab_big = np.zeros(segm.max_label + 1, bool)
