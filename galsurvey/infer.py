@@ -56,7 +56,7 @@ def _predict_and_check(models, images, stamps: StampInput, conditions, rows: sli
     """The network's answers for ``images`` (the stamps ``rows``), with ``x``, ``y`` where the consistency check
     drew the single Sérsic and its ``chi2nu``."""
     pred = models.predict(images, pixel_scale_arcsec=stamps.pixel_scale_arcsec, batch_size=len(images),
-                          conditions=conditions[rows])
+                          conditions=conditions[rows].with_unusable(masks))
     # The CNN does not predict the centre: the model sits at the light's weighted centroid.
     pred["x"], pred["y"] = weighted_centroids(images)
     rendered = _render_predictions(images, pred, stamps, rows, pred["x"], pred["y"])

@@ -30,14 +30,19 @@ from ..conventions import STAMP_SIZE
 from ..errors import InputError
 from .stamps import open_format_group
 
-__all__ = ["BAD", "CUTOUT_MASK_BITS", "FORMAT", "NEIGHBOUR", "OUTSIDE", "CutoutStore", "Cutouts",
-           "create_cutout_store", "fill_masked", "is_cutout_store", "open_cutouts", "write_cutouts"]
+__all__ = ["BAD", "CUTOUT_MASK_BITS", "FORMAT", "MASK_SHARE_RADIUS", "NEIGHBOUR", "OUTSIDE", "SHARE_GROUPS",
+           "CutoutStore", "Cutouts", "create_cutout_store", "fill_masked", "is_cutout_store", "mask_share",
+           "open_cutouts", "share_group", "write_cutouts"]
 
 FORMAT = "galsurvey.cutouts"
 FORMAT_VERSION = 1
 NEIGHBOUR, BAD, OUTSIDE = 1, 2, 4
 CUTOUT_MASK_BITS = {NEIGHBOUR: "pixel of another source's segment", BAD: "bad pixel (NaN, infinite or zero weight)",
                     OUTSIDE: "outside the mosaic"}
+#: The galaxy's neighbourhood for :func:`mask_share`: ``a re + b`` pixels of its centre.
+MASK_SHARE_RADIUS = (3.0, 5.0)
+#: Upper edges of the :func:`mask_share` groups (:func:`share_group`): none masked, up to 5%, up to 20%, more.
+SHARE_GROUPS = (0.0, 0.05, 0.2, 1.0)
 
 
 @dataclass
@@ -55,6 +60,43 @@ class Cutouts:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN noise maps
             return np.nanmedian(self.noise.reshape(len(self.noise), -1), axis=1) if len(self.noise) else np.zeros(0)
+
+
+def mask_share(unusable: np.ndarray, x, y, re_px) -> np.ndarray:
+    """Per stamp the share of unusable (masked or non-finite) pixels within :data:`MASK_SHARE_RADIUS` of the
+    galaxy (``3 re + 5`` px of its centre; NaN where the centre or the radius is not finite).
+
+    The neighbourhood in which a masked neighbour disturbs the measurement of a galaxy: the refined fits'
+    ``ref_mask_share`` and the CNN's error calibration by masking (``nets.conditions.cell_sigma_scale``).
+
+    Parameters
+    ----------
+    unusable : (N, S, S) bool array
+    x, y, re_px : (N,) float arrays
+        Centre (0-based stamp pixels) and semi-major half-light radius (pixels).
+    """
+    size = unusable.shape[-1]
+    coords = np.arange(size, dtype=np.float32)
+    out = np.full(len(unusable), np.nan)
+    for k in np.flatnonzero(np.isfinite(x) & np.isfinite(y) & np.isfinite(re_px)):
+        radius = MASK_SHARE_RADIUS[0] * re_px[k] + MASK_SHARE_RADIUS[1]
+        inside = (coords[None, :] - x[k]) ** 2 + (coords[:, None] - y[k]) ** 2 < radius**2
+        out[k] = unusable[k][inside].mean() if inside.any() else 0.0
+    return out
+
+
+def share_group(share, groups=SHARE_GROUPS) -> np.ndarray:
+    """Index into ``groups`` (upper edges, default :data:`SHARE_GROUPS`) of each :func:`mask_share` (NaN: -1).
+
+    Parameters
+    ----------
+    share : (N,) float array
+    groups : sequence of float
+        Increasing upper edges of the groups, the last 1.
+    """
+    share = np.asarray(share, dtype=float)
+    group = np.searchsorted(np.asarray(groups, dtype=float), np.clip(share, 0.0, 1.0), side="left")
+    return np.where(np.isfinite(share), group, -1)
 
 
 def fill_masked(cutouts: Cutouts, seeds: np.ndarray) -> np.ndarray:

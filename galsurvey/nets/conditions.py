@@ -17,10 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..conventions import ASINH_SCALE
+from ..io.cutouts import mask_share, share_group
 from ..psf_image import psf_fwhm_arcsec
 
-__all__ = ["N_CONDITIONS", "bin_index", "cell_sigma_scale", "condition_cells", "condition_vectors", "psf_table",
-           "signal_magnitude", "stamp_vectors"]
+__all__ = ["N_CONDITIONS", "bin_index", "cell_sigma_scale", "centred_mask_share", "condition_cells",
+           "condition_vectors", "psf_table", "signal_magnitude", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
@@ -124,6 +125,25 @@ def signal_magnitude(mag, background_rms) -> np.ndarray:
     return mag + 2.5 * np.log10(np.clip(np.nan_to_num(np.asarray(background_rms, float)), 1e-12, None))
 
 
+def centred_mask_share(unusable, re_px) -> np.ndarray | None:
+    """The share of unusable pixels near each stamp's galaxy (:func:`~galsurvey.io.cutouts.mask_share`, within
+    3 re + 5 px) about the stamp's centre pixel, where cutouts put their source: the fourth axis of the error
+    calibration.
+
+    Parameters
+    ----------
+    unusable : (N, S, S) bool array or None
+        Masked or non-finite pixels (None: not known, no share).
+    re_px : (N,) float array
+        The (predicted) semi-major half-light radii, pixels.
+    """
+    re_px = np.asarray(re_px, float)
+    if unusable is None:
+        return None
+    centre = np.full(len(re_px), float(unusable.shape[-1] // 2))
+    return mask_share(unusable, centre, centre, re_px)
+
+
 def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the calibration cell of each stamp along the rms and FWHM axes (values beyond the edges
     go to the outermost cells).
@@ -141,7 +161,7 @@ def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> t
     return bin_index(background_rms, rms_edges), bin_index(psf_fwhm_arcsec, fwhm_edges)
 
 
-def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec, predicted_mag=None) -> dict:
+def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec, predicted_mag=None, share=None) -> dict:
     """Each stamp's error factors from a model card's ``sigma_scale_cells``.
 
     Parameters
@@ -149,11 +169,17 @@ def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec, predicted_mag
     cells : dict
         ``background_rms_edges``, ``psf_fwhm_arcsec_edges`` and ``scales`` (parameter name -> K×L table);
         cards since the signal axis also ``signal_edges`` and ``signal_scales`` (parameter name -> M
-        factors along :func:`signal_magnitude`), which multiply the cell's.
+        factors along :func:`signal_magnitude`), and since the masking axis ``mask_share_groups``,
+        ``mask_scales`` (parameter name -> M×G factors: per signal bin, over the groups of
+        :func:`centred_mask_share`) and ``mask_unknown_scales`` (-> M factors, for stamps whose masking is
+        not known), which multiply the cell's.
     background_rms, psf_fwhm_arcsec : (N,) float arrays
         The stamps' conditions (a non-finite rms goes to the lowest cell).
     predicted_mag : (N,) float array, optional
         The model's magnitudes of the stamps, for the signal axis (required where the card has one).
+    share : (N,) float array, optional
+        :func:`centred_mask_share` of the stamps, for the masking axis (a non-finite share counts as 0;
+        None: the masking is not known, the mix of the validation stamps').
 
     Returns
     -------
@@ -168,4 +194,9 @@ def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec, predicted_mag
             raise ValueError("this calibration has a signal axis: give the predicted magnitudes")
         k = bin_index(signal_magnitude(predicted_mag, rms), cells["signal_edges"])
         scales = {p: v * np.asarray(cells["signal_scales"][p])[k] for p, v in scales.items()}
+        if "mask_scales" in cells and share is None:
+            scales = {p: v * np.asarray(cells["mask_unknown_scales"][p])[k] for p, v in scales.items()}
+        elif "mask_scales" in cells:
+            g = share_group(np.nan_to_num(np.asarray(share, float), nan=0.0), cells["mask_share_groups"])
+            scales = {p: v * np.asarray(cells["mask_scales"][p])[k, g] for p, v in scales.items()}
     return scales

@@ -30,7 +30,7 @@ from .cards import (
     shipped_model_dir,
     task_name,
 )
-from .conditions import cell_sigma_scale, psf_table, stamp_vectors
+from .conditions import cell_sigma_scale, centred_mask_share, psf_table, stamp_vectors
 from .device import autocast, bf16_available, float32_state
 from .domain import TrainingDomain
 from .targets import TASKS, Task, class_probabilities, preprocess
@@ -133,8 +133,9 @@ class Predictor:
         """
         images = np.asarray(images, dtype=np.float32)
         self.check_stamps(images.shape, pixel_scale_arcsec)
+        conditions, nonfinite = _with_nonfinite(conditions, images)
         result = self.predict_preprocessed(preprocess(images), batch_size=batch_size, conditions=conditions)
-        result["nan_fraction"] = (~np.isfinite(images)).mean(axis=(1, 2))
+        result["nan_fraction"] = nonfinite.mean(axis=(1, 2))
         return result
 
     @property
@@ -197,12 +198,25 @@ class Predictor:
         if not task.parts:
             return {task.name: card.get("sigma_scale")}
         flat = dict(card.get("sigma_scale") or {})
-        if card.get("sigma_scale_cells") and conditions is not None:
-            flat.update(cell_sigma_scale(card["sigma_scale_cells"], conditions.background_rms,
+        cells = card.get("sigma_scale_cells")
+        if cells and conditions is not None:
+            share = None
+            if "mask_scales" in cells and conditions.unusable is not None:
+                share = centred_mask_share(conditions.unusable, task.predicted_radius(out) / self.pixel_scale_arcsec)
+            flat.update(cell_sigma_scale(cells, conditions.background_rms,
                                          conditions.psf_fwhm_arcsec(self.pixel_scale_arcsec),
-                                         task.predicted_magnitude(out)))
+                                         task.predicted_magnitude(out), share))
         return {part.name: {k.split(".", 1)[1]: v for k, v in flat.items() if k.startswith(f"{part.name}.")}
                 for part, _, _ in task.parts}
+
+
+def _with_nonfinite(conditions: Conditions | None, images: np.ndarray) -> tuple[Conditions | None, np.ndarray]:
+    """``conditions`` with the non-finite pixels of ``images`` added to its unusable ones (where those are known:
+    the stamps came with masks), and those (N, S, S) pixels."""
+    nonfinite = ~np.isfinite(images)
+    if conditions is not None and conditions.unusable is not None and nonfinite.any():
+        conditions = conditions.with_unusable(nonfinite)
+    return conditions, nonfinite
 
 
 @dataclass(frozen=True)
@@ -220,11 +234,15 @@ class Conditions:
         The PSF of all stamps, or one per field.
     psf_index : (N,) int array or None
         Each stamp's PSF along ``psf``'s first axis (with a (F, P, P) ``psf``).
+    unusable : (N, S, S) bool array or None
+        Each stamp's masked or non-finite pixels, for the calibration's masking axis (None: not known, the
+        stamps came without masks).
     """
 
     background_rms: np.ndarray
     psf: np.ndarray
     psf_index: np.ndarray | None = None
+    unusable: np.ndarray | None = None
     _tables: dict = field(default_factory=dict, compare=False, repr=False)  # pixel scale -> psf_table
 
     def _table(self, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
@@ -244,7 +262,16 @@ class Conditions:
 
     def __getitem__(self, rows) -> Conditions:
         return Conditions(np.asarray(self.background_rms)[rows], self.psf,
-                          None if self.psf_index is None else np.asarray(self.psf_index)[rows], self._tables)
+                          None if self.psf_index is None else np.asarray(self.psf_index)[rows],
+                          None if self.unusable is None else self.unusable[rows], self._tables)
+
+    def with_unusable(self, unusable: np.ndarray | None) -> Conditions:
+        """The same conditions with these (N, S, S) unusable pixels added to any already given."""
+        if unusable is None:
+            return self
+        unusable = np.asarray(unusable, bool)
+        return Conditions(self.background_rms, self.psf, self.psf_index,
+                          unusable if self.unusable is None else self.unusable | unusable, self._tables)
 
 
 @dataclass
@@ -350,6 +377,7 @@ class ModelSet:
         images = np.asarray(images, dtype=np.float32)
         self.check_stamps(images.shape, pixel_scale_arcsec)
         x = preprocess(images)
+        conditions, nonfinite = _with_nonfinite(conditions, images)
         result = self.sersic.predict_preprocessed(x, batch_size=batch_size, conditions=conditions)
         if self.bulge_disk is not None:
             bd = self.bulge_disk.predict_preprocessed(x, batch_size=batch_size)
@@ -358,5 +386,5 @@ class ModelSet:
         classes = self.predictors[-1].task.classes
         probs = np.stack([result[f"p_{c}"] for c in classes], axis=1)
         result["class"] = np.array(classes, dtype=object)[probs.argmax(axis=1)] if len(x) else np.zeros(0, object)
-        result["nan_fraction"] = (~np.isfinite(images)).mean(axis=(1, 2))
+        result["nan_fraction"] = nonfinite.mean(axis=(1, 2))
         return result

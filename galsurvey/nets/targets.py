@@ -341,10 +341,20 @@ class Task:
     def predicted_magnitude(self, outputs: np.ndarray) -> np.ndarray:
         """(N,) the magnitude that the first regression head (the single Sérsic's, for a one-pass task)
         predicts from the raw ``outputs`` (N, n_outputs)."""
+        return self._first_head(outputs)["mag"]
+
+    def predicted_radius(self, outputs: np.ndarray) -> np.ndarray:
+        """(N,) the semi-major half-light radius (arcsec) that the first regression head predicts from the raw
+        ``outputs``: ``re`` of a single Sérsic, ``total_re`` of a bulge + disk."""
+        means = self._first_head(outputs)
+        return means["re"] if "re" in means else means["total_re"]
+
+    def _first_head(self, outputs: np.ndarray) -> dict:
+        """The first regression head's decoded means."""
         part, _, o0 = self.regression_parts[0]
         t = part.n_targets
         means = np.asarray(outputs[:, o0:o0 + t], np.float32)
-        return part.decode(means, np.zeros_like(means))["mag"]
+        return part.decode(means, np.zeros_like(means))
 
 
 def encode_survey(truth) -> np.ndarray:

@@ -27,12 +27,20 @@ from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
 from ..evaluate.metrics import COMPONENT_MIN_FRACTION, MAG_BINS, dispersion, parameter_errors, scaled_sigma
+from ..io.cutouts import SHARE_GROUPS, share_group
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network, is_conditioned
 from .augment import dihedral
-from .conditions import bin_index, cell_sigma_scale, condition_cells, condition_vectors, signal_magnitude
+from .conditions import (
+    bin_index,
+    cell_sigma_scale,
+    centred_mask_share,
+    condition_cells,
+    condition_vectors,
+    signal_magnitude,
+)
 from .device import autocast, float32_state, set_threads, use_bf16
 from .domain import TrainingDomain
 from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
@@ -41,7 +49,8 @@ __all__ = ["TrainResult", "gaussian_nll", "load_training_set", "task_loss", "tra
 
 _DESCRIPTION = {
     "survey": "one network told each stamp's noise and PSF: single-Sérsic parameters, bulge + disk parameters "
-              "and the class (star, sersic, bulge_disk), with 1-sigma uncertainties calibrated per noise and PSF",
+              "and the class (star, sersic, bulge_disk), with 1-sigma uncertainties calibrated per noise, PSF, "
+              "signal and masking",
     "sersic": "single-Sérsic parameters (mag, re, n, q, pa) with 1-sigma uncertainties",
     "bulge_disk": "bulge + disk parameters (total mag, B/T, bulge re, n, q, disk re, q, total re, disk PA) with "
                   "1-sigma uncertainties, and the class (star, sersic, bulge_disk) with calibrated probabilities",
@@ -87,6 +96,19 @@ class TrainingSet:
     psf_fwhm_arcsec: np.ndarray | None = None  # (N,) per stamp (cutout sets)
     mag: np.ndarray | None = None  # (N,) true total AB magnitude (cutout sets)
     bt: np.ndarray | None = None  # (N,) true B/T, NaN but for bulge + disks (cutout sets)
+    unusable: np.ndarray | None = None  # (N, S, ceil(S / 8)) the masks' nonzero pixels, np.packbits (cutout sets)
+
+    def mask_share(self, outputs: torch.Tensor, task: Task) -> np.ndarray | None:
+        """(N,) :func:`~galsurvey.nets.conditions.centred_mask_share` of each stamp at the radius the network
+        predicts from ``outputs`` (None for a set without masks)."""
+        if self.unusable is None:
+            return None
+        re_px = task.predicted_radius(outputs.numpy()) / self.attrs["instrument"]["pixel_scale_arcsec"]
+        size = self.images.shape[-1]
+        return np.concatenate([
+            centred_mask_share(np.unpackbits(self.unusable[i:i + 1024], axis=-1, count=size).astype(bool),
+                               re_px[i:i + 1024])
+            for i in range(0, len(re_px), 1024)]) if len(re_px) else np.zeros(0)
 
 
 @dataclass(frozen=True)
@@ -163,6 +185,34 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
                        torch.cat(parts_pa), stamps.attrs, class_info, conditions)
 
 
+def join_training_sets(sets) -> TrainingSet:
+    """One set of the stamps of several (of the same instrument, e.g. validation cutout sets of several seeds):
+    its arrays joined in order, the first set's ``attrs``.
+
+    Raises
+    ------
+    InputError
+        If the sets differ in pixel scale or zero point, or only some of them carry a field.
+    """
+    first = sets[0]
+    for other in sets[1:]:
+        _check_compatible(first.attrs, other.attrs)
+    joined = {}
+    for f in dataclasses.fields(TrainingSet):
+        values = [getattr(s, f.name) for s in sets]
+        if f.name == "attrs":
+            joined[f.name] = first.attrs
+        elif isinstance(values[0], list):
+            joined[f.name] = [v for value in values for v in value]
+        elif all(v is None for v in values):
+            joined[f.name] = None
+        elif any(v is None for v in values):
+            raise InputError(f"only some of the sets have {f.name}: join sets of one kind")
+        else:
+            joined[f.name] = torch.cat(values) if isinstance(values[0], torch.Tensor) else np.concatenate(values)
+    return TrainingSet(**joined)
+
+
 def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range) -> TrainingSet:
     """A cutout set (``simulate cutouts``) for the one-pass task: every stamp trains its model's regression
     head and (bulge + disks only where B/T lies in ``class_bt_range``) the class head, and comes with its
@@ -183,10 +233,12 @@ def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range) -> Train
     psf_index = truth["psf_index"].to_numpy(np.int64)
     vectors = condition_vectors(rms, stamps.psf, scale, psf_index)
     has = torch.isfinite(targets).any(dim=1)
+    unusable = None if stamps.masks is None else np.concatenate(
+        [np.packbits(np.asarray(stamps.masks[i:min(i + 1024, count)]) != 0, axis=-1) for i in range(0, count, 1024)])
     return TrainingSet(preprocess(stamps.images[:count]), targets, has, labels,
                        torch.from_numpy(truth["pa"].to_numpy(np.float32)), stamps.attrs, [], [],
                        torch.from_numpy(vectors), rms, truth["psf_fwhm_arcsec"].to_numpy(float),
-                       truth["mag"].to_numpy(float), bt)
+                       truth["mag"].to_numpy(float), bt, unusable)
 
 
 def _conditions(stamps) -> dict:
@@ -400,33 +452,54 @@ def _factors_per_bin(outputs, data: TrainingSet, task: Task, sigma_scale: dict, 
 
 
 def calibrate_sigmas_per_condition(outputs: torch.Tensor, data: TrainingSet, task: Task, overall: dict) -> dict:
-    """The error factors per cell of background rms and PSF FWHM, and along the signal: the model card's
-    ``sigma_scale_cells``.
+    """The error factors per cell of background rms and PSF FWHM, along the signal and by masking: the model
+    card's ``sigma_scale_cells``.
 
     The cells split the (validation) stamps into :data:`CALIBRATION_NOISE_BINS` equal-count ranges of rms
     and :data:`CALIBRATION_FWHM_BINS` of FWHM; the signal axis into :data:`CALIBRATION_SIGNAL_BINS`
     equal-count ranges of :func:`~galsurvey.nets.conditions.signal_magnitude` of the predicted magnitude (so
-    that bright galaxies do not carry the faint ones' wider factors). A stamp's factor is its cell's times
-    its signal bin's, fitted in turn (:data:`CALIBRATION_ROUNDS`). A cell with fewer than
+    that bright galaxies do not carry the faint ones' wider factors); and for a cutout set, within each
+    signal bin, into the groups of :data:`~galsurvey.io.cutouts.SHARE_GROUPS` of the share of masked pixels
+    near the galaxy (:func:`~galsurvey.nets.conditions.centred_mask_share` at the predicted radius: a masked
+    neighbour's light beyond its segment widens the errors of a bright galaxy, hardly those of a faint one,
+    and a clean stamp's are narrower). A stamp's factor is the product of its cell's, its signal bin's and
+    its masking group's in that bin, fitted in turn (:data:`CALIBRATION_ROUNDS`); a stamp whose masking is
+    not known takes its signal bin's factor over all the masking groups (``mask_unknown_scales``). A cell with
+    fewer than
     :data:`MIN_CALIBRATION_STAMPS` stamps of a head takes that head's overall factors (``overall``), a
-    signal bin 1."""
+    signal bin or a masking group 1."""
     rms_edges = np.quantile(data.background_rms, np.linspace(0, 1, CALIBRATION_NOISE_BINS + 1))
     fwhm_edges = np.quantile(data.psf_fwhm_arcsec, np.linspace(0, 1, CALIBRATION_FWHM_BINS + 1))
     i_rms, i_fwhm = condition_cells(data.background_rms, data.psf_fwhm_arcsec, rms_edges, fwhm_edges)
     n_fwhm = len(fwhm_edges) - 1
-    cell, n_cells = i_rms * n_fwhm + i_fwhm, (len(rms_edges) - 1) * n_fwhm
     signal = signal_magnitude(task.predicted_magnitude(outputs.numpy()), data.background_rms)
     signal_edges = np.quantile(signal, np.linspace(0, 1, CALIBRATION_SIGNAL_BINS + 1))
     i_signal = bin_index(signal, signal_edges)
-    along_signal = {p: np.ones(CALIBRATION_SIGNAL_BINS) for p in overall}
+    ones = dict.fromkeys(overall, 1.0)
+    # Each axis: the stamps' bin, the number of bins and the factors of a bin with too few stamps.
+    axes = {"cell": (i_rms * n_fwhm + i_fwhm, (len(rms_edges) - 1) * n_fwhm, overall),
+            "signal": (i_signal, CALIBRATION_SIGNAL_BINS, ones)}
+    share = data.mask_share(outputs, task)
+    if share is not None:  # per signal bin: a masked neighbour matters where the noise does not hide it
+        n_groups = len(SHARE_GROUPS)
+        axes["mask"] = (i_signal * n_groups + share_group(share), CALIBRATION_SIGNAL_BINS * n_groups, ones)
+    factors = {axis: {p: np.ones(n) for p in overall} for axis, (_, n, _) in axes.items()}
     for _ in range(CALIBRATION_ROUNDS):
-        per_cell = _factors_per_bin(outputs, data, task, {p: f[i_signal] for p, f in along_signal.items()},
-                                    cell, n_cells, overall)
-        along_signal = _factors_per_bin(outputs, data, task, {p: f[cell] for p, f in per_cell.items()},
-                                        i_signal, CALIBRATION_SIGNAL_BINS, dict.fromkeys(overall, 1.0))
-    return {"background_rms_edges": rms_edges.tolist(), "psf_fwhm_arcsec_edges": fwhm_edges.tolist(),
-            "scales": {p: f.reshape(-1, n_fwhm).tolist() for p, f in per_cell.items()},
-            "signal_edges": signal_edges.tolist(), "signal_scales": {p: f.tolist() for p, f in along_signal.items()}}
+        for axis, (index, n, fallback) in axes.items():
+            others = {p: np.prod([factors[a][p][axes[a][0]] for a in axes if a != axis], axis=0) for p in overall}
+            factors[axis] = _factors_per_bin(outputs, data, task, others, index, n, fallback)
+    cells = {"background_rms_edges": rms_edges.tolist(), "psf_fwhm_arcsec_edges": fwhm_edges.tolist(),
+             "scales": {p: f.reshape(-1, n_fwhm).tolist() for p, f in factors["cell"].items()},
+             "signal_edges": signal_edges.tolist(),
+             "signal_scales": {p: f.tolist() for p, f in factors["signal"].items()}}
+    if "mask" in factors:
+        cells["mask_share_groups"] = list(SHARE_GROUPS)
+        cells["mask_scales"] = {p: f.reshape(CALIBRATION_SIGNAL_BINS, -1).tolist() for p, f in factors["mask"].items()}
+        # Stamps whose masking is not known (no masks given) take the masking groups' mix of each signal bin.
+        without_mask = {p: factors["cell"][p][axes["cell"][0]] * factors["signal"][p][i_signal] for p in overall}
+        unknown = _factors_per_bin(outputs, data, task, without_mask, i_signal, CALIBRATION_SIGNAL_BINS, ones)
+        cells["mask_unknown_scales"] = {p: f.tolist() for p, f in unknown.items()}
+    return cells
 
 
 def calibrate_temperature(outputs: torch.Tensor, data: TrainingSet, task: Task) -> float:
@@ -676,10 +749,11 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
     temperature = calibrate_temperature(outputs, val_set, task) if task.classes else None
     log_prior = calibrate_class_prior(outputs, val_set, task, temperature) if task.classes else None
     cells, per_stamp_scale = None, sigma_scale
-    if task.parts:  # calibrated per condition: each stamp's factors are its cell's
+    if task.parts:  # calibrated per condition: each stamp's factors are its cell's, signal bin's and masking's
         cells = calibrate_sigmas_per_condition(outputs, val_set, task, sigma_scale)
         per_stamp_scale = cell_sigma_scale(cells, val_set.background_rms, val_set.psf_fwhm_arcsec,
-                                           task.predicted_magnitude(outputs.numpy()))
+                                           task.predicted_magnitude(outputs.numpy()),
+                                           val_set.mask_share(outputs, task))
     shipped_metrics = validation_metrics(outputs, val_set, task, per_stamp_scale, temperature or 1.0, log_prior)
     inst = train_set.attrs["instrument"]
     if task.parts:  # per stamp; the extreme 0.5% (edge cutouts, blends) do not widen the domain

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from ..io.catalog import BULGE_DISK_COLUMNS
+from ..io.cutouts import SHARE_GROUPS, share_group
 
 __all__ = ["BULGE_DISK_PARAMETERS", "PARAMETERS", "SHARE_GROUPS", "TABLE_PATH", "error_scales", "scale_errors",
            "share_group"]
@@ -38,22 +39,8 @@ __all__ = ["BULGE_DISK_PARAMETERS", "PARAMETERS", "SHARE_GROUPS", "TABLE_PATH", 
 #: The parameters whose errors are scaled: of the single-Sérsic fit, and of the bulge + disk fit.
 PARAMETERS = ("mag", "re", "n", "q", "pa")
 BULGE_DISK_PARAMETERS = BULGE_DISK_COLUMNS
-#: Upper edges of the ``mask_share`` groups: none masked, up to 5%, up to 20%, more.
-SHARE_GROUPS = (0.0, 0.05, 0.2, 1.0)
 #: The shipped factors.
 TABLE_PATH = Path(__file__).with_name("error_scale.json")
-
-
-def share_group(share) -> np.ndarray:
-    """Index into :data:`SHARE_GROUPS` of each ``mask_share`` (NaN: -1).
-
-    Parameters
-    ----------
-    share : (N,) float array
-    """
-    share = np.asarray(share, dtype=float)
-    group = np.searchsorted(np.asarray(SHARE_GROUPS), np.clip(share, 0.0, 1.0), side="left")
-    return np.where(np.isfinite(share), group, -1)
 
 
 @lru_cache(maxsize=2)

@@ -26,14 +26,13 @@ import numpy as np
 
 from ..conventions import flux_to_mag, mag_to_flux
 from ..io.catalog import REFINE_STATUSES as STATUSES
+from ..io.cutouts import MASK_SHARE_RADIUS, mask_share
 from ..nets.render import N_RANGE, model_spectra
 from .calibration import scale_errors
 from .lm import Q_RANGE, Family, RefineSettings, common_results, fit_arguments, fit_stamps, usable_pixels, windows
 
 __all__ = ["MASK_SHARE_RADIUS", "SERSIC", "STATUSES", "mask_share", "refine_sersic"]
 
-#: The galaxy's neighbourhood for ``mask_share`` (``ref_mask_share``): ``a re + b`` pixels of its centre.
-MASK_SHARE_RADIUS = (3.0, 5.0)
 _LN_N_RANGE = (float(np.log(N_RANGE[0])), float(np.log(N_RANGE[1])))
 #: One Sérsic: ``ln flux, x, y, ln re, ln n, q, pa`` (:data:`~galsurvey.nets.render.PARAMETERS`).
 SERSIC = Family("sersic", model_spectra,
@@ -94,26 +93,6 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     out["mask_share"] = mask_share(~good, out["x"], out["y"], out["re"] / pixel_scale_arcsec)
     if masks is not None and settings.cutout_calibration:
         scale_errors(out)
-    return out
-
-
-def mask_share(unusable: np.ndarray, x, y, re_px) -> np.ndarray:
-    """Per stamp the share of unusable (masked or non-finite) pixels within :data:`MASK_SHARE_RADIUS` of the
-    galaxy (``3 re + 5`` px of its centre; NaN where the fit gave no parameters).
-
-    Parameters
-    ----------
-    unusable : (N, S, S) bool array
-    x, y, re_px : (N,) float arrays
-        Centre (0-based stamp pixels) and semi-major half-light radius (pixels).
-    """
-    size = unusable.shape[-1]
-    coords = np.arange(size, dtype=np.float32)
-    out = np.full(len(unusable), np.nan)
-    for k in np.flatnonzero(np.isfinite(x) & np.isfinite(y) & np.isfinite(re_px)):
-        radius = MASK_SHARE_RADIUS[0] * re_px[k] + MASK_SHARE_RADIUS[1]
-        inside = (coords[None, :] - x[k]) ** 2 + (coords[:, None] - y[k]) ** 2 < radius**2
-        out[k] = unusable[k][inside].mean() if inside.any() else 0.0
     return out
 
 

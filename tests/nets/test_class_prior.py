@@ -10,10 +10,11 @@ import pytest
 import torch
 
 from galsurvey.config import ConditionsConfig, PipelineConfig
+from galsurvey.errors import InputError
 from galsurvey.io.stamps import open_stamps
 from galsurvey.nets.predict import Conditions, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS, class_probabilities
-from galsurvey.nets.train import UNLABELLED, TrainingSet, calibrate_class_prior, load_training_set
+from galsurvey.nets.train import UNLABELLED, TrainingSet, calibrate_class_prior, join_training_sets, load_training_set
 from galsurvey.sim.cutouts import simulate_cutouts
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
@@ -41,6 +42,16 @@ def test_bulge_disks_outside_the_class_bt_range_do_not_label_the_class_head(tmp_
     # ... while the regression targets are those of every bulge + disk.
     np.testing.assert_array_equal(banded.has_targets.numpy(), everything.has_targets.numpy())
     np.testing.assert_allclose(banded.mag, truth.mag)
+    # The masks come along (packed) for the error calibration by masking.
+    masks = np.asarray(open_stamps(store).masks[:]) != 0
+    assert masks.any()
+    np.testing.assert_array_equal(np.unpackbits(everything.unusable, axis=-1, count=masks.shape[-1]), masks)
+    joined = join_training_sets([everything, banded])
+    assert len(joined.images) == 2 * len(masks) and joined.attrs == everything.attrs
+    np.testing.assert_array_equal(joined.labels.numpy(), np.concatenate([everything.labels, banded.labels]))
+    np.testing.assert_array_equal(joined.unusable[len(masks):], banded.unusable)
+    with pytest.raises(InputError, match="only some of the sets have unusable"):
+        join_training_sets([everything, dataclasses.replace(banded, unusable=None)])
 
 
 def _scored_set(rng, n=4000):

@@ -1,6 +1,7 @@
 """The one-pass model told the conditions: condition vectors, per-condition calibration, the shipped survey
 model's response to the declared noise, and a tiny model set trained in one command for another instrument."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -12,10 +13,16 @@ from astropy.io import fits
 
 from galsurvey.config import Instrument, load_training_config
 from galsurvey.errors import InputError
-from galsurvey.nets.conditions import cell_sigma_scale, condition_vectors
+from galsurvey.nets.conditions import cell_sigma_scale, centred_mask_share, condition_vectors
 from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS
-from galsurvey.nets.train import load_training_set, recompute_batchnorm
+from galsurvey.nets.train import (
+    TrainingSet,
+    calibrate_sigmas,
+    calibrate_sigmas_per_condition,
+    load_training_set,
+    recompute_batchnorm,
+)
 from galsurvey.sim.psf import build_psf
 from galsurvey.sim.stamps import render_stamp
 
@@ -78,6 +85,54 @@ def test_per_condition_error_factors_are_looked_up_by_cell():
     np.testing.assert_array_equal(got["sersic.mag"], [0.5, 2.0])  # 20 - 7.5 = 12.5 < 15 < 24 - 7.5
     with pytest.raises(ValueError, match="predicted magnitudes"):
         cell_sigma_scale(cells, [0.001], [0.15])
+    # the masking axis multiplies both, by the group of the share masked near the galaxy; none given: clean
+    # (per signal bin: the faint bin's masked stamps keep their factor)
+    cells |= {"mask_share_groups": [0.0, 0.05, 0.2, 1.0],
+              "mask_scales": {"sersic.mag": [[1.0, 1.5, 2.0, 3.0], [1.0, 1.0, 1.0, 1.0]]},
+              "mask_unknown_scales": {"sersic.mag": [1.2, 1.0]}}
+    got = cell_sigma_scale(cells, [0.001] * 5, [0.15] * 5, [20.0] * 4 + [24.0], share=[0.0, 0.01, 0.5, np.nan, 0.5])
+    np.testing.assert_array_equal(got["sersic.mag"], [0.5, 0.75, 1.5, 0.5, 2.0])
+    # masking not known (no masks): the signal bin's mix
+    np.testing.assert_array_equal(cell_sigma_scale(cells, [0.001] * 2, [0.15] * 2, [20.0, 24.0])["sersic.mag"],
+                                  [0.6, 2.0])
+
+
+def test_the_mask_share_is_taken_about_the_stamp_centre_within_3_re_plus_5_px():
+    unusable = np.zeros((2, 32, 32), bool)
+    unusable[1, :, 16:] = True  # the right half of the second stamp
+    share = centred_mask_share(unusable, [1.0, 1.0])  # 8 px about pixel (16, 16)
+    assert share[0] == 0.0 and 0.5 < share[1] < 0.6  # the right half with the centre column
+    assert centred_mask_share(unusable, [20.0, 20.0])[1] == pytest.approx(0.5)  # the whole stamp
+    assert centred_mask_share(None, [1.0, 2.0]) is None  # not known
+
+
+def test_the_calibration_widens_the_errors_of_masked_stamps_and_narrows_the_clean_ones():
+    """Synthetic network outputs whose errors are twice as wide on masked stamps as they say: the masking
+    axis takes the factor of two."""
+    rng = np.random.default_rng(5)
+    n, task = 10000, TASKS["survey"]
+    masked = rng.random(n) < 0.4
+    targets = np.full((n, 16), np.nan, np.float32)
+    targets[:, :6] = rng.normal(0.0, 1.0, (n, 6))
+    outputs = np.zeros((n, task.n_outputs), np.float32)
+    outputs[:, :6] = targets[:, :6] + rng.normal(0.0, 0.1, (n, 6)) * np.where(masked, 2.0, 1.0)[:, None]
+    outputs[:, 6:12] = 2 * np.log(0.1)
+    unusable = np.broadcast_to(masked[:, None, None], (n, 16, 16))
+    empty = torch.zeros(n, 0)
+    data = TrainingSet(torch.zeros(n, 1, 16, 16), torch.from_numpy(targets), torch.ones(n, dtype=torch.bool),
+                       torch.ones(n, dtype=torch.long), empty, {"instrument": {"pixel_scale_arcsec": 0.06}},
+                       background_rms=rng.uniform(0.002, 0.01, n), psf_fwhm_arcsec=rng.uniform(0.15, 0.24, n),
+                       unusable=np.packbits(unusable, axis=-1))
+    outputs = torch.from_numpy(outputs)
+    cells = calibrate_sigmas_per_condition(outputs, data, task, calibrate_sigmas(outputs, data, task))
+    for p in ("sersic.mag", "sersic.re", "sersic.n", "sersic.q"):
+        pairs = zip(cells["mask_scales"][p], cells["mask_unknown_scales"][p], strict=True)
+        for (clean, _, _, full), unknown in pairs:
+            assert full / clean == pytest.approx(2.0, rel=0.15), p  # in every signal bin
+            assert clean < unknown < full, p  # the mix of 60% clean, 40% masked
+    # Without masks (stamp stores of one condition) there is no masking axis.
+    assert "mask_scales" not in calibrate_sigmas_per_condition(
+        outputs, dataclasses.replace(data, unusable=None), task, calibrate_sigmas(outputs, data, task))
 
 
 @pytest.fixture(scope="module")
