@@ -29,16 +29,17 @@ def noise_ranges(background_rms) -> list[tuple[str, object]]:
     return [(f"{lo:g}–{hi:g}", (ratio >= lo) & (ratio < hi)) for lo, hi in NOISE_RANGES]
 
 
-def outputs_on(predictor, store):
+def outputs_on(predictor, store, *more_stores):
     """``(task, data, outputs)``: a loaded model's task, the stamp store ``store`` read for it as its training
-    read its validation set (``nets.train.load_training_set`` with the card's ``class_bt_range``) and the
-    network's raw outputs on its stamps, in fp32."""
+    read its validation set (``nets.train.load_training_set`` with the card's ``class_bt_range``; joined with
+    ``more_stores`` read alike) and the network's raw outputs on its stamps, in fp32."""
     from galsurvey.nets import train
     from galsurvey.nets.targets import TASKS
 
     task = TASKS[predictor.card["task"]]
     bt_range = predictor.card.get("training_config", {}).get("class_bt_range", (0.0, 1.0))
-    data = train.load_training_set(store, task=task, class_bt_range=tuple(bt_range))
+    data = train.join_training_sets([train.load_training_set(s, task=task, class_bt_range=tuple(bt_range))
+                                     for s in (store, *more_stores)])
     return task, data, train.evaluate_outputs(predictor.net, data.images, False, conditions=data.condition_vectors)
 
 
