@@ -159,10 +159,23 @@ def gaussian_kernel_1d(fwhm_px: float) -> np.ndarray:
     return k / k.sum()
 
 
+#: Columns per strip of :func:`smooth`'s pass along the columns (a strip's copy stays in the cache).
+SMOOTH_STRIP_PX = 64
+
+
 def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
-    """``image`` convolved with a pixel-integrated circular Gaussian (separable, zero beyond the edges)."""
+    """``image`` convolved with a pixel-integrated circular Gaussian (separable, zero beyond the edges), float32.
+
+    The pass along the columns runs on contiguous strips of :data:`SMOOTH_STRIP_PX` columns: ``correlate1d``
+    filters each column alone, so the result is the same to the bit as one call on the whole image (which reads
+    its columns a full row apart), in half the time.
+    """
     k = gaussian_kernel_1d(fwhm_px).astype(np.float32)
-    out = ndimage.correlate1d(image.astype(np.float32), k, axis=0, mode="constant", cval=0.0)
+    image = np.asarray(image, np.float32)
+    out = np.empty(image.shape, np.float32)
+    for x0 in range(0, image.shape[1], SMOOTH_STRIP_PX):
+        strip = np.ascontiguousarray(image[:, x0:x0 + SMOOTH_STRIP_PX])
+        out[:, x0:x0 + SMOOTH_STRIP_PX] = ndimage.correlate1d(strip, k, axis=0, mode="constant", cval=0.0)
     return ndimage.correlate1d(out, k, axis=1, mode="constant", cval=0.0)
 
 
