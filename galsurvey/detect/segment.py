@@ -62,14 +62,7 @@ def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
         raise ValueError(f"origin {origin} is not on the {box}-pixel background grid")
     h, w = data.shape
     nby, nbx = -(-h // box), -(-w // box)
-    padded = np.full((nby * box, nbx * box), np.nan, np.float32)
-    padded[:h, :w] = data
-    padded[:h, :w][bad] = np.nan
-    boxes = padded.reshape(nby, box, nbx, box).transpose(0, 2, 1, 3).reshape(nby, nbx, box * box)
-    del padded
-    # Every BOX_SAMPLING-th pixel of a box is plenty for its median and rms, at a quarter of the cost.
-    level, rms, count = _clipped_median_std(boxes[..., ::BOX_SAMPLING])
-    del boxes
+    level, rms, count = _clipped_median_std(_box_samples(data, bad, box))
     level[count < MIN_BOX_COVERAGE * box * box / BOX_SAMPLING] = np.nan
     good = np.isfinite(level) & np.isfinite(rms)
     if not good.any():
@@ -86,19 +79,50 @@ def background_maps(data: np.ndarray, bad: np.ndarray, origin: tuple[int, int],
     return _bilinear(level, yi, xi), _bilinear(rms, yi, xi)
 
 
-def _bilinear(mesh: np.ndarray, yi: np.ndarray, xi: np.ndarray) -> np.ndarray:
-    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns): ``Wy @ mesh @ Wx.T``."""
-    def weights(idx, n):
-        lo = np.minimum(np.floor(idx).astype(int), n - 1)
-        hi = np.minimum(lo + 1, n - 1)
-        w = np.zeros((len(idx), n))
-        rows = np.arange(len(idx))
-        np.add.at(w, (rows, lo), 1 - (idx - lo))
-        np.add.at(w, (rows, hi), idx - lo)
-        return w
+def _box_samples(data: np.ndarray, bad: np.ndarray, box: int) -> np.ndarray:
+    """(nby, nbx, box² / BOX_SAMPLING) float32: each box's pixels in every BOX_SAMPLING-th column (NaN where
+    ``bad`` or beyond ``data``), row by row.
 
-    wy, wx = weights(yi, mesh.shape[0]), weights(xi, mesh.shape[1])
-    return (wy @ mesh @ wx.T).astype(np.float32)
+    Every BOX_SAMPLING-th pixel of a box is plenty for its median and rms, at a quarter of the cost; as the box
+    size is a multiple of BOX_SAMPLING, they are the pixels of every BOX_SAMPLING-th column of ``data``, taken
+    before the boxes are gathered so that only those are copied.
+    """
+    h, w = data.shape
+    nby, nbx, width = -(-h // box), -(-w // box), box // BOX_SAMPLING
+    columns, bad_columns = data[:, ::BOX_SAMPLING], bad[:, ::BOX_SAMPLING]
+    padded = np.full((nby * box, nbx * width), np.nan, np.float32)
+    padded[:h, :columns.shape[1]] = columns
+    padded[:h, :columns.shape[1]][bad_columns] = np.nan
+    return padded.reshape(nby, box, nbx, width).transpose(0, 2, 1, 3).reshape(nby, nbx, box * width)
+
+
+def _bilinear_weights(idx: np.ndarray, n: int) -> np.ndarray:
+    """(len(idx), n) linear-interpolation weights of fractional indices ``idx`` into ``n`` nodes."""
+    lo = np.minimum(np.floor(idx).astype(int), n - 1)
+    hi = np.minimum(lo + 1, n - 1)
+    w = np.zeros((len(idx), n))
+    rows = np.arange(len(idx))
+    np.add.at(w, (rows, lo), 1 - (idx - lo))
+    np.add.at(w, (rows, hi), idx - lo)
+    return w
+
+
+def _bilinear(mesh: np.ndarray, yi: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns): ``Wy @ mesh @ Wx.T``, float32.
+
+    A row of ``Wx`` holds two non-zero weights, those of nodes ``floor(xi)`` and the next: the second product
+    is taken run by run of columns between the same two nodes, over those two nodes only. The terms left out
+    are zeros, so the sums are the same (tested to the bit), at a fraction of the full product's cost.
+    """
+    wx = _bilinear_weights(xi, mesh.shape[1])
+    rows = _bilinear_weights(yi, mesh.shape[0]) @ mesh
+    lo = np.minimum(np.floor(xi).astype(int), mesh.shape[1] - 1)
+    starts = np.flatnonzero(np.diff(lo, prepend=-1))
+    out = np.empty((len(yi), len(xi)), np.float32)
+    for start, stop in zip(starts, [*starts[1:], len(xi)], strict=True):
+        nodes = slice(lo[start], lo[start] + 2)
+        out[:, start:stop] = rows[:, nodes] @ wx[start:stop, nodes].T
+    return out
 
 
 def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int = 5):
@@ -111,9 +135,9 @@ def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int 
     v = np.sort(values, axis=-1).astype(np.float64)  # NaN sort last
     n_finite = np.count_nonzero(np.isfinite(v), axis=-1)
     v0 = np.nan_to_num(v)
-    zero = np.zeros(v.shape[:-1] + (1,))
-    cs = np.concatenate([zero, np.cumsum(v0, axis=-1)], axis=-1)
-    cs2 = np.concatenate([zero, np.cumsum(v0**2, axis=-1)], axis=-1)
+    cs, cs2 = np.zeros((2, *v.shape[:-1], v.shape[-1] + 1))  # cumulative sums, with a 0 in front
+    np.cumsum(v0, axis=-1, out=cs[..., 1:])
+    np.cumsum(v0**2, axis=-1, out=cs2[..., 1:])
     lo, hi = np.zeros_like(n_finite), n_finite.copy()
     for _ in range(iterations):
         m = np.maximum(hi - lo, 1)

@@ -3,8 +3,9 @@
 import numpy as np
 from scipy import ndimage
 
+from galsurvey.config import DetectionConfig
 from galsurvey.detect import segment
-from galsurvey.detect.segment import gaussian_kernel_1d, smooth
+from galsurvey.detect.segment import _clipped_median_std, background_maps, gaussian_kernel_1d, smooth
 
 
 def reference_smooth(image, fwhm_px):
@@ -21,3 +22,51 @@ def test_smooth_in_strips_is_smooth_in_one_call():
     for fwhm in (3.0, 4.5):
         assert np.array_equal(smooth(image, fwhm), reference_smooth(image, fwhm))
     assert np.array_equal(smooth(image.astype(np.float64), 3.0), reference_smooth(image, 3.0))
+
+
+def reference_background_maps(data, bad, origin, config):
+    """:func:`background_maps` as first written: every box gathered whole, a dense ``Wy @ mesh @ Wx.T``."""
+    box = config.background_box_px
+    h, w = data.shape
+    nby, nbx = -(-h // box), -(-w // box)
+    padded = np.full((nby * box, nbx * box), np.nan, np.float32)
+    padded[:h, :w] = data
+    padded[:h, :w][bad] = np.nan
+    boxes = padded.reshape(nby, box, nbx, box).transpose(0, 2, 1, 3).reshape(nby, nbx, box * box)
+    level, rms, count = _clipped_median_std(boxes[..., ::segment.BOX_SAMPLING])
+    level[count < segment.MIN_BOX_COVERAGE * box * box / segment.BOX_SAMPLING] = np.nan
+    good = np.isfinite(level) & np.isfinite(rms)
+    if not good.all():
+        nearest = ndimage.distance_transform_edt(~good, return_distances=False, return_indices=True)
+        level, rms = level[tuple(nearest)], rms[tuple(nearest)]
+    level = ndimage.median_filter(level, size=config.background_filter_size, mode="nearest")
+    rms = ndimage.median_filter(rms, size=config.background_filter_size, mode="nearest")
+
+    def weights(idx, n):
+        lo = np.minimum(np.floor(idx).astype(int), n - 1)
+        hi = np.minimum(lo + 1, n - 1)
+        wt = np.zeros((len(idx), n))
+        np.add.at(wt, (np.arange(len(idx)), lo), 1 - (idx - lo))
+        np.add.at(wt, (np.arange(len(idx)), hi), idx - lo)
+        return wt
+
+    wy = weights(np.clip((np.arange(h) + 0.5) / box - 0.5, 0, nby - 1), nby)
+    wx = weights(np.clip((np.arange(w) + 0.5) / box - 0.5, 0, nbx - 1), nbx)
+    return (wy @ level @ wx.T).astype(np.float32), (wy @ rms @ wx.T).astype(np.float32)
+
+
+def test_background_maps_are_the_dense_interpolation_of_all_gathered_boxes():
+    """Partial boxes at the edges, a masked corner (nearest good box), sources, a sky gradient; two box columns."""
+    rng = np.random.default_rng(8)
+    for (h, w), box in (((300, 470), 64), ((256, 200), 32), ((200, 40), 32)):
+        yy, xx = np.mgrid[:h, :w]
+        data = (rng.normal(1.0, 0.3, (h, w)) + 1e-3 * xx - 2e-3 * yy).astype(np.float32)
+        data[rng.integers(0, h, 40), rng.integers(0, w, 40)] += 50.0
+        bad = np.zeros((h, w), bool)
+        bad[: h // 3, : w // 3] = True
+        bad[rng.integers(0, h, 300), rng.integers(0, w, 300)] = True
+        config = DetectionConfig(background_box_px=box)
+        ours, theirs = background_maps(data, bad, (box, 2 * box), config), reference_background_maps(
+            data, bad, (box, 2 * box), config)
+        for a, b in zip(ours, theirs, strict=True):
+            assert a.dtype == np.float32 and np.array_equal(a, b)
