@@ -246,14 +246,13 @@ def _windowed_centroids(padded, pad, x, y, sigma, half, iterations, max_shift_px
         xa, ya, sa, gxa, gya = xw[active], yw[active], sigma[active, None], gx[active], gy[active]
         wx = np.exp(-0.5 * ((gxa - xa[:, None]) / sa) ** 2)
         wy = np.exp(-0.5 * ((gya - ya[:, None]) / sa) ** 2)
-        weight = patches[active] * wy[:, :, None] * wx[:, None, :]
-        total = weight.sum(axis=(1, 2))
+        total, sum_x, sum_y = _window_sums(patches[active], wx, wy, gxa, gya)
         ok = total > 0
         safe = np.where(ok, total, 1.0)
         # SExtractor's step: twice the offset of the windowed mean (exact in one step for a Gaussian
         # source as wide as its window; plain fixed-point iteration only halves the error).
-        xn = np.where(ok, xa + 2.0 * (np.einsum("nyx,nx->n", weight, gxa) / safe - xa), xa)
-        yn = np.where(ok, ya + 2.0 * (np.einsum("nyx,ny->n", weight, gya) / safe - ya), ya)
+        xn = np.where(ok, xa + 2.0 * (sum_x / safe - xa), xa)
+        yn = np.where(ok, ya + 2.0 * (sum_y / safe - ya), ya)
         xn = np.clip(xn, x[active] - max_shift_px, x[active] + max_shift_px)
         yn = np.clip(yn, y[active] - max_shift_px, y[active] + max_shift_px)
         xw[active], yw[active] = xn, yn
@@ -261,6 +260,19 @@ def _windowed_centroids(padded, pad, x, y, sigma, half, iterations, max_shift_px
         if not len(active):
             break
     return xw, yw
+
+
+def _window_sums(patches, wx, wy, gx, gy):
+    """Sums of ``patches`` (N, P, P) under the separable windows ``wy[:, :, None] * wx[:, None, :]``: the total
+    and its first moments in x and y (pixel coordinates ``gx``, ``gy``, (N, P)), each (N,).
+
+    The window is a product, so each sum is taken along x first, for each row (one batched product with the two
+    x weightings), then along y: two passes over the patches instead of the full window's five. The sums are
+    added in another order than over the full window: they agree to rounding (about 1e-16 relative).
+    """
+    rows = np.matmul(patches, np.stack([wx, wx * gx], axis=-1))  # (N, P, 2): sums along x, row by row
+    total = np.einsum("ny,ny->n", wy, rows[..., 0])
+    return total, np.einsum("ny,ny->n", wy, rows[..., 1]), np.einsum("ny,ny->n", wy * gy, rows[..., 0])
 
 
 def _segment_moments(values: np.ndarray, segm: np.ndarray, labels: np.ndarray):

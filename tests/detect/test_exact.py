@@ -70,3 +70,27 @@ def test_background_maps_are_the_dense_interpolation_of_all_gathered_boxes():
             data, bad, (box, 2 * box), config)
         for a, b in zip(ours, theirs, strict=True):
             assert a.dtype == np.float32 and np.array_equal(a, b)
+
+
+def full_window_sums(patches, wx, wy, gx, gy):
+    """``segment._window_sums`` over the full (N, P, P) window, as windowed_centroids first summed."""
+    weight = patches * wy[:, :, None] * wx[:, None, :]
+    return weight.sum(axis=(1, 2)), np.einsum("nyx,nx->n", weight, gx), np.einsum("nyx,ny->n", weight, gy)
+
+
+def test_windowed_centroids_with_separable_sums_are_those_of_the_full_window(monkeypatch):
+    """Sources of several sizes (several patch widths), some near the edges and overlapping: the same centroids
+    to 1e-9 px as with the sums over each full window."""
+    rng = np.random.default_rng(6)
+    yy, xx = np.mgrid[:160, :200]
+    n = 40
+    x0, y0, size = rng.uniform(-2, 201, n), rng.uniform(-2, 161, n), rng.uniform(0.8, 6.0, n)
+    image = rng.normal(0, 0.02, xx.shape)
+    for x, y, s in zip(x0, y0, size, strict=True):
+        image += rng.uniform(0.5, 3) * np.exp(-0.5 * ((xx - x) ** 2 + (yy - y) ** 2) / s**2)
+    start = (x0 + rng.normal(0, 0.7, n), y0 + rng.normal(0, 0.7, n), np.clip(size, 1.0, 8.0))
+    ours = segment.windowed_centroids(image, *start)
+    monkeypatch.setattr(segment, "_window_sums", full_window_sums)
+    theirs = segment.windowed_centroids(image, *start)
+    np.testing.assert_allclose(np.concatenate(ours), np.concatenate(theirs), rtol=0, atol=1e-9)
+    assert np.any(np.abs(ours[0] - start[0]) > 0.1)
