@@ -1,4 +1,4 @@
-"""Background, detection and deblending of one tile with photutils.
+"""Background, detection and deblending of one tile, as photutils detects and deblends.
 
 The background is estimated on a grid of boxes aligned to the *mosaic's* pixel grid
 (sigma-clipped median and standard deviation per box), median filtered over boxes and
@@ -9,14 +9,13 @@ the same centroid in both tiles and the owner rule keeps it exactly once.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 from scipy import ndimage
 
 from ..config import DetectionConfig
-from .deblend import deblend, peak_counts
+from .deblend import EIGHT_CONNECTED, deblend, peak_counts
 from .photometry import source_photometry
 
 __all__ = ["Detections", "background_maps", "detect", "windowed_centroids"]
@@ -168,10 +167,6 @@ class Detections:
     table: dict[str, np.ndarray]
 
 
-def _bbox_of_labels(segm: np.ndarray) -> dict[int, tuple]:
-    return {i + 1: s for i, s in enumerate(ndimage.find_objects(segm)) if s is not None}
-
-
 def gaussian_kernel_1d(fwhm_px: float) -> np.ndarray:
     """A normalized 1-D Gaussian integrated over pixels, out to 1.5 FWHM each side."""
     from scipy.special import erf
@@ -295,6 +290,58 @@ def _segment_moments(values: np.ndarray, segm: np.ndarray, labels: np.ndarray):
     return mx, my, np.sqrt(np.sqrt(np.clip(cxx * cyy - cxy**2, 0, None)))
 
 
+def detect_segments(convolved: np.ndarray, threshold: np.ndarray, bad: np.ndarray, n_pixels: int):
+    """photutils' ``detect_sources(convolved, threshold, n_pixels, mask=bad)`` (8-connected pixels above the
+    threshold, groups of fewer than ``n_pixels`` dropped, numbered 1, 2, ... in ``ndimage.label``'s order).
+
+    The same segmentation, with the slices of ``find_objects`` handed on (to the deblender and the bounding
+    boxes) rather than found again.
+
+    Returns
+    -------
+    (segmentation, slices, areas) or None
+        The (H, W) int32 segmentation, ``ndimage.find_objects`` of it and each segment's pixel count; None if
+        nothing is detected.
+    """
+    above = convolved > threshold
+    above &= ~bad
+    groups, n = ndimage.label(above, structure=EIGHT_CONNECTED)
+    del above
+    if n == 0:
+        return None
+    slices = ndimage.find_objects(groups)
+    # Counted box by box: the boxes cover far fewer pixels than the image.
+    areas = np.array([np.count_nonzero(groups[box] == label) for label, box in enumerate(slices, start=1)])
+    kept = areas >= n_pixels
+    if not kept.any():
+        return None
+    if not kept.all():
+        relabel = np.zeros(n + 1, groups.dtype)
+        relabel[1:][kept] = np.arange(1, np.count_nonzero(kept) + 1)
+        groups = relabel[groups]
+    return groups, [box for box, k in zip(slices, kept, strict=True) if k], areas[kept]
+
+
+def _deblend_reaching(convolved, segm, slices, areas, too_big, config: DetectionConfig, core):
+    """Deblend the segments that reach into ``core``, are neither too big nor too small, and hold several peaks.
+
+    ``slices`` and ``areas`` are those of ``segm``'s labels 1, 2, ...; ``too_big`` flags each label. Returns the
+    segmentation, its slices and the labels of the deblended parts.
+    """
+    reach = np.ones(len(slices), bool)
+    if core is not None:
+        x0, y0, x1, y1 = core
+        for i, (sy, sx) in enumerate(slices):
+            reach[i] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
+    candidates = np.flatnonzero(~too_big & reach & (areas >= config.deblend_min_area_px)) + 1
+    candidates = candidates[peak_counts(convolved, segm, candidates, slices) > 1]
+    out, children = deblend(convolved, segm, candidates, slices, n_pixels=config.min_pixels,
+                            n_levels=config.deblend_levels, contrast=config.deblend_contrast)
+    if len(children):
+        slices = ndimage.find_objects(out)
+    return out, slices, children
+
+
 def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: DetectionConfig,
            exposure_time_s: float | None = None, *, core: tuple[int, int, int, int] | None = None,
            keep=None) -> Detections:
@@ -321,8 +368,6 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         The segmentation of the whole image and the table of the kept sources: label,
         windowed centroid, segment and Kron photometry, shape, and deblending flags.
     """
-    from photutils.segmentation import SegmentationImage, detect_sources
-
     empty = Detections(np.zeros(image.shape, np.int32), {})
     if bad.all():
         return empty
@@ -330,40 +375,24 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     zeroed = image.dtype == np.float32 and not image[bad].any()
     clean = image if zeroed else np.where(bad, 0.0, image).astype(np.float32)
     convolved = smooth(clean, config.kernel_fwhm_px)
-    threshold = np.where(bad, np.inf, config.threshold_sigma * rms)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # photutils: "no sources found"
-        segm = detect_sources(convolved, threshold, n_pixels=config.min_pixels, mask=bad)
-    del threshold
-    if segm is None:
+    found = detect_segments(convolved, config.threshold_sigma * rms, bad, config.min_pixels)
+    if found is None:
         return empty
-    too_big = np.zeros(segm.max_label + 1, bool)
-    too_big[segm.labels] = segm.areas > config.deblend_max_area_px
-    big_pixels = too_big[segm.data]
+    segm, slices, areas = found
+    n_labels = len(areas)
+    too_big = np.concatenate([[False], areas > config.deblend_max_area_px])
+    big_pixels = too_big[segm] if too_big.any() else None
     children = np.zeros(0, int)
     if config.deblend:
-        slices = ndimage.find_objects(segm.data)
-        reach = np.ones(segm.max_label + 1, bool)
-        if core is not None:
-            x0, y0, x1, y1 = core
-            for label, (sy, sx) in enumerate(slices, start=1):
-                if sy is not None:
-                    reach[label] = sx.stop > x0 - 1 and sx.start < x1 + 1 and sy.stop > y0 - 1 and sy.start < y1 + 1
-        large_enough = np.zeros(segm.max_label + 1, bool)
-        large_enough[segm.labels] = segm.areas >= config.deblend_min_area_px
-        candidates = segm.labels[~too_big[segm.labels] & reach[segm.labels] & large_enough[segm.labels]]
-        candidates = candidates[peak_counts(convolved, segm.data, candidates, slices) > 1]
-        data, children = deblend(convolved, segm.data, candidates, slices, n_pixels=config.min_pixels,
-                                 n_levels=config.deblend_levels, contrast=config.deblend_contrast)
-        if len(children):
-            segm = SegmentationImage(data)
-    labels = segm.labels
+        segm, slices, children = _deblend_reaching(convolved, segm, slices, areas, too_big[1:], config, core)
+        n_labels = len(slices)
+    labels = np.arange(1, n_labels + 1)
     # Windowed centroids, started from the isophotal ones, with a window of the segment's size.
-    mx, my, size = _segment_moments(convolved, segm.data, labels)
+    mx, my, size = _segment_moments(convolved, segm, labels)
     x, y = windowed_centroids(clean, mx, my, np.clip(size, 1.0, 8.0))
     chosen = np.ones(len(labels), bool) if keep is None else np.asarray(keep(x, y), bool)
     if not chosen.any():
-        return Detections(segm.data.astype(np.int32, copy=False), {})
+        return Detections(segm.astype(np.int32, copy=False), {})
     if exposure_time_s:  # sqrt(rms² + source / t), in place
         error = np.clip(clean, 0, None)
         error /= exposure_time_s
@@ -372,7 +401,7 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     else:
         error = np.asarray(rms, np.float32)
     # photutils' SourceCatalog(clean, segm, convolved_data=convolved, error=error, mask=bad) columns, vectorized.
-    measured = source_photometry(clean, segm.data, labels[chosen], convolved=convolved, error=error, mask=bad)
+    measured = source_photometry(clean, segm, labels[chosen], convolved=convolved, error=error, mask=bad)
     table = {"label": measured["label"], "x": x[chosen], "y": y[chosen]}
     for key, column in (("area", "area"), ("segment_flux", "segment_flux"), ("segment_flux_err", "segment_flux_err"),
                         ("kron_flux", "kron_flux"), ("kron_flux_err", "kron_flux_err"),
@@ -382,9 +411,9 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         table[key] = np.asarray(measured[column], dtype=float)
     kept = table["label"]
     table["deblended"] = np.isin(kept, children)
-    lab_big = np.zeros(segm.max_label + 1, bool)
-    np.logical_or.at(lab_big, segm.data[big_pixels], True)
+    lab_big = np.zeros(n_labels + 1, bool)
+    if big_pixels is not None:
+        lab_big[segm[big_pixels]] = True
     table["too_big_to_deblend"] = lab_big[kept]
-    boxes = _bbox_of_labels(segm.data)
-    table["bbox"] = [boxes[int(k)] for k in kept]
-    return Detections(segm.data.astype(np.int32, copy=False), table)
+    table["bbox"] = [slices[int(k) - 1] for k in kept]
+    return Detections(segm.astype(np.int32, copy=False), table)

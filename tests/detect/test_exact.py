@@ -94,3 +94,24 @@ def test_windowed_centroids_with_separable_sums_are_those_of_the_full_window(mon
     theirs = segment.windowed_centroids(image, *start)
     np.testing.assert_allclose(np.concatenate(ours), np.concatenate(theirs), rtol=0, atol=1e-9)
     assert np.any(np.abs(ours[0] - start[0]) > 0.1)
+
+
+def test_detect_segments_is_photutils_detect_sources():
+    """Noise peaks of every size around the ``n_pixels`` cut, sources, masked pixels, a threshold map."""
+    from photutils.segmentation import detect_sources
+
+    rng = np.random.default_rng(9)
+    image = smooth(rng.normal(0, 1, (300, 400)).astype(np.float32), 3.0)
+    image[100:110, 50:300] += 2.0
+    rms = np.full(image.shape, 0.3, np.float32)
+    rms[:, 200:] = 0.4
+    bad = np.zeros(image.shape, bool)
+    bad[150:170, :] = True
+    bad[rng.integers(0, 300, 500), rng.integers(0, 400, 500)] = True
+    threshold = 1.5 * rms
+    for n_pixels in (1, 5, 10):
+        segm, slices, areas = segment.detect_segments(image, threshold, bad, n_pixels)
+        theirs = detect_sources(image, np.where(bad, np.inf, threshold), n_pixels=n_pixels, mask=bad)
+        assert segm.dtype == theirs.data.dtype and np.array_equal(segm, theirs.data)
+        assert slices == theirs.slices and np.array_equal(areas, theirs.areas)
+    assert segment.detect_segments(image, threshold + 100, bad, 5) is None
