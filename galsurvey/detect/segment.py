@@ -95,32 +95,34 @@ def _box_samples(data: np.ndarray, bad: np.ndarray, box: int) -> np.ndarray:
     return padded.reshape(nby, box, nbx, width).transpose(0, 2, 1, 3).reshape(nby, nbx, box * width)
 
 
-def _bilinear_weights(idx: np.ndarray, n: int) -> np.ndarray:
-    """(len(idx), n) linear-interpolation weights of fractional indices ``idx`` into ``n`` nodes."""
+def _bilinear_weights(idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation at fractional indices ``idx`` (within ``[0, n - 1]``) between ``n`` nodes: the
+    lower and upper node of each index and their weights (the upper weighs 0 where the two are one node)."""
     lo = np.minimum(np.floor(idx).astype(int), n - 1)
     hi = np.minimum(lo + 1, n - 1)
-    w = np.zeros((len(idx), n))
-    rows = np.arange(len(idx))
-    np.add.at(w, (rows, lo), 1 - (idx - lo))
-    np.add.at(w, (rows, hi), idx - lo)
-    return w
+    w_hi = np.where(hi > lo, idx - lo, 0.0)
+    return lo, hi, 1 - w_hi, w_hi
 
 
 def _bilinear(mesh: np.ndarray, yi: np.ndarray, xi: np.ndarray) -> np.ndarray:
-    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns): ``Wy @ mesh @ Wx.T``, float32.
+    """``mesh`` sampled at fractional indices ``yi`` (rows) x ``xi`` (columns), float32: ``Wy @ mesh @ Wx.T``
+    for the bilinear weights ``Wy``, ``Wx``.
 
-    A row of ``Wx`` holds two non-zero weights, those of nodes ``floor(xi)`` and the next: the second product
-    is taken run by run of columns between the same two nodes, over those two nodes only. The terms left out
-    are zeros, so the sums are the same (tested to the bit), at a fraction of the full product's cost.
+    A row of ``Wy`` or ``Wx`` holds two non-zero weights, so each product is two multiplications and an
+    addition per value: along the rows for the (len(yi), nx) interpolated mesh, then along the columns, run by
+    run of columns between the same two nodes, at full resolution. (As matrix products, the second would cost
+    ``nx`` times more and, on a shared CPU, spend more yet in BLAS threads.) Each value is rounded as in a
+    matrix product without fused multiply-adds, so the float32 maps may differ from the BLAS product's by one
+    float32 unit at rare pixels (at none of 2e8 tested, nor of the benchmark tiles), and depend on no BLAS.
     """
-    wx = _bilinear_weights(xi, mesh.shape[1])
-    rows = _bilinear_weights(yi, mesh.shape[0]) @ mesh
-    lo = np.minimum(np.floor(xi).astype(int), mesh.shape[1] - 1)
-    starts = np.flatnonzero(np.diff(lo, prepend=-1))
+    lo, hi, w_lo, w_hi = _bilinear_weights(yi, mesh.shape[0])
+    rows = mesh[lo] * w_lo[:, None] + mesh[hi] * w_hi[:, None]
+    lo, hi, w_lo, w_hi = _bilinear_weights(xi, mesh.shape[1])
     out = np.empty((len(yi), len(xi)), np.float32)
+    starts = np.flatnonzero(np.diff(lo, prepend=-1))
     for start, stop in zip(starts, [*starts[1:], len(xi)], strict=True):
-        nodes = slice(lo[start], lo[start] + 2)
-        out[:, start:stop] = rows[:, nodes] @ wx[start:stop, nodes].T
+        run = slice(start, stop)
+        out[:, run] = rows[:, lo[start], None] * w_lo[run] + rows[:, hi[start], None] * w_hi[run]
     return out
 
 

@@ -56,7 +56,8 @@ def reference_background_maps(data, bad, origin, config):
 
 
 def test_background_maps_are_the_dense_interpolation_of_all_gathered_boxes():
-    """Partial boxes at the edges, a masked corner (nearest good box), sources, a sky gradient; two box columns."""
+    """Partial boxes at the edges, a masked corner (nearest good box), sources, a sky gradient; two box columns.
+    Within one float32 unit of the BLAS product (its fused multiply-adds round once less), at few pixels."""
     rng = np.random.default_rng(8)
     for (h, w), box in (((300, 470), 64), ((256, 200), 32), ((200, 40), 32)):
         yy, xx = np.mgrid[:h, :w]
@@ -69,7 +70,8 @@ def test_background_maps_are_the_dense_interpolation_of_all_gathered_boxes():
         ours, theirs = background_maps(data, bad, (box, 2 * box), config), reference_background_maps(
             data, bad, (box, 2 * box), config)
         for a, b in zip(ours, theirs, strict=True):
-            assert a.dtype == np.float32 and np.array_equal(a, b)
+            assert a.dtype == np.float32
+            assert np.all(np.abs(a - b) <= np.spacing(np.abs(b))) and np.count_nonzero(a != b) <= 1e-4 * a.size
 
 
 def full_window_sums(patches, wx, wy, gx, gy):
