@@ -201,18 +201,43 @@ def _split_markers(lower, upper):
 
 def _watershed(data, markers, inside, total: float, contrast: float):
     """photutils' ``apply_watershed``: grow the markers over the segment; while a part holds less than
-    ``contrast`` of the segment's flux, drop the faintest and grow again."""
+    ``contrast`` of the segment's flux, drop the faintest and grow the others over it again."""
     from skimage.segmentation import watershed
 
+    parts = watershed(-data, markers, mask=inside, connectivity=EIGHT_CONNECTED)
     while True:
-        markers = watershed(-data, markers, mask=inside, connectivity=EIGHT_CONNECTED)
-        labels = _labels_in(markers)
+        labels = _labels_in(parts)
         if labels.size == 1:
-            return markers
-        flux_fraction = ndimage.sum_labels(data, markers, index=labels) / total
+            return parts
+        flux_fraction = ndimage.sum_labels(data, parts, index=labels) / total
         if not np.any(flux_fraction < contrast):
-            return markers
-        markers[markers == labels[np.argmin(flux_fraction)]] = 0
+            return parts
+        dropped = parts == labels[np.argmin(flux_fraction)]
+        parts[dropped] = 0
+        _regrow(data, parts, dropped, inside)
+
+
+def _regrow(data, parts, dropped, inside) -> None:
+    """``parts = watershed(-data, parts, mask=inside)`` (in place) where only the pixels ``dropped`` are not
+    labelled, run on the box around them (one pixel wider) instead of the whole segment.
+
+    The same labels: the watershed floods from every labelled pixel at once, in the order of a heap of (value,
+    age) (the labelled pixels all of age 0), and only the labelled pixels beside ``dropped`` label anything:
+    the others come off the heap without effect, and the pixels it labels are the dropped ones, all in the box.
+    Where two labelled pixels beside them have the same value, the heap's order between them depends on the
+    others in it: the whole segment is flooded then, as photutils floods it.
+    """
+    from skimage.segmentation import watershed
+
+    rows, cols = np.nonzero(dropped)
+    box = (slice(max(rows.min() - 1, 0), rows.max() + 2), slice(max(cols.min() - 1, 0), cols.max() + 2))
+    seeds = parts[box]
+    beside = ndimage.binary_dilation(dropped[box], EIGHT_CONNECTED) & (seeds > 0)
+    values = data[box][beside]
+    if len(np.unique(values)) < len(values):
+        parts[...] = watershed(-data, parts, mask=inside, connectivity=EIGHT_CONNECTED)
+    else:
+        parts[box] = watershed(-data[box], seeds, mask=inside[box], connectivity=EIGHT_CONNECTED)
 
 
 def _labels_in(array) -> np.ndarray:

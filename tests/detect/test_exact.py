@@ -4,7 +4,7 @@ import numpy as np
 from scipy import ndimage
 
 from galsurvey.config import DetectionConfig
-from galsurvey.detect import segment
+from galsurvey.detect import deblend, segment
 from galsurvey.detect.segment import _clipped_median_std, background_maps, gaussian_kernel_1d, smooth
 
 
@@ -117,3 +117,68 @@ def test_detect_segments_is_photutils_detect_sources():
         assert segm.dtype == theirs.data.dtype and np.array_equal(segm, theirs.data)
         assert slices == theirs.slices and np.array_equal(areas, theirs.areas)
     assert segment.detect_segments(image, threshold + 100, bad, 5) is None
+
+
+def reference_watershed(data, markers, inside, total, contrast):
+    """``deblend._watershed`` as photutils' ``apply_watershed`` runs it: each round over the whole segment."""
+    from skimage.segmentation import watershed
+
+    while True:
+        markers = watershed(-data, markers, mask=inside, connectivity=deblend.EIGHT_CONNECTED)
+        labels = deblend._labels_in(markers)
+        if labels.size == 1:
+            return markers
+        flux_fraction = ndimage.sum_labels(data, markers, index=labels) / total
+        if not np.any(flux_fraction < contrast):
+            return markers
+        markers[markers == labels[np.argmin(flux_fraction)]] = 0
+
+
+def test_watershed_regrowing_the_dropped_part_in_its_box_is_the_whole_segments_watershed(monkeypatch):
+    """Blends of 2-6 blobs of all brightnesses with noise (and one with a plateau: equal values beside a dropped
+    part), their markers from the levels as deblend makes them, at contrasts that drop none to most parts."""
+    rng = np.random.default_rng(10)
+    yy, xx = np.mgrid[:70, :90]
+    regrown, whole, regrow = [], [], deblend._regrow
+    monkeypatch.setattr(deblend, "_regrow", lambda *args: (regrown.append(1), regrow(*args)))
+    for k in range(40):
+        image = np.zeros(xx.shape)
+        for _ in range(rng.integers(2, 7)):
+            cx, cy, s = rng.uniform(20, 70), rng.uniform(15, 55), rng.uniform(2, 5)
+            image += rng.uniform(0.05, 3) * np.exp(-0.5 * ((xx - cx) ** 2 + (yy - cy) ** 2) / s**2)
+        image = smooth((image + rng.normal(0, 0.03, image.shape)).astype(np.float32), 3.0)
+        if k == 0:
+            image[30:40, 40:50] = image[35, 45]  # a plateau
+        inside = image > 0.1
+        labelled, _ = ndimage.label(inside, deblend.EIGHT_CONNECTED)
+        inside = labelled == np.argmax(np.bincount(labelled.ravel())[1:]) + 1
+        values = image[inside]
+        levels = deblend.thresholds(values.min(), values.max(), 32)
+        markers = deblend._markers(deblend._level_segments(image, inside, levels, 10))
+        if markers is None:
+            continue
+        for contrast in (0.0, 0.01, 0.05, 0.2, 0.45):
+            ours = deblend._watershed(image, markers.copy(), inside, np.nansum(values), contrast)
+            theirs = reference_watershed(image, markers.copy(), inside, np.nansum(values), contrast)
+            assert np.array_equal(ours, theirs)
+            whole.append(len(deblend._labels_in(markers)))
+    assert len(regrown) > 25 and len(whole) > 50  # the regrowing path taken often
+
+
+def test_regrow_floods_the_whole_segment_where_values_beside_the_dropped_part_tie():
+    """Values of 0, 1, 2, 3 only: the labelled pixels beside a dropped part tie, and the heap's order between them
+    (which part takes a pixel) would depend on the rest of the segment."""
+    from skimage.segmentation import watershed
+
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        data = np.round(rng.uniform(0, 3, (30, 40))).astype(np.float32)
+        inside = np.ones(data.shape, bool)
+        markers = np.zeros(data.shape, np.int32)
+        markers[rng.integers(0, 30, 4), rng.integers(0, 40, 4)] = [1, 2, 3, 4]
+        parts = watershed(-data, markers, mask=inside, connectivity=deblend.EIGHT_CONNECTED)
+        dropped = parts == 2
+        parts[dropped] = 0
+        theirs = watershed(-data, parts, mask=inside, connectivity=deblend.EIGHT_CONNECTED)
+        deblend._regrow(data, parts, dropped, inside)
+        assert np.array_equal(parts, theirs)
