@@ -202,6 +202,8 @@ def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
 
 #: How far (in window sigmas) beyond its largest shift a windowed centroid reads the image.
 WINDOW_EXTENT_SIGMA = 4.3
+#: Windowed centroids iterate together the sources whose patch half-widths round up to the same multiple of this.
+WINDOW_BATCH_STEP = 8
 
 
 def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: np.ndarray, *,
@@ -212,37 +214,41 @@ def windowed_centroids(image: np.ndarray, x: np.ndarray, y: np.ndarray, sigma: n
     Each source has its own window ``sigma`` (pixels); the result stays within
     ``max_shift_px`` of the start. ``image`` has bad pixels set to 0. A source reads the
     pixels within ``max_shift_px`` + :data:`WINDOW_EXTENT_SIGMA` ``sigma`` of its start
-    (beyond, its window is below 1e-4 of its peak); the sources that read equal patches are
-    iterated together, each until it moves by less than ``tolerance_px``.
+    (beyond, its window is below 1e-4 of its peak, and taken as 0); the sources whose patch
+    half-widths round up to the same multiple of :data:`WINDOW_BATCH_STEP` are iterated together,
+    each until it moves by less than ``tolerance_px``.
     """
     xw, yw = x.astype(float).copy(), y.astype(float).copy()
     if len(x) == 0:
         return xw, yw
     halves = np.ceil(WINDOW_EXTENT_SIGMA * sigma + max_shift_px).astype(int) + 1
-    pad = int(halves.max())
+    batches = -(-halves // WINDOW_BATCH_STEP) * WINDOW_BATCH_STEP
+    pad = int(batches.max())
     padded = np.pad(image, pad)
-    for half in np.unique(halves):
-        rows = np.flatnonzero(halves == half)
-        xw[rows], yw[rows] = _windowed_centroids(padded, pad, xw[rows], yw[rows], sigma[rows], half,
+    for batch in np.unique(batches):
+        rows = np.flatnonzero(batches == batch)
+        xw[rows], yw[rows] = _windowed_centroids(padded, pad, xw[rows], yw[rows], sigma[rows], halves[rows], batch,
                                                  iterations, max_shift_px, tolerance_px)
     return xw, yw
 
 
-def _windowed_centroids(padded, pad, x, y, sigma, half, iterations, max_shift_px, tolerance_px):
-    """:func:`windowed_centroids` of sources whose patches are ``2 half + 1`` pixels wide; ``padded`` is the image with
+def _windowed_centroids(padded, pad, x, y, sigma, halves, batch, iterations, max_shift_px, tolerance_px):
+    """:func:`windowed_centroids` of sources whose patches are at most ``2 batch + 1`` pixels wide, read as wide
+    (each source's window is 0 beyond its own patch, ``2 halves + 1`` pixels); ``padded`` is the image with
     ``pad`` pixels of zeros on every side."""
     cx, cy = np.floor(x + 0.5).astype(int), np.floor(y + 0.5).astype(int)
-    offsets = np.arange(-half, half + 1)
+    offsets = np.arange(-batch, batch + 1)
     patches = padded[(cy + pad)[:, None, None] + offsets[None, :, None],
                      (cx + pad)[:, None, None] + offsets[None, None, :]].astype(np.float64)
     gx = cx[:, None] + offsets[None, :]
     gy = cy[:, None] + offsets[None, :]
+    own = np.abs(offsets) <= halves[:, None]  # (N, 2 batch + 1): within each source's own patch
     xw, yw = x.copy(), y.copy()
     active = np.arange(len(x))  # the sources still moving
     for _ in range(iterations):
         xa, ya, sa, gxa, gya = xw[active], yw[active], sigma[active, None], gx[active], gy[active]
-        wx = np.exp(-0.5 * ((gxa - xa[:, None]) / sa) ** 2)
-        wy = np.exp(-0.5 * ((gya - ya[:, None]) / sa) ** 2)
+        wx = np.where(own[active], np.exp(-0.5 * ((gxa - xa[:, None]) / sa) ** 2), 0.0)
+        wy = np.where(own[active], np.exp(-0.5 * ((gya - ya[:, None]) / sa) ** 2), 0.0)
         total, sum_x, sum_y = _window_sums(patches[active], wx, wy, gxa, gya)
         ok = total > 0
         safe = np.where(ok, total, 1.0)

@@ -82,7 +82,7 @@ def full_window_sums(patches, wx, wy, gx, gy):
 
 def test_windowed_centroids_with_separable_sums_are_those_of_the_full_window(monkeypatch):
     """Sources of several sizes (several patch widths), some near the edges and overlapping: the same centroids
-    to 1e-9 px as with the sums over each full window."""
+    to 1e-12 px as with each patch width iterated alone, to 1e-9 px as with the sums over each full window."""
     rng = np.random.default_rng(6)
     yy, xx = np.mgrid[:160, :200]
     n = 40
@@ -92,8 +92,12 @@ def test_windowed_centroids_with_separable_sums_are_those_of_the_full_window(mon
         image += rng.uniform(0.5, 3) * np.exp(-0.5 * ((xx - x) ** 2 + (yy - y) ** 2) / s**2)
     start = (x0 + rng.normal(0, 0.7, n), y0 + rng.normal(0, 0.7, n), np.clip(size, 1.0, 8.0))
     ours = segment.windowed_centroids(image, *start)
+    # Each patch width on its own and read as wide as its own, with the sums over the full window.
+    monkeypatch.setattr(segment, "WINDOW_BATCH_STEP", 1)
+    alone = segment.windowed_centroids(image, *start)
     monkeypatch.setattr(segment, "_window_sums", full_window_sums)
     theirs = segment.windowed_centroids(image, *start)
+    np.testing.assert_allclose(np.concatenate(ours), np.concatenate(alone), rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.concatenate(ours), np.concatenate(theirs), rtol=0, atol=1e-9)
     assert np.any(np.abs(ours[0] - start[0]) > 0.1)
 
