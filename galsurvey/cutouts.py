@@ -158,10 +158,11 @@ def extract_cutouts(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, segment
         bx0, by0 = ax0 - (sx - origin[0]), ay0 - (sy - origin[1])
         dst = (slice(by0, by0 + ay1 - ay0), slice(bx0, bx0 + ax1 - ax0))
         src = (slice(ay0, ay1), slice(ax0, ax1))
-        seg = segmentation[src]
-        mask = np.where((seg != 0) & (seg != labels[k]), NEIGHBOUR, 0).astype(np.uint8)
-        mask |= np.where(bad[src], BAD, 0).astype(np.uint8)
-        out.masks[k][dst] = mask
-        out.images[k][dst] = np.where(bad[src], np.nan, image[src])
+        seg, is_bad = segmentation[src], bad[src]
+        mask, stamp = out.masks[k][dst], out.images[k][dst]  # views, filled in place
+        np.multiply((seg != 0) & (seg != labels[k]), NEIGHBOUR, out=mask, dtype=np.uint8)
+        mask[is_bad] |= BAD
+        stamp[...] = image[src]
+        stamp[is_bad] = np.nan
         out.noise[k][dst] = rms[src]
     return out

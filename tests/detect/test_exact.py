@@ -186,3 +186,42 @@ def test_regrow_floods_the_whole_segment_where_values_beside_the_dropped_part_ti
         theirs = watershed(-data, parts, mask=inside, connectivity=deblend.EIGHT_CONNECTED)
         deblend._regrow(data, parts, dropped, inside)
         assert np.array_equal(parts, theirs)
+
+
+def reference_extract_cutouts(image, rms, bad, segmentation, labels, x, y, size=128):
+    """``extract_cutouts`` of a read region that is the whole mosaic, as first written (each mask and stamp made
+    with ``np.where`` and copied in)."""
+    from galsurvey.io.cutouts import BAD, NEIGHBOUR, OUTSIDE
+
+    n, (h, w) = len(labels), image.shape
+    images, masks = np.full((n, size, size), np.nan, np.float32), np.full((n, size, size), OUTSIDE, np.uint8)
+    noise = np.full((n, size, size), np.nan, np.float32)
+    for k in range(n):
+        sx, sy = int(np.floor(x[k] + 0.5)) - size // 2, int(np.floor(y[k] + 0.5)) - size // 2
+        ax0, ay0, ax1, ay1 = max(sx, 0), max(sy, 0), min(sx + size, w), min(sy + size, h)
+        dst = (slice(ay0 - sy, ay1 - sy), slice(ax0 - sx, ax1 - sx))
+        src = (slice(ay0, ay1), slice(ax0, ax1))
+        seg = segmentation[src]
+        mask = np.where((seg != 0) & (seg != labels[k]), NEIGHBOUR, 0).astype(np.uint8)
+        mask |= np.where(bad[src], BAD, 0).astype(np.uint8)
+        masks[k][dst] = mask
+        images[k][dst] = np.where(bad[src], np.nan, image[src])
+        noise[k][dst] = rms[src]
+    return images, masks, noise
+
+
+def test_extract_cutouts_fills_the_stamps_as_first_written():
+    """Stamps inside the mosaic and across all four of its edges; neighbours, own segment and bad pixels."""
+    from galsurvey.cutouts import extract_cutouts
+
+    rng = np.random.default_rng(12)
+    h, w, n = 300, 260, 60
+    image = rng.normal(size=(h, w)).astype(np.float32)
+    rms = rng.uniform(1, 2, (h, w)).astype(np.float32)
+    bad = rng.uniform(size=(h, w)) < 0.05
+    segmentation = rng.integers(0, 6, (h, w)).astype(np.int32)
+    x, y, labels = rng.uniform(-0.5, w - 0.5, n), rng.uniform(-0.5, h - 0.5, n), rng.integers(1, 6, n)
+    ours = extract_cutouts(image, rms, bad, segmentation, labels, x, y, (0, 0), (h, w))
+    for a, b in zip((ours.images, ours.masks, ours.noise), reference_extract_cutouts(image, rms, bad, segmentation,
+                                                                                   labels, x, y), strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
