@@ -130,8 +130,8 @@ def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int 
     """Sigma-clipped median and standard deviation along the last axis (NaN = missing), vectorized.
 
     Each row is sorted once; a clipped set is then a contiguous range of the sorted row, so
-    its median is read off and its mean and variance come from cumulative sums.
-    Returns ``(median, std, n_kept)``.
+    its median is read off, its mean and variance come from cumulative sums, and its ends are
+    found by bisection. Returns ``(median, std, n_kept)``.
     """
     v = np.sort(values, axis=-1).astype(np.float64)  # NaN sort last
     n_finite = np.count_nonzero(np.isfinite(v), axis=-1)
@@ -148,13 +148,27 @@ def _clipped_median_std(values: np.ndarray, sigma: float = 3.0, iterations: int 
         s1 = np.take_along_axis(cs, hi[..., None], -1)[..., 0] - np.take_along_axis(cs, lo[..., None], -1)[..., 0]
         s2 = np.take_along_axis(cs2, hi[..., None], -1)[..., 0] - np.take_along_axis(cs2, lo[..., None], -1)[..., 0]
         std = np.sqrt(np.maximum(s2 / m - (s1 / m) ** 2, 0.0))
-        new_lo = np.count_nonzero(v < (median - sigma * std)[..., None], axis=-1)
-        new_hi = np.count_nonzero(v <= (median + sigma * std)[..., None], axis=-1)
+        new_lo = _count_below(v, median - sigma * std)
+        new_hi = _count_below(v, median + sigma * std, inclusive=True)
         if np.array_equal(new_lo, lo) and np.array_equal(new_hi, hi):
             break
         lo, hi = new_lo, np.maximum(new_hi, new_lo)
     empty = n_finite == 0
     return np.where(empty, np.nan, median), np.where(empty, np.nan, std), hi - lo
+
+
+def _count_below(v: np.ndarray, t: np.ndarray, *, inclusive: bool = False) -> np.ndarray:
+    """``np.count_nonzero(v < t[..., None], axis=-1)`` (``<=`` if ``inclusive``) for rows ``v`` sorted in
+    ascending order with NaN last: by bisection of all rows at once, a dozen gathers instead of a comparison
+    of every value."""
+    n = v.shape[-1]
+    lo, hi = np.zeros(t.shape, np.intp), np.full(t.shape, n, np.intp)
+    for _ in range(n.bit_length()):
+        mid = (lo + hi) // 2
+        value = np.take_along_axis(v, np.minimum(mid, n - 1)[..., None], -1)[..., 0]
+        below = ((value <= t) if inclusive else (value < t)) & (mid < hi)
+        lo, hi = np.where(below, mid + 1, lo), np.where(below, hi, mid)
+    return lo
 
 
 @dataclass

@@ -225,3 +225,18 @@ def test_extract_cutouts_fills_the_stamps_as_first_written():
     for a, b in zip((ours.images, ours.masks, ours.noise), reference_extract_cutouts(image, rms, bad, segmentation,
                                                                                    labels, x, y), strict=True):
         assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True)
+
+
+def test_count_below_by_bisection_is_the_count_of_every_comparison():
+    """Rows with ties, NaN tails, all NaN, thresholds on, between and beyond the values; several row lengths."""
+    rng = np.random.default_rng(13)
+    for n in (1, 7, 64, 1024):
+        v = np.round(rng.normal(0, 2, (30, n)), 1)
+        v[:10, n // 2:] = np.nan
+        v[10] = np.nan
+        v = np.sort(v, axis=-1)
+        t = np.concatenate([v[:15, rng.integers(0, n)], rng.normal(0, 3, 12), [-np.inf, np.inf, 50.0]])
+        t = np.nan_to_num(t)[:30]
+        for inclusive in (False, True):
+            expected = np.count_nonzero((v <= t[:, None]) if inclusive else (v < t[:, None]), axis=-1)
+            assert np.array_equal(segment._count_below(v, t, inclusive=inclusive), expected)
