@@ -3,10 +3,11 @@
 ``run WORKDIR`` simulates a 1024x1024 mosaic (seed 11, 256-px tiles, a weight map, the sky
 of the pipeline tests), runs ``galsurvey run`` on it with ``--baseline sample`` on a local
 cluster of two workers, and prints one SHA-256 per catalog column (rows in object_id order;
-the fits' wall times left out). ``compare A B`` compares two such runs' catalogs value by
-value and names every column that differs, leaving out only the objects whose classical
-fit was stopped by the wall-time limit (``run.fit_time_limit_s``) in either run: whether a
-fit finishes in 55 s or is stopped at 60 s depends on the machine's load, not the code::
+the fits' wall times left out). ``compare A B`` compares two such runs' catalogs (or those of any
+two run directories) value by value and names every column that differs, with the largest
+difference of a numeric one, leaving out only the objects whose classical fit was stopped by
+the wall-time limit (``run.fit_time_limit_s``) in either run: whether a fit finishes in 55 s or
+is stopped at 60 s depends on the machine's load, not the code::
 
     python benchmarks/catalog_fingerprint.py run /tmp/before      # on the old checkout
     python benchmarks/catalog_fingerprint.py run /tmp/after       # on the new one
@@ -69,8 +70,7 @@ def fingerprint(catalog: pd.DataFrame) -> dict:
 
 def compare(a: Path, b: Path) -> None:
     """Print the columns whose values differ between two runs, outside the objects with a timed-out fit."""
-    x, y = (pd.read_parquet(d / "run" / "catalog.parquet").sort_values("object_id").reset_index(drop=True)
-            for d in (a, b))
+    x, y = (pd.read_parquet(_catalog_of(d)).sort_values("object_id").reset_index(drop=True) for d in (a, b))
     if list(x.object_id) != list(y.object_id):
         print(f"different objects: {len(x)} and {len(y)} rows")
         sys.exit(1)
@@ -81,7 +81,24 @@ def compare(a: Path, b: Path) -> None:
     differ = [c for c in x.columns if c not in NOT_DETERMINISTIC and not x.loc[keep, c].equals(y.loc[keep, c])]
     print(f"{len(x)} objects; {int(timed_out.sum())} left out (a fit timed out in either run: "
           f"{x.object_id[timed_out].tolist()}); columns that differ elsewhere: {differ or 'none'}")
+    for c in differ:
+        u, v = x.loc[keep, c], y.loc[keep, c]
+        if pd.api.types.is_numeric_dtype(u) and pd.api.types.is_numeric_dtype(v):
+            with np.errstate(invalid="ignore"):  # inf - inf
+                delta = np.abs(u.to_numpy(float) - v.to_numpy(float))
+            relative = delta / np.maximum(np.abs(u.to_numpy(float)), 1e-300)
+            nan_differ = int((np.isnan(u.to_numpy(float)) != np.isnan(v.to_numpy(float))).sum())
+            print(f"  {c}: {int(np.nansum(delta > 0))} values differ, max |diff| {np.nanmax(delta, initial=0):.3g} "
+                  f"(relative {np.nanmax(relative, initial=0):.3g}), NaN in one only: {nan_differ}")
+        else:
+            print(f"  {c}: {int((~((u == v) | (u.isna() & v.isna()))).sum())} values differ")
     sys.exit(1 if differ else 0)
+
+
+def _catalog_of(directory: Path) -> Path:
+    """The catalog of a fingerprint work directory (its ``run/``) or of a run directory itself."""
+    own = directory / "catalog.parquet"
+    return own if own.exists() else directory / "run" / "catalog.parquet"
 
 
 def main(workdir: Path) -> None:
