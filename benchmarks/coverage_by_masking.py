@@ -38,13 +38,13 @@ def main() -> None:
         pred_path, store = spec.split(":", 1)
         truth = pd.read_parquet(f"{store}/truth.parquet")
         table = pd.read_parquet(pred_path).merge(truth, on="stamp_index", suffixes=("", "_true"))
-        tables.append(table.assign(store=store))
+        tables.append(table.assign(cnn_share=_cnn_mask_share(table, store)))
     data = pd.concat(tables, ignore_index=True)
     data = data[(data.model == "sersic") & data.mag.between(18.0, 23.0, inclusive="left") & data.cnn_mag.notna()]
     refined = "ref_mask_share" in data
     if refined:  # galaxies without a refined fit have no ref_mask_share
         data = data[data.ref_mask_share.notna()]
-    cnn_share = np.concatenate([_cnn_mask_share(part) for part in _tables_in(data)])
+    cnn_share = data.cnn_share.to_numpy(float)
     masked = (data.ref_mask_share.to_numpy(float) if refined else cnn_share) > 0
     print("| noise / Wide | near the galaxy | single Sérsics | " + " | ".join(f"{p} cov" for p in PARAMETERS) + " |")
     print("|---|---|---|" + "---|" * len(PARAMETERS))
@@ -64,16 +64,14 @@ def main() -> None:
             print(f"| {span} | {rows.sum()} | " + " | ".join(_coverages(data[rows])) + " |")
 
 
-def _tables_in(data: pd.DataFrame):
-    """``data``'s rows per cutout store, in order."""
-    return [data[data.store == store] for store in dict.fromkeys(data.store)]
-
-
-def _cnn_mask_share(part: pd.DataFrame) -> np.ndarray:
-    """``centred_mask_share`` of the rows of one store, from its masks and the CNN's radii."""
-    store = open_stamps(part.store.iloc[0])
-    unusable = np.asarray(store.masks[:])[part.stamp_index.to_numpy(int)] != 0
-    return centred_mask_share(unusable, part.cnn_re.to_numpy(float) / store.pixel_scale_arcsec)
+def _cnn_mask_share(table: pd.DataFrame, store: str) -> np.ndarray:
+    """``centred_mask_share`` of the rows of ``table`` (a measure table of ``store``), from the store's masks and the
+    CNN's radii."""
+    stamps = open_stamps(store)
+    if stamps.masks is None:
+        raise SystemExit(f"{store} has no masks: give cutout sets (galsurvey simulate cutouts)")
+    unusable = np.asarray(stamps.masks[:])[table.stamp_index.to_numpy(int)] != 0
+    return centred_mask_share(unusable, table.cnn_re.to_numpy(float) / stamps.pixel_scale_arcsec)
 
 
 def _coverages(rows: pd.DataFrame) -> list[str]:

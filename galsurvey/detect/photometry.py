@@ -41,6 +41,9 @@ import numpy as np
 
 __all__ = ["KRON_PARAMS", "pixel_overlap", "source_photometry"]
 
+#: The measured columns of :func:`source_photometry` (besides ``label``).
+_COLUMNS = ("x_centroid", "y_centroid", "area", "segment_flux", "segment_flux_err", "max_value", "semimajor_axis",
+            "semiminor_axis", "orientation", "kron_radius", "kron_flux", "kron_flux_err")
 #: photutils' ``SourceCatalog`` default: Kron scale, minimum unscaled Kron radius, minimum circular radius (pixels).
 KRON_PARAMS = (2.5, 1.4, 0.0)
 #: photutils measures the Kron radius within this many times the moment ellipse, and rejects a larger radius.
@@ -117,6 +120,8 @@ def source_photometry(data: np.ndarray, segm: np.ndarray, labels: np.ndarray, *,
         ``orientation`` (degrees, [0, 360)), ``kron_radius`` (unscaled), ``kron_flux``, ``kron_flux_err``.
     """
     labels = np.asarray(labels)
+    if not len(labels):
+        return {"label": labels, **{c: np.zeros(0) for c in _COLUMNS}}
     image = _Image(data.ravel(), segm.ravel(), convolved.ravel(), None if error is None else error.ravel(),
                    None if mask is None else mask.ravel(), data.shape[1], data.size)
     flat, counts = _segment_pixels(image.segm, labels)

@@ -408,7 +408,7 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     if config.deblend:
         segm, slices, children = _deblend_reaching(convolved, segm, slices, areas, too_big[1:], config, core)
         n_labels = len(slices)
-    labels = np.arange(1, n_labels + 1)
+    labels = np.arange(1, n_labels + 1, dtype=np.int32)  # the segmentation's own dtype, as photutils' labels
     # Windowed centroids, started from the isophotal ones, with a window of the segment's size.
     mx, my, size = _segment_moments(convolved, segm, labels)
     x, y = windowed_centroids(clean, mx, my, np.clip(size, 1.0, 8.0))

@@ -482,7 +482,8 @@ def calibrate_sigmas_per_condition(outputs: torch.Tensor, data: TrainingSet, tas
     share = data.mask_share(outputs, task)
     if share is not None:  # per signal bin: a masked neighbour matters where the noise does not hide it
         n_groups = len(SHARE_GROUPS)
-        axes["mask"] = (i_signal * n_groups + share_group(share), CALIBRATION_SIGNAL_BINS * n_groups, ones)
+        group = share_group(np.nan_to_num(share, nan=0.0))  # as cell_sigma_scale groups them
+        axes["mask"] = (i_signal * n_groups + group, CALIBRATION_SIGNAL_BINS * n_groups, ones)
     factors = {axis: {p: np.ones(n) for p in overall} for axis, (_, n, _) in axes.items()}
     for _ in range(CALIBRATION_ROUNDS):
         for axis, (index, n, fallback) in axes.items():

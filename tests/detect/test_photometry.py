@@ -126,6 +126,12 @@ def test_a_subset_of_labels_and_other_kron_params(field):
     assert (ref["kron_radius"] == 0).any() and (ref["kron_radius"] > 0).any()
 
 
+def test_no_labels_give_empty_columns(field):
+    image, bad, clean, convolved, segm = field
+    ours = source_photometry(clean, segm.data, np.zeros(0, np.int32), convolved=convolved, mask=bad)
+    assert set(ours) == {"label", *COLUMNS} and all(len(v) == 0 for v in ours.values())
+
+
 def test_a_wrong_kron_scale_is_caught(field):
     """The comparison can fail: our columns with photutils' default scale are not photutils' at another."""
     image, bad, clean, convolved, segm = field
