@@ -9,6 +9,7 @@ and only the tile workers load the networks (:class:`galsurvey.nets.predict.Mode
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -21,7 +22,7 @@ from ..errors import InputError
 from .conditions import psf_table
 from .domain import TrainingDomain
 
-__all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "ModelCards", "read_card",
+__all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "ModelCards", "card_sha256", "read_card",
            "shipped_model_dir", "task_name"]
 
 #: Name of the default shipped model (a directory under galsurvey/nets/weights/): the one-pass ``survey`` model,
@@ -75,6 +76,11 @@ def read_card(model_dir: str | os.PathLike | None = None) -> tuple[Path, dict]:
         raise InputError(f"{model_dir / card['weights']} does not match the sha256 of its model card; the file is "
                          f"damaged")
     return model_dir, card
+
+
+def card_sha256(card: dict) -> str:
+    """sha256 of a model card's content (its JSON with sorted keys)."""
+    return hashlib.sha256(json.dumps(card, sort_keys=True).encode()).hexdigest()
 
 
 def task_name(card: dict) -> str:
@@ -147,11 +153,14 @@ class ModelCards:
         return (self.sersic,) if self.bulge_disk is None else (self.sersic, self.bulge_disk)
 
     def provenance(self) -> dict:
-        """Names and sha256 of the networks, as catalogs and measure tables record them (``bd_model`` is the
-        one-pass model itself when there is one)."""
+        """Names and sha256 of the networks and of their cards, as catalogs and measure tables record them
+        (``bd_model`` is the one-pass model itself when there is one). The cards' own checksums follow their
+        calibration (error factors, class temperature and prior), which changes the numbers of the same weights:
+        a run resumed with a recalibrated card is a different run."""
         bd = self.all[-1]
         return {"model": self.sersic["name"], "model_sha256": self.sersic["sha256"],
-                "bd_model": bd["name"], "bd_model_sha256": bd["sha256"]}
+                "model_card_sha256": card_sha256(self.sersic),
+                "bd_model": bd["name"], "bd_model_sha256": bd["sha256"], "bd_model_card_sha256": card_sha256(bd)}
 
     @functools.cached_property
     def domain(self) -> TrainingDomain:

@@ -39,6 +39,15 @@ def test_psf_fwhm_without_galsim():
     assert psf_fwhm_arcsec(psf, 0.06) == pytest.approx(measure_fwhm_arcsec(psf, 0.06), rel=0.03)
 
 
+def test_the_provenance_follows_the_cards_calibration_not_only_the_weights():
+    """A card recalibrated for the same weights gives other errors: runs and tables must tell them apart."""
+    shipped = ModelCards.load()
+    recalibrated = dataclasses.replace(shipped, sersic={**shipped.sersic, "sigma_scale": {"sersic.mag": 2.0}})
+    before, after = shipped.provenance(), recalibrated.provenance()
+    assert before["model_sha256"] == after["model_sha256"]
+    assert before["model_card_sha256"] != after["model_card_sha256"]
+
+
 @pytest.mark.parametrize("dirs", [(None, None), ("sersic", None), (None, "bulge_disk")])
 def test_the_cards_alone_check_as_the_loaded_networks_do(dirs):
     cards, models = ModelCards.load(*dirs), ModelSet.load(*dirs)
