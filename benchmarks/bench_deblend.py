@@ -17,9 +17,8 @@ import warnings
 from unittest import mock
 
 import numpy as np
-from astropy.io import fits
+from common import detection_inputs
 
-from galsurvey.config import DetectionConfig
 from galsurvey.detect import segment
 
 
@@ -40,17 +39,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--crop", type=int, default=0, help="only the central CROP x CROP pixels (0: all)")
     args = parser.parse_args()
-    data = fits.getdata(args.mosaic, memmap=True)
-    if args.crop:
-        if args.crop > min(data.shape):
-            parser.error(f"--crop {args.crop} is larger than the {data.shape[1]}x{data.shape[0]} mosaic")
-        y0, x0 = (data.shape[0] - args.crop) // 2, (data.shape[1] - args.crop) // 2
-        data = data[y0:y0 + args.crop, x0:x0 + args.crop]
-    data = np.asarray(data, dtype=np.float32)
-    cfg = DetectionConfig()
-    bad = ~np.isfinite(data)
-    bkg, rms = segment.background_maps(data, bad, (0, 0), cfg)
-    image = np.where(bad, np.nan, data - bkg).astype(np.float32)
+    data, image, rms, bad, cfg = detection_inputs(args.mosaic, args.crop, parser.error)
     deblenders = {"photutils deblend_sources": photutils_deblend, "galsurvey.detect.deblend": segment.deblend}
     times = {name: [] for name in deblenders}
     tables = {}

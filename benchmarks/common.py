@@ -11,7 +11,7 @@ import time
 
 import psutil
 
-__all__ = ["NOISE_RANGES", "PeakRSS", "machine", "noise_ranges", "outputs_on"]
+__all__ = ["NOISE_RANGES", "PeakRSS", "detection_inputs", "machine", "noise_ranges", "outputs_on"]
 
 #: Ranges of background rms in units of CANDELS-Wide's (``sim.noise.background_rms`` of the default config)
 #: by which the per-depth tables split a cutout set (its noise factors run 0.4-3).
@@ -27,6 +27,31 @@ def noise_ranges(background_rms) -> list[tuple[str, object]]:
     config = PipelineConfig()
     ratio = background_rms / wide_rms(config.noise, config.instrument)
     return [(f"{lo:g}–{hi:g}", (ratio >= lo) & (ratio < hi)) for lo, hi in NOISE_RANGES]
+
+
+def detection_inputs(mosaic, crop: int, error):
+    """``(data, image, rms, bad, config)``: a mosaic (or its central ``crop`` x ``crop`` pixels, 0: all) as float32,
+    and what the pipeline's detection takes from it: the background-subtracted image (NaN where bad), the
+    background rms, the bad pixels and the default ``DetectionConfig``. ``error(message)`` is called (an argparse
+    parser's ``error``) if the crop is larger than the mosaic."""
+    import numpy as np
+    from astropy.io import fits
+
+    from galsurvey.config import DetectionConfig
+    from galsurvey.detect import segment
+
+    data = fits.getdata(mosaic, memmap=True)
+    if crop:
+        if crop > min(data.shape):
+            error(f"--crop {crop} is larger than the {data.shape[1]}x{data.shape[0]} mosaic")
+        y0, x0 = (data.shape[0] - crop) // 2, (data.shape[1] - crop) // 2
+        data = data[y0:y0 + crop, x0:x0 + crop]
+    data = np.asarray(data, dtype=np.float32)
+    config = DetectionConfig()
+    bad = ~np.isfinite(data)
+    bkg, rms = segment.background_maps(data, bad, (0, 0), config)
+    image = np.where(bad, np.nan, data - bkg).astype(np.float32)
+    return data, image, rms, bad, config
 
 
 def outputs_on(predictor, store, *more_stores):

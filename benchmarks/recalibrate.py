@@ -40,8 +40,9 @@ def main() -> None:
     card["sigma_scale"] = T.calibrate_sigmas(outputs, val, task)
     card["sigma_scale_cells"] = T.calibrate_sigmas_per_condition(outputs, val, task, card["sigma_scale"])
     # Which cutouts the factors come from (the card's "data" names those of its training's own calibration).
-    card["calibration_stores"] = [{"store": s.name, "seed": open_stamps(s).attrs.get("seed"), "n": len(open_stamps(s))}
-                                  for s in (args.val_store, *args.more_val)]
+    stores = {s: open_stamps(s) for s in (args.val_store, *args.more_val)}
+    card["calibration_stores"] = [{"store": s.name, "seed": st.attrs.get("seed"), "n": len(st)}
+                                  for s, st in stores.items()]
     if task.classes and not args.errors_only:
         card["class_temperature"] = T.calibrate_temperature(outputs, val, task)
         card["class_log_prior"] = T.calibrate_class_prior(outputs, val, task, card["class_temperature"])
