@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -114,25 +115,44 @@ def write_table(columns: Mapping[str, np.ndarray], path: str | os.PathLike, *, s
 
 def _astropy_header(schema: list[Column], arrays: list[pa.Array], metadata: Mapping[str, object]) -> dict:
     """The file-metadata keys with which astropy's Parquet reader finds units, descriptions, UCDs and
-    ``table.meta`` (``table_meta_yaml``) and the width of each string column (``table::len::<name>``)."""
+    ``table.meta`` (``table_meta_yaml``) and the width of each string column (``table::len::<name>``).
+
+    astropy's YAML header is the columns' block followed by the ``meta`` block; the first depends only on the schema
+    and the column types (a string column is ``string`` whatever its width), so it is made once per schema, and
+    only the provenance is dumped for each file."""
     from astropy.table import Table
     from astropy.table.meta import get_yaml_from_table
 
-    header, out = Table(meta=dict(metadata)), {}
+    out, columns = {}, []
     for col, array in zip(schema, arrays, strict=True):
         if pa.types.is_string(array.type) or pa.types.is_large_string(array.type):
             width = max(1, pc.max(pc.utf8_length(array)).as_py() or 0) if len(array) else 1
             out[f"table::len::{col.name}"] = str(width)
-            dtype = f"U{width}"
+            dtype = "U1"
         else:
-            dtype = array.type.to_pandas_dtype()
-        header[col.name] = np.zeros(0, dtype)
-        header[col.name].unit = col.unit or None
-        header[col.name].description = col.description
-        if col.ucd:
-            header[col.name].meta["ucd"] = col.ucd
-    out["table_meta_yaml"] = "\n".join(get_yaml_from_table(header))
+            dtype = np.dtype(array.type.to_pandas_dtype()).str
+        columns.append((col.name, col.unit, col.description, col.ucd, dtype))
+    lines = _columns_yaml(tuple(columns))
+    if metadata:
+        lines = [*lines, *get_yaml_from_table(Table(meta=dict(metadata)))[1:]]  # after its empty 'datatype: []'
+    out["table_meta_yaml"] = "\n".join(lines)
     return out
+
+
+@lru_cache(maxsize=16)
+def _columns_yaml(columns: tuple) -> tuple[str, ...]:
+    """astropy's YAML lines of an empty table with these ``(name, unit, description, ucd, dtype)`` columns."""
+    from astropy.table import Table
+    from astropy.table.meta import get_yaml_from_table
+
+    header = Table()
+    for name, unit, description, ucd, dtype in columns:
+        header[name] = np.zeros(0, dtype)
+        header[name].unit = unit or None
+        header[name].description = description
+        if ucd:
+            header[name].meta["ucd"] = ucd
+    return tuple(get_yaml_from_table(header))
 
 
 def read_table(path: str | os.PathLike):

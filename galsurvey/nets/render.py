@@ -52,10 +52,11 @@ _B_EXPONENTIAL = 1.6783469900166612  # scipy.special.gammaincinv(2, 0.5)
 
 
 def _position(value: torch.Tensor, start: float, step: float, nodes: int):
-    """Index of the node below ``value`` (leaving room for the 4-point stencil) and the fraction beyond it."""
-    t = torch.clamp((value - start) / step, 0.0, nodes - 1.0 - 1e-6)
-    i = torch.clamp(torch.floor(t), 1, nodes - 3)
-    return i.long(), t - i
+    """Index of the node below ``value`` (leaving room for the 4-point stencil; a whole float) and the fraction
+    beyond it."""
+    t = (value - start).div_(step).clamp_(0.0, nodes - 1.0 - 1e-6)
+    i = torch.floor(t).clamp_(1, nodes - 3)
+    return i, t.sub_(i)
 
 
 #: The shipped table (``python -m galsurvey.nets.render`` rewrites it from GalSim).
@@ -97,7 +98,7 @@ class SersicTransform:
     def rows(self, ln_n: torch.Tensor, derivatives: bool = True):
         """Per galaxy, the table interpolated to its n (and its derivative in ln n): (B, U) tensors."""
         i, f = _position(ln_n, float(self.ln_n[0]), self._n_step, _N_NODES)
-        block = self.table[i[:, None] + torch.arange(-1, 3)]  # (B, 4, U)
+        block = self.table[i.long()[:, None] + torch.arange(-1, 3)]  # (B, 4, U)
         row, row_df = _cubic(block.unbind(1), f[:, None], derivatives)
         return row, row_df / self._n_step if derivatives else None
 
@@ -107,20 +108,57 @@ class SersicTransform:
         row, row_dn = self.rows(ln_n, derivatives)
         i, f = _position(ln_u.reshape(len(ln_n), -1), float(self.ln_u[0]), self._u_step, _U_NODES)
         # Below the table the transform is 1 and flat (k re < 1e-4); beyond it, ~0 after any PSF.
-        s, s_df = _cubic([torch.gather(row, 1, i + k) for k in (-1, 0, 1, 2)], f, derivatives)
+        # Each galaxy's cubics are set up once per interval of its row, then looked up per point.
+        at = (i.to(torch.int32) + _interval_offsets(len(row))).ravel()
+        s, s_df = _cubic_at(_cubics(row), at, f, derivatives)
         if not derivatives:
             return s.reshape(ln_u.shape), None, None
-        s_dn, _ = _cubic([torch.gather(row_dn, 1, i + k) for k in (-1, 0, 1, 2)], f, False)
+        s_dn, _ = _cubic_at(_cubics(row_dn), at, f, False)
         return s.reshape(ln_u.shape), s_dn.reshape(ln_u.shape), (s_df / self._u_step).reshape(ln_u.shape)
+
+
+def _catmull_rom(p0, p1, p2, p3):
+    """The Catmull-Rom cubic through four equally spaced taps: ``p1`` and the coefficients ``a, b, c`` of
+    ``p1 + f (a + f (b + f c)) / 2``."""
+    return p1, p2 - p0, 2 * p0 - 5 * p1 + 4 * p2 - p3, 3 * (p1 - p2) + p3 - p0
 
 
 def _cubic(taps, f, derivative: bool):
     """The Catmull-Rom cubic through four equally spaced ``taps`` at fraction ``f`` beyond the second, and its
     derivative in ``f`` (None without ``derivative``), in Horner form (no stacked weights: big grids)."""
-    p0, p1, p2, p3 = taps
-    a, b, c = p2 - p0, 2 * p0 - 5 * p1 + 4 * p2 - p3, 3 * (p1 - p2) + p3 - p0
+    return _horner(*_catmull_rom(*taps), f, derivative)
+
+
+def _horner(p1, a, b, c, f, derivative: bool):
     value = p1 + 0.5 * f * (a + f * (b + f * c))
     return value, (0.5 * a + f * (b + 1.5 * f * c)) if derivative else None
+
+
+def _horner_into(p1, a, b, c, f, derivative: bool):
+    """:func:`_horner` (the same operations, so the same numbers) overwriting its arguments ``a, b, c``: fewer big
+    temporaries."""
+    slope = (0.5 * a + f * (b + 1.5 * f * c)) if derivative else None
+    value = c.mul_(f).add_(b).mul_(f).add_(a).mul_(0.5 * f).add_(p1)
+    return value, slope
+
+
+def _cubics(rows: torch.Tensor) -> list[torch.Tensor]:
+    """The cubics of the intervals of (B, U) ``rows`` starting at nodes 1 … U - 3: four flat (B (U - 3),) tensors
+    (``p1, a, b, c`` of :func:`_catmull_rom`), interval ``j`` of galaxy ``g`` at ``g (U - 3) + j - 1``."""
+    return [v.reshape(-1) for v in _catmull_rom(rows[:, :-3], rows[:, 1:-2], rows[:, 2:-1], rows[:, 3:])]
+
+
+def _cubic_at(cubics: list[torch.Tensor], at: torch.Tensor, f: torch.Tensor, derivative: bool):
+    """:func:`_cubic` at fractions ``f`` of the intervals ``at`` (flat indices into :func:`_cubics`): the same
+    arithmetic on the same numbers, the taps' combinations made once per interval instead of once per point."""
+    p1, a, b, c = (torch.index_select(v, 0, at).reshape(f.shape) for v in cubics)
+    return _horner_into(p1, a, b, c, f, derivative)
+
+
+@lru_cache(maxsize=8)
+def _interval_offsets(count: int) -> torch.Tensor:
+    """(count, 1) int32: added to a node index ``i`` of galaxy ``g``, its interval's place in :func:`_cubics`."""
+    return (torch.arange(count, dtype=torch.int32) * (_U_NODES - 3) - 1)[:, None]
 
 
 @lru_cache(maxsize=1)
@@ -179,15 +217,15 @@ def profile_factors(ln_re: torch.Tensor, ln_n: torch.Tensor | None, q: torch.Ten
     sin, cos = torch.sin(pa), torch.cos(pa)
     k_major = -kx * sin + ky * cos
     k_minor = kx * cos + ky * sin
-    k2 = k_major**2 + (q * k_minor) ** 2
+    k2 = torch.square(k_major).add_((q * k_minor).square_())  # k_major² + (q k_minor)², fewer temporaries
     if ln_n is None:
         t = k2 * torch.exp(2 * ln_re) / _B_EXPONENTIAL**2  # (k_ell re / b1)^2
         s = (1 + t) ** -1.5
         s_du = -3 * t * s / (1 + t) if derivatives else None  # d S / d ln(k_ell re)
         s_dn = None
     else:
-        ln_k = 0.5 * torch.log(torch.clamp(k2, min=1e-30))
-        s, s_dn, s_du = sersic_transform()(ln_n, ln_k + ln_re, derivatives)
+        ln_u = torch.clamp(k2, min=1e-30).log_().mul_(0.5).add_(ln_re)  # ln(k_ell re)
+        s, s_dn, s_du = sersic_transform()(ln_n, ln_u, derivatives)
     if not derivatives:
         return s, None
     inv_k2 = torch.where(k2 > 0, 1.0 / torch.clamp(k2, min=1e-30), torch.zeros(()))
@@ -280,7 +318,8 @@ def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int
                                       np.log(np.clip(n, *N_RANGE)), q, np.radians(pa_deg)], axis=1),
                             dtype=torch.float32)
     spectra = model_spectra(theta, psf_spectrum(psf, length), length, derivatives=False)[:, 0]
-    return torch.fft.irfft2(spectra, s=(length, length))[:, :size, :size]
+    # irfft2's two passes, the second only over the stamp's rows: the same numbers, a third less work in it.
+    return torch.fft.irfft(torch.fft.ifft(spectra, dim=-2)[:, :size], n=length, dim=-1)[..., :size]
 
 
 @lru_cache(maxsize=256)

@@ -87,3 +87,34 @@ def test_catalog_opens_in_astropy_with_units_ucds_and_masked_nulls(tmp_path):
     assert whole["fit_mag"].mask.tolist() == [True, False, False] * 2 and whole["fit_mag"][1] == 1.0
     assert whole["dec"].meta["ucd"] == "pos.eq.dec;meta.main" and whole.meta["schema"] == "galsurvey-catalog"
     assert "table_meta_yaml" not in whole.meta
+
+
+def test_astropy_header_is_astropys_own_dump_of_the_part(tmp_path):
+    """The header made from the schema's cached column block and each part's provenance is, line for line, what
+    astropy dumps for the whole table (columns of each type, string widths, nested provenance)."""
+    import json
+
+    import pyarrow.parquet as pq
+    from astropy.table import Table
+    from astropy.table.meta import get_yaml_from_table
+
+    from galsurvey.io.catalog import write_catalog_part
+
+    rows = _catalog_rows(3)
+    provenance = {"tile": {"index": 4, "core": [0, 0, 256, 256]}, "config": {"run": {"refine": True}},
+                  "note": "a: quoted, 'text' #1"}
+    for path in (tmp_path / "a.parquet", tmp_path / "b.parquet"):  # the second from the cached column block
+        write_catalog_part(rows, path, provenance)
+        stored = pq.read_schema(path).metadata
+        whole = Table(meta={"schema": "galsurvey-catalog", "schema_version": json.loads(stored[b"schema_version"]),
+                            **provenance})
+        for column in catalog_schema():
+            field = pq.read_schema(path).field(column.name)
+            kind = f"U{stored[f'table::len::{column.name}'.encode()].decode()}" \
+                if f"table::len::{column.name}".encode() in stored else field.type.to_pandas_dtype()
+            whole[column.name] = np.zeros(0, kind)
+            whole[column.name].unit = column.unit or None
+            whole[column.name].description = column.description
+            if column.ucd:
+                whole[column.name].meta["ucd"] = column.ucd
+        assert stored[b"table_meta_yaml"].decode() == "\n".join(get_yaml_from_table(whole))

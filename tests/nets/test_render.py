@@ -108,3 +108,41 @@ def test_exponential_profile_is_galsims_and_its_derivatives_are_exact():
         step[k] = 1e-4
         numeric = (profile(theta + step, False)[0] - profile(theta - step, False)[0]) / 2e-4
         assert torch.allclose(numeric, ds[:, k], atol=1e-7), k
+
+
+def _reference_transform(table, ln_n, ln_u):
+    """The transform as first written: each point's four taps gathered and combined where it lies."""
+    def position(value, start, step, nodes):
+        t = torch.clamp((value - start) / step, 0.0, nodes - 1.0 - 1e-6)
+        i = torch.clamp(torch.floor(t), 1, nodes - 3)
+        return i.long(), t - i
+
+    def cubic(taps, f):
+        p0, p1, p2, p3 = taps
+        a, b, c = p2 - p0, 2 * p0 - 5 * p1 + 4 * p2 - p3, 3 * (p1 - p2) + p3 - p0
+        return p1 + 0.5 * f * (a + f * (b + f * c)), 0.5 * a + f * (b + 1.5 * f * c)
+
+    nodes_n, nodes_u = table_nodes()
+    i, f = position(ln_n, float(nodes_n[0]), float(nodes_n[1] - nodes_n[0]), len(nodes_n))
+    row, row_dn = cubic(table.table[i[:, None] + torch.arange(-1, 3)].unbind(1), f[:, None])
+    row_dn = row_dn / float(nodes_n[1] - nodes_n[0])
+    step = float(nodes_u[1] - nodes_u[0])
+    j, g = position(ln_u.reshape(len(ln_n), -1), float(nodes_u[0]), step, len(nodes_u))
+    s, s_df = cubic([torch.gather(row, 1, j + k) for k in (-1, 0, 1, 2)], g)
+    s_dn, _ = cubic([torch.gather(row_dn, 1, j + k) for k in (-1, 0, 1, 2)], g)
+    return [v.reshape(ln_u.shape) for v in (s, s_dn, s_df / step)]
+
+
+def test_transform_is_the_per_point_cubic_bit_for_bit():
+    """The cubics set up once per interval give the same numbers as each point's own taps, everywhere: inside,
+    below and beyond the table, at nodes and for every n."""
+    rng = np.random.default_rng(5)
+    ln_n = torch.tensor(rng.uniform(np.log(0.2), np.log(8.0), 37), dtype=torch.float32)
+    ln_u = torch.tensor(rng.uniform(-12.0, 9.0, (37, 50, 31)), dtype=torch.float32)
+    nodes_u = table_nodes()[1]
+    ln_u[:, 0, :20] = torch.tensor(nodes_u[rng.integers(0, len(nodes_u), 20)], dtype=torch.float32)
+    table = sersic_transform()
+    for got, want in zip(table(ln_n, ln_u), _reference_transform(table, ln_n, ln_u), strict=True):
+        assert torch.equal(got, want)
+    s, none_dn, none_du = table(ln_n, ln_u, derivatives=False)
+    assert torch.equal(s, _reference_transform(table, ln_n, ln_u)[0]) and none_dn is None and none_du is None
