@@ -36,7 +36,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["N_RANGE", "PARAMETERS", "TABLE_PATH", "SersicTransform", "centred_spectra", "chi2nu", "fft_length",
+__all__ = ["N_RANGE", "PARAMETERS", "TABLE_PATH", "SersicTransform", "centred_spectra", "chi2nu", "corner_images",
+           "fft_length",
            "grid_length", "model_spectra", "profile_factors", "psf_spectrum", "render_sersic", "sersic_transform",
            "tabulate"]
 
@@ -135,7 +136,7 @@ def _horner(p1, a, b, c, f, derivative: bool):
 
 
 def _horner_into(p1, a, b, c, f, derivative: bool):
-    """:func:`_horner` (the same operations, so the same numbers) overwriting its arguments ``a, b, c``: fewer big
+    """:func:`_horner` (the same operations, so the same numbers) computed in ``c``, which it overwrites: fewer big
     temporaries."""
     slope = (0.5 * a + f * (b + 1.5 * f * c)) if derivative else None
     value = c.mul_(f).add_(b).mul_(f).add_(a).mul_(0.5 * f).add_(p1)
@@ -318,8 +319,14 @@ def render_sersic(*, x, y, flux, re_px, n, q, pa_deg, psf: np.ndarray, size: int
                                       np.log(np.clip(n, *N_RANGE)), q, np.radians(pa_deg)], axis=1),
                             dtype=torch.float32)
     spectra = model_spectra(theta, psf_spectrum(psf, length), length, derivatives=False)[:, 0]
-    # irfft2's two passes, the second only over the stamp's rows: the same numbers, a third less work in it.
-    return torch.fft.irfft(torch.fft.ifft(spectra, dim=-2)[:, :size], n=length, dim=-1)[..., :size]
+    return corner_images(spectra, length, size)
+
+
+def corner_images(spectra: torch.Tensor, length: int, size: int) -> torch.Tensor:
+    """Real (…, size, size) images of (…, L, L//2 + 1) spectra on the periodic grid: its corner that holds the
+    stamp or window. irfft2's two passes, the second over those rows only: irfft2's numbers, less work."""
+    rows = torch.fft.ifft(spectra, dim=-2)[..., :size, :]
+    return torch.fft.irfft(rows, n=length, dim=-1)[..., :size]
 
 
 @lru_cache(maxsize=256)

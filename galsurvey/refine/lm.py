@@ -41,7 +41,7 @@ import torch
 from scipy.special import gamma, gammaincinv
 
 from ..config import BULGE_DISK_CHOICES
-from ..nets.render import N_RANGE, fft_length, psf_spectrum
+from ..nets.render import N_RANGE, corner_images, fft_length, psf_spectrum
 
 __all__ = ["EDGE_SNR", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "NOISE_LAGS", "Q_RANGE", "SKY_PRIOR_RMS", "UNMEASURED",
            "WINDOWS", "Family", "Fitted", "RefineSettings", "common_results", "fit_arguments", "fit_stamps",
@@ -230,12 +230,6 @@ def _variance(model: torch.Tensor, rms2: torch.Tensor, exposure_time_s) -> torch
     return rms2 if exposure_time_s is None else rms2 + torch.clamp(model, min=0.0) / exposure_time_s
 
 
-def _inverse(spectra: torch.Tensor, length: int, size: int) -> torch.Tensor:
-    """Real (…, size, size) images of (…, L, L//2 + 1) spectra: the grid's corner that holds the window."""
-    rows = torch.fft.ifft(spectra, dim=-2)[..., :size, :]
-    return torch.fft.irfft(rows, n=length, dim=-1)[..., :size]
-
-
 class _Batch:
     """One batch: the windows' pixels, the weights' ingredients, the prior, the model evaluation, and the
     results (``theta``, ``cov``, ``flux_snr``, ``chi2nu``) that :func:`_store` fills as stamps finish."""
@@ -257,7 +251,7 @@ class _Batch:
         """Model images and their (B, P, S, S) derivatives at ``theta`` (the family's parameters, then the
         sky)."""
         p = len(self.family.lower)
-        images = _inverse(self.family.spectra(theta[:, :p], self.psf_hat, self.length), self.length, self.size)
+        images = corner_images(self.family.spectra(theta[:, :p], self.psf_hat, self.length), self.length, self.size)
         if not self.sky:
             return images[:, 0], images  # d model / d ln flux = model
         return images[:, 0] + theta[:, p, None, None], torch.cat([images, torch.ones_like(images[:, :1])], 1)
@@ -503,7 +497,7 @@ def window_chi2(family: Family, theta: np.ndarray, images: np.ndarray, good: np.
         origin[1:3] = cut.start
         for k in batches:
             t = torch.as_tensor(theta[k] - origin, dtype=torch.float32)
-            model = _inverse(family.spectra(t[:, :p], psf_hat, length, derivatives=False), length,
+            model = corner_images(family.spectra(t[:, :p], psf_hat, length, derivatives=False), length,
                              cut.stop - cut.start)[:, 0]
             if theta.shape[1] > p:
                 model = model + t[:, p, None, None]
