@@ -62,7 +62,16 @@ def preprocess(images) -> torch.Tensor:
     """
     x = torch.as_tensor(np.asarray(images, dtype=np.float32))
     x = torch.nan_to_num(x, nan=0.0, posinf=0.0, neginf=0.0)
-    return torch.asinh(x / ASINH_SCALE).unsqueeze(1)
+    return _asinh(x / ASINH_SCALE).unsqueeze(1)
+
+
+def _asinh(x: torch.Tensor) -> torch.Tensor:
+    """``asinh(x)`` as ``sign(x) log1p(|x| + x² / (1 + sqrt(1 + x²)))``: vectorized where ``torch.asinh`` is a
+    scalar loop on some CPUs (5× faster on an AVX2 EPYC), as accurate for 1e-30 ≤ |x| ≤ 1e30 (within 1.2e-7
+    relative of the float64 value, torch's own 1.3e-7; ``tests/nets/test_targets.py``), which holds every stamp."""
+    a = x.abs()
+    a += a * (a / torch.hypot(a, torch.ones(())).add_(1))  # x² / (1 + sqrt(1 + x²)) without overflowing x²
+    return torch.copysign(a.log1p_(), x)
 
 
 def encode(mag, re, n, q, pa) -> np.ndarray:

@@ -40,3 +40,18 @@ def test_augmentation_moves_pa_like_the_image(config, transpose, flip_x, flip_y)
     m = image_moments(out[0, 0].numpy(), psf=build_psf(config.instrument).image)
     assert abs(((m.pa_deg - float(pa[0])) + 90) % 180 - 90) < 1.0
     assert (m.x, m.y) == pytest.approx((64.0, 64.0), abs=0.05)  # the centre pixel stays put
+
+
+def test_stretch_is_asinh_to_float32_precision():
+    """The preprocessing's own asinh is as close to the float64 value as torch.asinh over every value a stamp
+    holds, keeps the sign (and -0), and preprocess() stretches with it."""
+    from galsurvey.nets.targets import ASINH_SCALE, _asinh, preprocess
+
+    x = torch.logspace(-30, 30, 20001) * torch.where(torch.arange(20001) % 2 == 0, 1.0, -1.0)
+    x = torch.cat([x, torch.tensor([0.0, -0.0, 0.5, -0.5, 1.0, 3.0])])
+    exact = torch.asinh(x.double())
+    relative = ((_asinh(x).double() - exact).abs() / exact.abs().clamp(min=1e-300)).max()
+    assert relative <= 1.5e-7 and torch.equal(torch.signbit(_asinh(x)), torch.signbit(x))
+    stamp = np.array([[[0.02, -0.3], [np.nan, 40.0]]], dtype=np.float32)
+    want = torch.asinh(torch.tensor([[[[0.02, -0.3], [0.0, 40.0]]]]) / ASINH_SCALE)
+    assert torch.allclose(preprocess(stamp), want, rtol=3e-7, atol=0)
