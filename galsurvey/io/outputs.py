@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import json
 import os
 import shutil
 from pathlib import Path
 
 from ..errors import InputError, OutputExistsError
 
-__all__ = ["atomic_output", "sha256_file"]
+__all__ = ["atomic_output", "sha256_file", "sha256_json"]
 
 
 def _remove(path: Path) -> None:
@@ -82,6 +83,17 @@ def atomic_output(path: str | os.PathLike, *, overwrite: bool = False, directory
         _remove(old)
     else:
         os.replace(partial, path)
+
+
+def sha256_json(document) -> str:
+    """Hex SHA-256 of a JSON-serializable document: its JSON with sorted keys (values JSON cannot write, such as
+    paths, as their text).
+
+    Parameters
+    ----------
+    document : dict or other JSON-serializable value
+    """
+    return hashlib.sha256(json.dumps(document, sort_keys=True, default=str).encode()).hexdigest()
 
 
 def sha256_file(path: str | os.PathLike) -> str:

@@ -9,7 +9,6 @@ and only the tile workers load the networks (:class:`galsurvey.nets.predict.Mode
 from __future__ import annotations
 
 import functools
-import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -19,10 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.outputs import sha256_json
 from .conditions import psf_table
 from .domain import TrainingDomain
 
-__all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "ModelCards", "card_sha256", "read_card",
+__all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "ModelCards", "read_card",
            "shipped_model_dir", "task_name"]
 
 #: Name of the default shipped model (a directory under galsurvey/nets/weights/): the one-pass ``survey`` model,
@@ -76,11 +76,6 @@ def read_card(model_dir: str | os.PathLike | None = None) -> tuple[Path, dict]:
         raise InputError(f"{model_dir / card['weights']} does not match the sha256 of its model card; the file is "
                          f"damaged")
     return model_dir, card
-
-
-def card_sha256(card: dict) -> str:
-    """sha256 of a model card's content (its JSON with sorted keys)."""
-    return hashlib.sha256(json.dumps(card, sort_keys=True).encode()).hexdigest()
 
 
 def task_name(card: dict) -> str:
@@ -159,8 +154,8 @@ class ModelCards:
         a run resumed with a recalibrated card is a different run."""
         bd = self.all[-1]
         return {"model": self.sersic["name"], "model_sha256": self.sersic["sha256"],
-                "model_card_sha256": card_sha256(self.sersic),
-                "bd_model": bd["name"], "bd_model_sha256": bd["sha256"], "bd_model_card_sha256": card_sha256(bd)}
+                "model_card_sha256": sha256_json(self.sersic),
+                "bd_model": bd["name"], "bd_model_sha256": bd["sha256"], "bd_model_card_sha256": sha256_json(bd)}
 
     @functools.cached_property
     def domain(self) -> TrainingDomain:

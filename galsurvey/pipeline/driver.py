@@ -4,7 +4,6 @@ submitted to a Dask cluster."""
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import shutil
@@ -22,7 +21,7 @@ from ..errors import InputError, OutputExistsError
 from ..io.catalog import SCHEMA_VERSION
 from ..io.cutouts import create_cutout_store
 from ..io.hats import PIXEL_THRESHOLD, hats_available, write_hats
-from ..io.outputs import sha256_file
+from ..io.outputs import sha256_file, sha256_json
 from ..progress import Progress
 from ..report import write_report
 from .inputs import RunInputs, prepare_inputs
@@ -80,8 +79,7 @@ class RunResult:
 
 
 def _fingerprint(inputs: RunInputs) -> str:
-    text = json.dumps(inputs.provenance, sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
+    return sha256_json(inputs.provenance)
 
 
 def _is_run_dir(path: Path) -> bool:
