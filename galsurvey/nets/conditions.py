@@ -17,11 +17,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..conventions import ASINH_SCALE
-from ..io.cutouts import mask_share, share_group
+from ..io.cutouts import SHARE_GROUPS, mask_share, share_group
 from ..psf_image import psf_fwhm_arcsec
 
 __all__ = ["N_CONDITIONS", "bin_index", "cell_sigma_scale", "centred_mask_share", "condition_cells",
-           "condition_vectors", "psf_table", "signal_magnitude", "stamp_vectors"]
+           "condition_vectors", "mask_share_group", "psf_table", "signal_magnitude", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
@@ -144,6 +144,19 @@ def centred_mask_share(unusable, re_px) -> np.ndarray | None:
     return mask_share(unusable, centre, centre, re_px)
 
 
+def mask_share_group(share, groups=SHARE_GROUPS) -> np.ndarray:
+    """The masking group of the error calibration for each :func:`centred_mask_share` (``share_group``'s index
+    into ``groups``), a non-finite share counting as 0: the same in the calibration and in prediction.
+
+    Parameters
+    ----------
+    share : (N,) float array
+    groups : sequence of float
+        The card's ``mask_share_groups`` (default :data:`~galsurvey.io.cutouts.SHARE_GROUPS`).
+    """
+    return share_group(np.nan_to_num(np.asarray(share, float), nan=0.0), groups)
+
+
 def condition_cells(background_rms, psf_fwhm_arcsec, rms_edges, fwhm_edges) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the calibration cell of each stamp along the rms and FWHM axes (values beyond the edges
     go to the outermost cells).
@@ -197,6 +210,6 @@ def cell_sigma_scale(cells: dict, background_rms, psf_fwhm_arcsec, predicted_mag
         if "mask_scales" in cells and share is None:
             scales = {p: v * np.asarray(cells["mask_unknown_scales"][p])[k] for p, v in scales.items()}
         elif "mask_scales" in cells:
-            g = share_group(np.nan_to_num(np.asarray(share, float), nan=0.0), cells["mask_share_groups"])
+            g = mask_share_group(share, cells["mask_share_groups"])
             scales = {p: v * np.asarray(cells["mask_scales"][p])[k, g] for p, v in scales.items()}
     return scales

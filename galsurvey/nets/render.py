@@ -137,7 +137,9 @@ def _horner(p1, a, b, c, f, derivative: bool):
 
 def _horner_into(p1, a, b, c, f, derivative: bool):
     """:func:`_horner` (the same operations, so the same numbers) computed in ``c``, which it overwrites: fewer big
-    temporaries."""
+    temporaries. In place, the value keeps ``c``'s dtype: for cubics of ``f``'s dtype (:func:`_cubic_at`'s, when
+    ``ln_n`` and ``ln_u`` share one), not for the float32 table's taps that :func:`_horner` promotes to a float64
+    ``f``."""
     slope = (0.5 * a + f * (b + 1.5 * f * c)) if derivative else None
     value = c.mul_(f).add_(b).mul_(f).add_(a).mul_(0.5 * f).add_(p1)
     return value, slope

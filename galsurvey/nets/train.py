@@ -27,7 +27,7 @@ from .. import __version__
 from ..config import TrainingConfig
 from ..errors import InputError, OutputExistsError
 from ..evaluate.metrics import COMPONENT_MIN_FRACTION, MAG_BINS, dispersion, parameter_errors, scaled_sigma
-from ..io.cutouts import SHARE_GROUPS, share_group
+from ..io.cutouts import SHARE_GROUPS
 from ..io.outputs import sha256_file
 from ..io.stamps import open_stamps
 from ..psf_image import psf_fwhm_arcsec
@@ -39,6 +39,7 @@ from .conditions import (
     centred_mask_share,
     condition_cells,
     condition_vectors,
+    mask_share_group,
     signal_magnitude,
 )
 from .device import autocast, float32_state, set_threads, use_bf16
@@ -482,8 +483,7 @@ def calibrate_sigmas_per_condition(outputs: torch.Tensor, data: TrainingSet, tas
     share = data.mask_share(outputs, task)
     if share is not None:  # per signal bin: a masked neighbour matters where the noise does not hide it
         n_groups = len(SHARE_GROUPS)
-        group = share_group(np.nan_to_num(share, nan=0.0))  # as cell_sigma_scale groups them
-        axes["mask"] = (i_signal * n_groups + group, CALIBRATION_SIGNAL_BINS * n_groups, ones)
+        axes["mask"] = (i_signal * n_groups + mask_share_group(share), CALIBRATION_SIGNAL_BINS * n_groups, ones)
     factors = {axis: {p: np.ones(n) for p in overall} for axis, (_, n, _) in axes.items()}
     for _ in range(CALIBRATION_ROUNDS):
         for axis, (index, n, fallback) in axes.items():
