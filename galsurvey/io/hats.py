@@ -17,6 +17,7 @@ run.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from pathlib import Path
@@ -25,7 +26,7 @@ from ..errors import InputError
 from .catalog import SCHEMA_NAME, SCHEMA_VERSION
 from .tables import read_table_metadata
 
-__all__ = ["HATS_DIR", "hats_available", "write_hats"]
+__all__ = ["DENSE_ORDER", "HATS_DIR", "HIGHEST_ORDER", "PIXEL_THRESHOLD", "hats_available", "write_hats"]
 
 #: The HATS catalog's directory in a run's output directory.
 HATS_DIR = "catalog.hats"
@@ -35,6 +36,13 @@ CATALOG_NAME = "galsurvey"
 #: holds all its rows: ~0.9 GiB for 135,000 rows of the catalog, so 50,000 keep a worker near a third of
 #: that whatever the survey's size (hats-import's default, 1,000,000, would need ~7 GiB).
 PIXEL_THRESHOLD = 50_000
+#: The finest HEALPix order of the catalog's pixels (hats-import's ``highest_healpix_order``, at which it counts
+#: the rows of every input file): order 9 pixels are 47 arcmin², which hold :data:`PIXEL_THRESHOLD` rows only
+#: at more than ~1,060 objects per arcmin² (the Hubble Ultra Deep Field's detections: ~900). hats-import's
+#: default, 10, counts on 4 times as many pixels: the 16384² benchmark's catalog (22,927 rows, the same
+#: partitions) took 11.8 s on fresh workers at 10 against 7.0 s at 9 (docs/benchmarks.md). A catalog with a
+#: pixel of order 9 denser than the threshold is built again at :data:`DENSE_ORDER`.
+HIGHEST_ORDER, DENSE_ORDER = 9, 10
 
 
 def hats_available() -> bool:
@@ -47,7 +55,8 @@ def hats_available() -> bool:
 
 
 def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
-               pixel_threshold: int = PIXEL_THRESHOLD, progress: bool = False) -> Path:
+               pixel_threshold: int = PIXEL_THRESHOLD, orders: tuple[int, int] = (HIGHEST_ORDER, DENSE_ORDER),
+               progress: bool = False) -> Path:
     """Write ``outdir/catalog.hats/`` from the Parquet parts of the run in ``outdir``.
 
     The catalog is built under a hidden name and renamed into place; a previous one is replaced.
@@ -62,6 +71,9 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
         Worker processes of the local cluster when no ``client`` is given.
     pixel_threshold : int
         Most rows in one HEALPix pixel.
+    orders : (int, int)
+        The finest HEALPix order of the catalog's pixels, and the one it is built at instead where a pixel of the
+        first holds more than ``pixel_threshold`` rows.
     progress : bool
         Show hats-import's progress.
 
@@ -89,23 +101,30 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
     if meta.get("schema") != SCHEMA_NAME:
         raise InputError(f"{parts[0]} is not a galsurvey catalog part")
     build = outdir / ".hats-build"  # hats-import's output and scratch; the finished catalog is moved out
-    shutil.rmtree(build, ignore_errors=True)
-    args = ImportArguments(
-        output_path=build, output_artifact_name=CATALOG_NAME, input_file_list=[str(p) for p in parts],
-        file_reader="parquet", ra_column="ra", dec_column="dec", use_schema_file=str(parts[0]),
-        pixel_threshold=pixel_threshold, tmp_dir=build / "tmp", resume=False, progress_bar=progress,
-        simple_progress_bar=True, addl_hats_properties={
-            "obs_title": "galsurvey catalog", "galsurvey_version": str(meta.get("galsurvey_version")),
-            "galsurvey_schema": f"{SCHEMA_NAME} v{SCHEMA_VERSION}",
-            "galsurvey_model_sha256": str(meta.get("model_sha256", "")),
-        })
-    if client is None:
-        from ..cluster import connect
 
-        with connect(workers=workers, echo=lambda _: None) as own:
-            pipeline_with_client(args, own)
-    else:
-        pipeline_with_client(args, client)
+    def arguments(order: int) -> ImportArguments:
+        shutil.rmtree(build, ignore_errors=True)
+        return ImportArguments(
+            output_path=build, output_artifact_name=CATALOG_NAME, input_file_list=[str(p) for p in parts],
+            file_reader="parquet", ra_column="ra", dec_column="dec", use_schema_file=str(parts[0]),
+            pixel_threshold=pixel_threshold, highest_healpix_order=order, tmp_dir=build / "tmp", resume=False,
+            progress_bar=progress, simple_progress_bar=True, addl_hats_properties={
+                "obs_title": "galsurvey catalog", "galsurvey_version": str(meta.get("galsurvey_version")),
+                "galsurvey_schema": f"{SCHEMA_NAME} v{SCHEMA_VERSION}",
+                "galsurvey_model_sha256": str(meta.get("model_sha256", "")),
+            })
+
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            from ..cluster import connect
+
+            client = stack.enter_context(connect(workers=workers, echo=lambda _: None))
+        try:
+            pipeline_with_client(arguments(orders[0]), client)
+        except ValueError as error:  # hats-import's "single pixel row count N exceeds threshold T"
+            if "exceeds threshold" not in str(error):
+                raise
+            pipeline_with_client(arguments(orders[1]), client)
     final = outdir / HATS_DIR
     shutil.rmtree(final, ignore_errors=True)
     os.replace(build / CATALOG_NAME, final)

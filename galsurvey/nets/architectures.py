@@ -124,7 +124,9 @@ class ConditionedGalNet(nn.Module):
         for stage, film in zip(self.stages, self.films, strict=True):
             h = stage(h)
             gamma, beta = film(e).to(h.dtype).chunk(2, dim=1)
-            h = h * (1 + gamma[:, :, None, None]) + beta[:, :, None, None]
+            scale, shift = (1 + gamma)[:, :, None, None], beta[:, :, None, None]
+            # In place where no gradient is kept (prediction): the same numbers, two fewer feature maps.
+            h = h.mul_(scale).add_(shift) if not torch.is_grad_enabled() else h * scale + shift
         return self.head(torch.cat([h.flatten(1), e.to(h.dtype)], dim=1))
 
 

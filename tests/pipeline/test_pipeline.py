@@ -156,6 +156,43 @@ def test_hats_catalog_opens_in_lsdb_for_cone_searches_and_crossmatches(sky, sche
     assert len(expected) >= 20 and expected <= pairs
 
 
+def test_a_catalog_too_dense_for_its_finest_pixels_is_built_one_order_finer(scheduler_run, dask_cluster, tmp_path):
+    """Two parts moved into sibling HEALPix pixels of one order (one pixel of the order above), with a pixel threshold
+    that only the finer pixels meet: hats-import refuses the coarser order, and write_hats builds the catalog again
+    at the finer, every row in it. (Orders 5 and 6 rather than the default 9 and 10: hats-import takes a minute
+    to bin pixels kept at order 10.)"""
+    pytest.importorskip("hats_import")
+    import pyarrow as pa
+    from distributed import Client
+    from hats.pixel_math.healpix_shim import radec2pix
+
+    from galsurvey.io.hats import DENSE_ORDER, HIGHEST_ORDER, write_hats
+
+    assert DENSE_ORDER == HIGHEST_ORDER + 1
+    coarse, fine = 5, 6
+    parts = sorted((scheduler_run / "catalog.parquet").glob("part-*.parquet"))[:2]
+    first = pq.read_table(parts[0])
+    ra0, dec0 = float(np.median(first["ra"])), float(np.median(first["dec"]))
+    home = int(radec2pix(fine, np.array([ra0]), np.array([dec0]))[0])
+    ra, dec = (a.ravel() for a in np.meshgrid(ra0 + np.linspace(-2, 2, 41), dec0 + np.linspace(-2, 2, 41)))
+    pixels = radec2pix(fine, ra, dec)
+    sibling = np.flatnonzero((pixels != home) & (pixels >> 2 == home >> 2))[0]  # nested: the parent is pixel >> 2
+    (tmp_path / "catalog.parquet").mkdir()
+    rows = []
+    for part, position in zip(parts, ((ra0, dec0), (ra[sibling], dec[sibling])), strict=True):
+        table = pq.read_table(part)
+        for name, value in zip(("ra", "dec"), position, strict=True):
+            k = table.schema.get_field_index(name)
+            table = table.set_column(k, table.schema.field(k), pa.array(np.full(len(table), value)))
+        pq.write_table(table, tmp_path / "catalog.parquet" / part.name)
+        rows.append(len(table))
+    with Client(dask_cluster) as client:
+        hats = write_hats(tmp_path, client=client, pixel_threshold=max(rows), orders=(coarse, fine))
+    info = pd.read_csv(hats / "partition_info.csv")
+    assert list(info.Norder) == [fine] * 2 and sorted(info.Npix) == sorted({home, int(pixels[sibling])})
+    assert sum(pq.read_metadata(f).num_rows for f in (hats / "dataset").rglob("Npix=*.parquet")) == sum(rows)
+
+
 def test_cutouts_are_centred_and_readable_with_zarr(scheduler_run):
     catalog = pd.read_parquet(scheduler_run / "catalog.parquet")
     group = zarr.open_group(scheduler_run / "cutouts.zarr", mode="r")
