@@ -114,17 +114,21 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
                 "galsurvey_model_sha256": str(meta.get("model_sha256", "")),
             })
 
-    with contextlib.ExitStack() as stack:
-        if client is None:
-            from ..cluster import connect
+    try:
+        with contextlib.ExitStack() as stack:
+            if client is None:
+                from ..cluster import connect
 
-            client = stack.enter_context(connect(workers=workers, echo=lambda _: None))
-        try:
-            pipeline_with_client(arguments(orders[0]), client)
-        except ValueError as error:  # hats-import's "single pixel row count N exceeds threshold T"
-            if "exceeds threshold" not in str(error):
-                raise
-            pipeline_with_client(arguments(orders[1]), client)
+                client = stack.enter_context(connect(workers=workers, echo=lambda _: None))
+            try:
+                pipeline_with_client(arguments(orders[0]), client)
+            except ValueError as error:  # hats-import's "single pixel row count N exceeds threshold T"
+                if "exceeds threshold" not in str(error):
+                    raise
+                pipeline_with_client(arguments(orders[1]), client)
+    except BaseException:
+        shutil.rmtree(build, ignore_errors=True)  # no half-built catalog left behind
+        raise
     final = outdir / HATS_DIR
     shutil.rmtree(final, ignore_errors=True)
     os.replace(build / CATALOG_NAME, final)

@@ -191,6 +191,10 @@ def test_a_catalog_too_dense_for_its_finest_pixels_is_built_one_order_finer(sche
     info = pd.read_csv(hats / "partition_info.csv")
     assert list(info.Norder) == [fine] * 2 and sorted(info.Npix) == sorted({home, int(pixels[sibling])})
     assert sum(pq.read_metadata(f).num_rows for f in (hats / "dataset").rglob("Npix=*.parquet")) == sum(rows)
+    # Denser than the threshold at both orders: the error, no half-built catalog, the one built before kept.
+    with pytest.raises(ValueError, match="exceeds threshold"), Client(dask_cluster) as client:
+        write_hats(tmp_path, client=client, pixel_threshold=1, orders=(coarse, fine))
+    assert not (tmp_path / ".hats-build").exists() and (hats / "partition_info.csv").exists()
 
 
 def test_cutouts_are_centred_and_readable_with_zarr(scheduler_run):
