@@ -17,7 +17,6 @@ run.
 
 from __future__ import annotations
 
-import contextlib
 import os
 import shutil
 from pathlib import Path
@@ -102,9 +101,9 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
         raise InputError(f"{parts[0]} is not a galsurvey catalog part")
     build = outdir / ".hats-build"  # hats-import's output and scratch; the finished catalog is moved out
 
-    def arguments(order: int) -> ImportArguments:
+    def import_at(order: int, client) -> None:
         shutil.rmtree(build, ignore_errors=True)
-        return ImportArguments(
+        pipeline_with_client(ImportArguments(
             output_path=build, output_artifact_name=CATALOG_NAME, input_file_list=[str(p) for p in parts],
             file_reader="parquet", ra_column="ra", dec_column="dec", use_schema_file=str(parts[0]),
             pixel_threshold=pixel_threshold, highest_healpix_order=order, tmp_dir=build / "tmp", resume=False,
@@ -112,20 +111,24 @@ def write_hats(outdir: str | os.PathLike, *, client=None, workers: int = 1,
                 "obs_title": "galsurvey catalog", "galsurvey_version": str(meta.get("galsurvey_version")),
                 "galsurvey_schema": f"{SCHEMA_NAME} v{SCHEMA_VERSION}",
                 "galsurvey_model_sha256": str(meta.get("model_sha256", "")),
-            })
+            }), client)
+
+    def build_on(client) -> None:
+        try:
+            import_at(orders[0], client)
+        except ValueError as error:  # hats-import's "single pixel row count N exceeds threshold T"
+            if "exceeds threshold" not in str(error):
+                raise
+            import_at(orders[1], client)
 
     try:
-        with contextlib.ExitStack() as stack:
-            if client is None:
-                from ..cluster import connect
+        if client is None:
+            from ..cluster import connect
 
-                client = stack.enter_context(connect(workers=workers, echo=lambda _: None))
-            try:
-                pipeline_with_client(arguments(orders[0]), client)
-            except ValueError as error:  # hats-import's "single pixel row count N exceeds threshold T"
-                if "exceeds threshold" not in str(error):
-                    raise
-                pipeline_with_client(arguments(orders[1]), client)
+            with connect(workers=workers, echo=lambda _: None) as own:
+                build_on(own)
+        else:
+            build_on(client)
     except BaseException:
         shutil.rmtree(build, ignore_errors=True)  # no half-built catalog left behind
         raise
