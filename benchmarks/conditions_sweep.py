@@ -131,7 +131,7 @@ def measure(data: Path, label: str, model_dir: str | None, bd_model_dir: str | N
         subprocess.run(cmd, check=True)
 
 
-def _stats(data: pd.DataFrame, specs, names=None, method: str = "cnn") -> dict:
+def parameter_stats(data: pd.DataFrame, specs, names=None, method: str = "cnn") -> dict:
     """Per evaluated parameter, overall (18-23 mag) and per 1-mag bin: bias, σ68, outliers, coverage, of the
     ``method`` columns (``cnn`` or ``ref``)."""
     out = {}
@@ -200,20 +200,20 @@ def report(data: Path, labels: list[str], out: Path) -> None:
                 continue
             pred = pd.read_parquet(path)
             truth = pd.read_parquet(data / name / "truth.parquet")
-            merged = pred.merge(truth, on="stamp_index")
+            merged = pred.merge(truth, on="stamp_index", suffixes=("", "_truth"))
             entry = {"noise_factor": f, "psf_fwhm_arcsec": fwhm, "moffat_beta": beta, "n": int(len(merged))}
             if method == "ref" and "ref_bd_mag" not in merged:  # measured before the bulge + disk refinement
                 if kind != "bulge-disk":
                     single = merged[merged["model"] == "sersic"] if kind == "cutouts" else merged
-                    entry["sersic"] = _stats(single, SERSIC_EVALUATED, method="ref")
+                    entry["sersic"] = parameter_stats(single, SERSIC_EVALUATED, method="ref")
             elif kind == "sersic":
-                entry["sersic"] = _stats(merged, SERSIC_EVALUATED, method=method)
+                entry["sersic"] = parameter_stats(merged, SERSIC_EVALUATED, method=method)
             elif kind == "bulge-disk":
-                entry["bulge_disk"] = _stats(merged, BULGE_DISK_EVALUATED, _BD_NAMES, method=method)
+                entry["bulge_disk"] = parameter_stats(merged, BULGE_DISK_EVALUATED, _BD_NAMES, method=method)
             else:
-                entry["sersic"] = _stats(merged[merged.model == "sersic"], SERSIC_EVALUATED, method=method)
-                entry["bulge_disk"] = _stats(merged[merged.model == "bulge-disk"], BULGE_DISK_EVALUATED,
-                                             _BD_NAMES, method=method)
+                entry["sersic"] = parameter_stats(merged[merged.model == "sersic"], SERSIC_EVALUATED, method=method)
+                entry["bulge_disk"] = parameter_stats(merged[merged.model == "bulge-disk"], BULGE_DISK_EVALUATED,
+                                                      _BD_NAMES, method=method)
                 if method == "cnn" or "ref_class" in merged:
                     entry["classes"] = _confusion(merged, "class" if method == "cnn" else "ref_class")
             result[label][name] = entry

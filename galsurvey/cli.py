@@ -41,8 +41,8 @@ _OVERWRITE = click.option("--overwrite", is_flag=True,
                           help="Replace existing outputs (once the new ones are complete).")
 _QUIET = click.option("--quiet", is_flag=True, help="No progress (bar on a terminal, lines in a log).")
 _MODEL = click.option("--model", "model_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-                      help="Model directory or shipped model name: 'survey' (the one-pass model trained across "
-                           "depths and PSFs), a single-Sérsic model (default: the shipped 'sersic').")
+                      help="Model directory or shipped model name (default: 'survey', the one-pass model "
+                           "trained across depths and PSFs; 'sersic': the two-model set of CANDELS-Wide only).")
 _BD_MODEL = click.option("--bd-model", "bd_model_dir", type=click.Path(file_okay=False, path_type=Path),
                          default=None, help="With a single-Sérsic --model: the bulge + disk model with the class head.")
 _FORCE_DOMAIN = click.option("--force-domain", is_flag=True,
@@ -229,6 +229,12 @@ def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, refi
     if result.fit_seconds is not None:
         line += f", classical fit {result.fit_seconds:.1f} s ({result.fit_seconds / result.cnn_seconds:.0f}x slower)"
     click.echo(line)
+    for judged in result.disagreement.values():
+        if judged["flagged"]:
+            click.echo(f"warning: the refined fits lie beyond 3σ of the CNN's answer for {judged['fraction']:.0%} of "
+                       f"the {judged['galaxies']} refined galaxies (under 7% where the CNN knows the PSF): the PSF is "
+                       f"unlike those the CNN was trained on, its stamps are flagged (cnn_flags 8); use the ref_* "
+                       f"columns, or train models for these data (galsurvey train)", err=True)
 
 
 @cli.command("evaluate")

@@ -8,14 +8,16 @@ renders each stamp's single-Sérsic answer with the PSF for the model-consistenc
 :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk`: the ``ref_*`` columns), and sets
 ``cnn_flags``; stars and empty stamps get no galaxy parameters, and
 stamps whose noise or PSF lie outside the models' training domain
-(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``.
+(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``, and so, where refined, are
+all stamps of a PSF whose galaxies' refined fits disagree with the CNN too often
+(:func:`~galsurvey.nets.domain.disagreement`).
 The columns are those of :func:`~galsurvey.io.catalog.measure_schema`.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -24,6 +26,7 @@ from .conventions import CLASSES, SERSIC_PARAMETERS, mag_to_flux
 from .io.catalog import BULGE_DISK_COLUMNS, NO_GALAXY, REFINE_COLUMNS, CnnFlag, measure_schema
 from .io.stamp_inputs import StampInput
 from .moments import weighted_centroids
+from .nets.domain import DISAGREEMENT_LIMIT, DISAGREEMENT_MIN_GALAXIES, disagreement
 from .nets.predict import Conditions
 from .nets.render import chi2nu, render_sersic
 from .refine import RefineSettings, delta_bic, refine_bulge_disk, refine_sersic, refined_class
@@ -45,11 +48,16 @@ class Inference:
         Wall time of the inference and the consistency check, s (the refinement not included).
     refine_seconds : float
         Wall time of the refinement, s (0 without).
+    disagreement : dict
+        Per PSF (its index; 0 for a single PSF) that was judged: ``galaxies`` (refined ones), ``fraction`` (of
+        them disagreeing with the CNN) and ``flagged`` (above ``DISAGREEMENT_LIMIT``: its stamps flagged
+        ``CnnFlag.DOMAIN``). Empty without refinement.
     """
 
     columns: dict
     seconds: float
     refine_seconds: float = 0.0
+    disagreement: dict = field(default_factory=dict)
 
 
 def _predict_and_check(models, images, stamps: StampInput, conditions, rows: slice, masks) -> dict:
@@ -222,5 +230,27 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
                                            if c.name in ("cnn_flags", "ref_iterations", "ref_bd_iterations")
                                            else float)
                           for c in measure_schema(baseline=False, refine=refine is not None)
-                          if c.name != "stamp_index"}, seconds)
-    return Inference({k: np.concatenate(v) for k, v in columns.items()}, seconds, refine_seconds)
+                          if c.name not in ("stamp_index", "background_rms")}, seconds)
+    columns = {k: np.concatenate(v) for k, v in columns.items()}
+    judged = _flag_disagreement(columns, stamps.psf_index) if refine is not None else {}
+    return Inference(columns, seconds, refine_seconds, judged)
+
+
+def _flag_disagreement(columns: dict, psf_index) -> dict:
+    """Flag ``CnnFlag.DOMAIN`` on every non-empty stamp of each PSF whose refined galaxies disagree with the CNN
+    more often than ``DISAGREEMENT_LIMIT`` (judged with at least ``DISAGREEMENT_MIN_GALAXIES`` of them); returns
+    :attr:`Inference.disagreement`."""
+    beyond = disagreement(columns)
+    groups = np.zeros(len(beyond), np.int64) if psf_index is None else np.asarray(psf_index, np.int64)
+    flags = columns["cnn_flags"]
+    judged = {}
+    for group in np.unique(groups):
+        rows = groups == group
+        refined = beyond[rows][np.isfinite(beyond[rows])]
+        if len(refined) < DISAGREEMENT_MIN_GALAXIES:
+            continue
+        fraction = float(refined.mean())
+        judged[int(group)] = {"galaxies": len(refined), "fraction": fraction, "flagged": fraction > DISAGREEMENT_LIMIT}
+        if fraction > DISAGREEMENT_LIMIT:
+            flags[rows & ((flags & CnnFlag.EMPTY) == 0)] |= CnnFlag.DOMAIN
+    return judged

@@ -15,7 +15,7 @@ the Parquet field metadata; timings and provenance in the file metadata.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,9 @@ class MeasureResult:
     cnn_seconds: float
     fit_seconds: float | None
     refine_seconds: float | None = None
+    disagreement: dict = field(default_factory=dict)
+    """:attr:`Inference.disagreement <galsurvey.infer.Inference.disagreement>`: per PSF judged, how often the
+    refined fits disagreed with the CNN and whether its stamps were flagged for it."""
 
 
 def fit_rows(stamps: StampInput, rows, images, *, model: str, starts=None, masks=None, workers: int | None = None,
@@ -175,6 +178,7 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
     columns, cnn_seconds = inference.columns, inference.seconds
     n = stamps.images.shape[0]
     columns["stamp_index"] = np.arange(n)
+    columns["background_rms"] = np.asarray(stamps.background_rms, dtype=np.float64)
     fit_seconds = None
     if baseline:
         # Stars (by the CNN's class) and empty stamps are kept out of the galaxy fits.
@@ -197,6 +201,8 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
             "fit_seconds_per_stamp": None if fit_seconds is None else fit_seconds / max(len(rows), 1),
             "fit_init": fit_init if baseline else None, "fit_time_limit_s": fit_time_limit_s if baseline else None,
             "workers": local_workers(workers), "training_domain": models.domain.to_dict(),
-            "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point}
+            "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point,
+            "cnn_ref_disagreement": {str(k): v for k, v in inference.disagreement.items()}}
     write_table(columns, tmp, schema=measure_schema(baseline, refine=refine is not None), metadata=meta)
-    return MeasureResult(out_path, n, cnn_seconds, fit_seconds, inference.refine_seconds if refine else None)
+    return MeasureResult(out_path, n, cnn_seconds, fit_seconds, inference.refine_seconds if refine else None,
+                         inference.disagreement)

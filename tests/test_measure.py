@@ -11,6 +11,7 @@ from galsurvey.evaluate import evaluate
 from galsurvey.io.tables import read_table_metadata
 from galsurvey.measure import measure
 from galsurvey.nets.predict import ModelSet
+from galsurvey.sim.noise import background_rms
 from galsurvey.sim.stamps import render_stamp, simulate_stamps
 
 from helpers import BRIGHT
@@ -31,6 +32,8 @@ def test_measure_store_with_baseline_and_evaluate(measured, mixed_stores, tmp_pa
     assert units["cnn_re"] == "arcsec" and units["fit_pa"] == "deg" and units["fit_time_s"] == "s"
     df = table.to_pandas()
     assert list(df.stamp_index) == list(range(3))
+    truth = pd.read_parquet(mixed_stores / "sersic_val" / "truth.parquet")
+    assert np.allclose(df.background_rms, truth.background_rms[:3])  # the noise the CNN was told: the store's
     assert set(df.fit_status) <= {"converged", "hit_bound", "failed"}
     assert np.all(np.isfinite(df.cnn_chi2nu)) and (df.cnn_flags == 0).all()
     meta = read_table_metadata(out)
@@ -54,6 +57,8 @@ def test_measure_fits_inputs_and_nan_flags(config, tmp_path):
     assert list(df.cnn_flags) == [0, 1, 3]
     assert np.isfinite(df.cnn_mag[1]) and np.isnan(df.cnn_mag[2])
     assert df.cnn_mag[1] == pytest.approx(df.cnn_mag[0], abs=0.05)
+    wide_rms = background_rms(config.noise, config.instrument)  # no noise map: estimated from the stamp itself
+    assert df.background_rms[0] == pytest.approx(wide_rms, rel=0.15) == df.background_rms[1]
     single = tmp_path / "one.fits"
     fits.PrimaryHDU(image, header=header).writeto(single)
     measure(single, tmp_path / "one.parquet", progress=False)

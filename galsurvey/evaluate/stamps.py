@@ -77,7 +77,7 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True, model: 
                          f"sersic or bulge-disk stamp set")
     if pred.stamp_index.duplicated().any() or truth.stamp_index.duplicated().any():
         raise InputError("stamp_index repeats in a table; give one row per stamp")
-    data = pred.merge(truth, on="stamp_index", how="inner")
+    data = pred.merge(truth, on="stamp_index", how="inner", suffixes=("", "_truth"))
     if len(data) != len(pred):
         raise InputError(f"{len(pred) - len(data)} rows of {pred_path} have no truth in {truth_path}")
     meta = read_table_metadata(pred_path)

@@ -26,6 +26,7 @@ import numpy as np
 import yaml
 
 from ..conventions import CLASSES, SERSIC_PARAMETERS
+from ..nets.domain import DISAGREEMENT_LIMIT
 from .tables import Column, write_table
 
 __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_DISK", "ID_SHIFT", "NO_GALAXY",
@@ -75,7 +76,9 @@ CNN_FLAGS = {
     CnnFlag.EMPTY: "stamp has no finite pixel: no CNN parameters",
     CnnFlag.STAR: "classified as a star (class = star): no galaxy parameters, no classical fit",
     CnnFlag.DOMAIN: "the stamp's noise or PSF lies outside the conditions the models were trained on (the model "
-                    "card's domain): the CNN's numbers and errors are extrapolations",
+                    f"card's domain), or the refined fits under its PSF disagree with the CNN on over "
+                    f"{DISAGREEMENT_LIMIT:.0%} of the galaxies (a PSF shape the CNN does not know): the CNN's numbers "
+                    f"and errors are extrapolations",
 }
 #: ``cnn_flags`` bits of the stamps that get no galaxy parameters and no classical fit.
 NO_GALAXY = CnnFlag.EMPTY | CnnFlag.STAR
@@ -93,8 +96,9 @@ CATALOG_FLAGS = {
                        f"CNN was trained on (its parameters are extrapolations)",
     CatalogFlag.TIMEOUT: "a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)",
     CatalogFlag.STAR: "classified as a star (class = star): no galaxy parameters, not fitted",
-    CatalogFlag.DOMAIN: "the cutout's noise or the PSF lies outside the conditions the models were trained on "
-                        "(cnn_flags 8): the CNN's numbers and errors are extrapolations",
+    CatalogFlag.DOMAIN: "the cutout's noise or the PSF lies outside the conditions the models were trained on, "
+                        "or the CNN does not know the PSF's shape (cnn_flags 8): the CNN's numbers and errors are "
+                        "extrapolations",
 }
 
 
@@ -283,7 +287,10 @@ def measure_schema(baseline: bool, refine: bool = False) -> list[Column]:
         Include the refined fit's ``ref_*`` columns.
     """
     flags = "; ".join(f"{bit} = {text}" for bit, text in CNN_FLAGS.items())
-    cols = [Column("stamp_index", "", "index of the stamp in the input"), *_method_columns("cnn", "CNN"),
+    cols = [Column("stamp_index", "", "index of the stamp in the input"),
+            Column("background_rms", "electron/s", "background rms per pixel the CNN was told: given, the store's or "
+                   "noise map's, or estimated from the stamp's source-free pixels", "float64"),
+            *_method_columns("cnn", "CNN"),
             *_bulge_disk_columns("cnn", "bulge + disk CNN"),
             Column("class", "", "CNN classification: star, sersic (one component) or bulge_disk; says which "
                    "model's columns to trust"),
@@ -312,10 +319,14 @@ _FIT_TYPES = {"fit_status": "string", "fit_bd_status": "string", "fit_class": "s
               "ref_bd_status": "string", "ref_bd_iterations": "int32", "ref_class": "string"}
 
 
+#: Columns of a measure table that a catalog has otherwise (``background_rms``: the cutout's, measured) or not.
+_MEASURE_ONLY = ("stamp_index", "background_rms")
+
+
 def catalog_schema() -> list[Column]:
     """Every column of the catalog, in order, with type, unit and description."""
     measured = [c.with_dtype(_FIT_TYPES.get(c.name, "float64")) for c in measure_schema(baseline=True, refine=True)
-                if c.name != "stamp_index"]
+                if c.name not in _MEASURE_ONLY]
     for c in measured:
         if c.name.startswith(("fit_", "ref_")):
             c.description += " (null where not fitted)"

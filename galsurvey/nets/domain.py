@@ -7,6 +7,14 @@ records its :class:`TrainingDomain`; :func:`galsurvey.infer.infer` flags every s
 it (``cnn_flags`` bit :attr:`~galsurvey.io.catalog.CnnFlag.DOMAIN`), and an input wholly
 outside it (:meth:`TrainingDomain.refusal`) is refused unless the user forces it.
 
+The card's ranges say nothing of the PSF's shape: a PSF of a trained FWHM but unlike every trained
+profile (an Airy core, a broad halo) passes them, and the CNN's Sérsic indices are then biased by +17%
+to +32%, ±1σ holding 11-36% of their truths (docs/results.md, "On stamps galsurvey did not make").
+The refined fits, which use the PSF image itself, are right there, so where they ran they are the check:
+a PSF (one, or each field's) whose refined galaxies lie beyond :data:`DISAGREEMENT_SIGMA` of the CNN's
+answer for more than :data:`DISAGREEMENT_LIMIT` of them (:func:`disagreement`) is outside what the CNN
+knows, and :func:`galsurvey.infer.infer` flags all its stamps ``CnnFlag.DOMAIN`` too.
+
 A card written by ``galsurvey train`` holds the domain of its training set (``domain``).
 Cards made before that hold the single noise level and PSF they were trained on; their
 domain is that condition within the tolerances below, with the PSF's FWHM measured by
@@ -24,8 +32,8 @@ import numpy as np
 from ..errors import InputError
 from ..psf_image import psf_fwhm_arcsec
 
-__all__ = ["NOISE_TOLERANCE", "PSF_TOLERANCE", "REFUSE_NOISE_FACTOR", "REFUSE_PSF_FACTOR", "TrainingDomain",
-           "write_card_domain"]
+__all__ = ["DISAGREEMENT_LIMIT", "DISAGREEMENT_MIN_GALAXIES", "DISAGREEMENT_SIGMA", "NOISE_TOLERANCE", "PSF_TOLERANCE",
+           "REFUSE_NOISE_FACTOR", "REFUSE_PSF_FACTOR", "TrainingDomain", "disagreement", "write_card_domain"]
 
 #: A model trained at one noise level is trusted within this relative distance of it.
 NOISE_TOLERANCE = 0.10
@@ -35,6 +43,17 @@ PSF_TOLERANCE = 0.02
 REFUSE_PSF_FACTOR = 2.0
 #: An input whose typical noise is this many times above (or below) the trained range is refused.
 REFUSE_NOISE_FACTOR = 3.0
+#: A galaxy's refined fit disagrees with the CNN where it lies beyond this many of the CNN's errors in any of
+#: mag, re, n and q.
+DISAGREEMENT_SIGMA = 3.0
+#: A PSF whose refined galaxies disagree with the CNN more often than this is outside what the CNN knows. Inside
+#: the domain 0.1% of them disagree on galsurvey's own CANDELS-Wide stamps, 0.9% on the pipeline's cutouts of the
+#: 16384² benchmark mosaic and 2.4-6.6% on stamps of a Moffat PSF made by other code; with an Airy or a core +
+#: halo PSF of trained FWHMs, 39-79%
+#: (docs/results.md, "On stamps galsurvey did not make").
+DISAGREEMENT_LIMIT = 0.2
+#: Fewer refined galaxies than this under one PSF are not judged.
+DISAGREEMENT_MIN_GALAXIES = 30
 
 
 @dataclass(frozen=True)
@@ -158,6 +177,29 @@ class TrainingDomain:
             return (f"the stamps' median background rms is {median:.4g} e-/s per pixel but the models were trained "
                     f"for {r_lo:.4g}–{r_hi:.4g}")
         return None
+
+
+def disagreement(columns: dict) -> np.ndarray:
+    """Where each galaxy's refined fit disagrees with the CNN.
+
+    Parameters
+    ----------
+    columns : dict of (N,) arrays
+        ``cnn_<p>``, ``cnn_<p>_err``, ``ref_<p>`` for p in mag, re, n, q, and ``ref_status``
+        (:func:`galsurvey.infer.infer`'s columns).
+
+    Returns
+    -------
+    (N,) float array
+        1 where a converged refined fit lies beyond :data:`DISAGREEMENT_SIGMA` times the CNN's error from the
+        CNN's answer in any of the four, 0 where it lies within in all, NaN where no refined fit converged.
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        pulls = np.stack([np.abs(np.asarray(columns[f"ref_{p}"], float) - np.asarray(columns[f"cnn_{p}"], float))
+                          / np.asarray(columns[f"cnn_{p}_err"], float) for p in ("mag", "re", "n", "q")])
+        beyond = (pulls > DISAGREEMENT_SIGMA).any(axis=0).astype(float)
+    converged = (np.asarray(columns["ref_status"], object) == "converged") & np.isfinite(pulls).all(axis=0)
+    return np.where(converged, beyond, np.nan)
 
 
 def write_card_domain(model_dir) -> dict:

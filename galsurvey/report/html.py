@@ -13,6 +13,7 @@ import html
 import json
 from pathlib import Path
 
+from ..io.catalog import CatalogFlag
 from .figures import figure_baseline, figure_distributions, figure_gallery, figure_overview
 
 __all__ = ["write_report"]
@@ -53,11 +54,14 @@ def write_report(outdir) -> Path:
     seconds = [e["seconds"] for e in manifest["completed"].values()]
     stage_totals = {s: sum(d[s] for d in seconds) for s in (seconds[0] if seconds else {})}
     m = run["input"]["mosaic"]
+    outside = int(((cat["flags"] & int(CatalogFlag.DOMAIN)) != 0).sum())
     rows = [("mosaic", f"{m['path']} (HDU {m['hdu']}, {m['nx']} x {m['ny']} px)"),
             ("objects", f"{len(cat)}"),
             ("classes", ", ".join(f"{k} {v}" for k, v in cat["class"].value_counts().items())),
             ("classes after the refined fits' choice (ref_class)",
              ", ".join(f"{k} {v}" for k, v in cat["ref_class"].value_counts().items()) or "not refined"),
+            ("outside the CNN's training domain (flags 512: the noise, the PSF's FWHM, or a PSF shape the refined "
+             "fits disagree with)", f"{outside} ({outside / max(len(cat), 1):.1%})"),
             ("fitted (classical baseline)", f"{int(cat.fit_status.notna().sum())}"),
             ("tiles", f"{manifest['n_tiles']}"), ("model", f"{run['model']} (sha256 {run['model_sha256'][:12]}…)"),
             ("bulge + disk model", f"{run['bd_model']} (sha256 {run['bd_model_sha256'][:12]}…)"),

@@ -13,9 +13,10 @@ from astropy.io import fits
 from galsurvey.config import Instrument, NoiseModel, PipelineConfig
 from galsurvey.errors import InputError
 from galsurvey.io.catalog import CnnFlag
+from galsurvey.io.tables import read_table_metadata
 from galsurvey.measure import measure
 from galsurvey.nets.cards import ModelCards, task_name
-from galsurvey.nets.domain import TrainingDomain
+from galsurvey.nets.domain import DISAGREEMENT_LIMIT, DISAGREEMENT_MIN_GALAXIES, TrainingDomain
 from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.psf_image import psf_fwhm_arcsec
 from galsurvey.sim.noise import noise_field
@@ -126,6 +127,23 @@ def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
     assert (forced.cnn_flags & int(CnnFlag.DOMAIN) != 0).all() and forced.cnn_mag.notna().all()
     measure(path, tmp_path / "own.parquet", progress=False)  # the instrument's own PSF: inside
     assert (pq.read_table(tmp_path / "own.parquet").to_pandas().cnn_flags == 0).all()
+
+
+@pytest.mark.parametrize("psf_shape, flagged", [("the instrument's", False), ("core + halo", True)])
+def test_a_psf_shape_the_cnn_does_not_know_is_flagged_where_the_refined_fits_disagree(psf_shape, flagged, tmp_path):
+    config = PipelineConfig()
+    if psf_shape == "core + halo":  # a trained FWHM (0.22″), but a quarter of the light in a halo of 0.5″
+        path = tmp_path / "halo.fits"
+        fits.PrimaryHDU(0.75 * _gaussian_psf(0.21) + 0.25 * _gaussian_psf(0.5)).writeto(path)
+        config = PipelineConfig(instrument=Instrument(psf_file=str(path)))
+    simulate_stamps(tmp_path / "set", 48, seed=5, config=config, workers=2, progress=False)
+    result = measure(tmp_path / "set", tmp_path / "set.parquet", progress=False)
+    judged = result.disagreement[0]  # the store's one PSF
+    assert judged["galaxies"] >= DISAGREEMENT_MIN_GALAXIES and judged["flagged"] == flagged
+    assert (judged["fraction"] > DISAGREEMENT_LIMIT) == flagged and read_table_metadata(tmp_path / "set.parquet")[
+        "cnn_ref_disagreement"]["0"] == judged
+    flags = pq.read_table(tmp_path / "set.parquet").to_pandas().cnn_flags
+    assert (((flags & int(CnnFlag.DOMAIN)) != 0) == flagged).all()
 
 
 def test_a_card_without_a_domain_gets_its_training_condition_or_a_refusal():

@@ -227,6 +227,9 @@ def test_same_input_same_catalog_on_a_local_cluster(scheduler_run, local_run):
     out, _ = local_run
     _assert_same_catalog(scheduler_run, out)
     assert (out / "report.html").exists() and (out / "report" / "detections.png").exists()
+    outside = int(((pd.read_parquet(out / "catalog.parquet")["flags"] & int(CatalogFlag.DOMAIN)) != 0).sum())
+    text = (out / "report.html").read_text()
+    assert "outside the CNN&#x27;s training domain" in text and f"<td>{outside} (" in text
 
 
 def test_the_baseline_fits_the_galaxies_and_not_the_stars(tmp_path):
