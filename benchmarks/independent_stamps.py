@@ -89,10 +89,11 @@ def _bin(fine: np.ndarray) -> np.ndarray:
 
 # --- galaxies --------------------------------------------------------------------------------------------
 
-def sersic_fine(flux: float, re_px: float, n: float, q: float, theta: float, x0: float, y0: float) -> np.ndarray:
-    """A Sérsic profile of total (untruncated) ``flux`` on the fine grid of the stamp and its margin: each
-    sub-pixel holds its flux. ``re_px`` semi-major, ``theta`` radians counter-clockwise from +x, ``(x0, y0)``
-    0-based pixels of the stamp, within half a pixel of its centre.
+def sersic_fine(flux: float, re_px: float, n: float, q: float, theta: float, x0: float, y0: float,
+                width: int) -> np.ndarray:
+    """A Sérsic profile of total (untruncated) ``flux`` on the fine grid of a ``width`` x ``width``-pixel square:
+    each sub-pixel holds its flux. ``re_px`` semi-major, ``theta`` radians counter-clockwise from +x,
+    ``(x0, y0)`` 0-based pixels of the square, within half a pixel of its centre pixel ``width // 2``.
 
     A sub-pixel's flux is its surface brightness at its centre times its area, over the central 3 x 3 pixels
     the sum of CORE_OVER² such points per pixel; within the elliptical radius ``CUSP_PX`` of the centre, where
@@ -110,47 +111,68 @@ def sersic_fine(flux: float, re_px: float, n: float, q: float, theta: float, x0:
         v = (y - y0) * np.cos(theta) - (x - x0) * np.sin(theta)
         return np.where(np.hypot(u, v / q) < CUSP_PX, 0.0, profile(x, y))
 
-    width = (SIZE + 2 * MARGIN) * OVER
-    c = (np.arange(width) + 0.5) / OVER - 0.5 - MARGIN  # sub-pixel centres, stamp pixels
+    c = (np.arange(width * OVER) + 0.5) / OVER - 0.5  # sub-pixel centres, pixels
     img = profile(*np.meshgrid(c, c)) / OVER**2
-    sub = CORE_OVER // OVER
-    lo = (MARGIN + CENTRE - 1) * OVER
-    f = (np.arange(3 * CORE_OVER) + 0.5) / CORE_OVER - 0.5 + CENTRE - 1
+    sub, centre = CORE_OVER // OVER, width // 2
+    lo = (centre - 1) * OVER
+    f = (np.arange(3 * CORE_OVER) + 0.5) / CORE_OVER - 0.5 + centre - 1
     core = sampled(*np.meshgrid(f, f)) / CORE_OVER**2
     img[lo:lo + 3 * OVER, lo:lo + 3 * OVER] = core.reshape(3 * OVER, sub, 3 * OVER, sub).sum(axis=(1, 3))
     cusp = flux * gammainc(2 * n, b * (CUSP_PX / re_px) ** (1 / n))
-    fx, fy = (x0 + MARGIN + 0.5) * OVER - 0.5, (y0 + MARGIN + 0.5) * OVER - 0.5  # fine-grid index of the centre
+    fx, fy = (x0 + 0.5) * OVER - 0.5, (y0 + 0.5) * OVER - 0.5  # fine-grid index of the centre
     ix, iy = int(np.floor(fx)), int(np.floor(fy))
     wx, wy = fx - ix, fy - iy
     img[iy:iy + 2, ix:ix + 2] += cusp * np.outer([1 - wy, wy], [1 - wx, wx])
     return img
 
 
+class _Blur:
+    """Convolution with one fine-grid PSF, its transform kept per grid size."""
+
+    def __init__(self, psf_kind: str):
+        self.psf = psf_fine(psf_kind)
+        self._transforms = {}
+
+    def pixels(self, fine: np.ndarray) -> np.ndarray:
+        """The fine image convolved with the PSF and summed into pixels."""
+        from scipy import fft
+
+        width, k = fine.shape[0], self.psf.shape[0]
+        if width not in self._transforms:
+            shape = (fft.next_fast_len(width + k - 1),) * 2
+            self._transforms[width] = shape, fft.rfft2(self.psf, shape)
+        shape, psf_ft = self._transforms[width]
+        crop = slice(k // 2, k // 2 + width)  # the "same" part of the full convolution
+        return _bin(fft.irfft2(fft.rfft2(fine, shape) * psf_ft, shape)[crop, crop])
+
+
+def galaxy_model(row: dict, blur: _Blur, width: int, x0: float, y0: float) -> np.ndarray:
+    """The PSF-convolved galaxy of a truth row on a ``width``-pixel square, centred at ``(x0, y0)`` of it."""
+    fine = sersic_fine(row["flux"], row["re"] / PIXEL_SCALE, row["n"], row["q"], np.deg2rad(row["pa"] + 90.0),
+                       x0, y0, width)
+    return blur.pixels(fine)
+
+
+def correlated_noise(shape: tuple[int, int], rms: float, rng: np.random.Generator) -> np.ndarray:
+    """White noise smoothed by [1/4, 1/2, 1/4] along each axis, scaled to ``rms`` per pixel."""
+    kernel = np.array([0.25, 0.5, 0.25])
+    white = rng.normal(size=(shape[0] + 2, shape[1] + 2))
+    smooth = kernel[0] * white[:-2] + kernel[1] * white[1:-1] + kernel[2] * white[2:]
+    smooth = kernel[0] * smooth[:, :-2] + kernel[1] * smooth[:, 1:-1] + kernel[2] * smooth[:, 2:]
+    return rms * smooth / np.sqrt(np.sum(np.outer(kernel, kernel) ** 2))
+
+
 def _render_chunk(args) -> np.ndarray:
     """The noisy stamps of one chunk of a set's truth rows."""
-    from scipy import fft
-
     rows, psf_kind, noise_factor, seed = args
     rng = np.random.default_rng(seed)
-    fine_psf = psf_fine(psf_kind)
-    width, k = (SIZE + 2 * MARGIN) * OVER, fine_psf.shape[0]
-    shape = (fft.next_fast_len(width + k - 1),) * 2
-    psf_ft = fft.rfft2(fine_psf, shape)
-    crop = slice(k // 2, k // 2 + width)  # the "same" part of the full convolution
-    rms = noise_factor * WIDE_RMS
-    kernel = np.array([0.25, 0.5, 0.25])
-    norm = np.sqrt(np.sum(np.outer(kernel, kernel) ** 2))  # the smoothed white noise's rms per unit
+    blur = _Blur(psf_kind)
     stamps = np.empty((len(rows), SIZE, SIZE), np.float32)
+    inner = slice(MARGIN, MARGIN + SIZE)
     for i, row in enumerate(rows):
-        fine = sersic_fine(row["flux"], row["re"] / PIXEL_SCALE, row["n"], row["q"], np.deg2rad(row["pa"] + 90.0),
-                           row["x"], row["y"])
-        blurred = fft.irfft2(fft.rfft2(fine, shape) * psf_ft, shape)[crop, crop]
-        model = _bin(blurred)[MARGIN:MARGIN + SIZE, MARGIN:MARGIN + SIZE]
-        white = rng.normal(size=(SIZE + 2, SIZE + 2))
-        smooth = kernel[0] * white[:-2] + kernel[1] * white[1:-1] + kernel[2] * white[2:]
-        smooth = kernel[0] * smooth[:, :-2] + kernel[1] * smooth[:, 1:-1] + kernel[2] * smooth[:, 2:]
-        poisson = rng.normal(size=model.shape) * np.sqrt(np.clip(model, 0, None) / EXPTIME)
-        stamps[i] = model + rms * smooth / norm + poisson
+        model = galaxy_model(row, blur, SIZE + 2 * MARGIN, row["x"] + MARGIN, row["y"] + MARGIN)[inner, inner]
+        background = correlated_noise(model.shape, noise_factor * WIDE_RMS, rng)
+        stamps[i] = model + background + rng.normal(size=model.shape) * np.sqrt(np.clip(model, 0, None) / EXPTIME)
     return stamps
 
 
@@ -196,8 +218,9 @@ def flux_check(re_arcsec: float, n: float, radius_px: float = 60.0) -> float:
     """The fine grid's flux within ``radius_px`` of a round galaxy's centre over the analytic flux there."""
     from scipy.special import gammainc, gammaincinv
 
-    fine = sersic_fine(1.0, re_arcsec / PIXEL_SCALE, n, 1.0, 0.0, CENTRE, CENTRE)
-    c = (np.arange(fine.shape[0]) + 0.5) / OVER - 0.5 - MARGIN - CENTRE
+    width = SIZE + 2 * MARGIN
+    fine = sersic_fine(1.0, re_arcsec / PIXEL_SCALE, n, 1.0, 0.0, width // 2, width // 2, width)
+    c = (np.arange(fine.shape[0]) + 0.5) / OVER - 0.5 - width // 2
     inside = np.hypot(*np.meshgrid(c, c)) < radius_px
     b = gammaincinv(2 * n, 0.5)
     return float(fine[inside].sum() / gammainc(2 * n, b * (radius_px * PIXEL_SCALE / re_arcsec) ** (1 / n)))
@@ -250,6 +273,13 @@ def report(data: Path, labels: list[str], out: Path) -> None:
     print(f"wrote {out / 'independent.json'} and {out / 'independent.md'}")
 
 
+def stat_cells(stats: dict, params=("mag", "re", "n", "q")) -> list[str]:
+    """Table cells of ``conditions_sweep.parameter_stats``' 18-23 mag entries: bias, σ68 and ±1σ coverage, each
+    over ``params``."""
+    return [" / ".join(f"{stats[p]['all'][key]:{fmt}}" for p in params)
+            for key, fmt in (("bias", "+.3f"), ("dispersion", ".3f"), ("coverage", ".2f"))]
+
+
 def markdown(result: dict) -> str:
     params = ("mag", "re", "n", "q")
     header = ("set", "N", "bias mag / re / n / q", "σ68", "coverage", "worst-bin abs(bias)", "flagged",
@@ -265,10 +295,8 @@ def markdown(result: dict) -> str:
             s = e["sersic"]
             worst = [max(abs(s[p][b]["bias"]) for b in s[p] if b != "all" and np.isfinite(s[p][b]["bias"]))
                      for p in params]
-            cells = [name, str(e["n"]), " / ".join(f"{s[p]['all']['bias']:+.3f}" for p in params),
-                     " / ".join(f"{s[p]['all']['dispersion']:.3f}" for p in params),
-                     " / ".join(f"{s[p]['all']['coverage']:.2f}" for p in params),
-                     " / ".join(f"{w:.3f}" for w in worst), f"{e.get('flagged', np.nan):.2f}",
+            cells = [name, str(e["n"]), *stat_cells(s), " / ".join(f"{w:.3f}" for w in worst),
+                     f"{e.get('flagged', np.nan):.2f}",
                      f"{e.get('rms_estimated_over_true', np.nan):.3f}"]
             lines.append("| " + " | ".join(cells) + " |")
         lines.append("")
