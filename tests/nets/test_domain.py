@@ -16,7 +16,7 @@ from galsurvey.io.catalog import CnnFlag
 from galsurvey.io.tables import read_table_metadata
 from galsurvey.measure import measure
 from galsurvey.nets.cards import ModelCards, task_name
-from galsurvey.nets.domain import DISAGREEMENT_LIMIT, DISAGREEMENT_MIN_GALAXIES, TrainingDomain
+from galsurvey.nets.domain import DISAGREEMENT_LIMIT, DISAGREEMENT_MIN_GALAXIES, TrainingDomain, disagreement
 from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.psf_image import psf_fwhm_arcsec
 from galsurvey.sim.noise import noise_field
@@ -127,6 +127,16 @@ def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
     assert (forced.cnn_flags & int(CnnFlag.DOMAIN) != 0).all() and forced.cnn_mag.notna().all()
     measure(path, tmp_path / "own.parquet", progress=False)  # the instrument's own PSF: inside
     assert (pq.read_table(tmp_path / "own.parquet").to_pandas().cnn_flags == 0).all()
+
+
+def test_a_galaxy_disagrees_where_its_converged_refined_fit_lies_beyond_three_cnn_sigmas_in_any_parameter():
+    columns = {f"{m}_{p}": np.zeros(5) for m in ("cnn", "ref") for p in ("mag", "re", "n", "q")}
+    columns.update({f"cnn_{p}_err": np.ones(5) for p in ("mag", "re", "n", "q")})
+    columns["ref_n"] = np.array([2.9, 3.1, 0.0, 3.1, 9.0])
+    columns["ref_q"] = np.array([0.0, 0.0, -3.5, 0.0, 0.0])
+    columns["ref_status"] = np.array(["converged"] * 3 + ["no_signal", "converged"], object)
+    columns["cnn_mag_err"][4] = np.nan  # no CNN error: not judged
+    np.testing.assert_array_equal(disagreement(columns), [0.0, 1.0, 1.0, np.nan, np.nan])
 
 
 @pytest.mark.parametrize("psf_shape, flagged", [("the instrument's", False), ("core + halo", True)])
