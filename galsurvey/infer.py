@@ -8,9 +8,9 @@ renders each stamp's single-Sérsic answer with the PSF for the model-consistenc
 :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk`: the ``ref_*`` columns), and sets
 ``cnn_flags``; stars and empty stamps get no galaxy parameters, and
 stamps whose noise or PSF lie outside the models' training domain
-(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``, and so, where refined, are
-all stamps of a PSF whose galaxies' refined fits disagree with the CNN too often
-(:func:`~galsurvey.nets.domain.disagreement`).
+(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``, and so are all stamps of a
+PSF whose galaxies' refined fits disagree with the CNN too often (:func:`~galsurvey.nets.domain.disagreement`;
+without refinement, a sample of each PSF's galaxies is refined for this).
 The columns are those of :func:`~galsurvey.io.catalog.measure_schema`.
 """
 
@@ -47,11 +47,11 @@ class Inference:
     seconds : float
         Wall time of the inference and the consistency check, s (the refinement not included).
     refine_seconds : float
-        Wall time of the refinement, s (0 without).
+        Wall time of the refinement (or, without, of the few refined to judge the PSF), s.
     disagreement : dict
         Per PSF (its index; 0 for a single PSF) that was judged: ``galaxies`` (refined ones), ``fraction`` (of
         them disagreeing with the CNN) and ``flagged`` (above ``DISAGREEMENT_LIMIT``: its stamps flagged
-        ``CnnFlag.DOMAIN``). Empty without refinement.
+        ``CnnFlag.DOMAIN``).
     """
 
     columns: dict
@@ -232,25 +232,64 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
                           for c in measure_schema(baseline=False, refine=refine is not None)
                           if c.name not in ("stamp_index", "background_rms")}, seconds)
     columns = {k: np.concatenate(v) for k, v in columns.items()}
-    judged = _flag_disagreement(columns, stamps.psf_index) if refine is not None else {}
-    return Inference(columns, seconds, refine_seconds, judged)
+    t1 = time.perf_counter()
+    judged = _judge_psfs(columns, stamps, refine, refine_rows)
+    return Inference(columns, seconds, refine_seconds + time.perf_counter() - t1, judged)
 
 
-def _flag_disagreement(columns: dict, psf_index) -> dict:
+#: Without refinement, this many galaxies of each PSF (spread over the input) are refined only to judge the PSF.
+JUDGING_SAMPLE = 64
+
+
+def _judge_psfs(columns: dict, stamps: StampInput, refine: RefineSettings | None, refine_rows=None) -> dict:
     """Flag ``CnnFlag.DOMAIN`` on every non-empty stamp of each PSF whose refined galaxies disagree with the CNN
-    more often than ``DISAGREEMENT_LIMIT`` (judged with at least ``DISAGREEMENT_MIN_GALAXIES`` of them); returns
-    :attr:`Inference.disagreement`."""
-    beyond = disagreement(columns)
-    groups = np.zeros(len(beyond), np.int64) if psf_index is None else np.asarray(psf_index, np.int64)
+    more often than ``DISAGREEMENT_LIMIT`` (judged with at least ``DISAGREEMENT_MIN_GALAXIES`` of them): all the
+    refined ones, or without refinement a sample of ``JUDGING_SAMPLE`` per PSF (among ``refine_rows`` where
+    given) refined for this alone; returns :attr:`Inference.disagreement`."""
     flags = columns["cnn_flags"]
+    n = len(flags)
+    groups = np.zeros(n, np.int64) if stamps.psf_index is None else np.asarray(stamps.psf_index, np.int64)
+    if refine is not None:
+        rows, beyond = np.arange(n), disagreement(columns)
+    else:
+        rows = _judging_sample(flags, stamps, groups, refine_rows)
+        beyond = disagreement({**{key: columns[key][rows] for key in columns if key.startswith("cnn_")},
+                               **_refine_rows(columns, stamps, rows)})
     judged = {}
     for group in np.unique(groups):
-        rows = groups == group
-        refined = beyond[rows][np.isfinite(beyond[rows])]
+        refined = beyond[groups[rows] == group]
+        refined = refined[np.isfinite(refined)]
         if len(refined) < DISAGREEMENT_MIN_GALAXIES:
             continue
         fraction = float(refined.mean())
         judged[int(group)] = {"galaxies": len(refined), "fraction": fraction, "flagged": fraction > DISAGREEMENT_LIMIT}
         if fraction > DISAGREEMENT_LIMIT:
-            flags[rows & ((flags & CnnFlag.EMPTY) == 0)] |= CnnFlag.DOMAIN
+            flags[(groups == group) & ((flags & CnnFlag.EMPTY) == 0)] |= CnnFlag.DOMAIN
     return judged
+
+
+def _judging_sample(flags: np.ndarray, stamps: StampInput, groups: np.ndarray, among=None) -> np.ndarray:
+    """Up to ``JUDGING_SAMPLE`` galaxies (not stars, not empty, of known noise, ``among`` these where given) of each
+    PSF, evenly spread over the input's order; sorted row numbers."""
+    eligible = ((flags & NO_GALAXY) == 0) & np.isfinite(np.asarray(stamps.background_rms, dtype=float))
+    if among is not None:
+        eligible &= np.asarray(among, bool)
+    rows = []
+    for group in np.unique(groups):
+        members = np.flatnonzero(eligible & (groups == group))
+        rows.append(members[np.unique(np.linspace(0, len(members) - 1, JUDGING_SAMPLE).astype(int))]
+                    if len(members) > JUDGING_SAMPLE else members)
+    return np.sort(np.concatenate(rows)) if rows else np.zeros(0, np.int64)
+
+
+def _refine_rows(columns: dict, stamps: StampInput, rows: np.ndarray) -> dict:
+    """The single-Sérsic ``ref_*`` columns of the stamps ``rows`` alone (read again), started from their CNN
+    columns."""
+    if len(rows) == 0:
+        return null_refine_columns(0)
+    images = np.stack([np.asarray(stamps.images[r], dtype=np.float32) for r in rows])
+    masks = None if stamps.masks is None else np.stack([np.asarray(stamps.masks[r], dtype=bool) for r in rows])
+    pred = {key.removeprefix("cnn_"): columns[key][rows] for key in columns if key.startswith("cnn_")}
+    pred["class"] = columns["class"][rows]
+    x, y = weighted_centroids(images)
+    return _refine(images, masks, pred, stamps, rows, x, y, np.ones(len(rows), bool), RefineSettings(bulge_disk="none"))

@@ -10,7 +10,8 @@ outside it (:meth:`TrainingDomain.refusal`) is refused unless the user forces it
 The card's ranges say nothing of the PSF's shape: a PSF of a trained FWHM but unlike every trained
 profile (an Airy core, a broad halo) passes them, and the CNN's Sérsic indices are then biased by +17%
 to +32%, ±1σ holding 11-36% of their truths (docs/results.md, "On stamps galsurvey did not make").
-The refined fits, which use the PSF image itself, are right there, so where they ran they are the check:
+The refined fits, which use the PSF image itself, are right there, so they are the check (without
+refinement, a sample of each PSF's galaxies is refined for it, ``galsurvey.infer.JUDGING_SAMPLE``):
 a PSF (one, or each field's) whose refined galaxies lie beyond :data:`DISAGREEMENT_SIGMA` of the CNN's
 answer for more than :data:`DISAGREEMENT_LIMIT` of them (:func:`disagreement`) is outside what the CNN
 knows, and :func:`galsurvey.infer.infer` flags all its stamps ``CnnFlag.DOMAIN`` too.

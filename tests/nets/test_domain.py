@@ -139,16 +139,18 @@ def test_a_galaxy_disagrees_where_its_converged_refined_fit_lies_beyond_three_cn
     np.testing.assert_array_equal(disagreement(columns), [0.0, 1.0, 1.0, np.nan, np.nan])
 
 
-@pytest.mark.parametrize("psf_shape, flagged", [("the instrument's", False), ("core + halo", True)])
-def test_a_psf_shape_the_cnn_does_not_know_is_flagged_where_the_refined_fits_disagree(psf_shape, flagged, tmp_path):
+@pytest.mark.parametrize("psf_shape, flagged, refine", [("the instrument's", False, True), ("core + halo", True, True),
+                                                        ("core + halo", True, False)])
+def test_a_psf_shape_the_cnn_does_not_know_is_flagged_where_the_refined_fits_disagree(psf_shape, flagged, refine,
+                                                                                      tmp_path):
     config = PipelineConfig()
     if psf_shape == "core + halo":  # a trained FWHM (0.22″), but a quarter of the light in a halo of 0.5″
         path = tmp_path / "halo.fits"
         fits.PrimaryHDU(0.75 * _gaussian_psf(0.21) + 0.25 * _gaussian_psf(0.5)).writeto(path)
         config = PipelineConfig(instrument=Instrument(psf_file=str(path)))
     simulate_stamps(tmp_path / "set", 48, seed=5, config=config, workers=2, progress=False)
-    result = measure(tmp_path / "set", tmp_path / "set.parquet", progress=False)
-    judged = result.disagreement[0]  # the store's one PSF
+    result = measure(tmp_path / "set", tmp_path / "set.parquet", refine=refine, progress=False)
+    judged = result.disagreement[0]  # the store's one PSF: all its galaxies refined, or a sample to judge it
     assert judged["galaxies"] >= DISAGREEMENT_MIN_GALAXIES and judged["flagged"] == flagged
     assert (judged["fraction"] > DISAGREEMENT_LIMIT) == flagged and read_table_metadata(tmp_path / "set.parquet")[
         "cnn_ref_disagreement"]["0"] == judged
