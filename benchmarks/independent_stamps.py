@@ -228,10 +228,10 @@ def flux_check(re_arcsec: float, n: float, radius_px: float = 60.0) -> float:
 
 # --- measure and report ----------------------------------------------------------------------------------
 
-def measure(data: Path, label: str, options: list[str]) -> None:
-    """``galsurvey measure`` of every set with ``options``, into ``DATA/<set>.<label>.parquet``."""
-    for noise, psf in ((f, p) for p in PSFS for f in NOISE):
-        name = _set_name(noise, psf)
+def measure(data: Path, label: str, options: list[str], names=None) -> None:
+    """``galsurvey measure`` of every set (or those ``names``) with ``options``, into
+    ``DATA/<set>.<label>.parquet``."""
+    for name in names or [_set_name(f, p) for p in PSFS for f in NOISE]:
         out = data / f"{name}.{label}.parquet"
         if out.exists() or not (data / name / "stamps.fits").exists():
             continue

@@ -237,24 +237,24 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
     return Inference(columns, seconds, refine_seconds + time.perf_counter() - t1, judged)
 
 
-#: Without refinement, this many galaxies of each PSF (spread over the input) are refined only to judge the PSF.
+#: Without refinement, this many single Sérsics of each PSF (spread over the input) are refined only to judge it.
 JUDGING_SAMPLE = 64
 
 
 def _judge_psfs(columns: dict, stamps: StampInput, refine: RefineSettings | None, refine_rows=None) -> dict:
     """Flag ``CnnFlag.DOMAIN`` on every non-empty stamp of each PSF whose refined galaxies disagree with the CNN
     more often than ``DISAGREEMENT_LIMIT`` (judged with at least ``DISAGREEMENT_MIN_GALAXIES`` of them): all the
-    refined ones, or without refinement a sample of ``JUDGING_SAMPLE`` per PSF (among ``refine_rows`` where
-    given) refined for this alone; returns :attr:`Inference.disagreement`."""
+    refined single Sérsics, or without refinement a sample of ``JUDGING_SAMPLE`` per PSF (among ``refine_rows``
+    where given) refined for this alone; returns :attr:`Inference.disagreement`."""
     flags = columns["cnn_flags"]
     n = len(flags)
     groups = np.zeros(n, np.int64) if stamps.psf_index is None else np.asarray(stamps.psf_index, np.int64)
     if refine is not None:
         rows, beyond = np.arange(n), disagreement(columns)
     else:
-        rows = _judging_sample(flags, stamps, groups, refine_rows)
+        rows = _judging_sample(columns, stamps, groups, refine_rows)
         beyond = disagreement({**{key: columns[key][rows] for key in columns if key.startswith("cnn_")},
-                               **_refine_rows(columns, stamps, rows)})
+                               "class": columns["class"][rows], **_refine_rows(columns, stamps, rows)})
     judged = {}
     for group in np.unique(groups):
         refined = beyond[groups[rows] == group]
@@ -268,10 +268,11 @@ def _judge_psfs(columns: dict, stamps: StampInput, refine: RefineSettings | None
     return judged
 
 
-def _judging_sample(flags: np.ndarray, stamps: StampInput, groups: np.ndarray, among=None) -> np.ndarray:
-    """Up to ``JUDGING_SAMPLE`` galaxies (not stars, not empty, of known noise, ``among`` these where given) of each
-    PSF, evenly spread over the input's order; sorted row numbers."""
-    eligible = ((flags & NO_GALAXY) == 0) & np.isfinite(np.asarray(stamps.background_rms, dtype=float))
+def _judging_sample(columns: dict, stamps: StampInput, groups: np.ndarray, among=None) -> np.ndarray:
+    """Up to ``JUDGING_SAMPLE`` single Sérsics (by the CNN's class; not empty, of known noise, ``among`` these
+    where given) of each PSF, evenly spread over the input's order; sorted row numbers."""
+    eligible = (((columns["cnn_flags"] & NO_GALAXY) == 0) & (np.asarray(columns["class"], object) == "sersic")
+                & np.isfinite(np.asarray(stamps.background_rms, dtype=float)))
     if among is not None:
         eligible &= np.asarray(among, bool)
     rows = []

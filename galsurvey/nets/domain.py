@@ -49,8 +49,8 @@ REFUSE_NOISE_FACTOR = 3.0
 DISAGREEMENT_SIGMA = 3.0
 #: A PSF whose refined galaxies disagree with the CNN more often than this is outside what the CNN knows. Inside
 #: the domain 0.1% of them disagree on galsurvey's own CANDELS-Wide stamps, 0.9% on the pipeline's cutouts of the
-#: 16384² benchmark mosaic and 2.4-6.6% on stamps of a Moffat PSF made by other code; with an Airy or a core +
-#: halo PSF of trained FWHMs, 39-79%
+#: 16384² benchmark mosaic (at most 4.1% in a tile) and 2.6-6.8% on stamps of a Moffat PSF made by other code;
+#: with an Airy or a core + halo PSF of trained FWHMs, 44-81%
 #: (docs/results.md, "On stamps galsurvey did not make").
 DISAGREEMENT_LIMIT = 0.2
 #: Fewer refined galaxies than this under one PSF are not judged.
@@ -181,26 +181,30 @@ class TrainingDomain:
 
 
 def disagreement(columns: dict) -> np.ndarray:
-    """Where each galaxy's refined fit disagrees with the CNN.
+    """Where each single Sérsic's refined fit disagrees with the CNN.
+
+    Only the galaxies the CNN calls ``sersic`` are judged: a bulge + disk has no single-Sérsic answer to agree on
+    (on other code's bulge + disk stamps at 0.5 × Wide, a PSF the CNN knows, 27% of them "disagreed").
 
     Parameters
     ----------
     columns : dict of (N,) arrays
-        ``cnn_<p>``, ``cnn_<p>_err``, ``ref_<p>`` for p in mag, re, n, q, and ``ref_status``
+        ``cnn_<p>``, ``cnn_<p>_err``, ``ref_<p>`` for p in mag, re, n, q, ``ref_status`` and ``class``
         (:func:`galsurvey.infer.infer`'s columns).
 
     Returns
     -------
     (N,) float array
         1 where a converged refined fit lies beyond :data:`DISAGREEMENT_SIGMA` times the CNN's error from the
-        CNN's answer in any of the four, 0 where it lies within in all, NaN where no refined fit converged.
+        CNN's answer in any of the four, 0 where it lies within in all, NaN where no refined fit converged or the
+        CNN does not call the galaxy ``sersic``.
     """
     with np.errstate(divide="ignore", invalid="ignore"):
         pulls = np.stack([np.abs(np.asarray(columns[f"ref_{p}"], float) - np.asarray(columns[f"cnn_{p}"], float))
                           / np.asarray(columns[f"cnn_{p}_err"], float) for p in ("mag", "re", "n", "q")])
         beyond = (pulls > DISAGREEMENT_SIGMA).any(axis=0).astype(float)
     converged = (np.asarray(columns["ref_status"], object) == "converged") & np.isfinite(pulls).all(axis=0)
-    return np.where(converged, beyond, np.nan)
+    return np.where(converged & (np.asarray(columns["class"], object) == "sersic"), beyond, np.nan)
 
 
 def write_card_domain(model_dir) -> dict:

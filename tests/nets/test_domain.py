@@ -129,14 +129,17 @@ def test_a_psf_far_outside_is_refused_unless_forced(config, tmp_path):
     assert (pq.read_table(tmp_path / "own.parquet").to_pandas().cnn_flags == 0).all()
 
 
-def test_a_galaxy_disagrees_where_its_converged_refined_fit_lies_beyond_three_cnn_sigmas_in_any_parameter():
+def test_a_single_sersic_disagrees_where_its_converged_refined_fit_lies_beyond_three_cnn_sigmas_in_any():
     columns = {f"{m}_{p}": np.zeros(5) for m in ("cnn", "ref") for p in ("mag", "re", "n", "q")}
     columns.update({f"cnn_{p}_err": np.ones(5) for p in ("mag", "re", "n", "q")})
     columns["ref_n"] = np.array([2.9, 3.1, 0.0, 3.1, 9.0])
     columns["ref_q"] = np.array([0.0, 0.0, -3.5, 0.0, 0.0])
     columns["ref_status"] = np.array(["converged"] * 3 + ["no_signal", "converged"], object)
+    columns["class"] = np.array(["sersic"] * 5, object)
     columns["cnn_mag_err"][4] = np.nan  # no CNN error: not judged
     np.testing.assert_array_equal(disagreement(columns), [0.0, 1.0, 1.0, np.nan, np.nan])
+    columns["class"][1] = "bulge_disk"  # no single-Sérsic answer to agree on: not judged
+    np.testing.assert_array_equal(disagreement(columns), [0.0, np.nan, 1.0, np.nan, np.nan])
 
 
 @pytest.mark.parametrize("psf_shape, flagged, refine", [("the instrument's", False, True), ("core + halo", True, True),
