@@ -2,7 +2,8 @@
 
     python benchmarks/independent_stamps.py make DATA [--n 500]          # 12 sets: 4 depths x 3 PSFs
     python benchmarks/independent_stamps.py measure DATA survey           # galsurvey measure, the default models
-    python benchmarks/independent_stamps.py measure DATA two-model --model sersic --no-refine
+    python benchmarks/independent_stamps.py measure DATA two-model --model sersic --no-refine --force-domain
+    python benchmarks/independent_stamps.py measure DATA survey-norefine --no-refine  # the PSF judged on a sample
     python benchmarks/independent_stamps.py report DATA survey survey:ref two-model -o docs/results/independent
 
 Each set is what a user with other software would hand to ``galsurvey measure``: a plain FITS cube of 128 x 128
