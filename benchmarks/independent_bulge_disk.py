@@ -17,25 +17,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from independent_stamps import (
-    EXPTIME,
-    MARGIN,
-    PIXEL_SCALE,
-    SIZE,
-    WIDE_RMS,
-    ZERO_POINT,
-    _Blur,
-    correlated_noise,
-    galaxy_model,
-    measure,
-    psf_fine,
-    psf_pixels,
-)
+from independent_stamps import SIZE, WIDE_RMS, ZERO_POINT, measure, write_set
 
 SETS = (*((f, "moffat") for f in (0.5, 1.0, 2.0, 3.0)), (1.0, "airy"))
 
@@ -69,44 +55,21 @@ def draw_truth(n: int, rng: np.random.Generator) -> pd.DataFrame:
     return truth
 
 
-def _render_chunk(args) -> np.ndarray:
-    rows, psf_kind, noise_factor, seed = args
-    rng = np.random.default_rng(seed)
-    blur = _Blur(psf_kind)
-    inner = slice(MARGIN, MARGIN + SIZE)
-    stamps = np.empty((len(rows), SIZE, SIZE), np.float32)
-    for i, row in enumerate(rows):
-        model = 0.0
-        for part, fraction, n in (("bulge", row["bt"], row["bulge_n"]), ("disk", 1 - row["bt"], 1.0)):
-            if fraction > 0:
-                component = {"flux": row["flux"] * fraction, "re": row[f"{part}_re"], "n": n,
-                             "q": row[f"{part}_q"], "pa": row[f"{part}_pa"]}
-                model = model + galaxy_model(component, blur, SIZE + 2 * MARGIN, row["x"] + MARGIN, row["y"] + MARGIN)
-        model = model[inner, inner]
-        background = correlated_noise(model.shape, noise_factor * WIDE_RMS, rng)
-        stamps[i] = model + background + rng.normal(size=model.shape) * np.sqrt(np.clip(model, 0, None) / EXPTIME)
-    return stamps
+def bulge_disk_components(row: dict) -> list[dict]:
+    """The bulge and the disk of a truth row (a component with no light left out), as single Sérsics."""
+    parts = (("bulge", row["bt"], row["bulge_n"]), ("disk", 1 - row["bt"], 1.0))
+    return [{"flux": row["flux"] * fraction, "re": row[f"{part}_re"], "n": n, "q": row[f"{part}_q"],
+             "pa": row[f"{part}_pa"]} for part, fraction, n in parts if fraction > 0]
 
 
 def make(data: Path, n: int, seed: int, workers: int) -> None:
-    from astropy.io import fits
-
     for k, (noise, psf) in enumerate(SETS):
         out = data / _set_name(noise, psf)
         if (out / "stamps.fits").exists():
             continue
-        out.mkdir(parents=True, exist_ok=True)
         truth = draw_truth(n, np.random.default_rng(seed + k))
         truth["background_rms"] = noise * WIDE_RMS
-        rows = truth.to_dict("records")
-        chunks = [(rows[i:i + 50], psf, noise, seed * 1000 + k * 100 + i // 50) for i in range(0, n, 50)]
-        with ProcessPoolExecutor(workers) as pool:
-            stamps = np.concatenate(list(pool.map(_render_chunk, chunks)))
-        header = fits.Header({"PIXSCALE": PIXEL_SCALE, "PHOTZP": ZERO_POINT, "EXPTIME": EXPTIME,
-                              "BUNIT": "ELECTRONS/S"})
-        fits.PrimaryHDU(psf_pixels(psf_fine(psf)).astype(np.float32)).writeto(out / "psf.fits", overwrite=True)
-        truth.to_parquet(out / "truth.parquet", index=False)
-        fits.PrimaryHDU(stamps, header=header).writeto(out / "stamps.fits", overwrite=True)
+        write_set(out, truth, psf, noise, seed * 1000 + k * 100, workers, bulge_disk_components)
         print(f"{out}: {n} bulge + disk stamps, noise {noise:g} x Wide, {psf} PSF", flush=True)
 
 
@@ -114,6 +77,7 @@ def report(data: Path, label: str, out: Path) -> None:
     from conditions_sweep import _BD_NAMES, parameter_stats
 
     from galsurvey.evaluate.metrics import BULGE_DISK_EVALUATED, dispersion
+    from galsurvey.io.catalog import CnnFlag
 
     result = {}
     for noise, psf in SETS:
@@ -127,7 +91,7 @@ def report(data: Path, label: str, out: Path) -> None:
         two = d.bt.between(0.2, 0.8)
         bright = d.mag < 21.0
         result[name] = {
-            "n": int(len(d)), "flagged": float(np.mean((d["cnn_flags"] & 8) != 0)),
+            "n": int(len(d)), "flagged": float(np.mean((d["cnn_flags"] & int(CnnFlag.DOMAIN)) != 0)),
             "bulge_disk": parameter_stats(d, BULGE_DISK_EVALUATED, _BD_NAMES),
             "bt_sigma68_below_21": float(dispersion((d.cnn_bt - d.bt)[bright].dropna().to_numpy())),
             "two_component": int(two.sum()),

@@ -163,18 +163,44 @@ def correlated_noise(shape: tuple[int, int], rms: float, rng: np.random.Generato
     return rms * smooth / np.sqrt(np.sum(np.outer(kernel, kernel) ** 2))
 
 
+def single_sersic(row: dict) -> list[dict]:
+    """The components of a single-Sérsic truth row: itself."""
+    return [row]
+
+
 def _render_chunk(args) -> np.ndarray:
-    """The noisy stamps of one chunk of a set's truth rows."""
-    rows, psf_kind, noise_factor, seed = args
+    """The noisy stamps of one chunk of a set's truth rows, each the sum of its ``components`` (centred on the
+    row's ``x, y``)."""
+    rows, psf_kind, noise_factor, seed, components = args
     rng = np.random.default_rng(seed)
     blur = _Blur(psf_kind)
     stamps = np.empty((len(rows), SIZE, SIZE), np.float32)
     inner = slice(MARGIN, MARGIN + SIZE)
     for i, row in enumerate(rows):
-        model = galaxy_model(row, blur, SIZE + 2 * MARGIN, row["x"] + MARGIN, row["y"] + MARGIN)[inner, inner]
+        model = sum(galaxy_model(c, blur, SIZE + 2 * MARGIN, row["x"] + MARGIN, row["y"] + MARGIN)
+                    for c in components(row))[inner, inner]
         background = correlated_noise(model.shape, noise_factor * WIDE_RMS, rng)
         stamps[i] = model + background + rng.normal(size=model.shape) * np.sqrt(np.clip(model, 0, None) / EXPTIME)
     return stamps
+
+
+def write_set(out: Path, truth: pd.DataFrame, psf: str, noise: float, seed: int, workers: int,
+              components=single_sersic) -> np.ndarray:
+    """Render a set's stamps (chunks of 50 in ``workers`` processes, chunk c seeded ``seed + c``) and write
+    ``OUT/stamps.fits``, ``psf.fits`` and ``truth.parquet``; returns the PSF image."""
+    from astropy.io import fits
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = truth.to_dict("records")
+    chunks = [(rows[i:i + 50], psf, noise, seed + i // 50, components) for i in range(0, len(rows), 50)]
+    with ProcessPoolExecutor(workers) as pool:
+        stamps = np.concatenate(list(pool.map(_render_chunk, chunks)))
+    psf_image = psf_pixels(psf_fine(psf))
+    header = fits.Header({"PIXSCALE": PIXEL_SCALE, "PHOTZP": ZERO_POINT, "EXPTIME": EXPTIME, "BUNIT": "ELECTRONS/S"})
+    fits.PrimaryHDU(psf_image.astype(np.float32)).writeto(out / "psf.fits", overwrite=True)
+    truth.to_parquet(out / "truth.parquet", index=False)
+    fits.PrimaryHDU(stamps, header=header).writeto(out / "stamps.fits", overwrite=True)
+    return psf_image
 
 
 def draw_truth(n: int, rng: np.random.Generator) -> pd.DataFrame:
@@ -189,28 +215,15 @@ def draw_truth(n: int, rng: np.random.Generator) -> pd.DataFrame:
 
 def make(data: Path, n: int, seed: int, workers: int) -> None:
     """Write every set: ``DATA/<set>/stamps.fits``, ``psf.fits`` and ``truth.parquet``."""
-    from astropy.io import fits
-
     from galsurvey.psf_image import psf_fwhm_arcsec
 
     for k, (noise, psf) in enumerate((f, p) for p in PSFS for f in NOISE):
         out = data / _set_name(noise, psf)
         if (out / "stamps.fits").exists():
             continue
-        out.mkdir(parents=True, exist_ok=True)
-        rng = np.random.default_rng(seed + k)
-        truth = draw_truth(n, rng)
+        truth = draw_truth(n, np.random.default_rng(seed + k))
         truth["background_rms"] = noise * WIDE_RMS
-        rows = truth.to_dict("records")
-        chunks = [(rows[i:i + 50], psf, noise, seed * 1000 + k * 100 + i // 50) for i in range(0, n, 50)]
-        with ProcessPoolExecutor(workers) as pool:
-            stamps = np.concatenate(list(pool.map(_render_chunk, chunks)))
-        psf_image = psf_pixels(psf_fine(psf))
-        header = fits.Header({"PIXSCALE": PIXEL_SCALE, "PHOTZP": ZERO_POINT, "EXPTIME": EXPTIME,
-                              "BUNIT": "ELECTRONS/S"})
-        fits.PrimaryHDU(psf_image.astype(np.float32)).writeto(out / "psf.fits", overwrite=True)
-        truth.to_parquet(out / "truth.parquet", index=False)
-        fits.PrimaryHDU(stamps, header=header).writeto(out / "stamps.fits", overwrite=True)
+        psf_image = write_set(out, truth, psf, noise, seed * 1000 + k * 100, workers)
         print(f"{out}: {n} stamps, PSF FWHM {psf_fwhm_arcsec(psf_image, PIXEL_SCALE):.3f}'' (galsurvey's "
               f"measure of it), noise {noise:g} x Wide", flush=True)
 
@@ -248,6 +261,7 @@ def report(data: Path, labels: list[str], out: Path) -> None:
     from conditions_sweep import parameter_stats
 
     from galsurvey.evaluate.metrics import SERSIC_EVALUATED
+    from galsurvey.io.catalog import CnnFlag
 
     result = {}
     for label in labels:
@@ -263,7 +277,7 @@ def report(data: Path, labels: list[str], out: Path) -> None:
             entry = {"noise_factor": noise, "psf": psf, "n": int(len(merged)),
                      "sersic": parameter_stats(merged, SERSIC_EVALUATED, method=method or "cnn")}
             if "cnn_flags" in merged:
-                entry["flagged"] = float(np.mean((merged["cnn_flags"] & 8) != 0))
+                entry["flagged"] = float(np.mean((merged["cnn_flags"] & int(CnnFlag.DOMAIN)) != 0))
             rms_col = next((c for c in ("background_rms", "noise_rms") if c in merged), None)
             if rms_col:
                 entry["rms_estimated_over_true"] = float(np.median(merged[rms_col] / merged["background_rms_true"]))

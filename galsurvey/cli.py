@@ -229,10 +229,13 @@ def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, refi
     if result.fit_seconds is not None:
         line += f", classical fit {result.fit_seconds:.1f} s ({result.fit_seconds / result.cnn_seconds:.0f}x slower)"
     click.echo(line)
+    from .nets.domain import DISAGREEMENT_SIGMA
+
     use = "use the ref_* columns" if refine else "measure without --no-refine and use the ref_* columns"
     for judged in result.disagreement.values():
         if judged["flagged"]:
-            click.echo(f"warning: the refined fits lie beyond 3σ of the CNN's answer for {judged['fraction']:.0%} of "
+            click.echo(f"warning: the refined fits lie beyond {DISAGREEMENT_SIGMA:g}σ of the CNN's answer for "
+                       f"{judged['fraction']:.0%} of "
                        f"the {judged['galaxies']} refined galaxies (under 10% where the CNN knows the PSF): the PSF is "
                        f"unlike those the CNN was trained on, its stamps are flagged (cnn_flags 8); {use}, or train "
                        f"models for these data (galsurvey train)", err=True)
