@@ -144,7 +144,8 @@ def report(data: Path, out: Path) -> None:
     from astropy.io import fits
     from conditions_sweep import parameter_stats
 
-    from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy
+    from galsurvey.config import PipelineConfig
+    from galsurvey.evaluate import isolated_galaxies, match_catalog, mosaic_accuracy, spurious_detections
     from galsurvey.evaluate.metrics import SERSIC_EVALUATED
     from galsurvey.io.catalog import CatalogFlag
 
@@ -162,6 +163,8 @@ def report(data: Path, out: Path) -> None:
         det = found.filter(like="_det").rename(columns=lambda c: c[:-4])
         merged = pd.concat([found[["mag", "re", "n", "q", "pa"]], det.drop(columns=["mag", "re", "n", "q", "pa"],
                                                                             errors="ignore")], axis=1)
+        spurious = spurious_detections(catalog, truth, nx, ny, pixel_scale_arcsec=PIXEL_SCALE,
+                                       mag_range=PipelineConfig().sersic.mag_range)
         stars = match_catalog(catalog, truth[truth.type == "star"])
         stars = stars[stars.matched]
         result[psf] = {
@@ -173,26 +176,35 @@ def report(data: Path, out: Path) -> None:
             "isolated_called_sersic": float(np.mean(found["class_det"] == "sersic")),
             "isolated_called_sersic_by_ref_class": float(np.mean(found["ref_class_det"] == "sersic")),
             "stars_called_star": float(np.mean(stars["class_det"] == "star")) if len(stars) else np.nan,
-            "stars": int(len(stars))}
+            "stars": int(len(stars)), "spurious": spurious}
     out.mkdir(parents=True, exist_ok=True)
     (out / "fields.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "fields.md").write_text(markdown(result))
     print(f"wrote {out / 'fields.json'} and {out / 'fields.md'}")
 
 
+def _spurious_cell(spurious: dict | None) -> str:
+    return "" if spurious is None else f"{spurious['per_arcmin2']:.1f} ({spurious['n_in_range']})"
+
+
 def markdown(result: dict) -> str:
-    header = ("field", "objects", "isolated 18-23 (found)", "flagged", "method", "bias mag / re / n / q", "σ68",
-              "coverage", "single Sérsics called sersic", "stars called star")
+    header = ("field", "objects", "spurious / arcmin² (in range)", "isolated 18-23 (found)", "flagged", "method",
+              "bias mag / re / n / q", "σ68", "coverage", "single Sérsics called sersic", "stars called star")
     lines = ["# `galsurvey run` on mosaics not made by galsurvey's simulator", "",
              "`benchmarks/independent_fields.py` (its docstring says how the fields are made). Isolated single",
              "Sérsics of 18-23 mag matched within 2 px; re and n errors relative; `flagged`: the share of all",
-             "catalog objects with `flags` 512 (outside the CNN's training domain).", "",
+             "catalog objects with `flags` 512 (outside the CNN's training domain); `spurious`: detections with no",
+             "true object within 15 px (`galsurvey.evaluate.spurious_detections`), and how many of them lie in",
+             "the measurement range.", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for psf, e in result.items():
         for method in ("cnn", "ref"):
             s = e[method]
             called = e["isolated_called_sersic" if method == "cnn" else "isolated_called_sersic_by_ref_class"]
-            cells = [psf, str(e["objects"]), f"{e['isolated']} ({e['completeness']:.2f})", f"{e['domain_flagged']:.2f}",
+            spurious = e.get("spurious")
+            cells = [psf, str(e["objects"]),
+                     _spurious_cell(spurious) if method == "cnn" else "",
+                     f"{e['isolated']} ({e['completeness']:.2f})", f"{e['domain_flagged']:.2f}",
                      method, *stat_cells(s), f"{called:.2f}",
                      f"{e['stars_called_star']:.2f} of {e['stars']}" if method == "cnn" else ""]
             lines.append("| " + " | ".join(cells) + " |")

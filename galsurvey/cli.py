@@ -232,6 +232,8 @@ def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, refi
     from .nets.domain import DISAGREEMENT_SIGMA
 
     use = "use the ref_* columns" if refine else "measure without --no-refine and use the ref_* columns"
+    if result.noise_correlation.get("warning"):
+        click.echo(f"warning: {result.noise_correlation['warning']}", err=True)
     for judged in result.disagreement.values():
         if judged["flagged"]:
             click.echo(f"warning: the refined fits lie beyond {DISAGREEMENT_SIGMA:g}σ of the CNN's answer for "

@@ -48,7 +48,8 @@ class Sources:
 
 
 def find_sources(data, bad, map_rms, origin: tuple[int, int], mosaic_shape: tuple[int, int], detection,
-                 exposure_time_s: float | None, *, core=None, owns=None) -> Sources:
+                 exposure_time_s: float | None, *, noise_ratio: float | None = None, core=None,
+                 owns=None) -> Sources:
     """Background, detection, deblending and cutouts of a read region: what the survey pipeline does to its
     pixels before the CNN (also what :func:`galsurvey.sim.cutouts.simulate_cutouts` runs on simulated fields).
 
@@ -67,6 +68,9 @@ def find_sources(data, bad, map_rms, origin: tuple[int, int], mosaic_shape: tupl
     detection : DetectionConfig
     exposure_time_s : float or None
         For the source Poisson term of the detection's errors.
+    noise_ratio : float, optional
+        The detection threshold's unit (:func:`galsurvey.detect.segment.detect`): the run's, measured once per
+        mosaic; default: the configured one, else measured on this region.
     core : (x0, y0, x1, y1), optional
         Only segments reaching into this box (region pixels) are deblended.
     owns : callable, optional
@@ -89,7 +93,7 @@ def find_sources(data, bad, map_rms, origin: tuple[int, int], mosaic_shape: tupl
         inside = np.isfinite(x) & np.isfinite(y)
         return inside if owns is None else owns(x + rx0, y + ry0) & inside
 
-    det = detect(image, rms, bad, detection, exposure_time_s, core=core, keep=keep)
+    det = detect(image, rms, bad, detection, exposure_time_s, noise_ratio=noise_ratio, core=core, keep=keep)
     table = det.table
     x = table["x"] + rx0 if table else np.zeros(0)
     y = table["y"] + ry0 if table else np.zeros(0)

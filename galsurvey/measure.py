@@ -23,6 +23,7 @@ import numpy as np
 from . import __version__
 from .cluster import local_workers
 from .config import BULGE_DISK_CHOICES, PipelineConfig
+from .detect.noise import stamps_noise_ratio
 from .errors import InputError
 from .fit.batch import fit_stamps
 from .fit.dispatch import fit_columns, fit_starts
@@ -50,6 +51,9 @@ class MeasureResult:
     disagreement: dict = field(default_factory=dict)
     """:attr:`Inference.disagreement <galsurvey.infer.Inference.disagreement>`: per PSF judged, how often the
     refined fits disagreed with the CNN and whether its stamps were flagged for it."""
+    noise_correlation: dict = field(default_factory=dict)
+    """:func:`~galsurvey.nets.domain.noise_correlation` of the stamps: their smoothed-noise ratio beside the
+    training noise's, and a warning where the noise is correlated differently."""
 
 
 def fit_rows(stamps: StampInput, rows, images, *, model: str, starts=None, masks=None, workers: int | None = None,
@@ -110,7 +114,8 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         background rms from the store, a noise-map extension or ``background_rms``, each stamp's is estimated
         from its source-free outer pixels.
     config : PipelineConfig, optional
-        Its instrument gives the PSF of FITS input without ``psf_path`` (default: built-in).
+        Its instrument gives the PSF of FITS input without ``psf_path``, its detection the kernel of the noise
+        correlation's check (:func:`~galsurvey.nets.domain.noise_correlation`) (default: built-in).
     model_dir, bd_model_dir : path-like, optional
         A one-pass survey model (``bd_model_dir`` None), or single-Sérsic and bulge + disk model directories
         (directories or shipped model names; default: the shipped ``sersic`` and ``bulge_disk``).
@@ -157,22 +162,24 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
         return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point,
-                             background_rms=background_rms, instrument=(config or PipelineConfig()).instrument,
+                             background_rms=background_rms, config=config or PipelineConfig(),
                              model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
                              fit_time_limit_s=fit_time_limit_s, force_domain=force_domain, workers=workers,
                              progress=progress, refine=refine_settings)
 
 
 def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path, pixel_scale_arcsec, zero_point,
-                  background_rms, instrument, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, force_domain,
+                  background_rms, config, model_dir, bd_model_dir, fit_init, first, fit_time_limit_s, force_domain,
                   workers, progress, refine) -> MeasureResult:
     stamps = read_stamp_input(stamps_path, psf_path=psf_path, pixel_scale_arcsec=pixel_scale_arcsec,
-                              zero_point=zero_point, instrument=instrument, background_rms=background_rms)
+                              zero_point=zero_point, instrument=config.instrument, background_rms=background_rms)
     if first is not None:
         stamps = stamps.head(first)
     models = ModelSet.load(model_dir, bd_model_dir)
     models.check_stamps(tuple(stamps.images.shape), stamps.pixel_scale_arcsec)
     models.check_domain(stamps.psf, stamps.pixel_scale_arcsec, stamps.background_rms, force=force_domain)
+    ratio, _ = stamps_noise_ratio(stamps.images, stamps.masks, config.detection)
+    correlation = models.model_cards.noise_correlation(ratio, config.detection.kernel_fwhm_px)
     set_threads(workers or 0)
     inference = infer(models, stamps, refine=refine)
     columns, cnn_seconds = inference.columns, inference.seconds
@@ -202,7 +209,8 @@ def _measure_into(tmp: Path, out_path: Path, stamps_path, *, baseline, psf_path,
             "fit_init": fit_init if baseline else None, "fit_time_limit_s": fit_time_limit_s if baseline else None,
             "workers": local_workers(workers), "training_domain": models.domain.to_dict(),
             "pixel_scale_arcsec": stamps.pixel_scale_arcsec, "zero_point": stamps.zero_point,
-            "cnn_ref_disagreement": {str(k): v for k, v in inference.disagreement.items()}}
+            "cnn_ref_disagreement": {str(k): v for k, v in inference.disagreement.items()},
+            "noise_correlation": correlation}
     write_table(columns, tmp, schema=measure_schema(baseline, refine=refine is not None), metadata=meta)
     return MeasureResult(out_path, n, cnn_seconds, fit_seconds, inference.refine_seconds if refine else None,
-                         inference.disagreement)
+                         inference.disagreement, correlation)

@@ -58,7 +58,8 @@ detection:
   background_box_px: 128
   background_filter_size: 3
   kernel_fwhm_px: 3.0
-  threshold_sigma: 1.5
+  threshold_smoothed_sigma: 3.66
+  smoothed_noise_ratio: null  # measured on each mosaic
   min_pixels: 10
   deblend: true
   deblend_levels: 32

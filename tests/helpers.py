@@ -77,3 +77,23 @@ def dask_processes(n_workers: int = 2):
             p.terminate()
         for p in procs:
             p.wait(timeout=30)
+
+
+def quarter_noise(shape, rng):
+    """White noise smoothed by [1/4, 1/2, 1/4] along each of the last two axes (more correlated than galsurvey's
+    noise: the noise of benchmarks/independent_stamps.py), unit rms."""
+    k = np.array([0.25, 0.5, 0.25])
+    w = rng.standard_normal((*shape[:-2], shape[-2] + 2, shape[-1] + 2))
+    w = k[0] * w[..., :-2, :] + k[1] * w[..., 1:-1, :] + k[2] * w[..., 2:, :]
+    w = k[0] * w[..., :-2] + k[1] * w[..., 1:-1] + k[2] * w[..., 2:]
+    return w / np.sqrt(np.sum(np.outer(k, k) ** 2))
+
+
+def quarter_correlation():
+    """The pixel correlation of :func:`quarter_noise`, (5, 5), centre 1."""
+    k = np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25])
+    rho = np.zeros((5, 5))
+    for dy in range(3):
+        for dx in range(3):
+            rho[dy:dy + 3, dx:dx + 3] += k[dy, dx] * k
+    return rho / rho[2, 2]

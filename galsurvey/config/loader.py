@@ -20,6 +20,13 @@ from .training import TrainingConfig
 
 __all__ = ["config_from_dict", "dump_config", "load_config", "load_training_config", "load_training_pipeline"]
 
+#: Fields that changed their meaning under a new name: what to write instead.
+RENAMED = {
+    "detection.threshold_sigma": "it was in units of the per-pixel rms; write detection.threshold_smoothed_sigma, in "
+                                 "units of the smoothed image's noise (1.5 then is 3.66 on CANDELS-like noise; "
+                                 "add smoothed_noise_ratio: 1.0 to keep per-pixel units)",
+}
+
 def _build_section(cls, section: str, values) -> object:
     if values is None:
         return cls()
@@ -28,6 +35,8 @@ def _build_section(cls, section: str, values) -> object:
     names = {f.name: f for f in dataclasses.fields(cls)}
     kwargs = {}
     for key, value in values.items():
+        if f"{section}.{key}" in RENAMED:
+            raise ConfigError(f"{section}.{key}", value, f"renamed field: {RENAMED[f'{section}.{key}']}")
         if key not in names:
             close = difflib.get_close_matches(str(key), names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else f"; known fields: {', '.join(names)}"

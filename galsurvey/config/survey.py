@@ -20,6 +20,8 @@ class DetectionConfig:
     The background and its rms are estimated in boxes of ``background_box_px`` aligned to
     the mosaic's pixel grid (so every tile sees the same values where they overlap), median
     filtered and interpolated bilinearly; an rms or weight map, when given, replaces the rms.
+    The threshold is in units of the smoothed image's noise, which depends on how the noise is
+    correlated: :mod:`galsurvey.detect.noise` measures it once per mosaic.
     """
 
     background_box_px: int = 128
@@ -28,8 +30,14 @@ class DetectionConfig:
     """Median filter over the box grid, boxes (odd)."""
     kernel_fwhm_px: float = 3.0
     """FWHM of the Gaussian that smooths the image before thresholding, pixels (the PSF's is 3.0)."""
-    threshold_sigma: float = 1.5
-    """Detection threshold per smoothed pixel, in units of the background rms."""
+    threshold_smoothed_sigma: float = 3.66
+    """Detection threshold per smoothed pixel, in units of the smoothed image's noise (3.66: the threshold of
+    1.5 times the per-pixel rms used until 2026-12-18, on CANDELS-like noise, where smoothing leaves 0.41 of it)."""
+    smoothed_noise_ratio: float | None = None
+    """The smoothed image's noise over the per-pixel rms (rms map or background rms); None: measured on the
+    mosaic's source-free pixels (:func:`galsurvey.detect.noise.smoothed_noise_ratio`). 1, with a
+    ``threshold_smoothed_sigma`` of 1.5, thresholds at 1.5 times the per-pixel rms, as SExtractor's
+    DETECT_THRESH 1.5 with filtering (and galsurvey until 2026-12-18) do."""
     min_pixels: int = 10
     """Smallest number of connected pixels above the threshold for a detection."""
     deblend: bool = True
@@ -55,7 +63,9 @@ class DetectionConfig:
         if self.background_filter_size % 2 == 0:
             raise ConfigError("detection.background_filter_size", self.background_filter_size, "expected an odd number")
         check_positive("detection.kernel_fwhm_px", self.kernel_fwhm_px)
-        check_positive("detection.threshold_sigma", self.threshold_sigma)
+        check_positive("detection.threshold_smoothed_sigma", self.threshold_smoothed_sigma)
+        if self.smoothed_noise_ratio is not None:
+            check_positive("detection.smoothed_noise_ratio", self.smoothed_noise_ratio)
         if not 0 < self.deblend_contrast < 1:
             raise ConfigError("detection.deblend_contrast", self.deblend_contrast, "expected 0 < contrast < 1")
         if not isinstance(self.deblend, bool):

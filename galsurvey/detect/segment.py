@@ -18,7 +18,8 @@ from ..config import DetectionConfig
 from .deblend import EIGHT_CONNECTED, deblend, peak_counts
 from .photometry import source_photometry
 
-__all__ = ["Detections", "background_maps", "detect", "windowed_centroids"]
+__all__ = ["Detections", "background_maps", "detect", "clipped_std", "noise_differences", "smoothed_noise",
+           "windowed_centroids"]
 
 #: A box needs this fraction of usable pixels for its own background estimate.
 MIN_BOX_COVERAGE = 0.5
@@ -214,6 +215,93 @@ def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
     return ndimage.correlate1d(out, k, axis=1, mode="constant", cval=0.0)
 
 
+#: The smoothed noise is measured on at least this many usable, source-free pixels (about 200 independent
+#: samples of the 3-px-smoothed noise: 5%).
+MIN_NOISE_PIXELS = 4000
+#: Smoothed pixels above this many of the (first-guess) smoothed noise, in groups of at least ``min_pixels``,
+#: are sources; they are left out of the noise with a margin of twice the kernel's FWHM. (At 2 the masks of the
+#: noise's own peaks bias the estimate low by 3-4%; at 3 by < 0.5%.)
+SOURCE_MASK_SIGMA = 3.0
+
+
+#: :func:`smoothed_noise` compares pixels this many kernel FWHMs apart (rounded), where the smoothed noise is no
+#: longer correlated (the correlation there is ~1%) but the background's residuals and bright galaxies' wings
+#: change little and nearly linearly.
+NOISE_LAG_FWHM = 3
+
+
+def smoothed_noise(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray, bad: np.ndarray,
+                   config: DetectionConfig) -> tuple[float, int]:
+    """How much of the noise the smoothing leaves: the noise of ``convolved`` (``image`` smoothed) over that of
+    ``image``, and the pixels it was measured on; the threshold's unit (:mod:`galsurvey.detect.noise`).
+
+    A property of how the noise is correlated, measured so that nothing else moves it: the ratio of the
+    3-sigma-clipped standard deviations (the background rms's estimator) of :func:`noise_differences`, which
+    take out what varies slowly (the background's residuals and the wings of bright galaxies, which raise the
+    smoothed image's plain standard deviation by 10-15% in a crowded field and by 8% on stamps of bright
+    galaxies even with first differences) and the scale of ``rms``.
+
+    Returns
+    -------
+    ratio : float
+        NaN if fewer than :data:`MIN_NOISE_PIXELS` pixels are usable.
+    n_pixels : int
+    """
+    smoothed, pixel, n_pixels = noise_differences(image, convolved, rms, bad, config)
+    if n_pixels < MIN_NOISE_PIXELS:
+        return float("nan"), n_pixels
+    return clipped_std(smoothed) / clipped_std(pixel), n_pixels
+
+
+def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray, bad: np.ndarray,
+                      config: DetectionConfig) -> tuple[np.ndarray, np.ndarray, int]:
+    """The differences :func:`smoothed_noise` compares: the second differences ``a(x - L) - 2 a(x) + a(x + L)``
+    of ``convolved`` and of ``image``, each divided by ``rms``, at a lag ``L`` of :data:`NOISE_LAG_FWHM` kernel
+    FWHMs along each axis, where all three pixels are source-free (:func:`_source_free`); 1-D, the same pixel
+    triples in both. On noise uncorrelated at that lag each is sqrt(6) times the noise; a gradient cancels.
+    Also the source-free pixels' number.
+    """
+    usable = ~bad & (rms > 0)
+    smoothed = np.divide(convolved, rms, out=np.zeros(convolved.shape, np.float32), where=usable)
+    free = _source_free(smoothed, usable, config)
+    pixel = np.divide(image, rms, out=np.zeros(image.shape, np.float32), where=usable)
+    lag = NOISE_LAG_FWHM * max(round(config.kernel_fwhm_px), 1)
+
+    def differences(a):
+        two = 2 * lag
+        along_x = (a[:, two:] - 2 * a[:, lag:-lag] + a[:, :-two])[free[:, two:] & free[:, lag:-lag] & free[:, :-two]]
+        along_y = (a[two:] - 2 * a[lag:-lag] + a[:-two])[free[two:] & free[lag:-lag] & free[:-two]]
+        return np.concatenate([along_x, along_y])
+
+    return differences(smoothed), differences(pixel), int(free.sum())
+
+
+def _source_free(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig) -> np.ndarray:
+    """The pixels :func:`smoothed_noise` measures: ``usable`` ones not within the kernel's reach of an unusable
+    pixel or of the image's edge (where the smoothing read zeros), nor of a source of the ``smoothed`` (over
+    the rms) image (:data:`SOURCE_MASK_SIGMA`, with a margin of twice the kernel's FWHM)."""
+    reach = len(gaussian_kernel_1d(config.kernel_fwhm_px)) // 2
+    unusable = ndimage.binary_dilation(~usable, np.ones((2 * reach + 1,) * 2, bool))
+    unusable[:reach], unusable[-reach:], unusable[:, :reach], unusable[:, -reach:] = True, True, True, True
+    first = clipped_std(smoothed[~unusable])
+    if not np.isfinite(first):
+        return np.zeros(smoothed.shape, bool)
+    groups, n = ndimage.label(smoothed > SOURCE_MASK_SIGMA * first, structure=EIGHT_CONNECTED)
+    if n:
+        sources = (np.bincount(groups.ravel(), minlength=n + 1) >= config.min_pixels)[groups]
+        sources[groups == 0] = False
+        margin = 2 * max(round(config.kernel_fwhm_px), 1)
+        unusable |= ndimage.binary_dilation(sources, EIGHT_CONNECTED, iterations=margin)
+    return ~unusable
+
+
+def clipped_std(values: np.ndarray) -> float:
+    """3-sigma-clipped standard deviation of a 1-D array (NaN if empty)."""
+    if not values.size:
+        return float("nan")
+    return float(_clipped_median_std(values[None, :])[1][0])
+
+
 #: How far (in window sigmas) beyond its largest shift a windowed centroid reads the image.
 WINDOW_EXTENT_SIGMA = 4.3
 #: Windowed centroids iterate together the sources whose patch half-widths round up to the same multiple of this.
@@ -365,8 +453,8 @@ def _deblend_reaching(convolved, segm, slices, areas, too_big, config: Detection
 
 
 def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: DetectionConfig,
-           exposure_time_s: float | None = None, *, core: tuple[int, int, int, int] | None = None,
-           keep=None) -> Detections:
+           exposure_time_s: float | None = None, *, noise_ratio: float | None = None,
+           core: tuple[int, int, int, int] | None = None, keep=None) -> Detections:
     """Detect, deblend and measure the sources of a background-subtracted image.
 
     Parameters
@@ -377,6 +465,10 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         Background rms per pixel, e-/s.
     bad : (H, W) bool
         Pixels to ignore (NaN, zero weight, outside the mosaic): never detected.
+    noise_ratio : float, optional
+        The smoothed image's noise over ``rms`` (the threshold is ``config.threshold_smoothed_sigma`` of it).
+        Default: ``config.smoothed_noise_ratio``, else measured on this image (:func:`smoothed_noise`); the
+        survey pipeline measures it once per mosaic (:func:`galsurvey.detect.noise.smoothed_noise_ratio`).
     core : (x0, y0, x1, y1), optional
         Only segments that reach into this box (local pixels) are deblended: the others
         cannot hold a source the caller keeps.
@@ -389,6 +481,11 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     Detections
         The segmentation of the whole image and the table of the kept sources: label,
         windowed centroid, segment and Kron photometry, shape, and deblending flags.
+
+    Raises
+    ------
+    ValueError
+        If the ratio is to be measured and the image has too few source-free pixels.
     """
     empty = Detections(np.zeros(image.shape, np.int32), {})
     if bad.all():
@@ -397,7 +494,14 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
     zeroed = image.dtype == np.float32 and not image[bad].any()
     clean = image if zeroed else np.where(bad, 0.0, image).astype(np.float32)
     convolved = smooth(clean, config.kernel_fwhm_px)
-    found = detect_segments(convolved, config.threshold_sigma * rms, bad, config.min_pixels)
+    if noise_ratio is None:
+        noise_ratio = config.smoothed_noise_ratio
+    if noise_ratio is None:
+        noise_ratio, n_pixels = smoothed_noise(clean, convolved, rms, bad, config)
+        if not np.isfinite(noise_ratio):
+            raise ValueError(f"only {n_pixels} source-free pixels to measure the smoothed noise on (at least "
+                             f"{MIN_NOISE_PIXELS}); give noise_ratio or set detection.smoothed_noise_ratio")
+    found = detect_segments(convolved, config.threshold_smoothed_sigma * noise_ratio * rms, bad, config.min_pixels)
     if found is None:
         return empty
     segm, slices, areas = found

@@ -3,7 +3,8 @@
 truth), :mod:`.classes` (``galsurvey evaluate-classes``)."""
 
 from .classes import evaluate_classes
-from .mosaic import isolated_galaxies, match_catalog, mosaic_accuracy
+from .mosaic import isolated_galaxies, match_catalog, mosaic_accuracy, spurious_detections
 from .stamps import evaluate
 
-__all__ = ["evaluate", "evaluate_classes", "isolated_galaxies", "match_catalog", "mosaic_accuracy"]
+__all__ = ["evaluate", "evaluate_classes", "isolated_galaxies", "match_catalog", "mosaic_accuracy",
+           "spurious_detections"]

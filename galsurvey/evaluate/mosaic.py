@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from .metrics import SERSIC_EVALUATED, binned_stats
 
-__all__ = ["isolated_galaxies", "match_catalog", "mosaic_accuracy"]
+__all__ = ["isolated_galaxies", "match_catalog", "mosaic_accuracy", "spurious_detections"]
 
 
 def isolated_galaxies(truth: pd.DataFrame, nx: int, ny: int, *, pixel_scale_arcsec: float,
@@ -111,3 +111,41 @@ def mosaic_accuracy(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int
             if column in found and found[column].notna().any():
                 binned_stats(result, f"{method}_{spec.name}", found[column], found, spec)
     return result
+
+
+def spurious_detections(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny: int, *, pixel_scale_arcsec: float,
+                        mag_range: tuple[float, float], radius_px: float = 15.0) -> dict:
+    """Detections with no true object (of any type or magnitude) within ``radius_px``: noise peaks and
+    fragments of a galaxy split by the deblender.
+
+    Parameters
+    ----------
+    catalog, truth : DataFrame
+        ``x, y`` in the same pixel frame; the catalog's ``mag_kron``.
+    nx, ny : int
+        The mosaic's size, pixels.
+    pixel_scale_arcsec : float
+    mag_range : (float, float)
+        ``sersic.mag_range``: how many of them the CNN measures
+        (:func:`galsurvey.pipeline.columns.in_measurement_range`).
+
+    Returns
+    -------
+    dict
+        ``n`` and ``per_arcmin2`` of all of them, ``n_in_range`` and ``in_range_per_arcmin2`` of those whose
+        Kron magnitude is in the measurement range, and their median Kron magnitude.
+    """
+    from ..pipeline.columns import in_measurement_range
+
+    area = nx * ny * (pixel_scale_arcsec / 60.0) ** 2
+    if len(catalog) and len(truth):
+        d, _ = cKDTree(truth[["x", "y"]].to_numpy()).query(catalog[["x", "y"]].to_numpy(),
+                                                           distance_upper_bound=radius_px)
+        alone = ~np.isfinite(d)
+    else:
+        alone = np.ones(len(catalog), bool)
+    mag = catalog["mag_kron"].to_numpy(float)[alone]
+    in_range = in_measurement_range(mag, mag_range)
+    return {"n": int(alone.sum()), "per_arcmin2": float(alone.sum() / area), "n_in_range": int(in_range.sum()),
+            "in_range_per_arcmin2": float(in_range.sum() / area),
+            "median_mag_kron": float(np.nanmedian(mag)) if len(mag) else np.nan}

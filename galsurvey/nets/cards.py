@@ -20,7 +20,7 @@ import numpy as np
 from ..errors import InputError
 from ..io.outputs import sha256_json
 from .conditions import psf_table
-from .domain import TrainingDomain
+from .domain import TrainingDomain, noise_correlation, training_noise_ratio
 
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "ModelCards", "read_card",
            "shipped_model_dir", "task_name"]
@@ -161,6 +161,11 @@ class ModelCards:
     def domain(self) -> TrainingDomain:
         """Where the models were trained: the intersection of their cards' domains."""
         return functools.reduce(TrainingDomain.intersection, [TrainingDomain.from_card(c) for c in self.all])
+
+    def noise_correlation(self, measured_ratio: float, kernel_fwhm_px: float) -> dict:
+        """:func:`~galsurvey.nets.domain.noise_correlation` of an input's smoothed-noise ratio against the
+        models' training noise (the first card's: the cards of a set are trained on the same noise)."""
+        return noise_correlation(measured_ratio, training_noise_ratio(self.sersic, kernel_fwhm_px))
 
     def check_domain(self, psf, pixel_scale_arcsec: float, background_rms=(), *, force: bool = False) -> None:
         """Refuse an input wholly outside the models' training domain (its PSF, or the typical noise of its

@@ -16,6 +16,13 @@ a PSF (one, or each field's) whose refined galaxies lie beyond :data:`DISAGREEME
 answer for more than :data:`DISAGREEMENT_LIMIT` of them (:func:`disagreement`) is outside what the CNN
 knows, and :func:`galsurvey.infer.infer` flags all its stamps ``CnnFlag.DOMAIN`` too.
 
+Nor do they say how the noise is correlated. The CNN is told each stamp's per-pixel rms, and its errors assume
+pixels correlated as in its training noise; noise correlated more (drizzled with another kernel, resampled)
+has more of its power at the scales of galaxies. :func:`noise_correlation` compares the input's smoothed-noise
+ratio (:mod:`galsurvey.detect.noise`: how much of the rms a 3-px smoothing leaves) with the training
+noise's (:func:`training_noise_ratio`) and says when they differ by more than
+:data:`NOISE_CORRELATION_TOLERANCE`: ``run`` and ``measure`` warn and record it.
+
 A card written by ``galsurvey train`` holds the domain of its training set (``domain``).
 Cards made before that hold the single noise level and PSF they were trained on; their
 domain is that condition within the tolerances below, with the PSF's FWHM measured by
@@ -33,8 +40,9 @@ import numpy as np
 from ..errors import InputError
 from ..psf_image import psf_fwhm_arcsec
 
-__all__ = ["DISAGREEMENT_LIMIT", "DISAGREEMENT_MIN_GALAXIES", "DISAGREEMENT_SIGMA", "NOISE_TOLERANCE", "PSF_TOLERANCE",
-           "REFUSE_NOISE_FACTOR", "REFUSE_PSF_FACTOR", "TrainingDomain", "disagreement", "write_card_domain"]
+__all__ = ["DISAGREEMENT_LIMIT", "DISAGREEMENT_MIN_GALAXIES", "DISAGREEMENT_SIGMA", "NOISE_CORRELATION_TOLERANCE",
+           "NOISE_TOLERANCE", "PSF_TOLERANCE", "REFUSE_NOISE_FACTOR", "REFUSE_PSF_FACTOR", "TrainingDomain",
+           "disagreement", "noise_correlation", "training_noise_ratio", "write_card_domain"]
 
 #: A model trained at one noise level is trusted within this relative distance of it.
 NOISE_TOLERANCE = 0.10
@@ -44,6 +52,10 @@ PSF_TOLERANCE = 0.02
 REFUSE_PSF_FACTOR = 2.0
 #: An input whose typical noise is this many times above (or below) the trained range is refused.
 REFUSE_NOISE_FACTOR = 3.0
+#: An input whose smoothed-noise ratio lies this far (relative) from the training noise's is correlated
+#: differently from it. Measured ratios scatter by ~1% on galsurvey's own noise (0.405-0.414 against 0.410); the
+#: [1/4, 1/2, 1/4]-smoothed noise of the independent test fields lies 23% above it, white noise 47% below.
+NOISE_CORRELATION_TOLERANCE = 0.10
 #: A galaxy's refined fit disagrees with the CNN where it lies beyond this many of the CNN's errors in any of
 #: mag, re, n and q.
 DISAGREEMENT_SIGMA = 3.0
@@ -178,6 +190,44 @@ class TrainingDomain:
             return (f"the stamps' median background rms is {median:.4g} e-/s per pixel but the models were trained "
                     f"for {r_lo:.4g}–{r_hi:.4g}")
         return None
+
+
+def training_noise_ratio(card: dict, kernel_fwhm_px: float) -> float:
+    """The smoothed-noise ratio (:func:`galsurvey.detect.noise.expected_ratio`) of a model's training noise,
+    galsurvey's noise model as its card's ``noise`` records it (``correlated``, ``correlation_radius_px``, the
+    default radius where a card does not say), for a detection kernel of ``kernel_fwhm_px``."""
+    from ..config import NoiseModel
+    from ..detect.noise import expected_ratio
+    from ..sim.noise import correlation_function
+
+    noise = card["noise"]
+    model = NoiseModel(correlated=bool(noise.get("correlated", True)),
+                       correlation_radius_px=int(noise.get("correlation_radius_px", NoiseModel.correlation_radius_px)))
+    return expected_ratio(correlation_function(model), kernel_fwhm_px)
+
+
+def noise_correlation(measured: float, trained: float) -> dict:
+    """An input's smoothed-noise ratio beside the training noise's, and a warning where they differ by more than
+    :data:`NOISE_CORRELATION_TOLERANCE` (None where they agree, or ``measured`` is NaN: not measurable).
+
+    Returns
+    -------
+    dict
+        ``measured``, ``trained`` (floats, ``measured`` None if NaN) and ``warning`` (str or None), as run.json,
+        the catalog's and measure's metadata record it.
+    """
+    if not np.isfinite(measured):
+        return {"measured": None, "trained": trained, "warning": None}
+    factor = measured / trained
+    warning = None
+    if abs(factor - 1) > NOISE_CORRELATION_TOLERANCE:
+        size = "small" if factor > 1 else "large"
+        warning = (f"the noise is correlated {'more' if factor > 1 else 'less'} than the models' training noise "
+                   f"(smoothing leaves {measured:.3f} of its rms, of the training noise's {trained:.3f}): the CNN's "
+                   f"uncertainties assume the training noise's correlation and may be about "
+                   f"{max(factor, 1 / factor):.2f}x too {size}; train models on such noise (galsurvey train) "
+                   f"for calibrated ones")
+    return {"measured": float(measured), "trained": float(trained), "warning": warning}
 
 
 def disagreement(columns: dict) -> np.ndarray:

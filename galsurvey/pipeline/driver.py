@@ -24,7 +24,7 @@ from ..io.hats import PIXEL_THRESHOLD, hats_available, write_hats
 from ..io.outputs import sha256_file, sha256_json
 from ..progress import Progress
 from ..report import write_report
-from .inputs import RunInputs, prepare_inputs
+from .inputs import RunInputs, input_warning, prepare_inputs
 
 __all__ = ["EXIT_INCOMPLETE", "RunResult", "run"]
 
@@ -224,6 +224,8 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
     inputs = prepare_inputs(mosaic_path, outdir, weight=weight, rms=rms, psf=psf, zero_point=zero_point, hdu=hdu,
                             config=config, model_dir=model_dir, bd_model_dir=bd_model_dir, force_domain=force_domain)
     inputs = dataclasses.replace(inputs, progress=progress)
+    if (warning := input_warning(inputs)) is not None:
+        echo(f"warning: {warning}")
     t0 = time.perf_counter()
     manifest = _claim_outdir(outdir, inputs, resume=resume, overwrite=overwrite)
     tiles = _tiles_of(inputs)

@@ -12,13 +12,14 @@ import numpy as np
 from .. import __version__
 from ..config import PipelineConfig
 from ..conventions import STAMP_SIZE
+from ..detect.noise import smoothed_noise_ratio
 from ..errors import InputError
 from ..io.fits import read_psf_image
 from ..io.mosaic import MosaicImage, noise_map_rms, open_mosaic, pixel_scale_arcsec
 from ..io.mosaic import zero_point as mosaic_zero_point
 from ..nets.cards import ModelCards
 
-__all__ = ["RunInputs", "prepare_inputs", "read_tile"]
+__all__ = ["RunInputs", "input_warning", "prepare_inputs", "read_box", "read_tile"]
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,9 @@ class RunInputs:
     pixel_scale_arcsec : float
     exposure_time_s : float or None
         From the mosaic's EXPTIME, for the source Poisson term.
+    noise_ratio : float
+        The smoothed image's noise over the per-pixel rms, the detection threshold's unit: the configured
+        ``detection.smoothed_noise_ratio``, else measured on the mosaic (:mod:`galsurvey.detect.noise`).
     config : PipelineConfig
     model_dir, bd_model_dir : str or None
         The models (None: the shipped ones).
@@ -55,6 +59,7 @@ class RunInputs:
     zero_point: float
     pixel_scale_arcsec: float
     exposure_time_s: float | None
+    noise_ratio: float
     config: PipelineConfig
     model_dir: str | None
     bd_model_dir: str | None
@@ -123,18 +128,41 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
     if run_cfg.tile_size_px % box or run_cfg.halo_px % box:
         raise InputError(f"run.tile_size_px ({run_cfg.tile_size_px}) and run.halo_px ({run_cfg.halo_px}) must be "
                          f"multiples of detection.background_box_px ({box})")
+    noise_ratio = _noise_ratio(mosaic, noise_map, kind, det)
     provenance = {
         "galsurvey_version": __version__,
         "input": {"mosaic": {**_file_identity(mosaic.path), "hdu": mosaic.hdu, "nx": mosaic.nx, "ny": mosaic.ny},
                   "noise_map": None if noise_map is None else {**_file_identity(noise_map.path), "kind": kind},
                   "psf": "configured model" if psf is None else _file_identity(Path(psf)),
                   "zero_point": zp, "pixel_scale_arcsec": scale, "exposure_time_s": exptime},
+        "detection": {"smoothed_noise_ratio": noise_ratio, "measured": det.smoothed_noise_ratio is None,
+                      "threshold_per_pixel_rms": det.threshold_smoothed_sigma * noise_ratio},
+        "noise_correlation": models.noise_correlation(noise_ratio, det.kernel_fwhm_px),
         **models.provenance(),
         "config": config.to_dict(),
     }
-    return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, config,
+    return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, noise_ratio, config,
                      None if model_dir is None else str(model_dir),
                      None if bd_model_dir is None else str(bd_model_dir), Path(outdir), provenance)
+
+
+def _noise_ratio(mosaic: MosaicImage, noise_map: MosaicImage | None, kind: str | None, det) -> float:
+    """The detection threshold's unit: the configured ratio, else the one measured on the mosaic."""
+    if det.smoothed_noise_ratio is not None:
+        return det.smoothed_noise_ratio
+    ratio, _ = smoothed_noise_ratio(lambda *box: read_box(mosaic, noise_map, kind, box), (mosaic.ny, mosaic.nx), det)
+    if not np.isfinite(ratio):
+        raise InputError(f"{mosaic.path}: too few source-free pixels to measure the smoothed noise (the detection "
+                         f"threshold's unit); set detection.smoothed_noise_ratio (0.41 for CANDELS-like drizzled "
+                         f"noise, 0.22 for white noise)")
+    return ratio
+
+
+def input_warning(inputs: RunInputs) -> str | None:
+    """What a run of ``inputs`` warns of before it starts: noise correlated unlike the models' training noise
+    (:func:`galsurvey.nets.domain.noise_correlation`), naming the mosaic; None if nothing."""
+    warning = inputs.provenance["noise_correlation"]["warning"]
+    return None if warning is None else f"{inputs.mosaic.path}: {warning}"
 
 
 @contextlib.contextmanager
@@ -163,11 +191,15 @@ def read_tile(tile, inputs: RunInputs):
         Non-finite pixels, and pixels where the noise map has no usable value.
     map_rms : (H, W) float32 array or None
     """
-    box = tile.read_box
-    data = inputs.mosaic.read(*box)
+    return read_box(inputs.mosaic, inputs.noise_map, inputs.noise_kind, tile.read_box)
+
+
+def read_box(mosaic: MosaicImage, noise_map: MosaicImage | None, kind: str | None, box):
+    """:func:`read_tile` of the box ``(x0, y0, x1, y1)`` (mosaic pixels)."""
+    data = mosaic.read(*box)
     bad = ~np.isfinite(data)
     map_rms = None
-    if inputs.noise_map is not None:
-        map_rms = noise_map_rms(inputs.noise_map.read(*box), inputs.noise_kind)
+    if noise_map is not None:
+        map_rms = noise_map_rms(noise_map.read(*box), kind)
         bad |= ~np.isfinite(map_rms)
     return data, bad, map_rms

@@ -61,7 +61,7 @@ from .driver import (
     hats_on_fresh_workers,
     resolved_config,
 )
-from .inputs import RunInputs, prepare_inputs
+from .inputs import RunInputs, input_warning, prepare_inputs
 
 __all__ = ["DUPLICATE_RADIUS_PX", "FIELD_SHIFT", "SurveyField", "SurveyResult", "fields_of_mosaics", "load_survey",
            "resolve_overlaps", "run_survey", "write_survey_catalog"]
@@ -206,6 +206,8 @@ def run_survey(fields: list[SurveyField], outdir, *, baseline=None, config=None,
                                             psf=f.psf, zero_point=f.zero_point, hdu=f.hdu, config=config,
                                             model_dir=model_dir, bd_model_dir=bd_model_dir,
                                             force_domain=force_domain)
+            if (warning := input_warning(inputs[f.name])) is not None:
+                echo(f"warning: field {f.name}: {warning}")
         except GalSurveyError as exc:
             skipped[f.name] = str(exc)
             echo(f"galsurvey: field {f.name} skipped: {exc}")

@@ -115,7 +115,7 @@ def _process_tile(tile: Tile, inputs: RunInputs) -> TileSummary:
     t["read"] = time.perf_counter()
     core = (tile.x0 - rx0, tile.y0 - ry0, tile.x1 - rx0, tile.y1 - ry0)
     sources = find_sources(data, bad, map_rms, (rx0, ry0), (tile.ny, tile.nx), cfg.detection,
-                           inputs.exposure_time_s, core=core, owns=tile.owns)
+                           inputs.exposure_time_s, noise_ratio=inputs.noise_ratio, core=core, owns=tile.owns)
     t["detect"] = time.perf_counter()
     n = len(sources.x)
     if n > inputs.slots_per_tile:

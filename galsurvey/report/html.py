@@ -19,6 +19,20 @@ from .figures import figure_baseline, figure_distributions, figure_gallery, figu
 __all__ = ["write_report"]
 
 
+def _detection_rows(run: dict) -> list[tuple[str, str]]:
+    """The detection threshold's row, and the noise correlation's warning if there was one (runs made before
+    they were recorded have neither)."""
+    d = run.get("detection")
+    if not d:
+        return []
+    sigma = run["config"]["detection"]["threshold_smoothed_sigma"]
+    how = "measured on the mosaic" if d["measured"] else "configured"
+    rows = [("detection threshold", f"{sigma} × the smoothed image's noise = {d['threshold_per_pixel_rms']:.3f} × the "
+                                    f"per-pixel rms (smoothed-noise ratio {d['smoothed_noise_ratio']:.3f}, {how})")]
+    warning = run.get("noise_correlation", {}).get("warning")
+    return rows + ([("noise correlation", f"warning: {warning}")] if warning else [])
+
+
 def write_report(outdir) -> Path:
     """Write ``OUTDIR/report.html`` and its figures from a finished run; returns the HTML path.
 
@@ -57,6 +71,7 @@ def write_report(outdir) -> Path:
     outside = int(((cat["flags"] & int(CatalogFlag.DOMAIN)) != 0).sum())
     rows = [("mosaic", f"{m['path']} (HDU {m['hdu']}, {m['nx']} x {m['ny']} px)"),
             ("objects", f"{len(cat)}"),
+            *_detection_rows(run),
             ("classes", ", ".join(f"{k} {v}" for k, v in cat["class"].value_counts().items())),
             ("classes after the refined fits' choice (ref_class)",
              ", ".join(f"{k} {v}" for k, v in cat["ref_class"].value_counts().items()) or "not refined"),

@@ -2,6 +2,7 @@
 
 import dataclasses
 import pickle
+import re
 import subprocess
 import sys
 
@@ -10,20 +11,27 @@ import pyarrow.parquet as pq
 import pytest
 from astropy.io import fits
 
+from galsurvey.cli import main
 from galsurvey.config import Instrument, NoiseModel, PipelineConfig
 from galsurvey.errors import InputError
 from galsurvey.io.catalog import CnnFlag
 from galsurvey.io.tables import read_table_metadata
 from galsurvey.measure import measure
 from galsurvey.nets.cards import ModelCards, task_name
-from galsurvey.nets.domain import DISAGREEMENT_LIMIT, DISAGREEMENT_MIN_GALAXIES, TrainingDomain, disagreement
+from galsurvey.nets.domain import (
+    DISAGREEMENT_LIMIT,
+    DISAGREEMENT_MIN_GALAXIES,
+    TrainingDomain,
+    disagreement,
+    noise_correlation,
+)
 from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.psf_image import psf_fwhm_arcsec
 from galsurvey.sim.noise import noise_field
 from galsurvey.sim.psf import build_psf, measure_fwhm_arcsec
 from galsurvey.sim.stamps import render_stamp, simulate_stamps
 
-from helpers import BRIGHT
+from helpers import BRIGHT, quarter_noise
 
 
 def _gaussian_psf(fwhm_arcsec, size=41, scale=0.06):
@@ -169,3 +177,27 @@ def test_a_card_without_a_domain_gets_its_training_condition_or_a_refusal():
     card["instrument"] = {**card["instrument"], "psf_fwhm_arcsec": 0.25}  # another PSF: cannot be rebuilt
     with pytest.raises(InputError, match="records neither its training domain nor a PSF galsurvey can rebuild"):
         TrainingDomain.from_card(card)
+
+
+def test_noise_correlated_unlike_the_training_noise_is_measured_on_the_stamps_and_warned_of(tmp_path, capsys):
+    """galsurvey's own stamps (the training noise): their smoothed-noise ratio within 3% of the training noise's
+    0.410, no warning. A bright galaxy in [1/4, 1/2, 1/4] noise, a plain FITS cube: 0.505, 23% more, warned of
+    on the command line and recorded in the table's metadata; white noise (0.216) would be warned of too, the
+    other way; the numbers are written either way."""
+    simulate_stamps(tmp_path / "own", 8, seed=3, config=PipelineConfig(), workers=1, progress=False)
+    own = measure(tmp_path / "own", tmp_path / "own.parquet", refine=False, progress=False).noise_correlation
+    assert own["trained"] == pytest.approx(0.410, abs=0.001)
+    assert own["measured"] == pytest.approx(0.410, rel=0.03) and own["warning"] is None
+    galaxy = render_stamp("sersic", BRIGHT, PipelineConfig(), rng=None)
+    cube = (galaxy + 0.00464 * quarter_noise((16, 128, 128), np.random.default_rng(8))).astype(np.float32)
+    path = tmp_path / "quarter.fits"
+    fits.PrimaryHDU(cube, header=fits.Header({"PIXSCALE": 0.06, "PHOTZP": 25.9463})).writeto(path)
+    assert main(["measure", str(path), "-o", str(tmp_path / "q.parquet"), "--no-refine", "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert re.search(r"warning: the noise is correlated more than the models' training noise .* about 1\.2\dx "
+                     r"too small", err)
+    recorded = read_table_metadata(tmp_path / "q.parquet")["noise_correlation"]
+    assert recorded["measured"] == pytest.approx(0.505, rel=0.03) and recorded["warning"] in err
+    assert pq.read_table(tmp_path / "q.parquet").to_pandas().cnn_mag.notna().all()
+    assert "correlated less" in noise_correlation(0.216, 0.410)["warning"]
+    assert noise_correlation(0.43, 0.410)["warning"] is None and noise_correlation(np.nan, 0.41)["measured"] is None

@@ -113,6 +113,10 @@ def test_schema_units_and_provenance(scheduler_run):
     assert meta["schema_version"] == SCHEMA_VERSION and meta["galsurvey_version"]
     assert len(meta["model_sha256"]) == 64 and meta["input"]["mosaic"]["path"].endswith("sky.fits")
     assert meta["config"]["run"]["tile_size_px"] == TILE
+    # The detection threshold's unit, measured on the mosaic against its weight map: the CANDELS-like noise's.
+    detection = meta["detection"]
+    assert detection["measured"] and abs(detection["smoothed_noise_ratio"] - 0.410) < 0.02
+    assert detection["threshold_per_pixel_rms"] == pytest.approx(3.66 * detection["smoothed_noise_ratio"])
     # The dataset reads whole with pyarrow.dataset too; without a baseline every fit_* is null.
     table = ds.dataset(scheduler_run / "catalog.parquet").to_table().to_pandas()
     assert len(table) > 100 and table.fit_status.isna().all() and table.fit_mag.isna().all()
@@ -230,6 +234,7 @@ def test_same_input_same_catalog_on_a_local_cluster(scheduler_run, local_run):
     outside = int(((pd.read_parquet(out / "catalog.parquet")["flags"] & int(CatalogFlag.DOMAIN)) != 0).sum())
     text = (out / "report.html").read_text()
     assert "outside the CNN&#x27;s training domain" in text and f"<td>{outside} (" in text
+    assert "3.66 × the smoothed image&#x27;s noise" in text and "measured on the mosaic" in text
 
 
 def test_the_baseline_fits_the_galaxies_and_not_the_stars(tmp_path):

@@ -1,0 +1,175 @@
+"""The unit of the detection threshold: how much of the noise the detection's smoothing leaves.
+
+Thresholding the smoothed image at k times the per-pixel rms (SExtractor's recipe, and the usual one
+with photutils) makes the false-detection rate depend on how the noise is correlated: the 3-px
+Gaussian keeps 0.22 of white noise's rms, 0.41 of galsurvey's CANDELS-like drizzled noise and 0.51
+of noise smoothed by [¼, ½, ¼] along each axis, so 1.5 times the rms is 6.9, 3.7 or 3.0 standard
+deviations of the smoothed noise. galsurvey thresholds in units of the smoothed image's own noise:
+:func:`smoothed_noise_ratio` measures how much of the per-pixel noise the smoothing leaves
+(:func:`~galsurvey.detect.segment.smoothed_noise`) on the source-free pixels of a few windows spread over the
+mosaic, once per mosaic, so that every tile applies the same threshold; the threshold is then
+``threshold_smoothed_sigma`` times the ratio times the per-pixel rms in use (the rms or weight map, or the
+background rms).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from scipy import ndimage
+
+from ..config import DetectionConfig
+from .segment import (
+    MIN_NOISE_PIXELS,
+    background_maps,
+    clipped_std,
+    gaussian_kernel_1d,
+    noise_differences,
+    smooth,
+    smoothed_noise,
+)
+
+__all__ = ["NOISE_STAMPS", "NOISE_WINDOWS", "NOISE_WINDOW_PX", "expected_ratio", "smoothed_noise_ratio",
+           "stamps_noise_ratio", "window_noise"]
+
+#: Side of the windows the ratio is measured in, pixels (a multiple of any background box size).
+NOISE_WINDOW_PX = 512
+#: At most this many windows, on an even grid over the mosaic (the ratio is their median).
+NOISE_WINDOWS = 16
+
+
+def window_noise(data: np.ndarray, bad: np.ndarray, map_rms: np.ndarray | None, origin: tuple[int, int],
+                 config: DetectionConfig) -> tuple[float, int]:
+    """The smoothed image's noise over the per-pixel rms in one window, and the pixels it was measured on.
+
+    The window is background-subtracted and smoothed as :func:`galsurvey.cutouts.find_sources` and
+    :func:`galsurvey.detect.segment.detect` do; :func:`galsurvey.detect.segment.smoothed_noise` measures it.
+
+    Parameters
+    ----------
+    data : (H, W) float array, e-/s
+    bad : (H, W) bool array
+    map_rms : (H, W) float array or None
+        The rms from a weight or rms map; None: the background rms measured in the window.
+    origin : (int, int)
+        Mosaic ``(x0, y0)`` of ``data``'s pixel (0, 0), on the background box grid.
+    config : DetectionConfig
+
+    Returns
+    -------
+    ratio : float
+        NaN if too few pixels are usable.
+    n_pixels : int
+    """
+    bkg, bkg_rms = background_maps(data, bad, origin, config)
+    rms = bkg_rms if map_rms is None else np.asarray(map_rms, np.float32)
+    bad = bad | ~(rms > 0)  # (NaN too)
+    image = np.where(bad, 0.0, data - bkg).astype(np.float32)
+    return smoothed_noise(image, smooth(image, config.kernel_fwhm_px), rms, bad, config)
+
+
+def smoothed_noise_ratio(read: Callable[[int, int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None]],
+                         shape: tuple[int, int], config: DetectionConfig) -> tuple[float, int]:
+    """The smoothed image's noise over the per-pixel rms, measured on a mosaic.
+
+    Up to :data:`NOISE_WINDOWS` windows of :data:`NOISE_WINDOW_PX` (the whole mosaic if it is smaller)
+    on an even grid over the mosaic; the ratio is the median of the windows' (:func:`window_noise`).
+
+    Parameters
+    ----------
+    read : callable
+        ``read(x0, y0, x1, y1)`` -> ``(data, bad, map_rms)`` of a box of the mosaic (as
+        :func:`galsurvey.pipeline.inputs.read_tile` gives a tile's).
+    shape : (int, int)
+        The mosaic's ``(ny, nx)``.
+    config : DetectionConfig
+
+    Returns
+    -------
+    ratio : float
+        NaN if no window has enough source-free pixels.
+    n_windows : int
+        The windows that counted.
+    """
+    ny, nx = shape
+    box = config.background_box_px
+    ratios = []
+    for y0, x0 in _window_origins(ny, nx, box):
+        x1, y1 = min(x0 + NOISE_WINDOW_PX, nx), min(y0 + NOISE_WINDOW_PX, ny)
+        data, bad, map_rms = read(x0, y0, x1, y1)
+        ratio, _ = window_noise(data, bad, map_rms, (x0, y0), config)
+        if np.isfinite(ratio):
+            ratios.append(ratio)
+    if not ratios:
+        return float("nan"), 0
+    return float(np.median(ratios)), len(ratios)
+
+
+#: :func:`stamps_noise_ratio` pools the source-free pixels of at most this many stamps (the first ones: ~800,000
+#: pixels, 0.5 s).
+NOISE_STAMPS = 64
+
+
+def stamps_noise_ratio(images, masks, config: DetectionConfig) -> tuple[float, int]:
+    """The smoothed-noise ratio of a set of stamps (what ``measure`` is given), pooled over their source-free
+    pixels: a mosaic's :func:`smoothed_noise_ratio`, for stamps.
+
+    Each of the first :data:`NOISE_STAMPS` stamps, less its median, is smoothed as a mosaic is; its masked and
+    non-finite pixels are left out (the noise a pipeline fills masked neighbours with is not the image's), and
+    the :func:`~galsurvey.detect.segment.noise_differences` of all of them give one ratio. A stamp's own rms
+    does not enter (the ratio does not depend on the noise's scale).
+
+    Parameters
+    ----------
+    images : (N, S, S) array-like, e-/s
+    masks : (N, S, S) array-like or None
+        Non-zero where a pixel is not the stamp's own.
+    config : DetectionConfig
+
+    Returns
+    -------
+    ratio : float
+        NaN if the stamps hold fewer than ``MIN_NOISE_PIXELS`` source-free pixels.
+    n_pixels : int
+    """
+    stack = np.asarray(images[:NOISE_STAMPS], np.float32)
+    bad = ~np.isfinite(stack)
+    if masks is not None:
+        bad |= np.asarray(masks[:NOISE_STAMPS]) != 0
+    ones = np.ones(stack.shape[1:], np.float32)
+    smoothed, pixel, n_pixels = [], [], 0
+    for image, out in zip(stack, bad, strict=True):
+        if out.all():
+            continue
+        clean = np.where(out, 0.0, image - np.median(image[~out])).astype(np.float32)
+        s, p, n = noise_differences(clean, smooth(clean, config.kernel_fwhm_px), ones, out, config)
+        smoothed.append(s)
+        pixel.append(p)
+        n_pixels += n
+    if n_pixels < MIN_NOISE_PIXELS:
+        return float("nan"), n_pixels
+    return clipped_std(np.concatenate(smoothed)) / clipped_std(np.concatenate(pixel)), n_pixels
+
+
+def _window_origins(ny: int, nx: int, box: int) -> list[tuple[int, int]]:
+    """(y0, x0) of the windows: an even grid of up to :data:`NOISE_WINDOWS`, on the background box grid."""
+    per_axis = int(np.sqrt(NOISE_WINDOWS))
+
+    def starts(n):
+        last = max(n - NOISE_WINDOW_PX, 0)
+        k = min(per_axis, last // NOISE_WINDOW_PX + 1)
+        return sorted({int(round(last * i / max(k - 1, 1) / box)) * box for i in range(k)})
+
+    return [(y0, x0) for y0 in starts(ny) for x0 in starts(nx)]
+
+
+def expected_ratio(correlation: np.ndarray, fwhm_px: float) -> float:
+    """The ratio for noise of known pixel correlation ``correlation`` (odd square, centre 1), smoothed by
+    the detection's kernel: ``sqrt(sum over lags of rho(lag) (K ⋆ K)(lag))`` for the 2-D kernel ``K``."""
+    k1 = gaussian_kernel_1d(fwhm_px)
+    kernel = np.outer(k1, k1)
+    auto = ndimage.correlate(np.pad(kernel, correlation.shape[0]), kernel, mode="constant")
+    c = auto.shape[0] // 2
+    r = correlation.shape[0] // 2
+    return float(np.sqrt(np.sum(correlation * auto[c - r:c + r + 1, c - r:c + r + 1])))
