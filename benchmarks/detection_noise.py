@@ -6,7 +6,7 @@ Blank fields (noise only, at the CANDELS-Wide rms) of white noise, of galsurvey'
 (``galsurvey.sim.noise``) and of white noise smoothed by [1/4, 1/2, 1/4] along each axis (the noise of
 ``independent_stamps.py`` and ``independent_fields.py``), each through the pipeline's background, detection and
 deblending (``galsurvey.cutouts.find_sources``, the default detection configuration) twice: with the threshold at
-1.5 times the per-pixel rms (galsurvey until 2026-12-18: ``smoothed_noise_ratio`` 1 with
+1.5 times the per-pixel rms (galsurvey until 2026-12-23: ``smoothed_noise_ratio`` 1 with
 ``threshold_smoothed_sigma`` 1.5) and at the default 3.66 times the smoothed noise measured on the field
 (``galsurvey.detect.noise.smoothed_noise_ratio``). Every detection is false. Prints a table and writes JSON.
 Not a test.

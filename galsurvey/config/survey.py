@@ -32,12 +32,12 @@ class DetectionConfig:
     """FWHM of the Gaussian that smooths the image before thresholding, pixels (the PSF's is 3.0)."""
     threshold_smoothed_sigma: float = 3.66
     """Detection threshold per smoothed pixel, in units of the smoothed image's noise (3.66: the threshold of
-    1.5 times the per-pixel rms used until 2026-12-18, on CANDELS-like noise, where smoothing leaves 0.41 of it)."""
+    1.5 times the per-pixel rms used until 2026-12-23, on CANDELS-like noise, where smoothing leaves 0.41 of it)."""
     smoothed_noise_ratio: float | None = None
     """The smoothed image's noise over the per-pixel rms (rms map or background rms); None: measured on the
     mosaic's source-free pixels (:func:`galsurvey.detect.noise.smoothed_noise_ratio`). 1, with a
     ``threshold_smoothed_sigma`` of 1.5, thresholds at 1.5 times the per-pixel rms, as SExtractor's
-    DETECT_THRESH 1.5 with filtering (and galsurvey until 2026-12-18) do."""
+    DETECT_THRESH 1.5 with filtering (and galsurvey until 2026-12-23) do."""
     min_pixels: int = 10
     """Smallest number of connected pixels above the threshold for a detection."""
     deblend: bool = True
