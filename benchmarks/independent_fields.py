@@ -167,6 +167,7 @@ def report(data: Path, out: Path) -> None:
                                        mag_range=PipelineConfig().sersic.mag_range)
         stars = match_catalog(catalog, truth[truth.type == "star"])
         stars = stars[stars.matched]
+        run_doc = json.loads((field / "run" / "run.json").read_text())
         result[psf] = {
             "objects": int(len(catalog)), "isolated": accuracy["n_isolated"], "completeness": accuracy["completeness"],
             "position_offset_p99_px": accuracy["position_offset_p99_px"],
@@ -176,7 +177,9 @@ def report(data: Path, out: Path) -> None:
             "isolated_called_sersic": float(np.mean(found["class_det"] == "sersic")),
             "isolated_called_sersic_by_ref_class": float(np.mean(found["ref_class_det"] == "sersic")),
             "stars_called_star": float(np.mean(stars["class_det"] == "star")) if len(stars) else np.nan,
-            "stars": int(len(stars)), "spurious": spurious}
+            "stars": int(len(stars)), "spurious": spurious,
+            "smoothed_noise_ratio": run_doc["detection"]["smoothed_noise_ratio"],
+            "noise_correlation_warned": run_doc["noise_correlation"]["warning"] is not None}
     out.mkdir(parents=True, exist_ok=True)
     (out / "fields.json").write_text(json.dumps(result, indent=1) + "\n")
     (out / "fields.md").write_text(markdown(result))
@@ -184,25 +187,36 @@ def report(data: Path, out: Path) -> None:
 
 
 def _spurious_cell(spurious: dict | None) -> str:
-    return "" if spurious is None else f"{spurious['per_arcmin2']:.1f} ({spurious['n_in_range']})"
+    if spurious is None:
+        return ""
+    return (f"{spurious['per_arcmin2']:.1f} ({spurious['n_in_range']}; {spurious['near_bright_galaxy']:.2f}, "
+            f"{spurious['near_bright_galaxy_by_chance']:.2f})")
+
+
+def _ratio_cell(e: dict) -> str:
+    return f"{e['smoothed_noise_ratio']:.3f}" + (" (warned)" if e["noise_correlation_warned"] else "")
 
 
 def markdown(result: dict) -> str:
-    header = ("field", "objects", "spurious / arcmin² (in range)", "isolated 18-23 (found)", "flagged", "method",
-              "bias mag / re / n / q", "σ68", "coverage", "single Sérsics called sersic", "stars called star")
+    header = ("field", "smoothed noise / rms", "objects", "spurious / arcmin² (in range; wings, by chance)",
+              "isolated 18-23 (found)", "flagged", "method", "bias mag / re / n / q", "σ68", "coverage",
+              "single Sérsics called sersic", "stars called star")
     lines = ["# `galsurvey run` on mosaics not made by galsurvey's simulator", "",
              "`benchmarks/independent_fields.py` (its docstring says how the fields are made). Isolated single",
              "Sérsics of 18-23 mag matched within 2 px; re and n errors relative; `flagged`: the share of all",
              "catalog objects with `flags` 512 (outside the CNN's training domain); `spurious`: detections with no",
              "true object within 15 px (`galsurvey.evaluate.spurious_detections`), and how many of them lie in",
-             "the measurement range.", "",
+             "the measurement range, the share of them within 10 half-light radii of a true galaxy brighter than",
+             "22 mag (fragments of its wings) and the share of the field's area so near one; `smoothed noise /",
+             "rms`: the detection threshold's unit as the run measured it (`galsurvey.detect.noise`), and whether",
+             "the run warned that the noise is correlated unlike the models' training noise.", "",
              "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for psf, e in result.items():
         for method in ("cnn", "ref"):
             s = e[method]
             called = e["isolated_called_sersic" if method == "cnn" else "isolated_called_sersic_by_ref_class"]
             spurious = e.get("spurious")
-            cells = [psf, str(e["objects"]),
+            cells = [psf, _ratio_cell(e) if method == "cnn" else "", str(e["objects"]),
                      _spurious_cell(spurious) if method == "cnn" else "",
                      f"{e['isolated']} ({e['completeness']:.2f})", f"{e['domain_flagged']:.2f}",
                      method, *stat_cells(s), f"{called:.2f}",

@@ -9,7 +9,13 @@ from scipy.spatial import cKDTree
 
 from .metrics import SERSIC_EVALUATED, binned_stats
 
-__all__ = ["isolated_galaxies", "match_catalog", "mosaic_accuracy", "spurious_detections"]
+__all__ = ["BRIGHT_GALAXY_MAG", "WING_RADII", "isolated_galaxies", "match_catalog", "mosaic_accuracy",
+           "spurious_detections"]
+
+#: :func:`spurious_detections` counts those within :data:`WING_RADII` half-light radii of a true galaxy brighter
+#: than this: where the deblender cuts fragments from a bright galaxy's wings.
+BRIGHT_GALAXY_MAG = 22.0
+WING_RADII = 10.0
 
 
 def isolated_galaxies(truth: pd.DataFrame, nx: int, ny: int, *, pixel_scale_arcsec: float,
@@ -133,7 +139,11 @@ def spurious_detections(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny:
     -------
     dict
         ``n`` and ``per_arcmin2`` of all of them, ``n_in_range`` and ``in_range_per_arcmin2`` of those whose
-        Kron magnitude is in the measurement range, and their median Kron magnitude.
+        Kron magnitude is in the measurement range, their median Kron magnitude, ``near_bright_galaxy``: the
+        share within :data:`WING_RADII` half-light radii (truth ``re``, arcsec) of a true galaxy brighter than
+        :data:`BRIGHT_GALAXY_MAG` (NaN if there are none), ``median_bright_distance_px``: their median
+        distance to the nearest such galaxy, and ``near_bright_galaxy_by_chance``: the share of the mosaic's
+        area that lies so near one (on a 100 x 100 grid), what the share would be if they were not fragments.
     """
     from ..pipeline.columns import in_measurement_range
 
@@ -146,6 +156,30 @@ def spurious_detections(catalog: pd.DataFrame, truth: pd.DataFrame, nx: int, ny:
         alone = np.ones(len(catalog), bool)
     mag = catalog["mag_kron"].to_numpy(float)[alone]
     in_range = in_measurement_range(mag, mag_range)
+    near, nearest = _near_bright_galaxies(catalog[alone], truth, pixel_scale_arcsec)
+    gx, gy = np.meshgrid(np.linspace(0, nx - 1, 100), np.linspace(0, ny - 1, 100))
+    chance, _ = _near_bright_galaxies(pd.DataFrame({"x": gx.ravel(), "y": gy.ravel()}), truth, pixel_scale_arcsec)
     return {"n": int(alone.sum()), "per_arcmin2": float(alone.sum() / area), "n_in_range": int(in_range.sum()),
             "in_range_per_arcmin2": float(in_range.sum() / area),
-            "median_mag_kron": float(np.nanmedian(mag)) if len(mag) else np.nan}
+            "median_mag_kron": float(np.nanmedian(mag)) if len(mag) else np.nan,
+            "near_bright_galaxy": float(near.mean()) if len(near) else np.nan,
+            "median_bright_distance_px": float(np.median(nearest)) if len(nearest) else np.nan,
+            "near_bright_galaxy_by_chance": float(chance.mean()) if len(chance) else np.nan}
+
+
+def _near_bright_galaxies(detections: pd.DataFrame, truth: pd.DataFrame,
+                          pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per detection, whether it lies within :data:`WING_RADII` half-light radii of a true galaxy brighter than
+    :data:`BRIGHT_GALAXY_MAG`, and its distance to the nearest such galaxy, pixels (empty if there are none)."""
+    bright = truth[(truth["type"] != "star") & (truth["mag"] < BRIGHT_GALAXY_MAG)]
+    if not len(detections) or not len(bright):
+        return np.zeros(0, bool), np.zeros(0)
+    bx, by = bright["x"].to_numpy(float), bright["y"].to_numpy(float)
+    reach = WING_RADII * bright["re"].to_numpy(float) / pixel_scale_arcsec
+    near, nearest = [], []
+    xy = detections[["x", "y"]].to_numpy(float)
+    for chunk in np.array_split(xy, -(-len(xy) // 1024)):  # (1024, bright) distances at a time
+        distance = np.hypot(chunk[:, :1] - bx, chunk[:, 1:] - by)
+        near.append((distance < reach).any(axis=1))
+        nearest.append(distance.min(axis=1))
+    return np.concatenate(near), np.concatenate(nearest)

@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from galsurvey.evaluate import evaluate, evaluate_classes, match_catalog
+from galsurvey.evaluate import evaluate, evaluate_classes, match_catalog, spurious_detections
 
 
 @pytest.mark.e2e
@@ -27,3 +27,18 @@ def test_match_catalog_pairs_each_detection_once():
     m = match_catalog(catalog, truth)
     assert m.matched.tolist() == [False, True, False]
     assert m.cnn_mag_det[1] == 20.0 and np.isnan(m.cnn_mag_det[0])
+
+
+def test_spurious_detections_are_those_far_from_every_true_object_and_the_fragments_counted_by_chance():
+    """A 600² px field (0.36 arcmin² at 0.06''): a bright galaxy of re 1'' (reach 10 re = 167 px) in the corner,
+    a faint one at (500, 500) and a star. Detections on the star and the faint galaxy are not spurious; of the
+    three 80 px or more from every true object, two lie in the bright galaxy's wings, one beyond them."""
+    truth = pd.DataFrame({"x": [0.0, 500.0, 300.0], "y": [0.0, 500.0, 100.0], "type": ["sersic", "sersic", "star"],
+                          "mag": [19.0, 24.0, 20.0], "re": [1.0, 0.3, 0.0]})
+    catalog = pd.DataFrame({"x": [300.0, 503.0, 60.0, 0.0, 300.0], "y": [101.0, 500.0, 60.0, 120.0, 400.0],
+                            "mag_kron": [20.0, 24.1, 24.0, 21.0, 26.0]})
+    s = spurious_detections(catalog, truth, 600, 600, pixel_scale_arcsec=0.06, mag_range=(18.0, 23.0))
+    assert s["n"] == 3 and s["per_arcmin2"] == pytest.approx(3 / 0.36) and s["n_in_range"] == 1
+    assert s["near_bright_galaxy"] == pytest.approx(2 / 3) and s["median_bright_distance_px"] == pytest.approx(120.0)
+    # The bright galaxy's reach is a quarter circle of 167 px: 6.1% of the field.
+    assert s["near_bright_galaxy_by_chance"] == pytest.approx(np.pi * (1.0 / 0.06 * 10) ** 2 / 4 / 600**2, abs=0.01)
