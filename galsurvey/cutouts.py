@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .conventions import STAMP_SIZE
-from .detect.segment import background_maps, detect
+from .detect.segment import background_subtracted, detect
 from .io.cutouts import BAD, NEIGHBOUR, OUTSIDE, Cutouts
 
 __all__ = ["Sources", "extract_cutouts", "find_sources"]
@@ -81,13 +81,7 @@ def find_sources(data, bad, map_rms, origin: tuple[int, int], mosaic_shape: tupl
     Sources
     """
     rx0, ry0 = origin
-    bkg, bkg_rms = background_maps(data, bad, origin, detection)
-    rms = map_rms if map_rms is not None else bkg_rms
-    del bkg_rms  # (a tile holds a dozen arrays of the read region's size: each one freed as soon as used)
-    bad |= ~np.isfinite(rms)
-    image = np.subtract(data, bkg, dtype=np.float32)
-    del bkg
-    image[bad] = 0.0  # what detect() reads; extract_cutouts() makes them NaN in the stamps
+    image, rms = background_subtracted(data, bad, map_rms, origin, detection)  # bad pixels 0: NaN in the stamps
 
     def keep(x, y):
         inside = np.isfinite(x) & np.isfinite(y)

@@ -27,6 +27,12 @@ RENAMED = {
                                  "add smoothed_noise_ratio: 1.0 to keep per-pixel units)",
 }
 
+
+def _is_float_field(f: dataclasses.Field) -> bool:
+    """A float field, or an optional one (``float | None``, default None)."""
+    return isinstance(f.default, float) or f.type in ("float | None", "Optional[float]")
+
+
 def _build_section(cls, section: str, values) -> object:
     if values is None:
         return cls()
@@ -44,8 +50,7 @@ def _build_section(cls, section: str, values) -> object:
         if isinstance(value, list):
             value = tuple(value)
         # YAML writes 2.0 as 2.0 but users write 2; accept ints for float fields.
-        default = names[key].default
-        if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        if _is_float_field(names[key]) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         kwargs[key] = value
     try:

@@ -34,10 +34,12 @@ class DetectionConfig:
     """Detection threshold per smoothed pixel, in units of the smoothed image's noise (3.66: the threshold of
     1.5 times the per-pixel rms used until 2026-12-23, on CANDELS-like noise, where smoothing leaves 0.41 of it)."""
     smoothed_noise_ratio: float | None = None
-    """The smoothed image's noise over the per-pixel rms (rms map or background rms); None: measured on the
-    mosaic's source-free pixels (:func:`galsurvey.detect.noise.smoothed_noise_ratio`). 1, with a
-    ``threshold_smoothed_sigma`` of 1.5, thresholds at 1.5 times the per-pixel rms, as SExtractor's
-    DETECT_THRESH 1.5 with filtering (and galsurvey until 2026-12-23) do."""
+    """The smoothed image's noise over the per-pixel noise, a property of how the noise is correlated; None:
+    measured on the mosaic's source-free pixels (:func:`galsurvey.detect.noise.smoothed_noise_ratio`). The
+    threshold is ``threshold_smoothed_sigma`` times this ratio times the per-pixel rms in use (the rms or weight
+    map, else the background rms), so it follows the map's scale. 1, with a ``threshold_smoothed_sigma`` of 1.5,
+    thresholds at 1.5 times the per-pixel rms, as SExtractor's DETECT_THRESH 1.5 with filtering (and galsurvey
+    until 2026-12-23) do."""
     min_pixels: int = 10
     """Smallest number of connected pixels above the threshold for a detection."""
     deblend: bool = True
@@ -66,6 +68,11 @@ class DetectionConfig:
         check_positive("detection.threshold_smoothed_sigma", self.threshold_smoothed_sigma)
         if self.smoothed_noise_ratio is not None:
             check_positive("detection.smoothed_noise_ratio", self.smoothed_noise_ratio)
+            if self.smoothed_noise_ratio > 1:
+                raise ConfigError("detection.smoothed_noise_ratio", self.smoothed_noise_ratio,
+                                  "expected a ratio <= 1 (smoothing leaves at most all of the noise: 0.41 for "
+                                  "CANDELS-like drizzled noise, 0.22 for white noise); the threshold is "
+                                  "threshold_smoothed_sigma")
         if not 0 < self.deblend_contrast < 1:
             raise ConfigError("detection.deblend_contrast", self.deblend_contrast, "expected 0 < contrast < 1")
         if not isinstance(self.deblend, bool):

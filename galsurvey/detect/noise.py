@@ -21,11 +21,10 @@ from scipy import ndimage
 
 from ..config import DetectionConfig
 from .segment import (
-    MIN_NOISE_PIXELS,
-    background_maps,
-    clipped_std,
+    background_subtracted,
     gaussian_kernel_1d,
     noise_differences,
+    noise_ratio_of,
     smooth,
     smoothed_noise,
 )
@@ -33,7 +32,7 @@ from .segment import (
 __all__ = ["NOISE_STAMPS", "NOISE_WINDOWS", "NOISE_WINDOW_PX", "expected_ratio", "smoothed_noise_ratio",
            "stamps_noise_ratio", "window_noise"]
 
-#: Side of the windows the ratio is measured in, pixels (a multiple of any background box size).
+#: Side of the windows the ratio is measured in, pixels (their origins lie on the background box grid).
 NOISE_WINDOW_PX = 512
 #: At most this many windows, on an even grid over the mosaic (the ratio is their median).
 NOISE_WINDOWS = 16
@@ -62,10 +61,8 @@ def window_noise(data: np.ndarray, bad: np.ndarray, map_rms: np.ndarray | None, 
         NaN if too few pixels are usable.
     n_pixels : int
     """
-    bkg, bkg_rms = background_maps(data, bad, origin, config)
-    rms = bkg_rms if map_rms is None else np.asarray(map_rms, np.float32)
-    bad = bad | ~(rms > 0)  # (NaN too)
-    image = np.where(bad, 0.0, data - bkg).astype(np.float32)
+    bad = bad.copy()  # (the caller's is left as it was)
+    image, rms = background_subtracted(data, bad, map_rms, origin, config)
     return smoothed_noise(image, smooth(image, config.kernel_fwhm_px), rms, bad, config)
 
 
@@ -147,9 +144,9 @@ def stamps_noise_ratio(images, masks, config: DetectionConfig) -> tuple[float, i
         smoothed.append(s)
         pixel.append(p)
         n_pixels += n
-    if n_pixels < MIN_NOISE_PIXELS:
-        return float("nan"), n_pixels
-    return clipped_std(np.concatenate(smoothed)) / clipped_std(np.concatenate(pixel)), n_pixels
+    if not smoothed:
+        return float("nan"), 0
+    return noise_ratio_of(np.concatenate(smoothed), np.concatenate(pixel), n_pixels), n_pixels
 
 
 def _window_origins(ny: int, nx: int, box: int) -> list[tuple[int, int]]:
@@ -158,7 +155,7 @@ def _window_origins(ny: int, nx: int, box: int) -> list[tuple[int, int]]:
 
     def starts(n):
         last = max(n - NOISE_WINDOW_PX, 0)
-        k = min(per_axis, last // NOISE_WINDOW_PX + 1)
+        k = min(per_axis, -(-n // NOISE_WINDOW_PX))  # overlapping where the mosaic is not a multiple of them
         return sorted({int(round(last * i / max(k - 1, 1) / box)) * box for i in range(k)})
 
     return [(y0, x0) for y0 in starts(ny) for x0 in starts(nx)]

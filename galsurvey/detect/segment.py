@@ -18,8 +18,8 @@ from ..config import DetectionConfig
 from .deblend import EIGHT_CONNECTED, deblend, peak_counts
 from .photometry import source_photometry
 
-__all__ = ["Detections", "background_maps", "detect", "clipped_std", "noise_differences", "smoothed_noise",
-           "windowed_centroids"]
+__all__ = ["Detections", "background_maps", "background_subtracted", "detect", "clipped_std", "noise_differences",
+           "noise_ratio_of", "smoothed_noise", "windowed_centroids"]
 
 #: A box needs this fraction of usable pixels for its own background estimate.
 MIN_BOX_COVERAGE = 0.5
@@ -199,6 +199,21 @@ def gaussian_kernel_1d(fwhm_px: float) -> np.ndarray:
 SMOOTH_STRIP_PX = 64
 
 
+def background_subtracted(data: np.ndarray, bad: np.ndarray, map_rms: np.ndarray | None, origin: tuple[int, int],
+                          config: DetectionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """A read region less its background (float32, zero at bad pixels) and the rms in use: the map's, else the
+    measured background rms. Pixels without a finite rms are added to ``bad`` (in place). What the detection
+    (:func:`galsurvey.cutouts.find_sources`) and the threshold's unit (:mod:`galsurvey.detect.noise`) read."""
+    bkg, bkg_rms = background_maps(data, bad, origin, config)
+    rms = map_rms if map_rms is not None else bkg_rms
+    del bkg_rms  # (a tile holds a dozen arrays of the read region's size: each one freed as soon as used)
+    bad |= ~np.isfinite(rms)
+    image = np.subtract(data, bkg, dtype=np.float32)
+    del bkg
+    image[bad] = 0.0
+    return image, rms
+
+
 def smooth(image: np.ndarray, fwhm_px: float) -> np.ndarray:
     """``image`` convolved with a pixel-integrated circular Gaussian (separable, zero beyond the edges), float32.
 
@@ -248,9 +263,16 @@ def smoothed_noise(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray, ba
     n_pixels : int
     """
     smoothed, pixel, n_pixels = noise_differences(image, convolved, rms, bad, config)
-    if n_pixels < MIN_NOISE_PIXELS:
-        return float("nan"), n_pixels
-    return clipped_std(smoothed) / clipped_std(pixel), n_pixels
+    return noise_ratio_of(smoothed, pixel, n_pixels), n_pixels
+
+
+def noise_ratio_of(smoothed: np.ndarray, pixel: np.ndarray, n_pixels: int) -> float:
+    """The ratio of the clipped standard deviations of :func:`noise_differences`' two sets; NaN where fewer than
+    :data:`MIN_NOISE_PIXELS` source-free pixels or differences went into them, or the pixels do not vary."""
+    if min(n_pixels, smoothed.size) < MIN_NOISE_PIXELS:
+        return float("nan")
+    pixel_noise = clipped_std(pixel)
+    return clipped_std(smoothed) / pixel_noise if pixel_noise > 0 else float("nan")
 
 
 def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray, bad: np.ndarray,
@@ -265,7 +287,7 @@ def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray,
     smoothed = np.divide(convolved, rms, out=np.zeros(convolved.shape, np.float32), where=usable)
     free = _source_free(smoothed, usable, config)
     pixel = np.divide(image, rms, out=np.zeros(image.shape, np.float32), where=usable)
-    lag = NOISE_LAG_FWHM * max(round(config.kernel_fwhm_px), 1)
+    lag = max(round(NOISE_LAG_FWHM * config.kernel_fwhm_px), 1)
 
     def differences(a):
         two = 2 * lag
@@ -501,6 +523,8 @@ def detect(image: np.ndarray, rms: np.ndarray, bad: np.ndarray, config: Detectio
         if not np.isfinite(noise_ratio):
             raise ValueError(f"only {n_pixels} source-free pixels to measure the smoothed noise on (at least "
                              f"{MIN_NOISE_PIXELS}); give noise_ratio or set detection.smoothed_noise_ratio")
+    if not noise_ratio > 0:
+        raise ValueError(f"noise_ratio must be > 0, not {noise_ratio}")
     found = detect_segments(convolved, config.threshold_smoothed_sigma * noise_ratio * rms, bad, config.min_pixels)
     if found is None:
         return empty

@@ -128,7 +128,9 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
     if run_cfg.tile_size_px % box or run_cfg.halo_px % box:
         raise InputError(f"run.tile_size_px ({run_cfg.tile_size_px}) and run.halo_px ({run_cfg.halo_px}) must be "
                          f"multiples of detection.background_box_px ({box})")
-    noise_ratio = _noise_ratio(mosaic, noise_map, kind, det)
+    measured, _ = smoothed_noise_ratio(lambda *box: read_box(mosaic, noise_map, kind, box), (mosaic.ny, mosaic.nx),
+                                       det)
+    noise_ratio = _noise_ratio(mosaic, measured, det)
     provenance = {
         "galsurvey_version": __version__,
         "input": {"mosaic": {**_file_identity(mosaic.path), "hdu": mosaic.hdu, "nx": mosaic.nx, "ny": mosaic.ny},
@@ -137,7 +139,7 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
                   "zero_point": zp, "pixel_scale_arcsec": scale, "exposure_time_s": exptime},
         "detection": {"smoothed_noise_ratio": noise_ratio, "measured": det.smoothed_noise_ratio is None,
                       "threshold_per_pixel_rms": det.threshold_smoothed_sigma * noise_ratio},
-        "noise_correlation": models.noise_correlation(noise_ratio, det.kernel_fwhm_px),
+        "noise_correlation": models.noise_correlation(measured, det.kernel_fwhm_px),  # measured, even if configured
         **models.provenance(),
         "config": config.to_dict(),
     }
@@ -146,16 +148,15 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
                      None if bd_model_dir is None else str(bd_model_dir), Path(outdir), provenance)
 
 
-def _noise_ratio(mosaic: MosaicImage, noise_map: MosaicImage | None, kind: str | None, det) -> float:
+def _noise_ratio(mosaic: MosaicImage, measured: float, det) -> float:
     """The detection threshold's unit: the configured ratio, else the one measured on the mosaic."""
     if det.smoothed_noise_ratio is not None:
         return det.smoothed_noise_ratio
-    ratio, _ = smoothed_noise_ratio(lambda *box: read_box(mosaic, noise_map, kind, box), (mosaic.ny, mosaic.nx), det)
-    if not np.isfinite(ratio):
+    if not np.isfinite(measured):
         raise InputError(f"{mosaic.path}: too few source-free pixels to measure the smoothed noise (the detection "
                          f"threshold's unit); set detection.smoothed_noise_ratio (0.41 for CANDELS-like drizzled "
                          f"noise, 0.22 for white noise)")
-    return ratio
+    return measured
 
 
 def input_warning(inputs: RunInputs) -> str | None:

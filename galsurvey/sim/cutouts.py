@@ -359,7 +359,8 @@ def simulate_cutouts(out: str | os.PathLike, n: int, seed: int, *, config: Pipel
             "instrument": {"name": inst.name, "pixel_scale_arcsec": inst.pixel_scale_arcsec,
                            "zero_point_ab": inst.zero_point, "psf_source": "model, one per field"},
             "noise": {"background_rms": background_rms(config.noise, inst), "per_stamp": True,
-                      "exposure_time_s": config.noise.exposure_time_s, "correlated": config.noise.correlated},
+                      "exposure_time_s": config.noise.exposure_time_s, "correlated": config.noise.correlated,
+                      "correlation_radius_px": config.noise.correlation_radius_px},
             "config": config.to_dict(), "truth": TRUTH_NAME,
         }
         create_stamp_store(tmp, n_stamps=n, stamp_size=STAMP_SIZE, chunk=_CHUNK, psf=None, attrs=attrs, masks=True)

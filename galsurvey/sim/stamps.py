@@ -229,7 +229,8 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
                            "zero_point_ab": inst.zero_point, "psf_source": psf.source,
                            "psf_fwhm_arcsec": psf.fwhm_arcsec},
             "noise": {"background_rms": rms, "exposure_time_s": config.noise.exposure_time_s,
-                      "depth_5sigma_ab": config.noise.depth_5sigma_ab, "correlated": config.noise.correlated},
+                      "depth_5sigma_ab": config.noise.depth_5sigma_ab, "correlated": config.noise.correlated,
+                      "correlation_radius_px": config.noise.correlation_radius_px},
             "config": config.to_dict(),
             "truth": TRUTH_NAME,
         }

@@ -91,6 +91,24 @@ def test_a_region_too_small_to_measure_is_refused_and_the_old_field_name_explain
                             noise_ratio=0.41).x) == 0  # given, it is not measured
     with pytest.raises(ConfigError, match="threshold_smoothed_sigma"):
         config_from_dict({"detection": {"threshold_sigma": 1.5}})
+    with pytest.raises(ConfigError, match="expected a ratio <= 1"):
+        config_from_dict({"detection": {"smoothed_noise_ratio": 1.5}})
+    given = config_from_dict({"detection": {"smoothed_noise_ratio": 1}}).detection.smoothed_noise_ratio
+    assert isinstance(given, float) and given == 1.0  # as 1.0 would be (the run's fingerprint too)
+
+
+def test_every_part_of_a_mosaic_between_one_and_two_windows_wide_is_measured_and_still_noise_is_not_a_ratio():
+    """A 1000² mosaic: windows at both ends of each axis, overlapping. Stamps that do not vary give NaN."""
+    boxes = []
+
+    def read(x0, y0, x1, y1):
+        boxes.append((x0, y0, x1, y1))
+        shape = (y1 - y0, x1 - x0)
+        return np.random.default_rng(x0 + y0).standard_normal(shape), np.zeros(shape, bool), None
+
+    smoothed_noise_ratio(read, (1000, 1000), DetectionConfig())
+    assert {(b[0], b[2]) for b in boxes} == {(0, 512), (512, 1000)} == {(b[1], b[3]) for b in boxes}
+    assert np.isnan(stamps_noise_ratio(np.zeros((4, 128, 128), np.float32), None, DetectionConfig())[0])
 
 
 def test_the_ratio_of_a_set_of_stamps_pools_their_source_free_pixels_and_leaves_out_the_masked_ones():
@@ -108,3 +126,28 @@ def test_the_ratio_of_a_set_of_stamps_pools_their_source_free_pixels_and_leaves_
     stamps[:, :, 64:] = RMS * rng.standard_normal((32, 128, 64))
     assert stamps_noise_ratio(stamps, masks, config)[0] == pytest.approx(ratio, rel=0.03)
     assert stamps_noise_ratio(stamps, None, config)[0] < 0.9 * ratio
+
+
+def test_a_configured_ratio_sets_the_threshold_and_the_noise_correlation_is_still_measured(tmp_path):
+    """A blank 1024² mosaic of galsurvey's noise run with ``smoothed_noise_ratio: 1.0`` (the old per-pixel
+    threshold): the detection uses 1.0; the noise-correlation check measures 0.41, the training noise's, and
+    does not warn."""
+    from astropy.io import fits
+    from astropy.wcs import WCS
+
+    from galsurvey.pipeline.inputs import prepare_inputs
+
+    config = PipelineConfig()
+    noise = NoiseField(config.noise, RMS).draw((1024, 1024), np.random.default_rng(11)).astype(np.float32)
+    wcs = WCS(naxis=2)
+    wcs.wcs.ctype = ["RA---TAN", "DEC--TAN"]
+    wcs.wcs.crval, wcs.wcs.crpix = [150.1, 2.2], [512.5, 512.5]
+    wcs.wcs.cd = np.diag([-0.06 / 3600, 0.06 / 3600])
+    header = wcs.to_header()
+    header["PHOTZP"] = config.instrument.zero_point
+    fits.PrimaryHDU(noise, header=header).writeto(tmp_path / "blank.fits")
+    given = config_from_dict({"detection": {"smoothed_noise_ratio": 1.0, "threshold_smoothed_sigma": 1.5}})
+    inputs = prepare_inputs(tmp_path / "blank.fits", tmp_path / "run", config=given)
+    assert inputs.noise_ratio == 1.0 and not inputs.provenance["detection"]["measured"]
+    correlation = inputs.provenance["noise_correlation"]
+    assert correlation["measured"] == pytest.approx(0.410, rel=0.03) and correlation["warning"] is None
