@@ -26,7 +26,8 @@ _OPTION_OF_ARGUMENT = {
     "model": "--model",
     "model_dir": "--model", "sersic_dir": "--model", "n": "--n", "noise_map": "--noise-map", "nx": "--size NX",
     "ny": "--size NY", "out_dir": "-o", "outdir": "--outdir", "overwrite": "--overwrite",
-    "pixel_scale_arcsec": "--pixel-scale", "psf": "--psf", "psf_path": "--psf", "resume": "--resume",
+    "pixel_scale_arcsec": "--pixel-scale", "psf": "--psf", "psf_path": "--psf", "radius": "--radius",
+    "resume": "--resume",
     "rms": "--rms", "background_rms": "--background-rms",
     "scheduler": "--scheduler", "seed": "--seed", "weight": "--weight", "zero_point": "--zero-point",
 }
@@ -275,6 +276,32 @@ def evaluate_classes_cmd(pairs, out_dir):
 
 def _hdu(value: str | None):
     return int(value) if value is not None and value.isdigit() else value
+
+
+@cli.command("noise-correlation")
+@click.argument("mosaic", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--out", "out_path", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="The FITS image of the correlation to write (for noise.correlation_file).")
+@click.option("--weight", type=click.Path(dir_okay=False, path_type=Path), help="Inverse-variance weight map.")
+@click.option("--rms", type=click.Path(dir_okay=False, path_type=Path), help="Background rms map.")
+@click.option("--hdu", default=None, help="HDU of the image, number or name (default: the first 2-D image).")
+@click.option("--radius", type=int, default=3, show_default=True, help="Largest pixel lag (1-10).")
+@_CONFIG
+@_OVERWRITE
+def noise_correlation_cmd(mosaic, out_path, weight, rms, hdu, radius, config_path, overwrite):
+    """Measure MOSAIC's pixel noise correlation on its source-free pixels, to train models on such noise
+    (noise.correlation_file in the pipeline or training YAML)."""
+    from .nets.cards import ModelCards
+    from .noise_correlation import measure_noise_correlation
+
+    config = _resolve_config(config_path, None)
+    result = measure_noise_correlation(mosaic, out_path, weight=weight, rms=rms, hdu=_hdu(hdu), radius=radius,
+                                       config=config, overwrite=overwrite)
+    shipped = ModelCards.load().noise_correlation(result.smoothed_noise_ratio,
+                                                  config.detection.kernel_fwhm_px)["trained"]
+    click.echo(f"wrote {result.path}: pixel correlation to lag {radius} from {result.n_windows} windows; the "
+               f"detection's smoothing leaves {result.smoothed_noise_ratio:.3f} of such noise's rms (the shipped "
+               f"models' training noise: {shipped:.3f}); train on it with noise.correlation_file: {result.path}")
 
 
 @cli.command("run")

@@ -97,3 +97,32 @@ def quarter_correlation():
         for dx in range(3):
             rho[dy:dy + 3, dx:dx + 3] += k[dy, dx] * k
     return rho / rho[2, 2]
+
+
+def with_bright_galaxies(noise):
+    """``noise`` (2-D, e-/s) with nine bright GalSim galaxies (19 mag, re 0.5'', without their own noise) on a
+    grid 300 px apart: the sources a noise measurement must mask."""
+    from galsurvey.sim.stamps import render_stamp
+
+    field = np.array(noise, np.float32)
+    truth = {"mag": 19.0, "re": 0.5, "n": 2.0, "q": 0.6, "pa": 30.0, "dx": 0.0, "dy": 0.0}
+    galaxy = render_stamp("sersic", truth, PipelineConfig(), rng=None).astype(np.float32)  # noise-free
+    for y0 in range(64, field.shape[0] - 128, 300):
+        for x0 in range(64, field.shape[1] - 128, 300):
+            field[y0:y0 + 128, x0:x0 + 128] += galaxy
+    return field
+
+
+def blank_mosaic(path, data):
+    """Write ``data`` (e-/s) as a mosaic ``run`` reads: float32, a TAN WCS of 0.06'' pixels, the default PHOTZP."""
+    from astropy.io import fits
+    from astropy.wcs import WCS
+
+    ny, nx = np.shape(data)
+    wcs = WCS(naxis=2)
+    wcs.wcs.ctype = ["RA---TAN", "DEC--TAN"]
+    wcs.wcs.crval, wcs.wcs.crpix = [150.1, 2.2], [nx / 2 + 0.5, ny / 2 + 0.5]
+    wcs.wcs.cd = np.diag([-0.06 / 3600, 0.06 / 3600])
+    header = wcs.to_header()
+    header["PHOTZP"] = PipelineConfig().instrument.zero_point
+    fits.PrimaryHDU(np.asarray(data, np.float32), header=header).writeto(path)

@@ -105,6 +105,10 @@ class NoiseModel:
     """Correlate the background noise like a drizzled mosaic; False gives white noise."""
     correlation_radius_px: int = 3
     """Largest pixel lag kept from the measured correlation function."""
+    correlation_file: str | None = None
+    """A FITS image of the pixel correlation rho(dy, dx) (odd square, centre 1), as ``galsurvey
+    noise-correlation`` measures it on a survey's mosaic; replaces the COSMOS correlation (its half-size is then
+    the largest lag, and ``correlation_radius_px`` is not used)."""
 
     def __post_init__(self):
         for name in ("depth_aperture_radius_arcsec", "exposure_time_s"):
@@ -113,5 +117,10 @@ class NoiseModel:
             raise ConfigError("noise.depth_5sigma_ab", self.depth_5sigma_ab, "expected an AB mag in [15, 35]")
         if not (isinstance(self.correlation_radius_px, int) and 1 <= self.correlation_radius_px <= 10):
             raise ConfigError("noise.correlation_radius_px", self.correlation_radius_px, "expected 1..10")
+        if self.correlation_file is not None and not isinstance(self.correlation_file, str):
+            raise ConfigError("noise.correlation_file", self.correlation_file, "expected a path to a FITS file")
+        if self.correlation_file is not None and not self.correlated:
+            raise ConfigError("noise.correlation_file", self.correlation_file,
+                              "a correlation file needs correlated: true (false is white noise)")
 
 

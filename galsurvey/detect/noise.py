@@ -21,16 +21,19 @@ from scipy import ndimage
 
 from ..config import DetectionConfig
 from .segment import (
+    MIN_NOISE_PIXELS,
+    NOISE_LAG_FWHM,
     background_subtracted,
     gaussian_kernel_1d,
     noise_differences,
     noise_ratio_of,
     smooth,
     smoothed_noise,
+    source_free_pixels,
 )
 
-__all__ = ["NOISE_STAMPS", "NOISE_WINDOWS", "NOISE_WINDOW_PX", "expected_ratio", "smoothed_noise_ratio",
-           "stamps_noise_ratio", "window_noise"]
+__all__ = ["NOISE_STAMPS", "NOISE_WINDOWS", "NOISE_WINDOW_PX", "expected_ratio", "pixel_correlation",
+           "smoothed_noise_ratio", "stamps_noise_ratio", "window_correlation", "window_noise"]
 
 #: Side of the windows the ratio is measured in, pixels (their origins lie on the background box grid).
 NOISE_WINDOW_PX = 512
@@ -101,6 +104,95 @@ def smoothed_noise_ratio(read: Callable[[int, int, int, int], tuple[np.ndarray, 
     if not ratios:
         return float("nan"), 0
     return float(np.median(ratios)), len(ratios)
+
+
+def window_correlation(data: np.ndarray, bad: np.ndarray, map_rms: np.ndarray | None, origin: tuple[int, int],
+                       config: DetectionConfig, radius: int) -> tuple[np.ndarray, int]:
+    """The pixel correlation of the noise in one window: rho(dy, dx) for lags up to ``radius``, and the pixels
+    it was measured on.
+
+    The window is prepared as for :func:`window_noise`. The background-subtracted image over the rms, ``a``, is
+    second-differenced along each axis at a lag ``L`` of :data:`~galsurvey.detect.segment.NOISE_LAG_FWHM` kernel
+    FWHMs (at least ``2 radius + 1``), where the three pixels are source-free
+    (:func:`~galsurvey.detect.segment.source_free_pixels`): the faint wings of galaxies below the source mask
+    and the background's residuals cancel, which would otherwise add to every lag (the ratio came out 2% high on
+    the independent fields). Their mean products at each lag ``d`` (FFTs of the masked differences and of the
+    masks, padded so that nothing wraps), over that at lag 0, are rho(d).
+
+    Returns
+    -------
+    rho : (2 radius + 1, 2 radius + 1) float array
+        NaN if fewer than ``MIN_NOISE_PIXELS`` pixels are usable.
+    n_pixels : int
+    """
+    bad = bad.copy()  # (the caller's is left as it was)
+    image, rms = background_subtracted(data, bad, map_rms, origin, config)
+    usable = ~bad & (rms > 0)
+    a = np.divide(image, rms, out=np.zeros(image.shape, np.float64), where=usable)
+    free = source_free_pixels(smooth(image, config.kernel_fwhm_px) / np.where(usable, rms, 1.0), usable, config)
+    n_pixels = int(free.sum())
+    side = 2 * radius + 1
+    if n_pixels < MIN_NOISE_PIXELS:
+        return np.full((side, side), np.nan), n_pixels
+    lag = max(round(NOISE_LAG_FWHM * config.kernel_fwhm_px), 2 * radius + 1)
+
+    def autocorrelation(values):
+        shape = (values.shape[0] + radius, values.shape[1] + radius)
+        f = np.fft.rfft2(values, shape)
+        lags = np.fft.irfft2(f * np.conj(f), shape)
+        return np.roll(lags, (radius, radius), axis=(0, 1))[:side, :side]
+
+    covariance, pairs = np.zeros((side, side)), np.zeros((side, side))
+    for differences, valid in (_second_differences(a, free, lag, axis) for axis in (0, 1)):
+        covariance += autocorrelation(np.where(valid, differences, 0.0))
+        pairs += autocorrelation(valid.astype(np.float64)).round()
+    covariance /= np.maximum(pairs, 1)
+    return covariance / covariance[radius, radius], n_pixels
+
+
+def _second_differences(a: np.ndarray, free: np.ndarray, lag: int, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """``a(x - L) - 2 a(x) + a(x + L)`` along ``axis`` and where all three pixels are ``free``. On noise
+    uncorrelated beyond ``L - radius`` their covariance at a lag ``d`` (up to the radius) is 6 rho(d); what varies
+    slowly cancels."""
+    def shifted(k):
+        return np.take(a, range(k, a.shape[axis] - 2 * lag + k), axis=axis), \
+            np.take(free, range(k, a.shape[axis] - 2 * lag + k), axis=axis)
+
+    (a0, f0), (a1, f1), (a2, f2) = shifted(0), shifted(lag), shifted(2 * lag)
+    return a0 - 2 * a1 + a2, f0 & f1 & f2
+
+
+def pixel_correlation(read: Callable[[int, int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None]],
+                      shape: tuple[int, int], config: DetectionConfig, radius: int) -> tuple[np.ndarray, int]:
+    """The noise's pixel correlation rho(dy, dx) measured on a mosaic, for lags up to ``radius``: the median over
+    the windows of :func:`smoothed_noise_ratio` of :func:`window_correlation`, made point-symmetric, 1 at the
+    centre. What ``noise.correlation_file`` takes (``galsurvey noise-correlation``).
+
+    Parameters
+    ----------
+    read, shape, config
+        As :func:`smoothed_noise_ratio`.
+    radius : int
+        Largest lag, pixels.
+
+    Returns
+    -------
+    rho : (2 radius + 1, 2 radius + 1) float array
+        NaN if no window has enough source-free pixels.
+    n_windows : int
+    """
+    found = []
+    for y0, x0 in _window_origins(*shape, config.background_box_px):
+        x1, y1 = min(x0 + NOISE_WINDOW_PX, shape[1]), min(y0 + NOISE_WINDOW_PX, shape[0])
+        rho, _ = window_correlation(*read(x0, y0, x1, y1), (x0, y0), config, radius)
+        if np.isfinite(rho).all():
+            found.append(rho)
+    if not found:
+        return np.full((2 * radius + 1,) * 2, np.nan), 0
+    rho = np.median(found, axis=0)
+    rho = 0.5 * (rho + rho[::-1, ::-1])
+    rho[radius, radius] = 1.0
+    return rho, len(found)
 
 
 #: :func:`stamps_noise_ratio` pools the source-free pixels of at most this many stamps (the first ones: ~800,000

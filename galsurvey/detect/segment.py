@@ -19,7 +19,7 @@ from .deblend import EIGHT_CONNECTED, deblend, peak_counts
 from .photometry import source_photometry
 
 __all__ = ["Detections", "background_maps", "background_subtracted", "detect", "clipped_std", "noise_differences",
-           "noise_ratio_of", "smoothed_noise", "windowed_centroids"]
+           "noise_ratio_of", "smoothed_noise", "source_free_pixels", "windowed_centroids"]
 
 #: A box needs this fraction of usable pixels for its own background estimate.
 MIN_BOX_COVERAGE = 0.5
@@ -279,13 +279,13 @@ def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray,
                       config: DetectionConfig) -> tuple[np.ndarray, np.ndarray, int]:
     """The differences :func:`smoothed_noise` compares: the second differences ``a(x - L) - 2 a(x) + a(x + L)``
     of ``convolved`` and of ``image``, each divided by ``rms``, at a lag ``L`` of :data:`NOISE_LAG_FWHM` kernel
-    FWHMs along each axis, where all three pixels are source-free (:func:`_source_free`); 1-D, the same pixel
+    FWHMs along each axis, where all three pixels are source-free (:func:`source_free_pixels`); 1-D, the same pixel
     triples in both. On noise uncorrelated at that lag each is sqrt(6) times the noise; a gradient cancels.
     Also the source-free pixels' number.
     """
     usable = ~bad & (rms > 0)
     smoothed = np.divide(convolved, rms, out=np.zeros(convolved.shape, np.float32), where=usable)
-    free = _source_free(smoothed, usable, config)
+    free = source_free_pixels(smoothed, usable, config)
     pixel = np.divide(image, rms, out=np.zeros(image.shape, np.float32), where=usable)
     lag = max(round(NOISE_LAG_FWHM * config.kernel_fwhm_px), 1)
 
@@ -298,7 +298,7 @@ def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray,
     return differences(smoothed), differences(pixel), int(free.sum())
 
 
-def _source_free(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig) -> np.ndarray:
+def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig) -> np.ndarray:
     """The pixels :func:`smoothed_noise` measures: ``usable`` ones not within the kernel's reach of an unusable
     pixel or of the image's edge (where the smoothing read zeros), nor of a source of the ``smoothed`` (over
     the rms) image (:data:`SOURCE_MASK_SIGMA`, with a margin of twice the kernel's FWHM)."""

@@ -16,7 +16,8 @@ from astropy.wcs import WCS
 
 from ..errors import InputError
 
-__all__ = ["MosaicWriter", "mosaic_wcs", "read_psf_image", "wcs_header"]
+__all__ = ["MAX_CORRELATION_RADIUS", "MosaicWriter", "mosaic_wcs", "read_correlation_image", "read_psf_image",
+           "wcs_header"]
 
 _FITS_BLOCK = 2880
 #: A PSF pixel may be negative (noise in an empirical PSF) down to this fraction of the peak.
@@ -46,25 +47,7 @@ def read_psf_image(path: str | os.PathLike) -> np.ndarray:
         Naming the file and what is wrong with it.
     """
     path = Path(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", AstropyUserWarning)
-            with fits.open(path, memmap=False) as hdul:
-                data = next((h.data for h in hdul if h.data is not None and h.data.ndim >= 1), None)
-                data = None if data is None else np.array(data, dtype=float)
-    except FileNotFoundError:
-        raise InputError(f"PSF file {path} does not exist") from None
-    except (OSError, ValueError, TypeError) as exc:
-        raise InputError(f"PSF file {path} is not a readable FITS file ({exc})") from None
-    if data is None:
-        raise InputError(f"PSF file {path} has no image data; give a FITS file with a 2-D PSF image")
-    if data.ndim != 2:
-        raise InputError(f"PSF file {path} holds a {data.ndim}-D array; a PSF must be a 2-D image")
-    ny, nx = data.shape
-    if nx % 2 == 0 or ny % 2 == 0:
-        raise InputError(f"PSF file {path} is {ny}x{nx} pixels; the PSF must have odd sizes so it has a centre pixel")
-    if not np.all(np.isfinite(data)):
-        raise InputError(f"PSF file {path} contains NaN or infinite pixels; replace them before use")
+    data = _odd_finite_image(path, "PSF file", "a PSF")
     total = data.sum()
     if not total > 0:
         raise InputError(f"PSF file {path} has a pixel sum of {total:g}; a PSF must have a positive sum")
@@ -72,6 +55,59 @@ def read_psf_image(path: str | os.PathLike) -> np.ndarray:
         raise InputError(f"PSF file {path} has negative pixels down to {data.min() / data.max():.1%} of its peak; "
                          f"a PSF must be (nearly) non-negative")
     return data / total
+
+
+#: The largest half-size of a correlation image (lags up to 10 px, as ``noise.correlation_radius_px``).
+MAX_CORRELATION_RADIUS = 10
+
+
+def read_correlation_image(path: str | os.PathLike) -> np.ndarray:
+    """Read a pixel correlation rho(dy, dx) from the first HDU of a FITS file that holds a 2-D image
+    (``noise.correlation_file``, as ``galsurvey noise-correlation`` writes it).
+
+    The image must be square, odd-sized, at most ``2 * MAX_CORRELATION_RADIUS + 1`` pixels, finite, 1 at the
+    centre and no pixel beyond [-1, 1]; it is returned as float64, made point-symmetric. The file is only read.
+
+    Raises
+    ------
+    InputError
+        Naming the file and what is wrong with it.
+    """
+    path = Path(path)
+    data = _odd_finite_image(path, "correlation file", "a correlation")
+    r = data.shape[0] // 2
+    if data.shape[0] != data.shape[1] or r > MAX_CORRELATION_RADIUS:
+        raise InputError(f"correlation file {path} is {data.shape[0]}x{data.shape[1]} pixels; a correlation must "
+                         f"be square, at most {2 * MAX_CORRELATION_RADIUS + 1} pixels (lags up to "
+                         f"{MAX_CORRELATION_RADIUS})")
+    if not np.isclose(data[r, r], 1.0, atol=1e-6) or np.abs(data).max() > 1 + 1e-6:
+        raise InputError(f"correlation file {path} is not a correlation (centre {data[r, r]:g}, largest "
+                         f"|value| {np.abs(data).max():g}); it must be 1 at the centre and within [-1, 1] elsewhere")
+    return 0.5 * (data + data[::-1, ::-1])
+
+
+def _odd_finite_image(path: Path, what: str, one: str) -> np.ndarray:
+    """The first 2-D image of a FITS file, float64, odd-sized and finite; else an InputError naming ``what``."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", AstropyUserWarning)
+            with fits.open(path, memmap=False) as hdul:
+                data = next((h.data for h in hdul if h.data is not None and h.data.ndim >= 1), None)
+                data = None if data is None else np.array(data, dtype=float)
+    except FileNotFoundError:
+        raise InputError(f"{what} {path} does not exist") from None
+    except (OSError, ValueError, TypeError) as exc:
+        raise InputError(f"{what} {path} is not a readable FITS file ({exc})") from None
+    if data is None:
+        raise InputError(f"{what} {path} has no image data; give a FITS file with a 2-D image")
+    if data.ndim != 2:
+        raise InputError(f"{what} {path} holds a {data.ndim}-D array; {one} must be a 2-D image")
+    ny, nx = data.shape
+    if nx % 2 == 0 or ny % 2 == 0:
+        raise InputError(f"{what} {path} is {ny}x{nx} pixels; {one} must have odd sizes so it has a centre pixel")
+    if not np.all(np.isfinite(data)):
+        raise InputError(f"{what} {path} contains NaN or infinite pixels; replace them before use")
+    return data
 
 
 def mosaic_wcs(nx: int, ny: int, *, ra_deg: float, dec_deg: float, pixel_scale_arcsec: float) -> WCS:

@@ -193,14 +193,17 @@ class TrainingDomain:
 
 
 def training_noise_ratio(card: dict, kernel_fwhm_px: float) -> float:
-    """The smoothed-noise ratio (:func:`galsurvey.detect.noise.expected_ratio`) of a model's training noise,
-    galsurvey's noise model as its card's ``noise`` records it (``correlated``, ``correlation_radius_px``, the
-    default radius where a card does not say), for a detection kernel of ``kernel_fwhm_px``."""
+    """The smoothed-noise ratio (:func:`galsurvey.detect.noise.expected_ratio`) of a model's training noise, for a
+    detection kernel of ``kernel_fwhm_px``: from the pixel correlation its card's ``noise`` records
+    (``correlation``), else from galsurvey's noise model as the card gives it (``correlated``,
+    ``correlation_radius_px``, the default radius where a card does not say: cards made before 2026-12-23)."""
     from ..config import NoiseModel
     from ..detect.noise import expected_ratio
     from ..sim.noise import correlation_function
 
     noise = card["noise"]
+    if "correlation" in noise:
+        return expected_ratio(np.asarray(noise["correlation"], float), kernel_fwhm_px)
     model = NoiseModel(correlated=bool(noise.get("correlated", True)),
                        correlation_radius_px=int(noise.get("correlation_radius_px", NoiseModel.correlation_radius_px)))
     return expected_ratio(correlation_function(model), kernel_fwhm_px)
@@ -225,8 +228,9 @@ def noise_correlation(measured: float, trained: float) -> dict:
         warning = (f"the noise is correlated {'more' if factor > 1 else 'less'} than the models' training noise "
                    f"(smoothing leaves {measured:.3f} of its rms, of the training noise's {trained:.3f}): the CNN's "
                    f"uncertainties assume the training noise's correlation and may be about "
-                   f"{max(factor, 1 / factor):.2f}x too {size}; train models on such noise (galsurvey train) "
-                   f"for calibrated ones")
+                   f"{max(factor, 1 / factor):.2f}x too {size}; for calibrated ones measure it (galsurvey "
+                   f"noise-correlation MOSAIC -o corr.fits) and train models on it (noise.correlation_file: "
+                   f"corr.fits, galsurvey train)")
     return {"measured": float(measured), "trained": float(trained), "warning": warning}
 
 

@@ -19,7 +19,7 @@ from ..io.mosaic import MosaicImage, noise_map_rms, open_mosaic, pixel_scale_arc
 from ..io.mosaic import zero_point as mosaic_zero_point
 from ..nets.cards import ModelCards
 
-__all__ = ["RunInputs", "input_warning", "prepare_inputs", "read_box", "read_tile"]
+__all__ = ["RunInputs", "input_warning", "open_image_and_noise", "prepare_inputs", "read_box", "read_tile"]
 
 
 @dataclass(frozen=True)
@@ -91,21 +91,9 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
         Naming the file and what is wrong with it.
     """
     config = config or PipelineConfig()
-    if weight is not None and rms is not None:
-        raise InputError("give either weight or rms, not both", arguments=("weight", "rms"))
-    mosaic = open_mosaic(mosaic_path, hdu=hdu)
+    mosaic, noise_map, kind = open_image_and_noise(mosaic_path, weight=weight, rms=rms, hdu=hdu)
     scale = pixel_scale_arcsec(mosaic)
-    if not mosaic.has_finite_pixels():
-        raise InputError(f"{mosaic.path} HDU {mosaic.hdu} has no finite pixel (all NaN or infinite); "
-                         f"check the file or choose another HDU with hdu", arguments=("hdu",))
     zp = mosaic_zero_point(mosaic, zero_point)
-    noise_map, kind = None, None
-    if weight is not None or rms is not None:
-        kind = "weight" if weight is not None else "rms"
-        noise_map = open_mosaic(weight if weight is not None else rms, what=f"{kind} map")
-        if (noise_map.nx, noise_map.ny) != (mosaic.nx, mosaic.ny):
-            raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
-                             f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
     models = ModelCards.load(model_dir, bd_model_dir)  # the cards only: the workers load the networks
     with _naming(mosaic.path):
         models.check_stamps((1, STAMP_SIZE, STAMP_SIZE), scale)
@@ -146,6 +134,31 @@ def prepare_inputs(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero
     return RunInputs(mosaic, noise_map, kind, psf_image, zp, scale, exptime, noise_ratio, config,
                      None if model_dir is None else str(model_dir),
                      None if bd_model_dir is None else str(bd_model_dir), Path(outdir), provenance)
+
+
+def open_image_and_noise(mosaic_path, *, weight=None, rms=None,
+                         hdu=None) -> tuple[MosaicImage, MosaicImage | None, str | None]:
+    """Open a mosaic and its weight or rms map (at most one), checked to have finite pixels and the same size.
+
+    Returns
+    -------
+    mosaic, noise_map, kind
+        ``noise_map`` and ``kind`` (``"weight"`` or ``"rms"``) None without a map.
+    """
+    if weight is not None and rms is not None:
+        raise InputError("give either weight or rms, not both", arguments=("weight", "rms"))
+    mosaic = open_mosaic(mosaic_path, hdu=hdu)
+    if not mosaic.has_finite_pixels():
+        raise InputError(f"{mosaic.path} HDU {mosaic.hdu} has no finite pixel (all NaN or infinite); "
+                         f"check the file or choose another HDU with hdu", arguments=("hdu",))
+    if weight is None and rms is None:
+        return mosaic, None, None
+    kind = "weight" if weight is not None else "rms"
+    noise_map = open_mosaic(weight if weight is not None else rms, what=f"{kind} map")
+    if (noise_map.nx, noise_map.ny) != (mosaic.nx, mosaic.ny):
+        raise InputError(f"{kind} map {noise_map.path} is {noise_map.nx}x{noise_map.ny} pixels but the mosaic "
+                         f"{mosaic.path} is {mosaic.nx}x{mosaic.ny}; give the map made for this mosaic")
+    return mosaic, noise_map, kind
 
 
 def _noise_ratio(mosaic: MosaicImage, measured: float, det) -> float:

@@ -42,7 +42,7 @@ from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, is_stamp_store
 from ..io.tables import Column, write_table
 from ..psf_image import psf_fwhm_arcsec
 from .mosaic import _render_block, draw_objects, mosaic_truth_schema
-from .noise import background_rms, noise_field
+from .noise import background_rms, correlation_function, noise_field
 from .psf import build_psf
 
 __all__ = ["CUTOUT_SET_MODEL", "FieldCondition", "condition_config", "cutout_truth_schema", "draw_condition",
@@ -360,7 +360,8 @@ def simulate_cutouts(out: str | os.PathLike, n: int, seed: int, *, config: Pipel
                            "zero_point_ab": inst.zero_point, "psf_source": "model, one per field"},
             "noise": {"background_rms": background_rms(config.noise, inst), "per_stamp": True,
                       "exposure_time_s": config.noise.exposure_time_s, "correlated": config.noise.correlated,
-                      "correlation_radius_px": config.noise.correlation_radius_px},
+                      "correlation_radius_px": config.noise.correlation_radius_px,
+                      "correlation": correlation_function(config.noise).tolist()},
             "config": config.to_dict(), "truth": TRUTH_NAME,
         }
         create_stamp_store(tmp, n_stamps=n, stamp_size=STAMP_SIZE, chunk=_CHUNK, psf=None, attrs=attrs, masks=True)

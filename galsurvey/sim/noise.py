@@ -2,9 +2,10 @@
 
 The background is white Gaussian noise convolved with a small kernel ``k`` whose
 autocorrelation is the pixel-lag correlation function of GalSim's measured HST (COSMOS ACS)
-drizzled noise, cut at ``correlation_radius_px``. Because it is a convolution of white
+drizzled noise, cut at ``correlation_radius_px`` (or a survey's own, measured by ``galsurvey
+noise-correlation``: ``noise.correlation_file``). Because it is a convolution of white
 noise, a large mosaic made block by block is seamless: each block convolves the white
-noise of its own pixels plus a margin of ``correlation_radius_px``.
+noise of its own pixels plus a margin of the kernel's radius.
 The per-pixel rms is set from the point-source depth (:func:`background_rms`).
 """
 
@@ -39,8 +40,12 @@ def correlation_function(noise: NoiseModel) -> np.ndarray:
     Parameters
     ----------
     noise : NoiseModel
-        Gives ``correlated`` and R = ``correlation_radius_px``.
+        Gives ``correlated`` and R = ``correlation_radius_px``, or ``correlation_file``.
     """
+    if noise.correlation_file is not None:
+        from ..io.fits import read_correlation_image
+
+        return read_correlation_image(noise.correlation_file)
     r = noise.correlation_radius_px
     rho = np.zeros((2 * r + 1, 2 * r + 1))
     if not noise.correlated:
@@ -64,14 +69,14 @@ def correlation_kernel(noise: NoiseModel) -> np.ndarray:
     Parameters
     ----------
     noise : NoiseModel
-        Gives ``correlated`` and R = ``correlation_radius_px``.
+        Gives ``correlated`` and R = ``correlation_radius_px``, or ``correlation_file``.
 
     Returns
     -------
     (2R+1, 2R+1) float64 array
     """
     rho = correlation_function(noise)
-    r = noise.correlation_radius_px
+    r = rho.shape[0] // 2
     if not noise.correlated:
         return rho.copy()
     size = 64
@@ -91,7 +96,7 @@ def realized_correlation(noise: NoiseModel) -> np.ndarray:
     Parameters
     ----------
     noise : NoiseModel
-        Gives ``correlated`` and R = ``correlation_radius_px``.
+        Gives ``correlated`` and R = ``correlation_radius_px``, or ``correlation_file``.
 
     Returns
     -------
@@ -100,7 +105,7 @@ def realized_correlation(noise: NoiseModel) -> np.ndarray:
     """
     k = correlation_kernel(noise)
     acf = fftconvolve(k, k[::-1, ::-1], mode="full")
-    r = noise.correlation_radius_px
+    r = k.shape[0] // 2
     c = acf.shape[0] // 2
     return acf[c - r:c + r + 1, c - r:c + r + 1] / acf[c, c]
 
@@ -143,7 +148,7 @@ def background_rms(noise: NoiseModel, instrument: Instrument) -> float:
     # Var(sum over A) = sigma^2 * sum_d rho(d) * (number of pixel pairs in A at lag d).
     pairs = fftconvolve(aperture, aperture[::-1, ::-1], mode="full").round()
     rho = realized_correlation(noise)
-    r = noise.correlation_radius_px
+    r = rho.shape[0] // 2
     cp = pairs.shape[0] // 2
     variance_factor = float(np.sum(pairs[cp - r:cp + r + 1, cp - r:cp + r + 1] * rho))
     sigma_aperture = mag_to_flux(noise.depth_5sigma_ab, instrument.zero_point) * aperture_fraction / 5.0
@@ -164,7 +169,7 @@ class NoiseField:
         self.noise = noise
         self.sigma = float(sigma)
         self.kernel = correlation_kernel(noise)
-        self.margin = noise.correlation_radius_px
+        self.margin = self.kernel.shape[0] // 2
 
     def from_white(self, white: np.ndarray) -> np.ndarray:
         """Correlated noise (e-/s) from unit white noise with a ``margin`` on every side.

@@ -24,7 +24,7 @@ from ..io.outputs import atomic_output
 from ..io.stamps import PSF_NAME, TRUTH_NAME, create_stamp_store, is_stamp_store, write_stamps
 from ..io.tables import Column, write_table
 from ..parallel import compute
-from .noise import add_source_poisson, noise_field
+from .noise import add_source_poisson, correlation_function, noise_field
 from .priors import draw_bulge_disk, draw_sersic, draw_star
 from .profiles import bulge_disk_profile, sersic_profile
 from .psf import build_psf
@@ -230,7 +230,8 @@ def simulate_stamps(out: str | os.PathLike, n: int, seed: int, *, model: str = "
                            "psf_fwhm_arcsec": psf.fwhm_arcsec},
             "noise": {"background_rms": rms, "exposure_time_s": config.noise.exposure_time_s,
                       "depth_5sigma_ab": config.noise.depth_5sigma_ab, "correlated": config.noise.correlated,
-                      "correlation_radius_px": config.noise.correlation_radius_px},
+                      "correlation_radius_px": config.noise.correlation_radius_px,
+                      "correlation": correlation_function(config.noise).tolist()},
             "config": config.to_dict(),
             "truth": TRUTH_NAME,
         }

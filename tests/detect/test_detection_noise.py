@@ -12,7 +12,7 @@ from galsurvey.errors import ConfigError
 from galsurvey.sim.noise import NoiseField, correlation_function
 from galsurvey.sim.stamps import render_stamp
 
-from helpers import quarter_correlation, quarter_noise
+from helpers import blank_mosaic, quarter_correlation, quarter_noise, with_bright_galaxies
 
 RMS = 0.00464  # e-/s, CANDELS-Wide
 
@@ -25,17 +25,6 @@ def _measure(field, config=None, map_rms=None):
         return field[y0:y1, x0:x1], bad[y0:y1, x0:x1], None if map_rms is None else map_rms[y0:y1, x0:x1]
 
     return smoothed_noise_ratio(read, field.shape, config)
-
-
-def _with_galaxies(noise, config, rng):
-    """``noise`` with nine bright GalSim galaxies (without their own noise) on a grid: the sources to be masked."""
-    field = noise.copy()
-    truth = {"mag": 19.0, "re": 0.5, "n": 2.0, "q": 0.6, "pa": 30.0, "dx": 0.0, "dy": 0.0}
-    galaxy = render_stamp("sersic", truth, config, rng=None).astype(np.float32)  # noise-free
-    for y0 in range(64, field.shape[0] - 128, 300):
-        for x0 in range(64, field.shape[1] - 128, 300):
-            field[y0:y0 + 128, x0:x0 + 128] += galaxy
-    return field
 
 
 @pytest.mark.parametrize("kind", ["white", "galsurvey", "quarter"])
@@ -52,7 +41,7 @@ def test_the_measured_ratio_is_the_one_the_noise_correlation_gives(kind):
         noise, rho = NoiseField(config.noise, RMS).draw(shape, rng), correlation_function(config.noise)
     else:
         noise, rho = RMS * quarter_noise(shape, rng), quarter_correlation()
-    field = _with_galaxies(noise.astype(np.float32), config, rng)
+    field = with_bright_galaxies(noise.astype(np.float32))
     expected = expected_ratio(rho, config.detection.kernel_fwhm_px)
     assert expected == pytest.approx({"white": 0.216, "galsurvey": 0.410, "quarter": 0.505}[kind], abs=0.001)
     ratio, windows = _measure(field)
@@ -132,20 +121,10 @@ def test_a_configured_ratio_sets_the_threshold_and_the_noise_correlation_is_stil
     """A blank 1024² mosaic of galsurvey's noise run with ``smoothed_noise_ratio: 1.0`` (the old per-pixel
     threshold): the detection uses 1.0; the noise-correlation check measures 0.41, the training noise's, and
     does not warn."""
-    from astropy.io import fits
-    from astropy.wcs import WCS
-
     from galsurvey.pipeline.inputs import prepare_inputs
 
-    config = PipelineConfig()
-    noise = NoiseField(config.noise, RMS).draw((1024, 1024), np.random.default_rng(11)).astype(np.float32)
-    wcs = WCS(naxis=2)
-    wcs.wcs.ctype = ["RA---TAN", "DEC--TAN"]
-    wcs.wcs.crval, wcs.wcs.crpix = [150.1, 2.2], [512.5, 512.5]
-    wcs.wcs.cd = np.diag([-0.06 / 3600, 0.06 / 3600])
-    header = wcs.to_header()
-    header["PHOTZP"] = config.instrument.zero_point
-    fits.PrimaryHDU(noise, header=header).writeto(tmp_path / "blank.fits")
+    noise = NoiseField(PipelineConfig().noise, RMS).draw((1024, 1024), np.random.default_rng(11))
+    blank_mosaic(tmp_path / "blank.fits", noise)
     given = config_from_dict({"detection": {"smoothed_noise_ratio": 1.0, "threshold_smoothed_sigma": 1.5}})
     inputs = prepare_inputs(tmp_path / "blank.fits", tmp_path / "run", config=given)
     assert inputs.noise_ratio == 1.0 and not inputs.provenance["detection"]["measured"]
