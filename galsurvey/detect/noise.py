@@ -27,6 +27,7 @@ from .segment import (
     gaussian_kernel_1d,
     noise_differences,
     noise_ratio_of,
+    second_differences,
     smooth,
     smoothed_noise,
     source_free_pixels,
@@ -143,23 +144,11 @@ def window_correlation(data: np.ndarray, bad: np.ndarray, map_rms: np.ndarray | 
         return np.roll(lags, (radius, radius), axis=(0, 1))[:side, :side]
 
     covariance, pairs = np.zeros((side, side)), np.zeros((side, side))
-    for differences, valid in (_second_differences(a, free, lag, axis) for axis in (0, 1)):
+    for differences, valid in (second_differences(a, free, lag, axis) for axis in (0, 1)):  # 6 rho(d) each
         covariance += autocorrelation(np.where(valid, differences, 0.0))
         pairs += autocorrelation(valid.astype(np.float64)).round()
     covariance /= np.maximum(pairs, 1)
     return covariance / covariance[radius, radius], n_pixels
-
-
-def _second_differences(a: np.ndarray, free: np.ndarray, lag: int, axis: int) -> tuple[np.ndarray, np.ndarray]:
-    """``a(x - L) - 2 a(x) + a(x + L)`` along ``axis`` and where all three pixels are ``free``. On noise
-    uncorrelated beyond ``L - radius`` their covariance at a lag ``d`` (up to the radius) is 6 rho(d); what varies
-    slowly cancels."""
-    def shifted(k):
-        return np.take(a, range(k, a.shape[axis] - 2 * lag + k), axis=axis), \
-            np.take(free, range(k, a.shape[axis] - 2 * lag + k), axis=axis)
-
-    (a0, f0), (a1, f1), (a2, f2) = shifted(0), shifted(lag), shifted(2 * lag)
-    return a0 - 2 * a1 + a2, f0 & f1 & f2
 
 
 def pixel_correlation(read: Callable[[int, int, int, int], tuple[np.ndarray, np.ndarray, np.ndarray | None]],

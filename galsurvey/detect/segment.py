@@ -19,7 +19,7 @@ from .deblend import EIGHT_CONNECTED, deblend, peak_counts
 from .photometry import source_photometry
 
 __all__ = ["Detections", "background_maps", "background_subtracted", "detect", "clipped_std", "noise_differences",
-           "noise_ratio_of", "smoothed_noise", "source_free_pixels", "windowed_centroids"]
+           "noise_ratio_of", "second_differences", "smoothed_noise", "source_free_pixels", "windowed_centroids"]
 
 #: A box needs this fraction of usable pixels for its own background estimate.
 MIN_BOX_COVERAGE = 0.5
@@ -290,12 +290,22 @@ def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray,
     lag = max(round(NOISE_LAG_FWHM * config.kernel_fwhm_px), 1)
 
     def differences(a):
-        two = 2 * lag
-        along_x = (a[:, two:] - 2 * a[:, lag:-lag] + a[:, :-two])[free[:, two:] & free[:, lag:-lag] & free[:, :-two]]
-        along_y = (a[two:] - 2 * a[lag:-lag] + a[:-two])[free[two:] & free[lag:-lag] & free[:-two]]
-        return np.concatenate([along_x, along_y])
+        return np.concatenate([d[valid] for d, valid in (second_differences(a, free, lag, axis) for axis in (1, 0))])
 
     return differences(smoothed), differences(pixel), int(free.sum())
+
+
+def second_differences(a: np.ndarray, free: np.ndarray, lag: int, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """``a(x - L) - 2 a(x) + a(x + L)`` at a lag ``L`` along ``axis`` (2-D, ``2 L`` shorter along it), and
+    where all three pixels are ``free``. On noise of correlation rho, uncorrelated beyond ``L - |d|``, the
+    covariance of two of them ``d`` apart is ``6 rho(d)``; a gradient cancels."""
+    def part(start):
+        index = [slice(None), slice(None)]
+        index[axis] = slice(start, a.shape[axis] - 2 * lag + start)
+        return a[tuple(index)], free[tuple(index)]
+
+    (a0, f0), (a1, f1), (a2, f2) = part(0), part(lag), part(2 * lag)
+    return a0 - 2 * a1 + a2, f0 & f1 & f2
 
 
 def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig) -> np.ndarray:
