@@ -228,9 +228,9 @@ def noise_correlation(measured: float, trained: float) -> dict:
         warning = (f"the noise is correlated {'more' if factor > 1 else 'less'} than the models' training noise "
                    f"(smoothing leaves {measured:.3f} of its rms, of the training noise's {trained:.3f}): the CNN's "
                    f"uncertainties assume the training noise's correlation and may be about "
-                   f"{max(factor, 1 / factor):.2f}x too {size}; for calibrated ones measure it (galsurvey "
-                   f"noise-correlation MOSAIC -o corr.fits) and train models on it (noise.correlation_file: "
-                   f"corr.fits, galsurvey train)")
+                   f"{max(factor, 1 / factor):.2f}x too {size} (from the correlation alone); galsurvey "
+                   f"noise-correlation MOSAIC -o corr.fits measures it, to train models on such noise "
+                   f"(noise.correlation_file)")
     return {"measured": float(measured), "trained": float(trained), "warning": warning}
 
 
