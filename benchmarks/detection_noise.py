@@ -27,7 +27,7 @@ from independent_stamps import WIDE_RMS, correlated_noise
 from galsurvey.config import PipelineConfig
 from galsurvey.cutouts import find_sources
 from galsurvey.detect.noise import expected_ratio, smoothed_noise_ratio
-from galsurvey.sim.noise import NoiseField, correlation_function
+from galsurvey.sim.noise import NoiseField, correlation_function, kernel_correlation
 
 KINDS = ("white", "galsurvey", "quarter")
 
@@ -49,12 +49,7 @@ def correlation(kind: str, config: PipelineConfig) -> np.ndarray:
         return np.ones((1, 1))
     if kind == "galsurvey":
         return correlation_function(config.noise)
-    k = np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25])
-    rho = np.zeros((5, 5))
-    for dy in range(3):
-        for dx in range(3):
-            rho[dy:dy + 3, dx:dx + 3] += k[dy, dx] * k
-    return rho / rho[2, 2]
+    return kernel_correlation(np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25]))
 
 
 def count(field: np.ndarray, config: PipelineConfig, noise_ratio: float) -> int:

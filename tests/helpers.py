@@ -91,12 +91,9 @@ def quarter_noise(shape, rng):
 
 def quarter_correlation():
     """The pixel correlation of :func:`quarter_noise`, (5, 5), centre 1."""
-    k = np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25])
-    rho = np.zeros((5, 5))
-    for dy in range(3):
-        for dx in range(3):
-            rho[dy:dy + 3, dx:dx + 3] += k[dy, dx] * k
-    return rho / rho[2, 2]
+    from galsurvey.sim.noise import kernel_correlation
+
+    return kernel_correlation(np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25]))
 
 
 def with_bright_galaxies(noise):

@@ -93,15 +93,8 @@ def smoothed_noise_ratio(read: Callable[[int, int, int, int], tuple[np.ndarray, 
     n_windows : int
         The windows that counted.
     """
-    ny, nx = shape
-    box = config.background_box_px
-    ratios = []
-    for y0, x0 in _window_origins(ny, nx, box):
-        x1, y1 = min(x0 + NOISE_WINDOW_PX, nx), min(y0 + NOISE_WINDOW_PX, ny)
-        data, bad, map_rms = read(x0, y0, x1, y1)
-        ratio, _ = window_noise(data, bad, map_rms, (x0, y0), config)
-        if np.isfinite(ratio):
-            ratios.append(ratio)
+    ratios = [r for window in _windows(read, shape, config)
+              if np.isfinite(r := window_noise(*window, config)[0])]
     if not ratios:
         return float("nan"), 0
     return float(np.median(ratios)), len(ratios)
@@ -170,12 +163,8 @@ def pixel_correlation(read: Callable[[int, int, int, int], tuple[np.ndarray, np.
         NaN if no window has enough source-free pixels.
     n_windows : int
     """
-    found = []
-    for y0, x0 in _window_origins(*shape, config.background_box_px):
-        x1, y1 = min(x0 + NOISE_WINDOW_PX, shape[1]), min(y0 + NOISE_WINDOW_PX, shape[0])
-        rho, _ = window_correlation(*read(x0, y0, x1, y1), (x0, y0), config, radius)
-        if np.isfinite(rho).all():
-            found.append(rho)
+    found = [rho for window in _windows(read, shape, config)
+             if np.isfinite(rho := window_correlation(*window, config, radius)[0]).all()]
     if not found:
         return np.full((2 * radius + 1,) * 2, np.nan), 0
     rho = np.median(found, axis=0)
@@ -228,6 +217,13 @@ def stamps_noise_ratio(images, masks, config: DetectionConfig) -> tuple[float, i
     if not smoothed:
         return float("nan"), 0
     return noise_ratio_of(np.concatenate(smoothed), np.concatenate(pixel), n_pixels), n_pixels
+
+
+def _windows(read, shape: tuple[int, int], config: DetectionConfig):
+    """``(data, bad, map_rms, origin)`` of each window (:func:`_window_origins`), read with ``read``."""
+    ny, nx = shape
+    for y0, x0 in _window_origins(ny, nx, config.background_box_px):
+        yield (*read(x0, y0, min(x0 + NOISE_WINDOW_PX, nx), min(y0 + NOISE_WINDOW_PX, ny)), (x0, y0))
 
 
 def _window_origins(ny: int, nx: int, box: int) -> list[tuple[int, int]]:

@@ -26,6 +26,7 @@ __all__ = [
     "background_rms",
     "correlation_function",
     "correlation_kernel",
+    "kernel_correlation",
     "noise_field",
     "realized_correlation",
 ]
@@ -104,10 +105,18 @@ def realized_correlation(noise: NoiseModel) -> np.ndarray:
         rho(dy, dx), 1 at the centre.
     """
     k = correlation_kernel(noise)
-    acf = fftconvolve(k, k[::-1, ::-1], mode="full")
+    acf = kernel_correlation(k)
     r = k.shape[0] // 2
     c = acf.shape[0] // 2
-    return acf[c - r:c + r + 1, c - r:c + r + 1] / acf[c, c]
+    return acf[c - r:c + r + 1, c - r:c + r + 1]
+
+
+def kernel_correlation(kernel: np.ndarray) -> np.ndarray:
+    """The pixel correlation of white noise convolved with ``kernel`` (2-D): its autocorrelation, 1 at the
+    centre, at every lag it reaches (twice the kernel's size less one)."""
+    acf = fftconvolve(kernel, kernel[::-1, ::-1], mode="full")
+    c = acf.shape[0] // 2
+    return acf / acf[c, c]
 
 
 @functools.lru_cache(maxsize=8)
