@@ -63,7 +63,8 @@ def outputs_on(predictor, store, *more_stores):
 
     task = TASKS[predictor.card["task"]]
     bt_range = predictor.card.get("training_config", {}).get("class_bt_range", (0.0, 1.0))
-    data = train.join_training_sets([train.load_training_set(s, task=task, class_bt_range=tuple(bt_range))
+    data = train.join_training_sets([train.load_training_set(s, task=task, class_bt_range=tuple(bt_range),
+                                                             psf_radii=predictor.psf_radii)
                                      for s in (store, *more_stores)])
     return task, data, train.evaluate_outputs(predictor.net, data.images, False, conditions=data.condition_vectors)
 

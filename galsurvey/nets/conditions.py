@@ -9,7 +9,14 @@ A stamp's condition vector is::
 
 All in pixels, so the same network input works at any pixel scale. The FWHM is that of
 :func:`galsurvey.psf_image.psf_fwhm_arcsec`; r50 and r90 enclose 50% and 90% of the PSF
-image's flux in circles about its centre pixel.
+image's flux in circles about its centre pixel, measured as :data:`PSF_RADII` says.
+
+Models trained before 2026-12-24 measured them on whole pixels (``"pixel_shells"``): a pixel's flux at its
+centre's radius, so that r50 took one of the radii of the pixel grid (√2, 2, √5 px) for 261 of the 300 PSFs of a
+training set's fields, and an Airy core, a Moffat of β = 2.5 and that Moffat at another FWHM all had the same
+r50 and r90 / r50. Since then (``"apertures"``) both come from the curve of growth of exact circular apertures
+(each pixel's flux spread evenly over it), continuous in the PSF's width. A model card's ``psf_radii`` says which
+its network was trained with (a card without it: ``"pixel_shells"``).
 """
 
 from __future__ import annotations
@@ -20,25 +27,60 @@ from ..conventions import ASINH_SCALE
 from ..io.cutouts import SHARE_GROUPS, mask_share, share_group
 from ..psf_image import psf_fwhm_arcsec
 
-__all__ = ["N_CONDITIONS", "bin_index", "cell_sigma_scale", "centred_mask_share", "condition_cells",
-           "condition_vectors", "mask_share_group", "psf_table", "signal_magnitude", "stamp_vectors"]
+__all__ = ["N_CONDITIONS", "PSF_RADII", "PSF_RADII_METHODS", "bin_index", "cell_sigma_scale", "centred_mask_share",
+           "condition_cells", "condition_vectors", "enclosed_radii", "mask_share_group", "psf_table",
+           "signal_magnitude", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
+#: How the PSF's r50 and r90 are measured for the models ``galsurvey train`` makes (see the module's text).
+PSF_RADII = "apertures"
+#: Every way a model card's ``psf_radii`` may name; a card without it was trained with the last.
+PSF_RADII_METHODS = ("apertures", "pixel_shells")
+_APERTURE_STEP_PX = 0.25  # the coarse curve of growth's radii
 
 
-def _enclosed_radius(psf: np.ndarray, fraction: float) -> float:
-    """Radius (pixels) of the circle about the centre pixel that holds ``fraction`` of the flux."""
-    c = (psf.shape[0] - 1) / 2
-    yy, xx = np.mgrid[:psf.shape[0], :psf.shape[1]]
-    r = np.hypot(xx - c, yy - c).ravel()
-    order = np.argsort(r)
-    flux = np.clip(psf.ravel()[order], 0, None)
-    cumulative = np.cumsum(flux) / flux.sum()
-    return float(np.interp(fraction, cumulative, r[order]))
+def enclosed_radii(psf: np.ndarray, fractions, method: str = PSF_RADII) -> np.ndarray:
+    """Radii (pixels) of the circles about the centre pixel that hold ``fractions`` of the PSF's flux.
+
+    Parameters
+    ----------
+    psf : (P, P) float array
+        Centred on its middle pixel; negative pixels count as 0.
+    fractions : sequence of float
+    method : {"apertures", "pixel_shells"}
+        The curve of growth of exact circular apertures (each pixel's flux spread evenly over it; photutils'
+        ``method="exact"``), or each pixel's flux put at its centre's radius (models trained before 2026-12-24).
+    """
+    if method not in PSF_RADII_METHODS:
+        raise ValueError(f"psf_radii must be one of {PSF_RADII_METHODS}, not {method!r}")
+    flux = np.clip(np.asarray(psf, np.float64), 0, None)
+    fractions = np.asarray(fractions, float)
+    if method == "pixel_shells":
+        c = (flux.shape[0] - 1) / 2
+        yy, xx = np.mgrid[:flux.shape[0], :flux.shape[1]]
+        r = np.hypot(xx - c, yy - c).ravel()
+        order = np.argsort(r)
+        ordered = flux.ravel()[order]
+        return np.interp(fractions, np.cumsum(ordered) / ordered.sum(), r[order])
+    grid = np.arange(_APERTURE_STEP_PX, (flux.shape[0] - 1) / 2 + 1e-9, _APERTURE_STEP_PX)
+    radii = np.interp(fractions, _curve_of_growth(flux, grid), grid)
+    # one secant step on the exact curve about each first guess (the grid's linear interpolation is off by
+    # up to ~1% of the radius where the curve bends)
+    low, high = _curve_of_growth(flux, radii - 0.01), _curve_of_growth(flux, radii + 0.01)
+    return radii - 0.01 + 0.02 * (fractions - low) / np.maximum(high - low, 1e-12)
 
 
-def psf_table(psf, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
+def _curve_of_growth(flux: np.ndarray, radii) -> np.ndarray:
+    """The share of ``flux``'s sum within circles of ``radii`` (pixels) about its centre pixel (exact overlap)."""
+    from photutils.aperture import CircularAperture, aperture_photometry
+
+    c = (flux.shape[0] - 1) / 2
+    table = aperture_photometry(flux, [CircularAperture((c, c), float(r)) for r in radii], method="exact")
+    return np.array([table[f"aperture_sum_{i}"][0] for i in range(len(radii))]) / flux.sum()
+
+
+def psf_table(psf, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> tuple[np.ndarray, np.ndarray]:
     """What the conditions need of each PSF, computed once: its FWHM and its part of the condition vector.
 
     Parameters
@@ -46,6 +88,8 @@ def psf_table(psf, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
     psf : (P, P) or (F, P, P) float array
         One PSF image, or one per field, each centred on its middle pixel.
     pixel_scale_arcsec : float
+    psf_radii : {"apertures", "pixel_shells"}
+        How r50 and r90 are measured (:func:`enclosed_radii`): as the model's card says.
 
     Returns
     -------
@@ -58,7 +102,7 @@ def psf_table(psf, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
     fwhm = np.array([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in psfs])
     features = np.zeros((len(psfs), N_CONDITIONS - 1), np.float32)
     for k, p in enumerate(psfs):
-        r50, r90 = _enclosed_radius(p, 0.5), _enclosed_radius(p, 0.9)
+        r50, r90 = enclosed_radii(p, (0.5, 0.9), psf_radii)
         features[k] = np.log(fwhm[k] / pixel_scale_arcsec / 3.0), np.log(r50 / 3.0), np.log(r90 / r50)
     return fwhm, features
 
@@ -83,7 +127,8 @@ def stamp_vectors(background_rms, features, psf_index=None) -> np.ndarray:
     return np.column_stack([np.log(rms / ASINH_SCALE), np.asarray(features)[index]]).astype(np.float32)
 
 
-def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=None) -> np.ndarray:
+def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=None,
+                      psf_radii: str = PSF_RADII) -> np.ndarray:
     """(N, N_CONDITIONS) float32 condition vectors of N stamps.
 
     Parameters
@@ -95,12 +140,14 @@ def condition_vectors(background_rms, psf, pixel_scale_arcsec: float, psf_index=
     pixel_scale_arcsec : float
     psf_index : (N,) int array, optional
         Each stamp's PSF along ``psf``'s first axis (with a (F, P, P) ``psf``).
+    psf_radii : {"apertures", "pixel_shells"}
+        How the PSF's r50 and r90 are measured (:func:`psf_table`).
 
     Returns
     -------
     (N, 4) float32 array
     """
-    return stamp_vectors(background_rms, psf_table(psf, pixel_scale_arcsec)[1], psf_index)
+    return stamp_vectors(background_rms, psf_table(psf, pixel_scale_arcsec, psf_radii)[1], psf_index)
 
 
 def bin_index(values, edges) -> np.ndarray:

@@ -30,7 +30,14 @@ from .cards import (
     shipped_model_dir,
     task_name,
 )
-from .conditions import cell_sigma_scale, centred_mask_share, psf_table, stamp_vectors
+from .conditions import (
+    PSF_RADII,
+    PSF_RADII_METHODS,
+    cell_sigma_scale,
+    centred_mask_share,
+    psf_table,
+    stamp_vectors,
+)
 from .device import autocast, bf16_available, float32_state
 from .domain import TrainingDomain
 from .targets import TASKS, Task, class_probabilities, preprocess
@@ -105,6 +112,11 @@ class Predictor:
     def stamp_size(self) -> int:
         return int(self.card["stamp_size"])
 
+    @property
+    def psf_radii(self) -> str:
+        """How the network's condition vectors measure the PSF's r50 and r90 (the card's ``psf_radii``)."""
+        return self.card.get("psf_radii", PSF_RADII_METHODS[-1])
+
     def check_stamps(self, shape: tuple[int, ...], pixel_scale_arcsec: float | None) -> None:
         """Refuse stamps whose size or pixel scale differ from the model card's.
 
@@ -166,7 +178,8 @@ class Predictor:
         task = self.task
         if self.conditioned and conditions is None:
             raise InputError("this model is told each stamp's noise and PSF; give them (background_rms, psf)")
-        vectors = None if conditions is None else torch.from_numpy(conditions.vectors(self.pixel_scale_arcsec))
+        vectors = None if conditions is None else torch.from_numpy(
+            conditions.vectors(self.pixel_scale_arcsec, self.psf_radii))
         outs = []
         for i in range(0, len(x), batch_size):
             inputs = [x[i:i + batch_size]] + ([vectors[i:i + batch_size]] if self.conditioned else [])
@@ -243,16 +256,18 @@ class Conditions:
     psf: np.ndarray
     psf_index: np.ndarray | None = None
     unusable: np.ndarray | None = None
-    _tables: dict = field(default_factory=dict, compare=False, repr=False)  # pixel scale -> psf_table
+    _tables: dict = field(default_factory=dict, compare=False, repr=False)  # (scale, psf_radii) -> psf_table
 
-    def _table(self, pixel_scale_arcsec: float) -> tuple[np.ndarray, np.ndarray]:
-        if pixel_scale_arcsec not in self._tables:
-            self._tables[pixel_scale_arcsec] = psf_table(self.psf, pixel_scale_arcsec)
-        return self._tables[pixel_scale_arcsec]
+    def _table(self, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> tuple[np.ndarray, np.ndarray]:
+        key = pixel_scale_arcsec, psf_radii
+        if key not in self._tables:
+            self._tables[key] = psf_table(self.psf, pixel_scale_arcsec, psf_radii)
+        return self._tables[key]
 
-    def vectors(self, pixel_scale_arcsec: float) -> np.ndarray:
-        """(N, N_CONDITIONS) float32: :func:`~galsurvey.nets.conditions.condition_vectors`."""
-        return stamp_vectors(self.background_rms, self._table(pixel_scale_arcsec)[1], self.psf_index)
+    def vectors(self, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> np.ndarray:
+        """(N, N_CONDITIONS) float32: :func:`~galsurvey.nets.conditions.condition_vectors`, the PSF's radii
+        measured as ``psf_radii`` says (a model card's)."""
+        return stamp_vectors(self.background_rms, self._table(pixel_scale_arcsec, psf_radii)[1], self.psf_index)
 
     def psf_fwhm_arcsec(self, pixel_scale_arcsec: float) -> np.ndarray:
         """(N,) FWHM of each stamp's PSF, arcsec."""

@@ -34,6 +34,7 @@ from ..psf_image import psf_fwhm_arcsec
 from .architectures import build_network, is_conditioned
 from .augment import dihedral
 from .conditions import (
+    PSF_RADII,
     bin_index,
     cell_sigma_scale,
     centred_mask_share,
@@ -124,7 +125,7 @@ class TrainResult:
 
 
 def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_stores=(), n_class: int = 0,
-                      class_bt_range=(0.0, 1.0)) -> TrainingSet:
+                      class_bt_range=(0.0, 1.0), psf_radii: str = PSF_RADII) -> TrainingSet:
     """Read the first ``n`` (0 = all) stamps of a stamp store with their targets.
 
     For a task with a class head, the first ``n_class`` stamps of each of ``class_stores``
@@ -145,6 +146,9 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
     class_bt_range : (float, float)
         A cutout set's bulge + disks label the class head only where B/T lies in this range
         (``training.class_bt_range``); the others are :data:`UNLABELLED`.
+    psf_radii : {"apertures", "pixel_shells"}
+        How a cutout set's condition vectors measure the PSFs' radii
+        (:func:`~galsurvey.nets.conditions.psf_table`; an older model's card may name the other).
 
     Returns
     -------
@@ -157,7 +161,7 @@ def load_training_set(store, n: int = 0, task: Task = TASKS["sersic"], class_sto
     """
     stamps = open_stamps(store)
     if task.parts:
-        return _load_cutout_set(stamps, store, n, task, class_bt_range)
+        return _load_cutout_set(stamps, store, n, task, class_bt_range, psf_radii)
     if stamps.attrs.get("model") != task.stamp_model:
         raise InputError(f"{store} holds {stamps.attrs.get('model')} stamps; the {task.name} CNN trains on "
                          f"{task.stamp_model} stamps")
@@ -214,7 +218,7 @@ def join_training_sets(sets) -> TrainingSet:
     return TrainingSet(**joined)
 
 
-def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range) -> TrainingSet:
+def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range, psf_radii: str) -> TrainingSet:
     """A cutout set (``simulate cutouts``) for the one-pass task: every stamp trains its model's regression
     head and (bulge + disks only where B/T lies in ``class_bt_range``) the class head, and comes with its
     condition vector."""
@@ -232,7 +236,7 @@ def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range) -> Train
     scale = stamps.pixel_scale_arcsec
     rms = truth["background_rms"].to_numpy(float)
     psf_index = truth["psf_index"].to_numpy(np.int64)
-    vectors = condition_vectors(rms, stamps.psf, scale, psf_index)
+    vectors = condition_vectors(rms, stamps.psf, scale, psf_index, psf_radii)
     has = torch.isfinite(targets).any(dim=1)
     unusable = None if stamps.masks is None else np.concatenate(
         [np.packbits(np.asarray(stamps.masks[i:min(i + 1024, count)]) != 0, axis=-1) for i in range(0, count, 1024)])
@@ -777,6 +781,7 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
         "weights_dtype": "bfloat16",
         "sha256": sha256_file(weights),
         "stamp_size": train_set.images.shape[-1],
+        **({"psf_radii": PSF_RADII} if is_conditioned(net) else {}),
         "pixel_scale_arcsec": inst["pixel_scale_arcsec"],
         "zero_point_ab": inst["zero_point_ab"],
         "instrument": inst,

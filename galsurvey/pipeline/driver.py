@@ -7,6 +7,7 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -225,7 +226,7 @@ def run(mosaic_path, outdir, *, weight=None, rms=None, psf=None, zero_point=None
                             config=config, model_dir=model_dir, bd_model_dir=bd_model_dir, force_domain=force_domain)
     inputs = dataclasses.replace(inputs, progress=progress)
     if (warning := input_warning(inputs)) is not None:
-        echo(f"warning: {warning}")
+        print(f"warning: {warning}", file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     manifest = _claim_outdir(outdir, inputs, resume=resume, overwrite=overwrite)
     tiles = _tiles_of(inputs)

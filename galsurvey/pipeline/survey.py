@@ -37,6 +37,7 @@ import dataclasses
 import json
 import re
 import shutil
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -207,7 +208,7 @@ def run_survey(fields: list[SurveyField], outdir, *, baseline=None, config=None,
                                             model_dir=model_dir, bd_model_dir=bd_model_dir,
                                             force_domain=force_domain)
             if (warning := input_warning(inputs[f.name])) is not None:
-                echo(f"warning: field {f.name}: {warning}")
+                print(f"warning: field {f.name}: {warning}", file=sys.stderr, flush=True)
         except GalSurveyError as exc:
             skipped[f.name] = str(exc)
             echo(f"galsurvey: field {f.name} skipped: {exc}")

@@ -13,7 +13,13 @@ from astropy.io import fits
 
 from galsurvey.config import Instrument, load_training_config
 from galsurvey.errors import InputError
-from galsurvey.nets.conditions import cell_sigma_scale, centred_mask_share, condition_vectors
+from galsurvey.nets.conditions import (
+    PSF_RADII,
+    cell_sigma_scale,
+    centred_mask_share,
+    condition_vectors,
+    enclosed_radii,
+)
 from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS
 from galsurvey.nets.train import (
@@ -72,6 +78,39 @@ def test_condition_vectors_carry_the_noise_and_the_psf_size():
     assert v[1, 0] - v[0, 0] == pytest.approx(np.log(2.0))  # ln rms
     assert v[2, 0] == pytest.approx(np.log(0.0075 / 0.01))  # unknown rms: the median of the known ones
     assert v[1, 1] > v[0, 1] and v[1, 2] > v[0, 2]  # the wider PSF has the larger FWHM and r50
+
+
+def _gaussian_psf(sigma_px: float, size: int = 41, over: int = 9) -> np.ndarray:
+    """A circular Gaussian of ``sigma_px`` integrated over the pixels (a 9x finer grid summed), sum 1."""
+    c = (np.arange(size * over) + 0.5) / over - 0.5 - size // 2
+    fine = np.exp(-(c[:, None] ** 2 + c[None, :] ** 2) / (2 * sigma_px**2))
+    return fine.reshape(size, over, size, over).sum(axis=(1, 3)) / fine.sum()
+
+
+def test_psf_radii_are_continuous_in_the_psf_width():
+    """r50 and r90 grow with the PSF and hold the Gaussian's (pixel-convolved) enclosed-light radii, not the
+    radii of the pixel grid the models of before 2026-12-24 took (``pixel_shells``: √2, 2, √5 px...)."""
+    sigmas = np.linspace(1.0, 1.4, 9)
+    radii = np.array([enclosed_radii(_gaussian_psf(s), (0.5, 0.9)) for s in sigmas])
+    assert np.all(np.diff(radii, axis=0) > 0)
+    # a pixel adds 1/12 px² to the variance: once in the image, once more where a pixel's flux is spread over it
+    width = np.sqrt(sigmas**2 + 2 / 12)
+    np.testing.assert_allclose(radii[:, 0], width * np.sqrt(2 * np.log(2)), rtol=0.02)
+    np.testing.assert_allclose(radii[:, 1], width * np.sqrt(2 * np.log(10)), rtol=0.02)
+    shells = np.array([enclosed_radii(_gaussian_psf(s), (0.5,), "pixel_shells")[0] for s in sigmas])
+    assert len(np.unique(shells.round(6))) <= 4  # steps, most of them exactly a radius of the grid
+    with pytest.raises(ValueError, match="psf_radii"):
+        enclosed_radii(_gaussian_psf(1.0), (0.5,), "exact")
+
+
+def test_a_model_is_told_the_psf_radii_it_was_trained_with():
+    """The shipped card predates ``psf_radii``: its network keeps the pixel-shell radii it was trained on."""
+    predictor = Predictor.load(shipped_model_dir("survey"))
+    assert "psf_radii" not in predictor.card and predictor.psf_radii == "pixel_shells"
+    psf = build_psf(Instrument()).image
+    conditions = Conditions(np.array([0.005]), psf)
+    assert conditions.vectors(0.06, "pixel_shells")[0, 2] == pytest.approx(np.log(np.sqrt(5) / 3), abs=1e-6)
+    assert conditions.vectors(0.06)[0, 2] != pytest.approx(conditions.vectors(0.06, "pixel_shells")[0, 2])
 
 
 def test_per_condition_error_factors_are_looked_up_by_cell():
@@ -168,7 +207,7 @@ def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config)
     training, _ = load_training_config(path)
     assert (tmp_path / "data" / "train").is_dir() and (tmp_path / "data" / "val").is_dir()
     card = json.loads((tmp_path / "model" / "model_card.json").read_text())
-    assert card["task"] == "survey" and card["pixel_scale_arcsec"] == 0.168
+    assert card["task"] == "survey" and card["pixel_scale_arcsec"] == 0.168 and card["psf_radii"] == PSF_RADII
     assert 0.45 < card["domain"]["psf_fwhm_arcsec"][0] < card["domain"]["psf_fwhm_arcsec"][1] < 0.95
     assert card["sigma_scale_cells"]["scales"] and len(card["sigma_scale_cells"]["signal_scales"]["sersic.mag"]) == 5
     _fine_tune(tmp_path, training, card)
