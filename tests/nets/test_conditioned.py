@@ -3,6 +3,7 @@ model's response to the declared noise, and a tiny model set trained in one comm
 
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 
@@ -103,12 +104,17 @@ def test_psf_radii_are_continuous_in_the_psf_width():
         enclosed_radii(_gaussian_psf(1.0), (0.5,), "exact")
 
 
-def test_a_model_is_told_the_psf_radii_it_was_trained_with():
-    """The shipped card predates ``psf_radii``: its network keeps the pixel-shell radii it was trained on."""
-    predictor = Predictor.load(shipped_model_dir("survey"))
-    assert "psf_radii" not in predictor.card and predictor.psf_radii == "pixel_shells"
-    psf = build_psf(Instrument()).image
-    conditions = Conditions(np.array([0.005]), psf)
+def test_a_model_is_told_the_psf_radii_it_was_trained_with(tmp_path):
+    """A card without ``psf_radii`` (made before 2026-12-24) keeps the whole-pixel radii its network was trained
+    on; a card that names them gets them."""
+    for radii in (None, "pixel_shells", "apertures"):
+        model = tmp_path / str(radii)
+        shutil.copytree(shipped_model_dir("survey"), model)
+        card = json.loads((model / "model_card.json").read_text())
+        card.pop("psf_radii", None)
+        (model / "model_card.json").write_text(json.dumps(card | ({"psf_radii": radii} if radii else {})))
+        assert Predictor.load(model).psf_radii == (radii or "pixel_shells")
+    conditions = Conditions(np.array([0.005]), build_psf(Instrument()).image)
     assert conditions.vectors(0.06, "pixel_shells")[0, 2] == pytest.approx(np.log(np.sqrt(5) / 3), abs=1e-6)
     assert conditions.vectors(0.06)[0, 2] != pytest.approx(conditions.vectors(0.06, "pixel_shells")[0, 2])
 
