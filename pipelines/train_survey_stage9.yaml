@@ -1,5 +1,5 @@
 # A ninth stage of the one-pass model set (2026-12-24; docs/results.md, "The PSF's radii measured on exact
-# apertures"): the shipped seventh stage (galsurvey/nets/weights/survey) trained for 10 epochs more on an
+# apertures"): the shipped seventh stage (galsurvey/nets/weights/survey) trained for 4 epochs more on an
 # independent cutout set with the PSF's r50 and r90 in its condition vectors measured on exact circular
 # apertures (nets.conditions.PSF_RADII "apertures") instead of on whole pixels, which had made them steps
 # (r50 one of sqrt(2), 2, sqrt(5) px for 261 of 300 PSFs): the seventh stage's recipe (one-cycle to 0.0003,
@@ -22,9 +22,10 @@ training:
   optimizer: adamw
   learning_rate: 0.0003
   weight_decay: 0.0001
-  epochs: 10
+  epochs: 4
   batch_size: 128
   augment: true
   bf16: auto
   threads: 0
   seed: 9
+  psf_radii: apertures  # not init_from's pixel_shells: the experiment

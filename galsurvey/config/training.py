@@ -85,6 +85,11 @@ class TrainingConfig:
     """A model directory (``model.pt`` + ``model_card.json``) of the same task and architecture whose weights
     start the training instead of a random initialization (fine-tuning, e.g. on a further cutout set);
     relative to the YAML file. The card records it as ``training_config.init_from`` and its ``sha256``."""
+    psf_radii: str = ""
+    """How a conditioned network's condition vectors measure the PSF's r50 and r90 (``apertures`` or
+    ``pixel_shells``, :mod:`galsurvey.nets.conditions`; recorded in the card). Empty: ``init_from``'s (a
+    fine-tune goes on with the inputs its network learned; ``pixel_shells`` for the cards before 2026-12-24),
+    else ``apertures``."""
 
     def __post_init__(self):
         if self.task not in ("sersic", "bulge_disk", "survey"):
@@ -133,6 +138,8 @@ class TrainingConfig:
             raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
         if not isinstance(self.init_from, str):
             raise ConfigError("training.init_from", self.init_from, "expected a path to a model directory")
+        if self.psf_radii not in ("", "apertures", "pixel_shells"):
+            raise ConfigError("training.psf_radii", self.psf_radii, "expected apertures or pixel_shells")
         for name in ("train_store", "val_store"):
             if not isinstance(getattr(self, name), str):
                 raise ConfigError(f"training.{name}", getattr(self, name), "expected a path to a stamp store")

@@ -35,6 +35,7 @@ from .architectures import build_network, is_conditioned
 from .augment import dihedral
 from .conditions import (
     PSF_RADII,
+    PSF_RADII_METHODS,
     bin_index,
     cell_sigma_scale,
     centred_mask_share,
@@ -639,12 +640,13 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
     bf16 = use_bf16(config.bf16)
     torch.manual_seed(config.seed)
     task = TASKS[config.task]
+    psf_radii = config.psf_radii or (_card_psf_radii(base_dir / config.init_from) if config.init_from else PSF_RADII)
     train_set = load_training_set(base_dir / config.train_store, config.n_train, task,
                                   [base_dir / s for s in config.class_train_stores], config.n_class_train,
-                                  config.class_bt_range)
+                                  config.class_bt_range, psf_radii)
     val_set = load_training_set(base_dir / config.val_store, config.n_val, task,
                                 [base_dir / s for s in config.class_val_stores], config.n_class_val,
-                                config.class_bt_range)
+                                config.class_bt_range, psf_radii)
     _check_compatible(train_set.attrs, val_set.attrs)
     class_weights = _class_weights(train_set.labels, len(task.classes)) if task.classes else None
 
@@ -717,7 +719,17 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
         return None
 
     init_sha256 = sha256_file(base_dir / config.init_from / WEIGHTS) if config.init_from else None
-    return _export(net, config, task, history, train_set, val_set, out_dir, elapsed, bf16, init_sha256)
+    return _export(net, config, task, history, train_set, val_set, out_dir, elapsed, bf16, init_sha256, psf_radii)
+
+
+def _card_psf_radii(model_dir: Path) -> str:
+    """How the network of ``model_dir`` (``training.init_from``) was told the PSF's radii: its card's
+    ``psf_radii``, ``pixel_shells`` for a card without it (made before 2026-12-24). (A directory without a card
+    is refused by :func:`_load_initial_weights`.)"""
+    card_path = model_dir / CARD
+    if not card_path.is_file():
+        return PSF_RADII
+    return json.loads(card_path.read_text()).get("psf_radii", PSF_RADII_METHODS[-1])
 
 
 def _load_initial_weights(net, model_dir: Path, config: TrainingConfig, task: Task) -> None:
@@ -742,7 +754,7 @@ def _check_compatible(a: dict, b: dict) -> None:
 
 
 def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path, elapsed: float,
-            bf16: bool, init_sha256: str | None = None) -> TrainResult:
+            bf16: bool, init_sha256: str | None = None, psf_radii: str = PSF_RADII) -> TrainResult:
     weights = out_dir / WEIGHTS
     state = {k: v.to(torch.bfloat16) if v.is_floating_point() else v for k, v in net.state_dict().items()}
     _save_atomic(state, weights)
@@ -781,7 +793,7 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
         "weights_dtype": "bfloat16",
         "sha256": sha256_file(weights),
         "stamp_size": train_set.images.shape[-1],
-        **({"psf_radii": PSF_RADII} if is_conditioned(net) else {}),
+        **({"psf_radii": psf_radii} if is_conditioned(net) else {}),
         "pixel_scale_arcsec": inst["pixel_scale_arcsec"],
         "zero_point_ab": inst["zero_point_ab"],
         "instrument": inst,

@@ -246,6 +246,13 @@ def _fine_tune(tmp_path, training, card):
     tuned_card = json.loads((tmp_path / "tuned" / "model_card.json").read_text())
     assert tuned_card["init_from_sha256"] == card["sha256"]
     assert tuned_card["history"][0]["loss"] == pytest.approx(card["validation"]["loss"], abs=0.05)
+    # a fine-tune goes on with the PSF radii its start was trained with: a card without psf_radii, pixel shells
+    assert tuned_card["psf_radii"] == card["psf_radii"] == "apertures"
+    shutil.copytree(tmp_path / "model", tmp_path / "legacy")
+    legacy_card = {k: v for k, v in card.items() if k != "psf_radii"}
+    (tmp_path / "legacy" / "model_card.json").write_text(json.dumps(legacy_card))
+    train(dataclasses.replace(tuned, init_from="legacy"), tmp_path / "from_legacy", base_dir=tmp_path, progress=False)
+    assert json.loads((tmp_path / "from_legacy" / "model_card.json").read_text())["psf_radii"] == "pixel_shells"
     with pytest.raises(InputError, match="another architecture"):
         train(dataclasses.replace(tuned, width=16), tmp_path / "wide", base_dir=tmp_path, progress=False)
     # freeze_batchnorm: the BatchNorm statistics are those over the training set, held while the weights train.
