@@ -271,7 +271,9 @@ class Conditions:
 
     def psf_fwhm_arcsec(self, pixel_scale_arcsec: float) -> np.ndarray:
         """(N,) FWHM of each stamp's PSF, arcsec."""
-        fwhm = self._table(pixel_scale_arcsec)[0]
+        cached = [table for (scale, _), table in self._tables.items() if scale == pixel_scale_arcsec]
+        # any table's FWHMs will do; else the pixel-shell table's, which costs no aperture photometry
+        fwhm = (cached[0] if cached else self._table(pixel_scale_arcsec, "pixel_shells"))[0]
         return fwhm[np.zeros(len(self.background_rms), np.int64) if self.psf_index is None
                     else np.asarray(self.psf_index, dtype=np.int64)]
 
