@@ -23,10 +23,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+import independent_stamps as independent
 import numpy as np
 import pandas as pd
-
-import independent_stamps as independent
 
 GALSURVEY = (sys.executable, "-m", "galsurvey.cli")
 MOFFAT = {"instrument": {"psf_model": "moffat", "moffat_fwhm_arcsec": 0.145, "moffat_beta": 2.5}}

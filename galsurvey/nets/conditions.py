@@ -27,17 +27,23 @@ from ..conventions import ASINH_SCALE
 from ..io.cutouts import SHARE_GROUPS, mask_share, share_group
 from ..psf_image import psf_fwhm_arcsec
 
-__all__ = ["N_CONDITIONS", "PSF_RADII", "PSF_RADII_METHODS", "bin_index", "cell_sigma_scale", "centred_mask_share",
-           "condition_cells", "condition_vectors", "enclosed_radii", "mask_share_group", "psf_table",
-           "signal_magnitude", "stamp_vectors"]
+__all__ = ["N_CONDITIONS", "PSF_RADII", "PSF_RADII_METHODS", "bin_index", "card_psf_radii", "cell_sigma_scale",
+           "centred_mask_share", "condition_cells", "condition_vectors", "enclosed_radii", "mask_share_group",
+           "psf_table", "signal_magnitude", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
 #: How the PSF's r50 and r90 are measured for the models ``galsurvey train`` makes (see the module's text).
 PSF_RADII = "apertures"
-#: Every way a model card's ``psf_radii`` may name; a card without it was trained with the last.
+#: Every way a model card's ``psf_radii`` may name.
 PSF_RADII_METHODS = ("apertures", "pixel_shells")
 _APERTURE_STEP_PX = 0.25  # the coarse curve of growth's radii
+
+
+def card_psf_radii(card: dict) -> str:
+    """How a model card's network is told the PSF's radii: its ``psf_radii``, ``pixel_shells`` for a card
+    without it (made before 2026-12-24)."""
+    return card.get("psf_radii", "pixel_shells")
 
 
 def enclosed_radii(psf: np.ndarray, fractions, method: str = PSF_RADII) -> np.ndarray:

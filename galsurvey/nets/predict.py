@@ -32,7 +32,7 @@ from .cards import (
 )
 from .conditions import (
     PSF_RADII,
-    PSF_RADII_METHODS,
+    card_psf_radii,
     cell_sigma_scale,
     centred_mask_share,
     psf_table,
@@ -115,7 +115,7 @@ class Predictor:
     @property
     def psf_radii(self) -> str:
         """How the network's condition vectors measure the PSF's r50 and r90 (the card's ``psf_radii``)."""
-        return self.card.get("psf_radii", PSF_RADII_METHODS[-1])
+        return card_psf_radii(self.card)
 
     def check_stamps(self, shape: tuple[int, ...], pixel_scale_arcsec: float | None) -> None:
         """Refuse stamps whose size or pixel scale differ from the model card's.

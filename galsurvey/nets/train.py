@@ -35,8 +35,8 @@ from .architectures import build_network, is_conditioned
 from .augment import dihedral
 from .conditions import (
     PSF_RADII,
-    PSF_RADII_METHODS,
     bin_index,
+    card_psf_radii,
     cell_sigma_scale,
     centred_mask_share,
     condition_cells,
@@ -723,13 +723,11 @@ def train(config: TrainingConfig, out_dir: str | os.PathLike, *, base_dir: str |
 
 
 def _card_psf_radii(model_dir: Path) -> str:
-    """How the network of ``model_dir`` (``training.init_from``) was told the PSF's radii: its card's
-    ``psf_radii``, ``pixel_shells`` for a card without it (made before 2026-12-24). (A directory without a card
-    is refused by :func:`_load_initial_weights`.)"""
+    """How the network of ``model_dir`` (``training.init_from``) was told the PSF's radii
+    (:func:`~galsurvey.nets.conditions.card_psf_radii`; a directory without a card is refused by
+    :func:`_load_initial_weights`)."""
     card_path = model_dir / CARD
-    if not card_path.is_file():
-        return PSF_RADII
-    return json.loads(card_path.read_text()).get("psf_radii", PSF_RADII_METHODS[-1])
+    return card_psf_radii(json.loads(card_path.read_text())) if card_path.is_file() else PSF_RADII
 
 
 def _load_initial_weights(net, model_dir: Path, config: TrainingConfig, task: Task) -> None:
