@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.outputs import sha256_json
-from .conditions import psf_table
+from .conditions import psf_fwhms
 from .domain import TrainingDomain, noise_correlation, training_noise_ratio
 
 __all__ = ["SHIPPED_BULGE_DISK_MODEL", "SHIPPED_MODEL", "SHIPPED_MODELS", "ModelCards", "read_card",
@@ -186,7 +186,7 @@ class ModelCards:
         InputError
             Saying what lies outside, and what to do.
         """
-        fwhm = float(np.median(psf_table(psf, pixel_scale_arcsec)[0]))
+        fwhm = float(np.median(psf_fwhms(psf, pixel_scale_arcsec)))
         reason = self.domain.refusal(background_rms, fwhm)
         if reason is not None and not force:
             survey = "" if task_name(self.sersic) == "survey" else "use the survey model (model 'survey'), "

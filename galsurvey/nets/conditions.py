@@ -29,7 +29,7 @@ from ..psf_image import psf_fwhm_arcsec
 
 __all__ = ["N_CONDITIONS", "PSF_RADII", "PSF_RADII_METHODS", "bin_index", "card_psf_radii", "cell_sigma_scale",
            "centred_mask_share", "condition_cells", "condition_vectors", "enclosed_radii", "mask_share_group",
-           "psf_table", "signal_magnitude", "stamp_vectors"]
+           "psf_fwhms", "psf_table", "signal_magnitude", "stamp_vectors"]
 
 #: Length of the condition vector.
 N_CONDITIONS = 4
@@ -86,7 +86,13 @@ def _curve_of_growth(flux: np.ndarray, radii) -> np.ndarray:
     return np.array([table[f"aperture_sum_{i}"][0] for i in range(len(radii))]) / flux.sum()
 
 
-def psf_table(psf, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> tuple[np.ndarray, np.ndarray]:
+def psf_fwhms(psf, pixel_scale_arcsec: float) -> np.ndarray:
+    """(F,) :func:`galsurvey.psf_image.psf_fwhm_arcsec` of one PSF image (P, P) (F = 1) or of each of (F, P, P)."""
+    return np.array([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in _stacked(psf)])
+
+
+def psf_table(psf, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII, fwhm_arcsec=None
+              ) -> tuple[np.ndarray, np.ndarray]:
     """What the conditions need of each PSF, computed once: its FWHM and its part of the condition vector.
 
     Parameters
@@ -96,6 +102,8 @@ def psf_table(psf, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> tup
     pixel_scale_arcsec : float
     psf_radii : {"apertures", "pixel_shells"}
         How r50 and r90 are measured (:func:`enclosed_radii`): as the model's card says.
+    fwhm_arcsec : (F,) float array, optional
+        The PSFs' :func:`psf_fwhms`, where already known.
 
     Returns
     -------
@@ -104,13 +112,17 @@ def psf_table(psf, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> tup
     features : (F, 3) float32 array
         Entries 1-3 of the condition vector of each PSF.
     """
-    psfs = np.asarray(psf, dtype=np.float64).reshape(-1, *np.shape(psf)[-2:])
-    fwhm = np.array([psf_fwhm_arcsec(p, pixel_scale_arcsec) for p in psfs])
+    psfs = _stacked(psf)
+    fwhm = psf_fwhms(psfs, pixel_scale_arcsec) if fwhm_arcsec is None else np.asarray(fwhm_arcsec, float)
     features = np.zeros((len(psfs), N_CONDITIONS - 1), np.float32)
     for k, p in enumerate(psfs):
         r50, r90 = enclosed_radii(p, (0.5, 0.9), psf_radii)
         features[k] = np.log(fwhm[k] / pixel_scale_arcsec / 3.0), np.log(r50 / 3.0), np.log(r90 / r50)
     return fwhm, features
+
+
+def _stacked(psf) -> np.ndarray:
+    return np.asarray(psf, dtype=np.float64).reshape(-1, *np.shape(psf)[-2:])
 
 
 def stamp_vectors(background_rms, features, psf_index=None) -> np.ndarray:

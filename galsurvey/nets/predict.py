@@ -35,6 +35,7 @@ from .conditions import (
     card_psf_radii,
     cell_sigma_scale,
     centred_mask_share,
+    psf_fwhms,
     psf_table,
     stamp_vectors,
 )
@@ -256,24 +257,24 @@ class Conditions:
     psf: np.ndarray
     psf_index: np.ndarray | None = None
     unusable: np.ndarray | None = None
-    _tables: dict = field(default_factory=dict, compare=False, repr=False)  # (scale, psf_radii) -> psf_table
+    _tables: dict = field(default_factory=dict, compare=False, repr=False)  # scale -> FWHMs, (scale, radii) -> features
 
-    def _table(self, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> tuple[np.ndarray, np.ndarray]:
-        key = pixel_scale_arcsec, psf_radii
-        if key not in self._tables:
-            self._tables[key] = psf_table(self.psf, pixel_scale_arcsec, psf_radii)
-        return self._tables[key]
+    def _fwhm(self, pixel_scale_arcsec: float) -> np.ndarray:
+        if pixel_scale_arcsec not in self._tables:
+            self._tables[pixel_scale_arcsec] = psf_fwhms(self.psf, pixel_scale_arcsec)
+        return self._tables[pixel_scale_arcsec]
 
     def vectors(self, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> np.ndarray:
         """(N, N_CONDITIONS) float32: :func:`~galsurvey.nets.conditions.condition_vectors`, the PSF's radii
         measured as ``psf_radii`` says (a model card's)."""
-        return stamp_vectors(self.background_rms, self._table(pixel_scale_arcsec, psf_radii)[1], self.psf_index)
+        key = pixel_scale_arcsec, psf_radii
+        if key not in self._tables:
+            self._tables[key] = psf_table(self.psf, pixel_scale_arcsec, psf_radii, self._fwhm(pixel_scale_arcsec))[1]
+        return stamp_vectors(self.background_rms, self._tables[key], self.psf_index)
 
     def psf_fwhm_arcsec(self, pixel_scale_arcsec: float) -> np.ndarray:
         """(N,) FWHM of each stamp's PSF, arcsec."""
-        cached = [table for (scale, _), table in self._tables.items() if scale == pixel_scale_arcsec]
-        # any table's FWHMs will do; else the pixel-shell table's, which costs no aperture photometry
-        fwhm = (cached[0] if cached else self._table(pixel_scale_arcsec, "pixel_shells"))[0]
+        fwhm = self._fwhm(pixel_scale_arcsec)
         return fwhm[np.zeros(len(self.background_rms), np.int64) if self.psf_index is None
                     else np.asarray(self.psf_index, dtype=np.int64)]
 
