@@ -150,8 +150,11 @@ def config_cmd(config_path, depth):
 @click.option("--n-train", type=int, default=None, help="Override: use only the first N training stamps.")
 @click.option("--epochs-this-run", type=int, default=None,
               help="Stop after this many epochs (continue later with --resume), e.g. within a job's wall time.")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Processes that simulate the file's training sets, if it asks for any (default: all cores; "
+                   "the training's torch threads are the file's training.threads).")
 @_QUIET
-def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, quiet):
+def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, workers, quiet):
     """Train the CNN described by CONFIG.yaml (pipelines/train_survey.yaml: the shipped one-pass model set).
 
     A survey-task file that asks for simulated sets (simulate_train, simulate_val) first simulates them with its
@@ -166,7 +169,8 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, qu
     if config.simulate_train or config.simulate_val:
         from .sim.cutouts import simulate_training_sets
 
-        simulate_training_sets(config, base, load_training_pipeline(config_path), progress=not quiet)
+        simulate_training_sets(config, base, load_training_pipeline(config_path), workers=workers,
+                               progress=not quiet)
     result = train(config, out_dir, base_dir=base, resume=resume, progress=not quiet, epochs_this_run=epochs_this_run)
     if result is None:
         click.echo(f"stopped after {epochs_this_run} epochs; continue with --resume (checkpoint in {out_dir})")

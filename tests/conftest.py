@@ -3,7 +3,9 @@ per session and shared by the modules that need it.
 
 The suite runs on two pytest-xdist workers (``addopts`` in pyproject.toml). Tests that use one
 of the expensive session fixtures are grouped (``xdist_group``), so that each fixture is made
-on one worker only, once.
+on one worker only, once. The fixtures simulate and fit in one process (``workers=1``): the other
+xdist worker has the second core, and a pool of processes would only cost its start (~7 s here
+per small store); the tests of parallelism itself ask for their workers.
 """
 
 import dataclasses
@@ -47,7 +49,7 @@ def mixed_stores(tmp_path_factory):
     for name, model, n, seed in (("bd", "bulge-disk", 64, 31), ("bd_val", "bulge-disk", 16, 32),
                                  ("star", "star", 32, 33), ("star_val", "star", 16, 34),
                                  ("sersic", "sersic", 32, 35), ("sersic_val", "sersic", 16, 36)):
-        simulate_stamps(base / name, n, seed=seed, model=model, workers=2, chunk=32, progress=False)
+        simulate_stamps(base / name, n, seed=seed, model=model, workers=1, chunk=32, progress=False)
     return base
 
 
@@ -58,5 +60,5 @@ def measured(mixed_stores, tmp_path_factory):
     tables = {}
     for name in ("bd_val", "sersic_val", "star_val"):
         tables[name] = out / f"{name}.parquet"
-        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=2, progress=False)
+        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=1, progress=False)
     return tables

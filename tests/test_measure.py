@@ -85,7 +85,7 @@ def test_measure_bad_inputs(tmp_path):
 @pytest.mark.e2e
 def test_fit_started_from_the_cnn(small_set, tmp_path):
     out = tmp_path / "cnn-init.parquet"
-    measure(small_set, out, baseline=True, fit_init="cnn", workers=2, progress=False)
+    measure(small_set, out, baseline=True, fit_init="cnn", workers=1, progress=False)
     df = pq.read_table(out).to_pandas()
     truth = pq.read_table(small_set / "truth.parquet").to_pandas()
     converged = df.fit_status == "converged"

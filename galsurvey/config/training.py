@@ -9,6 +9,10 @@ from .checks import check_positive
 
 __all__ = ["TrainingConfig"]
 
+#: The values of ``training.psf_radii``: :data:`galsurvey.nets.conditions.PSF_RADII_METHODS` (the config layer imports
+#: no network code; tests/config/test_config.py checks that the two agree).
+_PSF_RADII_METHODS = ("apertures", "pixel_shells")
+
 @dataclass(frozen=True)
 class TrainingConfig:
     """Training of a CNN (``galsurvey train``; ``pipelines/train_sersic.yaml``, ``train_bulge_disk.yaml``).
@@ -138,8 +142,9 @@ class TrainingConfig:
             raise ConfigError("training.weight_decay", self.weight_decay, "expected 0 <= weight_decay < 1")
         if not isinstance(self.init_from, str):
             raise ConfigError("training.init_from", self.init_from, "expected a path to a model directory")
-        if self.psf_radii not in ("", "apertures", "pixel_shells"):
-            raise ConfigError("training.psf_radii", self.psf_radii, "expected apertures or pixel_shells")
+        if self.psf_radii not in ("", *_PSF_RADII_METHODS):
+            raise ConfigError("training.psf_radii", self.psf_radii,
+                              f"expected one of {', '.join(_PSF_RADII_METHODS)} (or leave it out)")
         for name in ("train_store", "val_store"):
             if not isinstance(getattr(self, name), str):
                 raise ConfigError(f"training.{name}", getattr(self, name), "expected a path to a stamp store")

@@ -56,7 +56,7 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     workers : int, optional
         Dask processes (threads when 1; default: the CPUs this process may use).
     chunk : int
-        Stamps per Dask task.
+        Stamps per Dask task (fewer where there are fewer than ``chunk`` per worker).
     progress : bool
         Show progress (a bar on a terminal, lines in a log).
     model : {"sersic", "bulge_disk"}
@@ -74,8 +74,11 @@ def fit_stamps(images, *, psf, background_rms, zero_point, pixel_scale_arcsec, e
     starts = [None] * n if starts is None else list(starts)
     kwargs = {"psf": np.asarray(psf, dtype=float), "zero_point": zero_point, "pixel_scale_arcsec": pixel_scale_arcsec,
               "exposure_time_s": exposure_time_s}
+    workers = local_workers(workers)
+    chunk = max(1, min(chunk, -(-n // workers)))  # a few stamps: one task per worker, not all in one
     tasks = [dask.delayed(_fit_chunk)(np.asarray(images[i:i + chunk], dtype=np.float32), masks[i:i + chunk],
                                       starts[i:i + chunk], rms[i:i + chunk], kwargs, model, time_limit_s)
              for i in range(0, n, chunk)]
-    parts = compute(tasks, local_workers(workers), progress, "fit")
+    # No pool of processes for a single task (it would only start them): it runs here, in a thread.
+    parts = compute(tasks, min(workers, len(tasks)) or 1, progress, "fit")
     return [r for part in parts for r in part]

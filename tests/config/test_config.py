@@ -81,3 +81,12 @@ def test_training_config_checks_the_class_bt_range():
             TrainingConfig(task="survey", architecture="conditioned_galnet", class_bt_range=bad)
     with pytest.raises(ConfigError, match="only the survey task"):
         TrainingConfig(task="bulge_disk", class_bt_range=(0.2, 0.8))
+
+
+def test_training_config_takes_every_psf_radii_method_the_networks_know():
+    from galsurvey.nets.conditions import PSF_RADII_METHODS
+
+    for method in ("", *PSF_RADII_METHODS):
+        assert TrainingConfig(psf_radii=method).psf_radii == method
+    with pytest.raises(ConfigError, match="apertures, pixel_shells"):
+        TrainingConfig(psf_radii="circles")

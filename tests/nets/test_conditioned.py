@@ -208,7 +208,7 @@ def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config)
     path = tmp_path / "ground.yaml"
     path.write_text(GROUND)
     run = subprocess.run([sys.executable, "-m", "galsurvey.cli", "train", str(path), "-o", str(tmp_path / "model"),
-                          "--quiet"], capture_output=True, text=True, timeout=600)
+                          "--workers", "1", "--quiet"], capture_output=True, text=True, timeout=600)
     assert run.returncode == 0, run.stderr
     training, _ = load_training_config(path)
     assert (tmp_path / "data" / "train").is_dir() and (tmp_path / "data" / "val").is_dir()

@@ -159,7 +159,7 @@ def test_a_psf_shape_the_cnn_does_not_know_is_flagged_where_the_refined_fits_dis
         path = tmp_path / "halo.fits"
         fits.PrimaryHDU(0.75 * _gaussian_psf(0.21) + 0.25 * _gaussian_psf(0.5)).writeto(path)
         config = PipelineConfig(instrument=Instrument(psf_file=str(path)))
-    simulate_stamps(tmp_path / "set", 48, seed=5, config=config, workers=2, progress=False)
+    simulate_stamps(tmp_path / "set", 48, seed=5, config=config, workers=1, progress=False)
     result = measure(tmp_path / "set", tmp_path / "set.parquet", refine=refine, progress=False)
     judged = result.disagreement[0]  # the store's one PSF: all its galaxies refined, or a sample to judge it
     assert judged["galaxies"] >= DISAGREEMENT_MIN_GALAXIES and judged["flagged"] == flagged

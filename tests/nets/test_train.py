@@ -17,7 +17,7 @@ from galsurvey.sim.stamps import simulate_stamps
 @pytest.fixture(scope="module")
 def tiny_stores(tmp_path_factory):
     base = tmp_path_factory.mktemp("train")
-    simulate_stamps(base / "train", 96, seed=11, workers=2, chunk=32, progress=False)
+    simulate_stamps(base / "train", 96, seed=11, workers=1, chunk=32, progress=False)
     simulate_stamps(base / "val", 32, seed=12, workers=1, progress=False)
     return base
 
