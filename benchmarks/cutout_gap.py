@@ -1,5 +1,5 @@
-"""How much less precise the CNN is on the pipeline's cutouts than on clean stamps of the same condition, with
-bootstrap intervals, and where the difference lies (neighbours masked near the galaxy or not).
+"""How much less precise the CNN (or the refined fit) is on the pipeline's cutouts than on clean stamps of the same
+condition, with bootstrap intervals, and where the difference lies (neighbours masked near the galaxy or not).
 
     galsurvey simulate cutouts DATA/cut --n 2000 --seed 917 --config SWEEP/cutouts_noise1_psfdefault.yaml
     galsurvey simulate stamps DATA/st --n 2000 --seed 905 --model sersic --config SWEEP/sersic_noise1_psfdefault.yaml
@@ -12,7 +12,9 @@ and takes the worst of mag, re, n and q. On the sweep's 500-cutout set that is ~
 scatters by ~10%; the worst of four such ratios is biased high. Here each ratio comes with its bootstrap interval
 (16-84% and 2.5-97.5%, both sets resampled), per 1-mag bin as well, and for the cutouts split by the share of
 masked pixels near the galaxy (``nets.conditions.centred_mask_share`` at ``cnn_re``, the CNN's own calibration
-groups: none, some, and 0-5%, 5-20%, over 20% of the pixels within 3 re + 5 px). ``--method ref`` judges the
+groups: none, some, and 0-5%, 5-20%, over 20% of the pixels within 3 re + 5 px), each row against the stamps
+weighted to its cutouts' distribution of magnitude and re (:func:`matching_weights`: the masked galaxies are the
+larger ones); the first row is the sweep's unweighted ratio. ``--method ref`` judges the
 refined fits (``ref_*``; measure with ``--refine``) instead of the CNN, on the galaxies each set refined. The
 truth distributions of the two sets (magnitude, re, n) are printed beside, since a difference there would change
 σ68 without any cutout effect. Prints markdown. Not a test: CI never runs it.
@@ -33,6 +35,8 @@ from galsurvey.nets.conditions import centred_mask_share
 
 PARAMETERS = ("mag", "re", "n", "q")
 BINS = (18.0, 19.0, 20.0, 21.0, 22.0, 23.0)
+#: Inner edges of the re ranges (arcsec) in which the stamps are weighted to a group of cutouts.
+RE_EDGES = (0.1, 0.3, 0.8)
 
 
 def load(spec: str, method: str = "cnn") -> pd.DataFrame:
@@ -57,15 +61,33 @@ def load(spec: str, method: str = "cnn") -> pd.DataFrame:
     return data
 
 
-def ratio(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, boot: int) -> dict:
-    """σ68 of ``a`` over σ68 of ``b`` and its bootstrap percentiles (both resampled)."""
-    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+def ratio(a: np.ndarray, b: np.ndarray, rng: np.random.Generator, boot: int, weights=None) -> dict:
+    """σ68 of ``a`` over σ68 of ``b`` and its bootstrap percentiles (both resampled; ``b`` with probabilities
+    ``weights`` where given, and then its σ68 is the median over the draws)."""
+    keep_b = np.isfinite(b)
+    a, b = a[np.isfinite(a)], b[keep_b]
+    p = None if weights is None else np.asarray(weights, float)[keep_b] / np.asarray(weights, float)[keep_b].sum()
     if len(a) < 10 or len(b) < 10:
         return {"ratio": np.nan, "n": [len(a), len(b)]}
-    draws = np.array([dispersion(rng.choice(a, len(a))) / dispersion(rng.choice(b, len(b))) for _ in range(boot)])
+    ref = np.array([dispersion(rng.choice(b, len(b), p=p)) for _ in range(boot)])
+    draws = np.array([dispersion(rng.choice(a, len(a))) for _ in range(boot)]) / ref
     lo68, hi68, lo95, hi95 = np.percentile(draws, [16, 84, 2.5, 97.5])
-    return {"ratio": float(dispersion(a) / dispersion(b)), "p16": float(lo68), "p84": float(hi68),
-            "p2.5": float(lo95), "p97.5": float(hi95), "n": [len(a), len(b)]}
+    point = dispersion(a) / (dispersion(b) if p is None else np.median(ref))
+    return {"ratio": float(point), "p16": float(lo68), "p84": float(hi68), "p2.5": float(lo95),
+            "p97.5": float(hi95), "n": [len(a), len(b)]}
+
+
+def matching_weights(cut: pd.DataFrame, st: pd.DataFrame) -> np.ndarray:
+    """Weights of the stamps that give them the joint distribution of ``cut``'s truths in (1-mag bin, re range):
+    a group of cutouts (the masked ones are the larger galaxies) is compared with stamps like them."""
+    def cells(d):
+        return np.digitize(d.mag, BINS[1:-1]) * (len(RE_EDGES) + 1) + np.digitize(d.re, RE_EDGES)
+
+    want = np.bincount(cells(cut), minlength=(len(BINS) - 1) * (len(RE_EDGES) + 1)).astype(float)
+    have = np.bincount(cells(st), minlength=len(want)).astype(float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        per_stamp = np.where(have > 0, want / have, 0.0)
+    return per_stamp[cells(st)]
 
 
 def _cell(r: dict) -> str:
@@ -95,8 +117,15 @@ def main(argv=None) -> None:
         result["truth"][p] = {"cutouts": c.tolist(), "stamps": s.tolist()}
         print(f"| {p} | {c[0]:.3g} ({c[1]:.3g}–{c[2]:.3g}) | {s[0]:.3g} ({s[1]:.3g}–{s[2]:.3g}) |")
 
-    print("\nσ68 on cutouts / σ68 on stamps, with the bootstrap's 16–84% and 2.5–97.5%:\n")
+    print("\nσ68 on cutouts / σ68 on stamps, with the bootstrap's 16–84% and 2.5–97.5%; but for the first row, the"
+          " stamps are weighted to each row's cutouts' distribution of magnitude (1-mag bins) and re"
+          f" (edges {', '.join(f'{e:g}' for e in RE_EDGES)}″):\n")
     print("| | " + " | ".join(PARAMETERS) + " |\n|---|" + "---|" * len(PARAMETERS))
+    unweighted = {p: ratio(cut[f"err_{p}"].to_numpy(float), st[f"err_{p}"].to_numpy(float), rng, args.boot)
+                  for p in PARAMETERS}
+    result["unweighted"] = unweighted
+    print(f"| 18–23 mag, unweighted (the sweep's verdict) ({len(cut)}) | "
+          + " | ".join(_cell(unweighted[p]) for p in PARAMETERS) + " |")
     rows = {"18–23 mag": (cut, st)}
     for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
         rows[f"{lo:g}–{hi:g}"] = (cut[cut.mag.between(lo, hi, inclusive="left")],
@@ -109,7 +138,8 @@ def main(argv=None) -> None:
     for g in range(1, len(SHARE_GROUPS)):
         rows[f"cutouts with {SHARE_GROUPS[g - 1]:.0%}–{SHARE_GROUPS[g]:.0%} masked near"] = (cut[group == g], st)
     for label, (c, s) in rows.items():
-        cells = {p: ratio(c[f"err_{p}"].to_numpy(float), s[f"err_{p}"].to_numpy(float), rng, args.boot)
+        weights = matching_weights(c, s)
+        cells = {p: ratio(c[f"err_{p}"].to_numpy(float), s[f"err_{p}"].to_numpy(float), rng, args.boot, weights)
                  for p in PARAMETERS}
         key = "all" if label == "18–23 mag" else "masking" if label.startswith("cutouts") else "bins"
         if key == "all":
@@ -117,8 +147,8 @@ def main(argv=None) -> None:
         else:
             result[key][label] = cells
         print(f"| {label} ({len(c)}) | " + " | ".join(_cell(cells[p]) for p in PARAMETERS) + " |")
-    worst = max(PARAMETERS, key=lambda p: result["all"][p]["ratio"])
-    print(f"\nWorst of the four (the sweep's verdict): {worst} {_cell(result['all'][worst])}; "
+    worst = max(PARAMETERS, key=lambda p: unweighted[p]["ratio"])
+    print(f"\nWorst of the four (the sweep's verdict): {worst} {_cell(unweighted[worst])}; "
           f"{int(masked.sum())} of {len(cut)} cutouts have masked pixels near the galaxy.")
     if args.json:
         with open(args.json, "w") as f:
