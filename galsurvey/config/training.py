@@ -13,6 +13,7 @@ __all__ = ["TrainingConfig"]
 #: no network code; tests/config/test_config.py checks that the two agree).
 _PSF_RADII_METHODS = ("apertures", "pixel_shells")
 
+
 @dataclass(frozen=True)
 class TrainingConfig:
     """Training of a CNN (``galsurvey train``; ``pipelines/train_sersic.yaml``, ``train_bulge_disk.yaml``).
