@@ -256,8 +256,11 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     if cut in r and wide in r:
         ratio = max(r[cut]["sersic"][p]["all"]["dispersion"] / r[wide]["sersic"][p]["all"]["dispersion"]
                     for p in limits)
-        rows.append(("σ68 cutouts / stamps at the Wide condition ≤ 1.1 (18–23, mag, re, n, q)", f"{ratio:.2f}",
-                     "met" if ratio <= 1.1 else "missed"))
+        n_cut = r[cut]["sersic"]["mag"]["all"]["n"]
+        # The worst of four ratios of σ68 over a few hundred galaxies is biased high (benchmarks/cutout_gap.py
+        # gives each ratio with its bootstrap interval).
+        rows.append(("σ68 cutouts / stamps at the Wide condition ≤ 1.1 (18–23, mag, re, n, q)",
+                     f"{ratio:.2f} ({n_cut} single Sérsics)", "met" if ratio <= 1.1 else "missed"))
     classes = [e["classes"] for k, e in r.items() if "classes" in e]
     if classes:
         for key, name, limit in (("star_galaxy_accuracy", "star/galaxy accuracy", 0.99),
