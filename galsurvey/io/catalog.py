@@ -463,6 +463,13 @@ def schema_markdown() -> str:
               "pandas does not take the flag member itself).", "",
               "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CATALOG_FLAGS.items()]
+    lines += ["", "Bit 4 says only that some neighbour was masked somewhere in the cutout. How much a mask near",
+              "the galaxy costs is in `ref_mask_share` (the share masked within 3 re + 5 px): on 2,000 simulated",
+              "CANDELS-Wide cutouts (docs/results.md, \"Where the cutouts lose precision\") the CNN's σ68 in",
+              "magnitude and re is 1.1 × that on clean stamps of the same magnitudes and sizes where nothing is",
+              "masked near, 1.0–1.8 × at up to 20% masked and about 3 × beyond; the refined fits' grows more (to",
+              "about 4.6 × in magnitude). The errors (`cnn_*_err`, `ref_*_err`) are calibrated per such group, so",
+              "they widen with it; select on `ref_mask_share` for the cleanest sample."]
     lines += ["", "`cnn_flags`:", "", "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CNN_FLAGS.items()]
     return "\n".join(lines) + "\n"
