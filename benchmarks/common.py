@@ -11,7 +11,7 @@ import time
 
 import psutil
 
-__all__ = ["NOISE_RANGES", "PeakRSS", "detection_inputs", "machine", "noise_ranges", "outputs_on"]
+__all__ = ["NOISE_RANGES", "PeakRSS", "cnn_mask_share", "detection_inputs", "machine", "noise_ranges", "outputs_on"]
 
 #: Ranges of background rms in units of CANDELS-Wide's (``sim.noise.background_rms`` of the default config)
 #: by which the per-depth tables split a cutout set (its noise factors run 0.4-3).
@@ -27,6 +27,22 @@ def noise_ranges(background_rms) -> list[tuple[str, object]]:
     config = PipelineConfig()
     ratio = background_rms / wide_rms(config.noise, config.instrument)
     return [(f"{lo:g}–{hi:g}", (ratio >= lo) & (ratio < hi)) for lo, hi in NOISE_RANGES]
+
+
+def cnn_mask_share(table, store):
+    """``nets.conditions.centred_mask_share`` of the rows of ``table`` (a ``galsurvey measure`` table of ``store``)
+    from the store's masks and the CNN's radii: the CNN's calibration groups by masking. None for a store without
+    masks (stamps, not a cutout set)."""
+    import numpy as np
+
+    from galsurvey.io.stamps import open_stamps
+    from galsurvey.nets.conditions import centred_mask_share
+
+    stamps = open_stamps(store)
+    if stamps.masks is None:
+        return None
+    unusable = np.asarray(stamps.masks[:])[table.stamp_index.to_numpy(int)] != 0
+    return centred_mask_share(unusable, table.cnn_re.to_numpy(float) / stamps.pixel_scale_arcsec)
 
 
 def detection_inputs(mosaic, crop: int, error):

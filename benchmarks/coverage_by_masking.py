@@ -19,12 +19,10 @@ import argparse
 
 import numpy as np
 import pandas as pd
-from common import noise_ranges
+from common import cnn_mask_share, noise_ranges
 
 from galsurvey.evaluate.metrics import parameter_errors, scaled_sigma
 from galsurvey.io.cutouts import SHARE_GROUPS, share_group
-from galsurvey.io.stamps import open_stamps
-from galsurvey.nets.conditions import centred_mask_share
 
 PARAMETERS = ("mag", "re", "n", "q")
 
@@ -38,7 +36,10 @@ def main() -> None:
         pred_path, store = spec.split(":", 1)
         truth = pd.read_parquet(f"{store}/truth.parquet")
         table = pd.read_parquet(pred_path).merge(truth, on="stamp_index", suffixes=("", "_true"))
-        tables.append(table.assign(cnn_share=_cnn_mask_share(table, store)))
+        share = cnn_mask_share(table, store)
+        if share is None:
+            raise SystemExit(f"{store} has no masks: give cutout sets (galsurvey simulate cutouts)")
+        tables.append(table.assign(cnn_share=share))
     data = pd.concat(tables, ignore_index=True)
     data = data[(data.model == "sersic") & data.mag.between(18.0, 23.0, inclusive="left") & data.cnn_mag.notna()]
     refined = "ref_mask_share" in data
@@ -62,16 +63,6 @@ def main() -> None:
         if rows.any():
             span = "none" if g == 0 else f"{edges[g]:.0%}–{edges[g + 1]:.0%}"
             print(f"| {span} | {rows.sum()} | " + " | ".join(_coverages(data[rows])) + " |")
-
-
-def _cnn_mask_share(table: pd.DataFrame, store: str) -> np.ndarray:
-    """``centred_mask_share`` of the rows of ``table`` (a measure table of ``store``), from the store's masks and the
-    CNN's radii."""
-    stamps = open_stamps(store)
-    if stamps.masks is None:
-        raise SystemExit(f"{store} has no masks: give cutout sets (galsurvey simulate cutouts)")
-    unusable = np.asarray(stamps.masks[:])[table.stamp_index.to_numpy(int)] != 0
-    return centred_mask_share(unusable, table.cnn_re.to_numpy(float) / stamps.pixel_scale_arcsec)
 
 
 def _coverages(rows: pd.DataFrame) -> list[str]:

@@ -27,14 +27,12 @@ import json
 
 import numpy as np
 import pandas as pd
+from common import cnn_mask_share
 
-from galsurvey.evaluate.metrics import dispersion, parameter_errors
+from galsurvey.evaluate.metrics import MAG_BINS, dispersion, parameter_errors
 from galsurvey.io.cutouts import SHARE_GROUPS, share_group
-from galsurvey.io.stamps import open_stamps
-from galsurvey.nets.conditions import centred_mask_share
 
 PARAMETERS = ("mag", "re", "n", "q")
-BINS = (18.0, 19.0, 20.0, 21.0, 22.0, 23.0)
 #: Inner edges of the re ranges (arcsec) in which the stamps are weighted to a group of cutouts.
 RE_EDGES = (0.1, 0.3, 0.8)
 
@@ -46,15 +44,11 @@ def load(spec: str, method: str = "cnn") -> pd.DataFrame:
     pred_path, store = spec.split(":", 1)
     truth = pd.read_parquet(f"{store}/truth.parquet")
     data = pd.read_parquet(pred_path).merge(truth, on="stamp_index", suffixes=("", "_true"))
-    stamps = open_stamps(store)
-    if stamps.masks is None:
-        share = np.zeros(len(data))
-    else:
-        unusable = np.asarray(stamps.masks[:])[data.stamp_index.to_numpy(int)] != 0
-        share = centred_mask_share(unusable, data.cnn_re.to_numpy(float) / stamps.pixel_scale_arcsec)
-    data = data.assign(share=share)
+    share = cnn_mask_share(data, store)
+    data = data.assign(share=np.zeros(len(data)) if share is None else share)
     model = data["model"] if "model" in data else pd.Series("sersic", index=data.index)
-    keep = (model == "sersic") & data.mag.between(BINS[0], BINS[-1], inclusive="left") & data[f"{method}_mag"].notna()
+    in_range = data.mag.between(MAG_BINS[0], MAG_BINS[-1], inclusive="left")
+    keep = (model == "sersic") & in_range & data[f"{method}_mag"].notna()
     data = data[keep].reset_index(drop=True)
     for p in PARAMETERS:
         data[f"err_{p}"] = parameter_errors(data[f"{method}_{p}"].to_numpy(float), data[p].to_numpy(float), p)
@@ -81,9 +75,9 @@ def matching_weights(cut: pd.DataFrame, st: pd.DataFrame) -> np.ndarray:
     """Weights of the stamps that give them the joint distribution of ``cut``'s truths in (1-mag bin, re range):
     a group of cutouts (the masked ones are the larger galaxies) is compared with stamps like them."""
     def cells(d):
-        return np.digitize(d.mag, BINS[1:-1]) * (len(RE_EDGES) + 1) + np.digitize(d.re, RE_EDGES)
+        return np.digitize(d.mag, MAG_BINS[1:-1]) * (len(RE_EDGES) + 1) + np.digitize(d.re, RE_EDGES)
 
-    want = np.bincount(cells(cut), minlength=(len(BINS) - 1) * (len(RE_EDGES) + 1)).astype(float)
+    want = np.bincount(cells(cut), minlength=(len(MAG_BINS) - 1) * (len(RE_EDGES) + 1)).astype(float)
     have = np.bincount(cells(st), minlength=len(want)).astype(float)
     with np.errstate(divide="ignore", invalid="ignore"):
         per_stamp = np.where(have > 0, want / have, 0.0)
@@ -127,7 +121,7 @@ def main(argv=None) -> None:
     print(f"| 18–23 mag, unweighted (the sweep's verdict) ({len(cut)}) | "
           + " | ".join(_cell(unweighted[p]) for p in PARAMETERS) + " |")
     rows = {"18–23 mag": (cut, st)}
-    for lo, hi in zip(BINS[:-1], BINS[1:], strict=True):
+    for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True):
         rows[f"{lo:g}–{hi:g}"] = (cut[cut.mag.between(lo, hi, inclusive="left")],
                                   st[st.mag.between(lo, hi, inclusive="left")])
     share = cut.share.fillna(0).to_numpy(float)
