@@ -257,20 +257,21 @@ class Conditions:
     psf: np.ndarray
     psf_index: np.ndarray | None = None
     unusable: np.ndarray | None = None
-    _tables: dict = field(default_factory=dict, compare=False, repr=False)  # scale -> FWHMs, (scale, radii) -> features
+    _fwhms: dict = field(default_factory=dict, compare=False, repr=False)  # scale -> the PSFs' FWHMs
+    _features: dict = field(default_factory=dict, compare=False, repr=False)  # (scale, radii) -> psf_table features
 
     def _fwhm(self, pixel_scale_arcsec: float) -> np.ndarray:
-        if pixel_scale_arcsec not in self._tables:
-            self._tables[pixel_scale_arcsec] = psf_fwhms(self.psf, pixel_scale_arcsec)
-        return self._tables[pixel_scale_arcsec]
+        if pixel_scale_arcsec not in self._fwhms:
+            self._fwhms[pixel_scale_arcsec] = psf_fwhms(self.psf, pixel_scale_arcsec)
+        return self._fwhms[pixel_scale_arcsec]
 
     def vectors(self, pixel_scale_arcsec: float, psf_radii: str = PSF_RADII) -> np.ndarray:
         """(N, N_CONDITIONS) float32: :func:`~galsurvey.nets.conditions.condition_vectors`, the PSF's radii
         measured as ``psf_radii`` says (a model card's)."""
         key = pixel_scale_arcsec, psf_radii
-        if key not in self._tables:
-            self._tables[key] = psf_table(self.psf, pixel_scale_arcsec, psf_radii, self._fwhm(pixel_scale_arcsec))[1]
-        return stamp_vectors(self.background_rms, self._tables[key], self.psf_index)
+        if key not in self._features:
+            self._features[key] = psf_table(self.psf, pixel_scale_arcsec, psf_radii, self._fwhm(pixel_scale_arcsec))[1]
+        return stamp_vectors(self.background_rms, self._features[key], self.psf_index)
 
     def psf_fwhm_arcsec(self, pixel_scale_arcsec: float) -> np.ndarray:
         """(N,) FWHM of each stamp's PSF, arcsec."""
@@ -281,7 +282,7 @@ class Conditions:
     def __getitem__(self, rows) -> Conditions:
         return Conditions(np.asarray(self.background_rms)[rows], self.psf,
                           None if self.psf_index is None else np.asarray(self.psf_index)[rows],
-                          None if self.unusable is None else self.unusable[rows], self._tables)
+                          None if self.unusable is None else self.unusable[rows], self._fwhms, self._features)
 
     def with_unusable(self, unusable: np.ndarray | None) -> Conditions:
         """The same conditions with these (N, S, S) unusable pixels added to any already given."""
@@ -289,7 +290,8 @@ class Conditions:
             return self
         unusable = np.asarray(unusable, bool)
         return Conditions(self.background_rms, self.psf, self.psf_index,
-                          unusable if self.unusable is None else self.unusable | unusable, self._tables)
+                          unusable if self.unusable is None else self.unusable | unusable, self._fwhms,
+                          self._features)
 
 
 @dataclass

@@ -84,8 +84,10 @@ def test_training_config_checks_the_class_bt_range():
 
 
 def test_training_config_takes_every_psf_radii_method_the_networks_know():
+    from galsurvey.config.training import _PSF_RADII_METHODS
     from galsurvey.nets.conditions import PSF_RADII_METHODS
 
+    assert _PSF_RADII_METHODS == PSF_RADII_METHODS  # the config layer's copy (it imports no network code)
     for method in ("", *PSF_RADII_METHODS):
         assert TrainingConfig(psf_radii=method).psf_radii == method
     with pytest.raises(ConfigError, match="apertures, pixel_shells"):
