@@ -10,19 +10,21 @@ from galsurvey.cli import main
 from galsurvey.evaluate import isolated_galaxies, match_catalog
 from galsurvey.pipeline.survey import FIELD_SHIFT, resolve_overlaps
 
+from helpers import TILE
+
 pytestmark = pytest.mark.e2e
 
 FIELD = 576  # four 576² fields of the 1024² sky, overlapping by 128 px
 ORIGINS = [(0, 0), (1024 - FIELD, 0), (0, 1024 - FIELD), (1024 - FIELD, 1024 - FIELD)]
 
 
-def _cut(path, out, x0, y0):
-    """The FIELD² section of a mosaic at (x0, y0), its WCS shifted to match."""
+def _cut(path, out, x0, y0, size=FIELD):
+    """The size² section of a mosaic at (x0, y0), its WCS shifted to match."""
     with fits.open(path) as hdul:
         header = hdul[0].header.copy()
         header["CRPIX1"] -= x0
         header["CRPIX2"] -= y0
-        fits.PrimaryHDU(hdul[0].data[y0:y0 + FIELD, x0:x0 + FIELD], header=header).writeto(out)
+        fits.PrimaryHDU(hdul[0].data[y0:y0 + size, x0:x0 + size], header=header).writeto(out)
 
 
 @pytest.fixture(scope="module")
@@ -78,10 +80,14 @@ def test_the_owner_is_the_field_where_the_object_lies_farthest_from_the_edge():
     assert keep.tolist() == [False, True, True] and other.tolist() == [-1, -1, 0]
 
 
-def test_a_bad_field_is_skipped_and_the_survey_resumes_once_it_is_fixed(survey, tmp_path, capsys):
-    tmp, _, pipeline, path, _ = survey
-    fields = [{**f, "mosaic": str(tmp / f["mosaic"]), "weight": str(tmp / f["weight"])}
-              for f in yaml.safe_load(path.read_text())["fields"][:2]]
+def test_a_bad_field_is_skipped_and_the_survey_resumes_once_it_is_fixed(sky, tmp_path, capsys):
+    tmp, sim, pipeline = sky
+    fields = []  # two fields of one tile each (what is tested is the bookkeeping, not the overlaps)
+    for k, (x0, y0) in enumerate([(0, 0), (512, 512)]):
+        for name, source in (("mosaic", sim.path), ("weight", sim.noise_map_path)):
+            _cut(source, tmp_path / f"{name}{k}.fits", x0, y0, size=TILE)
+        fields.append({"name": f"f{k}", "mosaic": str(tmp_path / f"mosaic{k}.fits"),
+                       "weight": str(tmp_path / f"weight{k}.fits")})
     missing = tmp_path / "late.fits"
     survey_file = tmp_path / "survey.yaml"
     survey_file.write_text(yaml.safe_dump({"fields": [*fields, {"name": "late", "mosaic": str(missing)}]}))
@@ -94,7 +100,7 @@ def test_a_bad_field_is_skipped_and_the_survey_resumes_once_it_is_fixed(survey, 
     assert (out / "fields" / "f0" / "catalog.parquet").is_dir() and not (out / "catalog.parquet").exists()
     done = {p: p.stat().st_mtime_ns for p in (out / "fields").glob("*/catalog.parquet/part-*.parquet")}
     # the late mosaic arrives: --resume runs only its tiles and writes the survey catalog
-    _cut(tmp / "sky.fits", missing, 224, 224)
+    _cut(sim.path, missing, 768, 0, size=TILE)
     assert main([*args, "--resume"]) == 0
     assert all(p.stat().st_mtime_ns == t for p, t in done.items())
     catalog = pd.read_parquet(out / "catalog.parquet")
