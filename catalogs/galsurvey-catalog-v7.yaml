@@ -10,10 +10,10 @@ flags:
   8: deblended from a larger segment
   16: 'segment larger than detection.deblend_max_area_px: not deblended'
   32: 'segment touches the edge of the region read for its tile (larger than the halo): may be cut'
-  64: mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations)
+  64: 'mag_kron more than 0.5 mag outside sersic.mag_range, the measurement range (the refined fit and the baseline sample run within it; the magnitudes the two-model set was trained on: with it, the parameters are extrapolations)'
   128: a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)
   256: 'classified as a star (class = star): no galaxy parameters, not fitted'
-  512: 'the cutout''s noise or the PSF lies outside the conditions the models were trained on, or the CNN does not know the PSF''s shape (cnn_flags 8): the CNN''s numbers and errors are extrapolations'
+  512: 'the cutout''s noise or the PSF lies outside the conditions the models were trained on, the galaxy lies outside the training galaxies'' magnitudes and sizes, or the CNN does not know the PSF''s shape (cnn_flags 8): the CNN''s numbers and errors are extrapolations'
 columns:
 - name: object_id
   dtype: int64
@@ -304,7 +304,7 @@ columns:
   dtype: int32
   unit: ''
   ucd: meta.code.qual
-  description: 'bit flags: 1 = stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu); 2 = stamp has no finite pixel: no CNN parameters; 4 = classified as a star (class = star): no galaxy parameters, no classical fit; 8 = the stamp''s noise or PSF lies outside the conditions the models were trained on (the model card''s domain), or the refined fits under its PSF disagree with the CNN on over 20% of the galaxies (a PSF shape the CNN does not know): the CNN''s numbers and errors are extrapolations'
+  description: 'bit flags: 1 = stamp has non-finite pixels (set to 0 for the CNN, left out of cnn_chi2nu); 2 = stamp has no finite pixel: no CNN parameters; 4 = classified as a star (class = star): no galaxy parameters, no classical fit; 8 = the stamp''s noise or PSF lies outside the conditions the models were trained on (the model card''s domain), or the galaxy is measured brighter, fainter for its noise, larger or smaller than the training galaxies (the card''s galaxy ranges; by the refined fit where it converged), or the refined fits under its PSF disagree with the CNN on over 20% of the galaxies inside those ranges (a PSF shape the CNN does not know): the CNN''s numbers and errors are extrapolations'
 - name: ref_mag
   dtype: float64
   unit: mag(AB)
@@ -734,8 +734,8 @@ columns:
   dtype: int32
   unit: ''
   ucd: meta.code.qual
-  description: 'bit flags: 1 = cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked); 2 = cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid; 4 = neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them); 8 = deblended from a larger segment; 16 = segment larger than detection.deblend_max_area_px: not deblended; 32 = segment touches the edge of the region read for its tile (larger than the halo): may be cut; 64 = mag_kron more than 0.5 mag outside sersic.mag_range, the magnitudes the CNN was trained on (its parameters are extrapolations); 128 = a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out); 256 = classified as a star (class = star): no galaxy parameters, not fitted; 512 = the cutout''s noise or the PSF lies outside the conditions the models were trained on, or the CNN does not know the PSF''s shape (cnn_flags 8): the CNN''s numbers and errors are
-    extrapolations'
+  description: 'bit flags: 1 = cutout reaches beyond the mosaic edge (those pixels are padded with NaN and masked); 2 = cutout holds bad pixels (NaN, infinite or zero weight) within 10 pixels of the centroid; 4 = neighbouring segments were masked in the cutout (the CNN saw noise there; the fit ignored them); 8 = deblended from a larger segment; 16 = segment larger than detection.deblend_max_area_px: not deblended; 32 = segment touches the edge of the region read for its tile (larger than the halo): may be cut; 64 = mag_kron more than 0.5 mag outside sersic.mag_range, the measurement range (the refined fit and the baseline sample run within it; the magnitudes the two-model set was trained on: with it, the parameters are extrapolations); 128 = a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out); 256 = classified as a star (class = star): no galaxy parameters, not fitted; 512 = the cutout''s noise or the PSF lies outside the conditions the models were trained
+    on, the galaxy lies outside the training galaxies'' magnitudes and sizes, or the CNN does not know the PSF''s shape (cnn_flags 8): the CNN''s numbers and errors are extrapolations'
 survey_columns:
 - name: field
   dtype: string

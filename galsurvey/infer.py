@@ -8,9 +8,11 @@ renders each stamp's single-Sérsic answer with the PSF for the model-consistenc
 :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk`: the ``ref_*`` columns), and sets
 ``cnn_flags``; stars and empty stamps get no galaxy parameters, and
 stamps whose noise or PSF lie outside the models' training domain
-(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``, and so are all stamps of a
-PSF whose galaxies' refined fits disagree with the CNN too often (:func:`~galsurvey.nets.domain.disagreement`;
-without refinement, a sample of each PSF's galaxies is refined for this).
+(:class:`~galsurvey.nets.domain.TrainingDomain`) are flagged ``CnnFlag.DOMAIN``, as are galaxies measured
+brighter, fainter for their noise, larger or smaller than the training galaxies
+(:meth:`~galsurvey.nets.domain.TrainingDomain.galaxies_inside`) and all stamps of a PSF whose other galaxies'
+refined fits disagree with the CNN too often (:func:`~galsurvey.nets.domain.disagreement`; without refinement,
+a sample of each PSF's galaxies is refined for this).
 The columns are those of :func:`~galsurvey.io.catalog.measure_schema`.
 """
 
@@ -232,27 +234,42 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
                           for c in measure_schema(baseline=False, refine=refine is not None)
                           if c.name not in ("stamp_index", "background_rms")}, seconds)
     columns = {k: np.concatenate(v) for k, v in columns.items()}
+    known = _flag_galaxies_outside(columns, models.domain, stamps)
     t1 = time.perf_counter()
-    judged = _judge_psfs(columns, stamps, refine, refine_rows)
+    judged = _judge_psfs(columns, stamps, refine, known if refine_rows is None else known & refine_rows)
     return Inference(columns, seconds, refine_seconds + time.perf_counter() - t1, judged)
+
+
+def _flag_galaxies_outside(columns: dict, domain, stamps: StampInput) -> np.ndarray:
+    """Flag ``CnnFlag.DOMAIN`` on the galaxies whose magnitude or radius (the refined fit's where it converged,
+    else the CNN's) lies outside the training galaxies' by more than its error
+    (:meth:`TrainingDomain.galaxies_inside`); returns where they lie inside, the galaxies the PSF may be judged
+    on."""
+    refined = (np.asarray(columns["ref_status"], object) == "converged" if "ref_status" in columns
+               else np.zeros(len(columns["cnn_mag"]), bool))
+    mag, re, mag_err, re_err = (np.where(refined, columns.get(f"ref_{p}", np.nan), columns[f"cnn_{p}"])
+                                for p in ("mag", "re", "mag_err", "re_err"))
+    inside = domain.galaxies_inside(mag, re, stamps.background_rms, stamps.zero_point, mag_err, re_err)
+    columns["cnn_flags"][~inside] |= CnnFlag.DOMAIN
+    return inside
 
 
 #: Without refinement, this many single Sérsics of each PSF (spread over the input) are refined only to judge it.
 JUDGING_SAMPLE = 64
 
 
-def _judge_psfs(columns: dict, stamps: StampInput, refine: RefineSettings | None, refine_rows=None) -> dict:
+def _judge_psfs(columns: dict, stamps: StampInput, refine: RefineSettings | None, among: np.ndarray) -> dict:
     """Flag ``CnnFlag.DOMAIN`` on every non-empty stamp of each PSF whose refined galaxies disagree with the CNN
-    more often than ``DISAGREEMENT_LIMIT`` (judged with at least ``DISAGREEMENT_MIN_GALAXIES`` of them): all the
-    refined single Sérsics, or without refinement a sample of ``JUDGING_SAMPLE`` per PSF (among ``refine_rows``
-    where given) refined for this alone; returns :attr:`Inference.disagreement`."""
+    more often than ``DISAGREEMENT_LIMIT`` (judged with at least ``DISAGREEMENT_MIN_GALAXIES`` of them): the
+    refined single Sérsics ``among`` these stamps, or without refinement a sample of ``JUDGING_SAMPLE`` of them
+    per PSF refined for this alone; returns :attr:`Inference.disagreement`."""
     flags = columns["cnn_flags"]
     n = len(flags)
     groups = np.zeros(n, np.int64) if stamps.psf_index is None else np.asarray(stamps.psf_index, np.int64)
     if refine is not None:
-        rows, beyond = np.arange(n), disagreement(columns)
+        rows, beyond = np.arange(n), np.where(among, disagreement(columns), np.nan)
     else:
-        rows = _judging_sample(columns, stamps, groups, refine_rows)
+        rows = _judging_sample(columns, stamps, groups, among)
         beyond = disagreement({**{key: columns[key][rows] for key in columns if key.startswith("cnn_")},
                                "class": columns["class"][rows], **_refine_rows(columns, stamps, rows)})
     judged = {}

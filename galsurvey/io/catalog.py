@@ -76,9 +76,11 @@ CNN_FLAGS = {
     CnnFlag.EMPTY: "stamp has no finite pixel: no CNN parameters",
     CnnFlag.STAR: "classified as a star (class = star): no galaxy parameters, no classical fit",
     CnnFlag.DOMAIN: "the stamp's noise or PSF lies outside the conditions the models were trained on (the model "
-                    f"card's domain), or the refined fits under its PSF disagree with the CNN on over "
-                    f"{DISAGREEMENT_LIMIT:.0%} of the galaxies (a PSF shape the CNN does not know): the CNN's numbers "
-                    f"and errors are extrapolations",
+                    "card's domain), or the galaxy is measured brighter, fainter for its noise, larger or smaller "
+                    "than the training galaxies (the card's galaxy ranges; by the refined fit where it converged), "
+                    f"or the refined fits under its PSF disagree with the CNN on over {DISAGREEMENT_LIMIT:.0%} of "
+                    "the galaxies inside those ranges (a PSF shape the CNN does not know): the CNN's numbers and "
+                    "errors are extrapolations",
 }
 #: ``cnn_flags`` bits of the stamps that get no galaxy parameters and no classical fit.
 NO_GALAXY = CnnFlag.EMPTY | CnnFlag.STAR
@@ -92,13 +94,14 @@ CATALOG_FLAGS = {
     CatalogFlag.DEBLENDED: "deblended from a larger segment",
     CatalogFlag.NOT_DEBLENDED: "segment larger than detection.deblend_max_area_px: not deblended",
     CatalogFlag.CUT: "segment touches the edge of the region read for its tile (larger than the halo): may be cut",
-    CatalogFlag.RANGE: f"mag_kron more than {RANGE_MARGIN_MAG:g} mag outside sersic.mag_range, the magnitudes the "
-                       f"CNN was trained on (its parameters are extrapolations)",
+    CatalogFlag.RANGE: f"mag_kron more than {RANGE_MARGIN_MAG:g} mag outside sersic.mag_range, the measurement "
+                       "range (the refined fit and the baseline sample run within it; the magnitudes the two-model "
+                       "set was trained on: with it, the parameters are extrapolations)",
     CatalogFlag.TIMEOUT: "a classical fit stopped at run.fit_time_limit_s (fit_status or fit_bd_status timed_out)",
     CatalogFlag.STAR: "classified as a star (class = star): no galaxy parameters, not fitted",
     CatalogFlag.DOMAIN: "the cutout's noise or the PSF lies outside the conditions the models were trained on, "
-                        "or the CNN does not know the PSF's shape (cnn_flags 8): the CNN's numbers and errors are "
-                        "extrapolations",
+                        "the galaxy lies outside the training galaxies' magnitudes and sizes, or the CNN does not "
+                        "know the PSF's shape (cnn_flags 8): the CNN's numbers and errors are extrapolations",
 }
 
 

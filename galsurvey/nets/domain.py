@@ -23,6 +23,17 @@ ratio (:mod:`galsurvey.detect.noise`: how much of the rms a 3-px smoothing leave
 noise's (:func:`training_noise_ratio`) and says when they differ by more than
 :data:`NOISE_CORRELATION_TOLERANCE`: ``run`` and ``measure`` warn and record it.
 
+Nor do they say which galaxies the network saw. A galaxy brighter, fainter for its noise, larger or smaller
+than any it was trained on gets an extrapolation: the shipped survey network, trained on galaxies from 17 mag
+to each field's depth and of re 0.03-1.9″, measured galaxies of re 2.2-5″ or of 14.5-17 mag among ordinary
+ones without a word, and where they were most of an input the refined fits disagreed with it so often that the
+PSF was blamed (docs/results.md, "Galaxies outside the trained magnitudes and sizes"). The card's domain
+records the training galaxies' ranges (:func:`galaxy_ranges`: brightest magnitude, faintest flux for the
+noise, radii), and a galaxy measured outside them by more than its error
+(:meth:`TrainingDomain.galaxies_inside`, on the refined fit's magnitude and radius where it converged, else the
+CNN's) is flagged ``CnnFlag.DOMAIN`` and left out of the PSF's judgement. Galaxies fainter than the faintest
+trained are not caught: the CNN's answer for them stays at the faintest it learned.
+
 A card written by ``galsurvey train`` holds the domain of its training set (``domain``).
 Cards made before that hold the single noise level and PSF they were trained on; their
 domain is that condition within the tolerances below, with the PSF's FWHM measured by
@@ -40,14 +51,19 @@ import numpy as np
 from ..errors import InputError
 from ..psf_image import psf_fwhm_arcsec
 
-__all__ = ["DISAGREEMENT_LIMIT", "DISAGREEMENT_MIN_GALAXIES", "DISAGREEMENT_SIGMA", "NOISE_CORRELATION_TOLERANCE",
-           "NOISE_TOLERANCE", "PSF_TOLERANCE", "REFUSE_NOISE_FACTOR", "REFUSE_PSF_FACTOR", "TrainingDomain",
-           "disagreement", "noise_correlation", "training_noise_ratio", "write_card_domain"]
+__all__ = ["DISAGREEMENT_LIMIT", "DISAGREEMENT_MIN_GALAXIES", "DISAGREEMENT_SIGMA", "MAG_TOLERANCE",
+           "NOISE_CORRELATION_TOLERANCE", "NOISE_TOLERANCE", "PSF_TOLERANCE", "REFUSE_NOISE_FACTOR",
+           "REFUSE_PSF_FACTOR", "SIZE_TOLERANCE", "TrainingDomain", "disagreement", "galaxy_ranges",
+           "noise_correlation", "training_noise_ratio", "write_card_domain"]
 
 #: A model trained at one noise level is trusted within this relative distance of it.
 NOISE_TOLERANCE = 0.10
 #: A model trained with one PSF is trusted for PSFs whose FWHM lies within this relative distance of its own.
 PSF_TOLERANCE = 0.02
+#: A galaxy is trusted this far (mag) beyond the magnitudes of the training galaxies, bright and faint.
+MAG_TOLERANCE = 0.2
+#: A galaxy is trusted this far (relative) beyond the half-light radii of the training galaxies.
+SIZE_TOLERANCE = 0.10
 #: An input whose PSF FWHM is this many times wider (or narrower) than the trained range is refused.
 REFUSE_PSF_FACTOR = 2.0
 #: An input whose typical noise is this many times above (or below) the trained range is refused.
@@ -80,16 +96,29 @@ class TrainingDomain:
     psf_fwhm_arcsec : (float, float)
         FWHM of the training PSFs, arcsec (measured by :func:`~galsurvey.psf_image.psf_fwhm_arcsec`).
     pixel_scale_arcsec : float
+    brightest_mag_ab : float or None
+        The training galaxies' brightest total magnitude, less :data:`MAG_TOLERANCE` (None: not recorded, cards
+        before 2026-12-24 and models trained on stamp sets: no limit).
+    faintest_flux_to_rms : float or None
+        Their faintest total flux over the background rms per pixel of its stamp (e-/s over e-/s per pixel),
+        less :data:`MAG_TOLERANCE`: the faint limit at every depth (at the CANDELS-Wide rms of 0.00464 e-/s, a
+        ratio of 67 is 27.2 mag at the F160W zero point).
+    re_arcsec : (float, float) or None
+        Their semi-major half-light radii (a bulge + disk's total), widened by :data:`SIZE_TOLERANCE`.
     """
 
     background_rms: tuple[float, float]
     psf_fwhm_arcsec: tuple[float, float]
     pixel_scale_arcsec: float
+    brightest_mag_ab: float | None = None
+    faintest_flux_to_rms: float | None = None
+    re_arcsec: tuple[float, float] | None = None
 
     @classmethod
-    def from_training_set(cls, *, background_rms, psf_fwhm_arcsec, pixel_scale_arcsec: float) -> TrainingDomain:
+    def from_training_set(cls, *, background_rms, psf_fwhm_arcsec, pixel_scale_arcsec: float,
+                          galaxies: dict | None = None) -> TrainingDomain:
         """The domain of a training set: the range of its stamps' noise and PSF FWHMs, widened by the tolerances
-        (a set made at one condition is trusted as near it as a single-condition model).
+        (a set made at one condition is trusted as near it as a single-condition model), and its galaxies'.
 
         Parameters
         ----------
@@ -98,11 +127,13 @@ class TrainingDomain:
         psf_fwhm_arcsec : array of float
             FWHM of their PSFs, arcsec.
         pixel_scale_arcsec : float
+        galaxies : dict, optional
+            Their galaxies' ranges, :func:`galaxy_ranges` (None: not recorded).
         """
         rms, fwhm = np.asarray(background_rms, float), np.asarray(psf_fwhm_arcsec, float)
         return cls((float(rms.min() * (1 - NOISE_TOLERANCE)), float(rms.max() * (1 + NOISE_TOLERANCE))),
                    (float(fwhm.min() * (1 - PSF_TOLERANCE)), float(fwhm.max() * (1 + PSF_TOLERANCE))),
-                   float(pixel_scale_arcsec))
+                   float(pixel_scale_arcsec), **(galaxies or {}))
 
     @classmethod
     def from_card(cls, card: dict) -> TrainingDomain:
@@ -115,7 +146,9 @@ class TrainingDomain:
         """
         if "domain" in card:
             d = card["domain"]
-            return cls(tuple(d["background_rms"]), tuple(d["psf_fwhm_arcsec"]), float(d["pixel_scale_arcsec"]))
+            return cls(tuple(d["background_rms"]), tuple(d["psf_fwhm_arcsec"]), float(d["pixel_scale_arcsec"]),
+                       d.get("brightest_mag_ab"), d.get("faintest_flux_to_rms"),
+                       tuple(d["re_arcsec"]) if d.get("re_arcsec") else None)
         from ..config import Instrument  # only for cards made before the domain was recorded
         from ..sim.psf import build_psf, measure_fwhm_arcsec  # the PSF model, rebuilt once to measure it
 
@@ -139,14 +172,61 @@ class TrainingDomain:
             A domain at the same pixel scale.
         """
         def overlap(a, b):
+            if a is None or b is None:  # a range one domain does not record: the other's
+                return a or b
             return max(a[0], b[0]), min(a[1], b[1])
 
+        def tighter(a, b):  # of two lower limits
+            return max((v for v in (a, b) if v is not None), default=None)
+
         return TrainingDomain(overlap(self.background_rms, other.background_rms),
-                              overlap(self.psf_fwhm_arcsec, other.psf_fwhm_arcsec), self.pixel_scale_arcsec)
+                              overlap(self.psf_fwhm_arcsec, other.psf_fwhm_arcsec), self.pixel_scale_arcsec,
+                              tighter(self.brightest_mag_ab, other.brightest_mag_ab),
+                              tighter(self.faintest_flux_to_rms, other.faintest_flux_to_rms),
+                              overlap(self.re_arcsec, other.re_arcsec))
 
     def to_dict(self) -> dict:
-        """The card's ``domain`` entry."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        """The card's ``domain`` entry (without the galaxy ranges it does not record)."""
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if v is not None}
+
+    def galaxies_inside(self, mag, re_arcsec, background_rms, zero_point: float, mag_err=0.0,
+                        re_err=0.0) -> np.ndarray:
+        """Which galaxies lie inside the magnitudes and sizes of the training galaxies.
+
+        A galaxy is outside where it is brighter than :attr:`brightest_mag_ab`, fainter than
+        :attr:`faintest_flux_to_rms` times its background rms, or of a radius beyond :attr:`re_arcsec`, by more
+        than its 1σ error (a faint large galaxy measured at 2.13 ± 0.30″ is not known to lie beyond 2.0″); a
+        value not known (NaN) or a range the card does not record does not put it outside.
+
+        Parameters
+        ----------
+        mag : (N,) float array
+            Measured total AB magnitudes.
+        re_arcsec : (N,) float array
+            Measured semi-major half-light radii, arcsec.
+        background_rms : (N,) float array
+            Background rms per pixel of each galaxy's stamp, e-/s.
+        zero_point : float
+            AB magnitude of 1 e-/s.
+        mag_err, re_err : (N,) float arrays or float
+            Their 1σ errors (NaN: none, judged as 0).
+
+        Returns
+        -------
+        (N,) bool array
+        """
+        mag, re = np.asarray(mag, float), np.asarray(re_arcsec, float)
+        mag_err, re_err = (np.nan_to_num(np.asarray(e, float), nan=0.0) for e in (mag_err, re_err))
+        outside = np.zeros(mag.shape, bool)
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            if self.brightest_mag_ab is not None:
+                outside |= mag + mag_err < self.brightest_mag_ab
+            if self.faintest_flux_to_rms is not None:
+                flux_to_rms = 10 ** (-0.4 * (mag - mag_err - zero_point)) / np.asarray(background_rms, float)
+                outside |= flux_to_rms < self.faintest_flux_to_rms
+            if self.re_arcsec is not None:
+                outside |= (re + re_err < self.re_arcsec[0]) | (re - re_err > self.re_arcsec[1])
+        return ~outside
 
     def inside(self, background_rms, psf_fwhm_arcsec) -> np.ndarray:
         """Which stamps lie inside the domain.
@@ -190,6 +270,35 @@ class TrainingDomain:
             return (f"the stamps' median background rms is {median:.4g} e-/s per pixel but the models were trained "
                     f"for {r_lo:.4g}–{r_hi:.4g}")
         return None
+
+
+def galaxy_ranges(mag, re_arcsec, background_rms, zero_point: float) -> dict:
+    """The :class:`TrainingDomain` galaxy ranges of a training set's galaxies (not its stars): the 0.5-99.5% range
+    of their magnitudes, of their flux over their stamps' background rms and of their radii (the extreme 0.5%
+    do not widen it, as with the noise), widened by :data:`MAG_TOLERANCE` and :data:`SIZE_TOLERANCE`.
+
+    Parameters
+    ----------
+    mag : (N,) float array
+        True total AB magnitudes.
+    re_arcsec : (N,) float array
+        True semi-major half-light radii (a bulge + disk's total), arcsec.
+    background_rms : (N,) float array
+        Background rms per pixel of each galaxy's stamp, e-/s.
+    zero_point : float
+        AB magnitude of 1 e-/s.
+
+    Returns
+    -------
+    dict
+        ``brightest_mag_ab``, ``faintest_flux_to_rms``, ``re_arcsec``: keywords of :class:`TrainingDomain`.
+    """
+    mag, re, rms = (np.asarray(a, float) for a in (mag, re_arcsec, background_rms))
+    flux_to_rms = 10 ** (-0.4 * (mag - zero_point)) / rms
+    re_lo, re_hi = np.quantile(re, [0.005, 0.995])
+    return {"brightest_mag_ab": float(np.quantile(mag, 0.005) - MAG_TOLERANCE),
+            "faintest_flux_to_rms": float(np.quantile(flux_to_rms, 0.005) * 10 ** (-0.4 * MAG_TOLERANCE)),
+            "re_arcsec": (float(re_lo * (1 - SIZE_TOLERANCE)), float(re_hi * (1 + SIZE_TOLERANCE)))}
 
 
 def training_noise_ratio(card: dict, kernel_fwhm_px: float) -> float:
@@ -261,32 +370,51 @@ def disagreement(columns: dict) -> np.ndarray:
     return np.where(converged & (np.asarray(columns["class"], object) == "sersic"), beyond, np.nan)
 
 
-def write_card_domain(model_dir) -> dict:
-    """Write the domain of a model card that has none (a model made before cards recorded it) into the card.
+def write_card_domain(model_dir, galaxies_from=None) -> dict:
+    """Write the domain of a model card that has none (a model made before cards recorded it) into the card, and
+    the galaxy ranges of a store of its training galaxies' population.
 
     Parameters
     ----------
     model_dir : path-like
         A model directory (``model.pt`` + ``model_card.json``).
+    galaxies_from : path-like, optional
+        A stamp or cutout store drawn as the model's training set was (the same simulator configuration): its
+        truth gives the galaxy ranges (:func:`galaxy_ranges`). Without it the card keeps those it has.
 
     Returns
     -------
     dict
         The ``domain`` entry written.
     """
+    import dataclasses
     import json
     from pathlib import Path
 
     path = Path(model_dir) / "model_card.json"
     card = json.loads(path.read_text())
-    card.pop("domain", None)
-    card["domain"] = TrainingDomain.from_card(card).to_dict()
+    domain = TrainingDomain.from_card(card)
+    if galaxies_from is not None:
+        from ..io.stamps import open_stamps
+
+        stamps = open_stamps(galaxies_from)
+        truth = stamps.truth()
+        galaxies = truth[truth["model"] != "star"]
+        re = galaxies["re"] if "re" in galaxies else galaxies["total_re"]  # a bulge + disk store: the total
+        rms = galaxies["background_rms"] if "background_rms" in galaxies else stamps.attrs["noise"]["background_rms"]
+        domain = dataclasses.replace(domain, **galaxy_ranges(galaxies["mag"], re, rms, stamps.zero_point))
+    card["domain"] = domain.to_dict()
     path.write_text(json.dumps(card, indent=2) + "\n")
     return card["domain"]
 
 
-if __name__ == "__main__":  # python -m galsurvey.nets.domain MODEL_DIR ...
-    import sys
+if __name__ == "__main__":  # python -m galsurvey.nets.domain MODEL_DIR ... [--galaxies-from STORE]
+    import argparse
 
-    for directory in sys.argv[1:]:
-        print(directory, write_card_domain(directory))
+    parser = argparse.ArgumentParser(prog="python -m galsurvey.nets.domain",
+                                     description="Write the training domain into model cards.")
+    parser.add_argument("model_dirs", nargs="+")
+    parser.add_argument("--galaxies-from", help="a store drawn as the training set was: its galaxies' ranges")
+    args = parser.parse_args()
+    for directory in args.model_dirs:
+        print(directory, write_card_domain(directory, args.galaxies_from))

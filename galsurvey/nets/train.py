@@ -45,7 +45,7 @@ from .conditions import (
     signal_magnitude,
 )
 from .device import autocast, float32_state, set_threads, use_bf16
-from .domain import TrainingDomain
+from .domain import TrainingDomain, galaxy_ranges
 from .targets import CLASS_OF_STAMP_MODEL, TASKS, Task, class_probabilities, preprocess
 
 __all__ = ["TrainResult", "gaussian_nll", "load_training_set", "task_loss", "train"]
@@ -100,6 +100,7 @@ class TrainingSet:
     mag: np.ndarray | None = None  # (N,) true total AB magnitude (cutout sets)
     bt: np.ndarray | None = None  # (N,) true B/T, NaN but for bulge + disks (cutout sets)
     unusable: np.ndarray | None = None  # (N, S, ceil(S / 8)) the masks' nonzero pixels, np.packbits (cutout sets)
+    re: np.ndarray | None = None  # (N,) true semi-major half-light radius (total), arcsec; NaN for stars (cutout sets)
 
     def mask_share(self, outputs: torch.Tensor, task: Task) -> np.ndarray | None:
         """(N,) :func:`~galsurvey.nets.conditions.centred_mask_share` of each stamp at the radius the network
@@ -244,7 +245,7 @@ def _load_cutout_set(stamps, store, n: int, task: Task, class_bt_range, psf_radi
     return TrainingSet(preprocess(stamps.images[:count]), targets, has, labels,
                        torch.from_numpy(truth["pa"].to_numpy(np.float32)), stamps.attrs, [], [],
                        torch.from_numpy(vectors), rms, truth["psf_fwhm_arcsec"].to_numpy(float),
-                       truth["mag"].to_numpy(float), bt, unusable)
+                       truth["mag"].to_numpy(float), bt, unusable, re=truth["re"].to_numpy(float))
 
 
 def _conditions(stamps) -> dict:
@@ -771,9 +772,13 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
                                            val_set.mask_share(outputs, task))
     shipped_metrics = validation_metrics(outputs, val_set, task, per_stamp_scale, temperature or 1.0, log_prior)
     inst = train_set.attrs["instrument"]
+    galaxies = None  # the galaxies' magnitudes and sizes: known per stamp for cutout sets
     if task.parts:  # per stamp; the extreme 0.5% (edge cutouts, blends) do not widen the domain
         domain_rms = np.quantile(train_set.background_rms, [0.005, 0.995])
         domain_fwhm = [train_set.psf_fwhm_arcsec.min(), train_set.psf_fwhm_arcsec.max()]
+        galaxy = np.isfinite(train_set.re)
+        galaxies = galaxy_ranges(train_set.mag[galaxy], train_set.re[galaxy], train_set.background_rms[galaxy],
+                                 inst["zero_point_ab"])
     else:
         domain_rms = [c["background_rms"] for c in train_set.conditions]
         domain_fwhm = [c["psf_fwhm_arcsec"] for c in train_set.conditions]
@@ -802,7 +807,8 @@ def _export(net, config, task: Task, history, train_set, val_set, out_dir: Path,
                  "val": {"seed": val_set.attrs["seed"], "n": int(val_set.has_targets.sum())},
                  "class_train": train_set.class_stores, "class_val": val_set.class_stores},
         "domain": TrainingDomain.from_training_set(background_rms=domain_rms, psf_fwhm_arcsec=domain_fwhm,
-                                                   pixel_scale_arcsec=inst["pixel_scale_arcsec"]).to_dict(),
+                                                   pixel_scale_arcsec=inst["pixel_scale_arcsec"],
+                                                   galaxies=galaxies).to_dict(),
         "training_seconds": round(elapsed, 1),
         "sigma_scale": sigma_scale,
         "sigma_scale_cells": cells,

@@ -213,6 +213,7 @@ def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config)
     training, _ = load_training_config(path)
     assert (tmp_path / "data" / "train").is_dir() and (tmp_path / "data" / "val").is_dir()
     card = json.loads((tmp_path / "model" / "model_card.json").read_text())
+    assert {"brightest_mag_ab", "faintest_flux_to_rms", "re_arcsec"} <= set(card["domain"])  # its galaxies' ranges
     assert card["task"] == "survey" and card["pixel_scale_arcsec"] == 0.168 and card["psf_radii"] == PSF_RADII
     assert 0.45 < card["domain"]["psf_fwhm_arcsec"][0] < card["domain"]["psf_fwhm_arcsec"][1] < 0.95
     assert card["sigma_scale_cells"]["scales"] and len(card["sigma_scale_cells"]["signal_scales"]["sersic.mag"]) == 5

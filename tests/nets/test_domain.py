@@ -21,8 +21,11 @@ from galsurvey.nets.cards import ModelCards, task_name
 from galsurvey.nets.domain import (
     DISAGREEMENT_LIMIT,
     DISAGREEMENT_MIN_GALAXIES,
+    MAG_TOLERANCE,
+    SIZE_TOLERANCE,
     TrainingDomain,
     disagreement,
+    galaxy_ranges,
     noise_correlation,
 )
 from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
@@ -109,6 +112,49 @@ def test_the_survey_models_domain_spans_the_depths_and_psfs_it_was_trained_on():
     assert not domain.inside([0.2 * wide, 6 * wide], fwhm[0.1252]).any()
     assert not domain.inside([wide], 0.3).any()
     assert "FWHM is 0.600″" in domain.refusal([wide], 0.6)
+
+
+def test_the_training_galaxies_ranges_hold_their_magnitudes_depths_and_sizes():
+    rng = np.random.default_rng(3)
+    zp, wide = 25.9463, 0.00464
+    rms = wide * rng.choice([0.5, 1.0, 2.0], 2000)
+    mag = rng.uniform(17.0, 22.0 - 2.5 * np.log10(rms / wide))  # each depth to its own faint end: 22 mag at Wide
+    re = np.exp(rng.uniform(np.log(0.03), np.log(1.9), 2000))
+    ranges = galaxy_ranges(mag, re, rms, zp)
+    assert ranges["brightest_mag_ab"] == pytest.approx(np.quantile(mag, 0.005) - MAG_TOLERANCE)
+    assert ranges["re_arcsec"] == pytest.approx((0.03 * (1 - SIZE_TOLERANCE), 1.9 * (1 + SIZE_TOLERANCE)), rel=0.03)
+    domain = TrainingDomain((0.002, 0.01), (0.15, 0.24), 0.06, **ranges)
+    assert TrainingDomain.from_card({"domain": domain.to_dict()}) == domain
+    # The faint end follows the noise (at the Wide rms 22.2 mag, 0.75 mag brighter at twice the rms, fainter at
+    # half); the bright end is 16.8 at every depth.
+    cases = [(22.1, 0.3, wide, True), (22.5, 0.3, wide, False), (22.1, 0.3, 2 * wide, False),
+             (22.1, 0.3, wide / 2, True), (16.7, 0.3, wide, False), (16.9, 0.3, wide, True),
+             (20.0, 0.02, wide, False), (20.0, 2.5, wide, False), (20.0, np.nan, wide, True), (np.nan, 0.3, wide, True)]
+    mags, radii, noise, expected = zip(*cases, strict=True)
+    assert domain.galaxies_inside(mags, radii, noise, zp).tolist() == list(expected)
+    # Outside by less than the measurement's error is not known to be outside.
+    assert domain.galaxies_inside([16.7, 20.0, 20.0], [0.3, 2.3, 2.3], [wide] * 3, zp, mag_err=[0.2, 0.1, 0.1],
+                                  re_err=[0.01, 0.4, 0.2]).tolist() == [True, True, False]
+    # A domain without the galaxy ranges (older cards) puts no galaxy outside; used together, the recorded ones hold.
+    older = TrainingDomain((0.001, 0.02), (0.14, 0.25), 0.06)
+    assert older.galaxies_inside([10.0], [9.0], [wide], zp).all() and "re_arcsec" not in older.to_dict()
+    both = older.intersection(domain)
+    assert both.background_rms == domain.background_rms and both.re_arcsec == domain.re_arcsec
+    assert both == domain.intersection(older)
+
+
+def test_galaxies_brighter_than_the_training_ones_are_flagged_and_do_not_condemn_the_psf(tmp_path, capsys):
+    """Bright galaxies (14.5-16.5 mag; the survey model's brightest trained galaxies are of 17 mag) are measured
+    by an extrapolation: each is flagged, and the refined fits, which disagree with it, are not taken as a
+    verdict on the PSF (before the galaxy ranges they flagged it, and a warning blamed its shape)."""
+    config = PipelineConfig().replace(sersic=dataclasses.replace(PipelineConfig().sersic, mag_range=(14.5, 16.5)))
+    simulate_stamps(tmp_path / "bright", 40, seed=8, config=config, workers=1, progress=False)
+    result = measure(tmp_path / "bright", tmp_path / "bright.parquet", progress=False)
+    table = pq.read_table(tmp_path / "bright.parquet").to_pandas()
+    galaxies = table[table["class"] != "star"]
+    assert len(galaxies) >= 30 and ((galaxies.cnn_flags & int(CnnFlag.DOMAIN)) != 0).all()
+    assert result.disagreement == {} and "PSF" not in capsys.readouterr().err
+    assert ModelSet.load().domain.brightest_mag_ab == pytest.approx(16.86, abs=0.05)  # the shipped card's
 
 
 def test_stamps_at_another_depth_are_flagged_by_the_two_model_set_and_not_by_the_default_survey_model(tmp_path):
