@@ -41,7 +41,6 @@ SETS = {  # name: (sersic priors, seed)
     "large": ({"mag_range": [18.0, 20.5], "re_range_arcsec": [2.2, 5.0]}, 79),
     "small": ({"mag_range": [18.0, 22.0], "re_range_arcsec": [0.006, 0.03]}, 80),
 }
-DOMAIN = 8  # CnnFlag.DOMAIN
 
 
 def make(data: Path, n: int) -> None:
@@ -86,11 +85,14 @@ def truly_inside(truth: pd.DataFrame, domain, zero_point: float) -> np.ndarray:
 
 
 def report(pairs: list[str], model: str | None) -> None:
+    from galsurvey.io.catalog import CnnFlag
     from galsurvey.io.tables import read_table_metadata
     from galsurvey.nets.cards import ModelCards
 
     cards = ModelCards.load(model)
     domain, zero_point = cards.domain, cards.sersic["zero_point_ab"]
+    if domain.re_arcsec is None:
+        raise SystemExit(f"{model}: its card records no galaxy ranges (cards before 2026-12-24): nothing to judge by")
     print(f"domain: brightest {domain.brightest_mag_ab:.2f} mag, flux/rms >= {domain.faintest_flux_to_rms:.1f} "
           f"(at the Wide rms 0.00464: {zero_point - 2.5 * np.log10(domain.faintest_flux_to_rms * 0.00464):.2f} "
           f"mag), re {domain.re_arcsec[0]:.4f}-{domain.re_arcsec[1]:.3f} arcsec\n")
@@ -105,7 +107,7 @@ def report(pairs: list[str], model: str | None) -> None:
         if "background_rms" not in truth:
             truth["background_rms"] = pred["background_rms"].to_numpy()
         inside = truly_inside(truth, domain, zero_point)
-        flagged = (pred["cnn_flags"].to_numpy() & DOMAIN) != 0
+        flagged = (pred["cnn_flags"].to_numpy() & int(CnnFlag.DOMAIN)) != 0
         out, ins = galaxy & ~inside, galaxy & inside
         judged = read_table_metadata(pred_path).get("cnn_ref_disagreement") or {}
         verdict = (f"{len(judged)} PSF(s): {sum(v['flagged'] for v in judged.values())} flagged, on "

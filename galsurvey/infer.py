@@ -234,17 +234,21 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
                           for c in measure_schema(baseline=False, refine=refine is not None)
                           if c.name not in ("stamp_index", "background_rms")}, seconds)
     columns = {k: np.concatenate(v) for k, v in columns.items()}
-    known = _flag_galaxies_outside(columns, models.domain, stamps)
+    inside_ranges = _flag_galaxies_outside(columns, models.domain, stamps)
     t1 = time.perf_counter()
-    judged = _judge_psfs(columns, stamps, refine, known if refine_rows is None else known & refine_rows)
+    judged = _judge_psfs(columns, stamps, refine,
+                         inside_ranges if refine_rows is None else inside_ranges & refine_rows)
     return Inference(columns, seconds, refine_seconds + time.perf_counter() - t1, judged)
 
 
 def _flag_galaxies_outside(columns: dict, domain, stamps: StampInput) -> np.ndarray:
-    """Flag ``CnnFlag.DOMAIN`` on the galaxies whose magnitude or radius (the refined fit's where it converged,
-    else the CNN's) lies outside the training galaxies' by more than its error
-    (:meth:`TrainingDomain.galaxies_inside`); returns where they lie inside, the galaxies the PSF may be judged
-    on."""
+    """Flag ``CnnFlag.DOMAIN`` on the galaxies whose magnitude or radius lies outside the training galaxies' by
+    more than its error (:meth:`TrainingDomain.galaxies_inside`); returns where they lie inside, the galaxies the
+    PSF may be judged on.
+
+    The single-Sérsic answer is judged, of bulge + disks too (its radius is near their total; the card's radii
+    are the training galaxies' totals): the refined fit's where it converged, else the CNN's (a fit stopped at
+    its iteration limit is not a measurement to judge by)."""
     refined = (np.asarray(columns["ref_status"], object) == "converged" if "ref_status" in columns
                else np.zeros(len(columns["cnn_mag"]), bool))
     mag, re, mag_err, re_err = (np.where(refined, columns.get(f"ref_{p}", np.nan), columns[f"cnn_{p}"])

@@ -146,9 +146,12 @@ class TrainingDomain:
         """
         if "domain" in card:
             d = card["domain"]
+            def number(key):
+                return None if d.get(key) is None else float(d[key])
+
             return cls(tuple(d["background_rms"]), tuple(d["psf_fwhm_arcsec"]), float(d["pixel_scale_arcsec"]),
-                       d.get("brightest_mag_ab"), d.get("faintest_flux_to_rms"),
-                       tuple(d["re_arcsec"]) if d.get("re_arcsec") else None)
+                       number("brightest_mag_ab"), number("faintest_flux_to_rms"),
+                       tuple(map(float, d["re_arcsec"])) if d.get("re_arcsec") else None)
         from ..config import Instrument  # only for cards made before the domain was recorded
         from ..sim.psf import build_psf, measure_fwhm_arcsec  # the PSF model, rebuilt once to measure it
 
@@ -371,8 +374,9 @@ def disagreement(columns: dict) -> np.ndarray:
 
 
 def write_card_domain(model_dir, galaxies_from=None) -> dict:
-    """Write the domain of a model card that has none (a model made before cards recorded it) into the card, and
-    the galaxy ranges of a store of its training galaxies' population.
+    """Write the domain into a model card: for a card that has none (a model made before cards recorded it) its
+    training condition's, else the one it has, and in either the galaxy ranges of a store of its training
+    galaxies' population (an existing domain is kept, not rebuilt: its ranges were measured on the training set).
 
     Parameters
     ----------

@@ -50,8 +50,8 @@ def detection_columns(tile, inputs: RunInputs, rows: dict, x, y, object_ids, cut
 
 
 def in_measurement_range(mag_kron, mag_range: tuple[float, float]) -> np.ndarray:
-    """(N,) bool: ``mag_kron`` within the magnitudes the CNN was trained on, ± :data:`RANGE_MARGIN_MAG` (the
-    sources without :attr:`CatalogFlag.RANGE`; the ones ``run.baseline: sample`` draws from).
+    """(N,) bool: ``mag_kron`` within the measurement range ``sersic.mag_range``, ± :data:`RANGE_MARGIN_MAG` (the
+    sources without :attr:`CatalogFlag.RANGE`; the ones refined and the ones ``run.baseline: sample`` draws from).
 
     Parameters
     ----------
@@ -81,7 +81,7 @@ def catalog_flags(rows: dict, bboxes: list, cutouts, read_shape: tuple[int, int]
     columns : dict of (N,) arrays
         The catalog columns so far (``mag_kron``, ``fit_status``, ``fit_bd_status``, ``class``, ``cnn_flags``).
     mag_range : (float, float)
-        The magnitudes the CNN was trained on.
+        The measurement range, ``sersic.mag_range``.
     """
     n = len(bboxes)
     flags = np.zeros(n, np.int32)

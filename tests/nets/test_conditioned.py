@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from astropy.io import fits
@@ -21,6 +22,7 @@ from galsurvey.nets.conditions import (
     condition_vectors,
     enclosed_radii,
 )
+from galsurvey.nets.domain import TrainingDomain, galaxy_ranges
 from galsurvey.nets.predict import Conditions, ModelSet, Predictor, shipped_model_dir
 from galsurvey.nets.targets import TASKS
 from galsurvey.nets.train import (
@@ -213,7 +215,10 @@ def test_one_command_trains_a_model_set_for_another_instrument(tmp_path, config)
     training, _ = load_training_config(path)
     assert (tmp_path / "data" / "train").is_dir() and (tmp_path / "data" / "val").is_dir()
     card = json.loads((tmp_path / "model" / "model_card.json").read_text())
-    assert {"brightest_mag_ab", "faintest_flux_to_rms", "re_arcsec"} <= set(card["domain"])  # its galaxies' ranges
+    truth = pd.read_parquet(tmp_path / "data" / "train" / "truth.parquet")
+    galaxies = truth[truth["model"] != "star"]  # the domain holds its training galaxies' ranges
+    expected = galaxy_ranges(galaxies["mag"], galaxies["re"], galaxies["background_rms"], 27.0)
+    assert TrainingDomain.from_card(card) == dataclasses.replace(TrainingDomain.from_card(card), **expected)
     assert card["task"] == "survey" and card["pixel_scale_arcsec"] == 0.168 and card["psf_radii"] == PSF_RADII
     assert 0.45 < card["domain"]["psf_fwhm_arcsec"][0] < card["domain"]["psf_fwhm_arcsec"][1] < 0.95
     assert card["sigma_scale_cells"]["scales"] and len(card["sigma_scale_cells"]["signal_scales"]["sersic.mag"]) == 5

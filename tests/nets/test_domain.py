@@ -30,6 +30,7 @@ from galsurvey.nets.domain import (
 )
 from galsurvey.nets.predict import ModelSet, Predictor, shipped_model_dir
 from galsurvey.psf_image import psf_fwhm_arcsec
+from galsurvey.refine import RefineSettings
 from galsurvey.sim.noise import noise_field
 from galsurvey.sim.psf import build_psf, measure_fwhm_arcsec
 from galsurvey.sim.stamps import render_stamp, simulate_stamps
@@ -146,15 +147,46 @@ def test_the_training_galaxies_ranges_hold_their_magnitudes_depths_and_sizes():
 def test_galaxies_brighter_than_the_training_ones_are_flagged_and_do_not_condemn_the_psf(tmp_path, capsys):
     """Bright galaxies (14.5-16.5 mag; the survey model's brightest trained galaxies are of 17 mag) are measured
     by an extrapolation: each is flagged, and the refined fits, which disagree with it, are not taken as a
-    verdict on the PSF (before the galaxy ranges they flagged it, and a warning blamed its shape)."""
+    verdict on the PSF (before the galaxy ranges they were: every stamp flagged, and a warning blamed the PSF)."""
     config = PipelineConfig().replace(sersic=dataclasses.replace(PipelineConfig().sersic, mag_range=(14.5, 16.5)))
     simulate_stamps(tmp_path / "bright", 40, seed=8, config=config, workers=1, progress=False)
-    result = measure(tmp_path / "bright", tmp_path / "bright.parquet", progress=False)
+    assert main(["measure", str(tmp_path / "bright"), "-o", str(tmp_path / "bright.parquet"), "--quiet"]) == 0
     table = pq.read_table(tmp_path / "bright.parquet").to_pandas()
     galaxies = table[table["class"] != "star"]
-    assert len(galaxies) >= 30 and ((galaxies.cnn_flags & int(CnnFlag.DOMAIN)) != 0).all()
-    assert result.disagreement == {} and "PSF" not in capsys.readouterr().err
+    assert len(galaxies) >= DISAGREEMENT_MIN_GALAXIES and ((galaxies.cnn_flags & int(CnnFlag.DOMAIN)) != 0).all()
+    assert read_table_metadata(tmp_path / "bright.parquet")["cnn_ref_disagreement"] == {}  # no PSF judged
+    assert "the PSF is unlike" not in capsys.readouterr().err
     assert ModelSet.load().domain.brightest_mag_ab == pytest.approx(16.86, abs=0.05)  # the shipped card's
+
+
+def test_a_galaxy_is_judged_on_its_converged_refined_fit_else_on_the_cnn_and_outside_ones_judge_no_psf():
+    from galsurvey.infer import _flag_galaxies_outside, _judge_psfs
+    from galsurvey.io.stamp_inputs import StampInput
+
+    domain = TrainingDomain((0.002, 0.01), (0.15, 0.24), 0.06, 17.0, 67.0, (0.03, 2.0))
+    n = 2 * DISAGREEMENT_MIN_GALAXIES
+    columns = {f"{m}_{p}{e}": np.full(n, v) for m in ("cnn", "ref") for p, v in (("mag", 20.0), ("re", 0.5),
+                                                                                 ("n", 2.0), ("q", 0.5))
+               for e in ("", "_err")}
+    columns.update({f"{m}_{p}_err": np.full(n, 0.01) for m in ("cnn", "ref") for p in ("mag", "re", "n", "q")})
+    columns["ref_status"] = np.array(["converged"] * n, object)
+    columns["class"] = np.array(["sersic"] * n, object)
+    columns["cnn_flags"] = np.zeros(n, np.int32)
+    half = slice(0, n // 2)
+    columns["ref_re"][half] = 3.0  # outside by its refined fit, which also disagrees with the CNN
+    columns["cnn_re"][0] = 3.0  # the refined fit, converged, is what counts
+    columns["ref_status"][1] = "max_iter"  # not converged: the CNN's 0.5 counts
+    stamps = StampInput(np.zeros((n, 8, 8), np.float32), 0.06, 25.9463, np.ones((5, 5)), np.full(n, 0.005), None,
+                        "test")
+    inside = _flag_galaxies_outside(columns, domain, stamps)
+    expected = np.arange(n) >= n // 2
+    expected[1] = True
+    np.testing.assert_array_equal(inside, expected)
+    assert ((columns["cnn_flags"] & CnnFlag.DOMAIN) != 0).tolist() == (~expected).tolist()
+    # The disagreeing half lies outside: judged on the others, the PSF is not flagged.
+    judged = _judge_psfs(columns, stamps, RefineSettings(), inside)
+    assert judged[0]["galaxies"] == n // 2 and not judged[0]["flagged"]  # the max_iter one is not judged
+    assert _judge_psfs(columns, stamps, RefineSettings(), np.ones(n, bool))[0]["flagged"]
 
 
 def test_stamps_at_another_depth_are_flagged_by_the_two_model_set_and_not_by_the_default_survey_model(tmp_path):
