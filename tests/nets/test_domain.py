@@ -165,10 +165,9 @@ def test_a_galaxy_is_judged_on_its_converged_refined_fit_else_on_the_cnn_and_out
 
     domain = TrainingDomain((0.002, 0.01), (0.15, 0.24), 0.06, 17.0, 67.0, (0.03, 2.0))
     n = 2 * DISAGREEMENT_MIN_GALAXIES
-    columns = {f"{m}_{p}{e}": np.full(n, v) for m in ("cnn", "ref") for p, v in (("mag", 20.0), ("re", 0.5),
-                                                                                 ("n", 2.0), ("q", 0.5))
-               for e in ("", "_err")}
-    columns.update({f"{m}_{p}_err": np.full(n, 0.01) for m in ("cnn", "ref") for p in ("mag", "re", "n", "q")})
+    values = {"mag": 20.0, "re": 0.5, "n": 2.0, "q": 0.5}  # the CNN and the refined fit agree, errors 0.01
+    columns = {f"{m}_{p}": np.full(n, v) for m in ("cnn", "ref") for p, v in values.items()}
+    columns.update({f"{m}_{p}_err": np.full(n, 0.01) for m in ("cnn", "ref") for p in values})
     columns["ref_status"] = np.array(["converged"] * n, object)
     columns["class"] = np.array(["sersic"] * n, object)
     columns["cnn_flags"] = np.zeros(n, np.int32)
