@@ -48,6 +48,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..conventions import mag_to_flux
 from ..errors import InputError
 from ..psf_image import psf_fwhm_arcsec
 
@@ -225,7 +226,7 @@ class TrainingDomain:
             if self.brightest_mag_ab is not None:
                 outside |= mag + mag_err < self.brightest_mag_ab
             if self.faintest_flux_to_rms is not None:
-                flux_to_rms = 10 ** (-0.4 * (mag - mag_err - zero_point)) / np.asarray(background_rms, float)
+                flux_to_rms = mag_to_flux(mag - mag_err, zero_point) / np.asarray(background_rms, float)
                 outside |= flux_to_rms < self.faintest_flux_to_rms
             if self.re_arcsec is not None:
                 outside |= (re + re_err < self.re_arcsec[0]) | (re - re_err > self.re_arcsec[1])
@@ -297,7 +298,7 @@ def galaxy_ranges(mag, re_arcsec, background_rms, zero_point: float) -> dict:
         ``brightest_mag_ab``, ``faintest_flux_to_rms``, ``re_arcsec``: keywords of :class:`TrainingDomain`.
     """
     mag, re, rms = (np.asarray(a, float) for a in (mag, re_arcsec, background_rms))
-    flux_to_rms = 10 ** (-0.4 * (mag - zero_point)) / rms
+    flux_to_rms = mag_to_flux(mag, zero_point) / rms
     re_lo, re_hi = np.quantile(re, [0.005, 0.995])
     return {"brightest_mag_ab": float(np.quantile(mag, 0.005) - MAG_TOLERANCE),
             "faintest_flux_to_rms": float(np.quantile(flux_to_rms, 0.005) * 10 ** (-0.4 * MAG_TOLERANCE)),
