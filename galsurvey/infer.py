@@ -246,13 +246,21 @@ def _flag_galaxies_outside(columns: dict, domain, stamps: StampInput) -> np.ndar
     more than its error (:meth:`TrainingDomain.galaxies_inside`); returns where they lie inside, the galaxies the
     PSF may be judged on.
 
-    The single-Sérsic answer is judged, of bulge + disks too (its radius is near their total; the card's radii
-    are the training galaxies' totals): the refined fit's where it converged, else the CNN's (a fit stopped at
-    its iteration limit is not a measurement to judge by)."""
-    refined = (np.asarray(columns["ref_status"], object) == "converged" if "ref_status" in columns
-               else np.zeros(len(columns["cnn_mag"]), bool))
-    mag, re, mag_err, re_err = (np.where(refined, columns.get(f"ref_{p}", np.nan), columns[f"cnn_{p}"])
-                                for p in ("mag", "re", "mag_err", "re_err"))
+    A galaxy is judged on the answer of its class: a bulge + disk on its total magnitude and radius (those the
+    card's ranges hold for the training bulge + disks; a single Sérsic fitted to a large disk with a bulge can
+    reach several times its total radius), the others on the single-Sérsic ones; each the refined fit's where it
+    converged, else the CNN's (a fit stopped at its iteration limit is not a measurement to judge by)."""
+    n = len(columns["cnn_mag"])
+
+    def best(status, ref, cnn):
+        converged = np.asarray(columns.get(status, np.full(n, None)), object) == "converged"
+        return np.where(converged, columns.get(ref, np.nan), columns[cnn])
+
+    bulge_disk = np.asarray(columns["class"], object) == "bulge_disk"
+    total = {"mag": "bd_mag", "re": "total_re"}  # the bulge + disk answer's name of each
+    mag, re, mag_err, re_err = (np.where(bulge_disk, best("ref_bd_status", f"ref_{total[p]}{e}", f"cnn_{total[p]}{e}"),
+                                         best("ref_status", f"ref_{p}{e}", f"cnn_{p}{e}"))
+                                for e in ("", "_err") for p in ("mag", "re"))
     inside = domain.galaxies_inside(mag, re, stamps.background_rms, stamps.zero_point, mag_err, re_err)
     columns["cnn_flags"][~inside] |= CnnFlag.DOMAIN
     return inside

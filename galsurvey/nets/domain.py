@@ -30,9 +30,9 @@ ones without a word, and where they were most of an input the refined fits disag
 PSF was blamed (docs/results.md, "Galaxies outside the trained magnitudes and sizes"). The card's domain
 records the training galaxies' ranges (:func:`galaxy_ranges`: brightest magnitude, faintest flux for the
 noise, radii), and a galaxy measured outside them by more than its error
-(:meth:`TrainingDomain.galaxies_inside`, on the refined fit's magnitude and radius where it converged, else the
-CNN's) is flagged ``CnnFlag.DOMAIN`` and left out of the PSF's judgement. Galaxies fainter than the faintest
-trained are not caught: the CNN's answer for them stays at the faintest it learned.
+(:meth:`TrainingDomain.galaxies_inside`, on its class's answer: the refined fit's magnitude and radius where it
+converged, else the CNN's) is flagged ``CnnFlag.DOMAIN`` and left out of the PSF's judgement. Galaxies fainter
+than the faintest trained are not caught: the CNN's answer for them stays at the faintest it learned.
 
 A card written by ``galsurvey train`` holds the domain of its training set (``domain``).
 Cards made before that hold the single noise level and PSF they were trained on; their

@@ -168,6 +168,8 @@ def test_a_galaxy_is_judged_on_its_converged_refined_fit_else_on_the_cnn_and_out
     values = {"mag": 20.0, "re": 0.5, "n": 2.0, "q": 0.5}  # the CNN and the refined fit agree, errors 0.01
     columns = {f"{m}_{p}": np.full(n, v) for m in ("cnn", "ref") for p, v in values.items()}
     columns.update({f"{m}_{p}_err": np.full(n, 0.01) for m in ("cnn", "ref") for p in values})
+    for bd, p in (("bd_mag", "mag"), ("total_re", "re")):  # the bulge + disk answers (not refined here)
+        columns[f"cnn_{bd}"], columns[f"cnn_{bd}_err"] = np.full(n, values[p]), np.full(n, 0.01)
     columns["ref_status"] = np.array(["converged"] * n, object)
     columns["class"] = np.array(["sersic"] * n, object)
     columns["cnn_flags"] = np.zeros(n, np.int32)
@@ -175,11 +177,12 @@ def test_a_galaxy_is_judged_on_its_converged_refined_fit_else_on_the_cnn_and_out
     columns["ref_re"][half] = 3.0  # outside by its refined fit, which also disagrees with the CNN
     columns["cnn_re"][0] = 3.0  # the refined fit, converged, is what counts
     columns["ref_status"][1] = "max_iter"  # not converged: the CNN's 0.5 counts
+    columns["class"][2] = "bulge_disk"  # its single Sérsic's 3.0 does not count: its total radius, 0.5, does
     stamps = StampInput(np.zeros((n, 8, 8), np.float32), 0.06, 25.9463, np.ones((5, 5)), np.full(n, 0.005), None,
                         "test")
     inside = _flag_galaxies_outside(columns, domain, stamps)
     expected = np.arange(n) >= n // 2
-    expected[1] = True
+    expected[1] = expected[2] = True
     np.testing.assert_array_equal(inside, expected)
     assert ((columns["cnn_flags"] & CnnFlag.DOMAIN) != 0).tolist() == (~expected).tolist()
     # The disagreeing half lies outside: judged on the others, the PSF is not flagged.
