@@ -184,8 +184,9 @@ def stamps_noise_ratio(images, masks, config: DetectionConfig) -> tuple[float, i
 
     Each of the first :data:`NOISE_STAMPS` stamps, less its median, is smoothed as a mosaic is; its masked and
     non-finite pixels are left out (the noise a pipeline fills masked neighbours with is not the image's), and
-    the :func:`~galsurvey.detect.segment.noise_differences` of all of them give one ratio. A stamp's own rms
-    does not enter (the ratio does not depend on the noise's scale).
+    the :func:`~galsurvey.detect.segment.noise_differences` of all of them give one ratio, their sources masked
+    as in stamps that one galaxy may fill (``filled``: a bright galaxy's wings reach the stamp's edges). A
+    stamp's own rms does not enter (the ratio does not depend on the noise's scale).
 
     Parameters
     ----------
@@ -210,7 +211,7 @@ def stamps_noise_ratio(images, masks, config: DetectionConfig) -> tuple[float, i
         if out.all():
             continue
         clean = np.where(out, 0.0, image - np.median(image[~out])).astype(np.float32)
-        s, p, n = noise_differences(clean, smooth(clean, config.kernel_fwhm_px), ones, out, config)
+        s, p, n = noise_differences(clean, smooth(clean, config.kernel_fwhm_px), ones, out, config, filled=True)
         smoothed.append(s)
         pixel.append(p)
         n_pixels += n

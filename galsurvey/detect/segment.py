@@ -276,18 +276,18 @@ def noise_ratio_of(smoothed: np.ndarray, pixel: np.ndarray, n_pixels: int) -> fl
 
 
 def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray, bad: np.ndarray,
-                      config: DetectionConfig) -> tuple[np.ndarray, np.ndarray, int]:
+                      config: DetectionConfig, *, filled: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
     """The differences :func:`smoothed_noise` compares: the second differences ``a(x - L) - 2 a(x) + a(x + L)``
     of ``convolved`` and of ``image``, each divided by ``rms``, at a lag ``L`` of :data:`NOISE_LAG_FWHM` kernel
-    FWHMs along each axis, where all three pixels are source-free (:func:`source_free_pixels`); 1-D, the same pixel
-    triples in both. On noise uncorrelated at that lag each is sqrt(6) times the noise; a gradient cancels.
-    Also the source-free pixels' number.
+    FWHMs along each axis, where all three pixels are source-free (:func:`source_free_pixels`, ``filled`` passed
+    on); 1-D, the same pixel triples in both. On noise uncorrelated at that lag each is sqrt(6) times the noise;
+    a gradient cancels. Also the source-free pixels' number.
     """
     usable = ~bad & (rms > 0)
     smoothed = np.divide(convolved, rms, out=np.zeros(convolved.shape, np.float32), where=usable)
-    free = source_free_pixels(smoothed, usable, config)
+    free = source_free_pixels(smoothed, usable, config, filled=filled)
     pixel = np.divide(image, rms, out=np.zeros(image.shape, np.float32), where=usable)
-    lag = max(round(NOISE_LAG_FWHM * config.kernel_fwhm_px), 1)
+    lag = _noise_lag(config)
 
     def differences(a):
         return np.concatenate([d[valid] for d, valid in (second_differences(a, free, lag, axis) for axis in (1, 0))])
@@ -308,23 +308,59 @@ def second_differences(a: np.ndarray, free: np.ndarray, lag: int, axis: int) -> 
     return a0 - 2 * a1 + a2, f0 & f1 & f2
 
 
-def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig) -> np.ndarray:
+def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig, *,
+                       filled: bool = False) -> np.ndarray:
     """The pixels :func:`smoothed_noise` measures: ``usable`` ones not within the kernel's reach of an unusable
     pixel or of the image's edge (where the smoothing read zeros), nor of a source of the ``smoothed`` (over
-    the rms) image (:data:`SOURCE_MASK_SIGMA`, with a margin of twice the kernel's FWHM)."""
+    the rms) image (above :data:`SOURCE_MASK_SIGMA` times a first guess of its noise, the clipped standard
+    deviation of its pixels, with a margin of twice the kernel's FWHM).
+
+    ``filled``: the image is a stamp that one galaxy may fill (what ``measure`` is given), whose wings would
+    otherwise pass for noise (32 stamps of a 16-mag galaxy of re 1'' gave a smoothed-noise ratio of 0.88 where
+    the noise's is 0.50; 0.54 with what follows). The first guess is then the clipped deviation of the second
+    differences at the noise lag over sqrt(6), in which the wings cancel, and each source's margin reaches at
+    least :data:`WING_MARGIN` times its radius (that of a disc of its area).
+    """
     reach = len(gaussian_kernel_1d(config.kernel_fwhm_px)) // 2
     unusable = ndimage.binary_dilation(~usable, np.ones((2 * reach + 1,) * 2, bool))
     unusable[:reach], unusable[-reach:], unusable[:, :reach], unusable[:, -reach:] = True, True, True, True
-    first = clipped_std(smoothed[~unusable])
+    first = _differenced_noise(smoothed, ~unusable, config) if filled else clipped_std(smoothed[~unusable])
     if not np.isfinite(first):
         return np.zeros(smoothed.shape, bool)
     groups, n = ndimage.label(smoothed > SOURCE_MASK_SIGMA * first, structure=EIGHT_CONNECTED)
     if n:
-        sources = (np.bincount(groups.ravel(), minlength=n + 1) >= config.min_pixels)[groups]
+        areas = np.bincount(groups.ravel(), minlength=n + 1)
+        sources = (areas >= config.min_pixels)[groups]
         sources[groups == 0] = False
         margin = 2 * max(round(config.kernel_fwhm_px), 1)
         unusable |= ndimage.binary_dilation(sources, EIGHT_CONNECTED, iterations=margin)
+        if filled and sources.any():
+            distance, (iy, ix) = ndimage.distance_transform_edt(~sources, return_indices=True)
+            unusable |= distance <= WING_MARGIN * np.sqrt(areas / np.pi)[groups[iy, ix]]
     return ~unusable
+
+
+#: A filled stamp's sources (:func:`source_free_pixels`) are masked out to at least this many times their radius
+#: beyond their edge. An exponential disc whose centre lies 5 scale lengths above the mask's threshold (its edge
+#: 5 scale lengths out) falls to the 0.2 sigma at which its curvature over the noise lag no longer shows in the
+#: second differences about 2.7 scale lengths beyond that edge. (On 32 stamps of one exponential galaxy of 16-19
+#: mag and re 0.5-1'' on noise of ratio 0.504, the ratio comes out 0.507-0.544 with the filled stamps' mask and
+#: 0.509-0.882 with a mosaic's; at 1 the larger galaxies' stamps are masked whole.)
+WING_MARGIN = 0.5
+
+
+def _differenced_noise(smoothed: np.ndarray, free: np.ndarray, config: DetectionConfig) -> float:
+    """The noise of ``smoothed`` from the clipped deviation of its second differences at the noise lag (where
+    all three pixels are ``free``), over sqrt(6): a galaxy's wings, which a plain deviation takes for noise,
+    cancel in them."""
+    differences = [d[valid] for d, valid in (second_differences(smoothed, free, _noise_lag(config), axis)
+                                             for axis in (1, 0))]
+    return clipped_std(np.concatenate(differences)) / np.sqrt(6)
+
+
+def _noise_lag(config: DetectionConfig) -> int:
+    """The lag of the second differences, pixels: :data:`NOISE_LAG_FWHM` kernel FWHMs."""
+    return max(round(NOISE_LAG_FWHM * config.kernel_fwhm_px), 1)
 
 
 def clipped_std(values: np.ndarray) -> float:

@@ -117,6 +117,17 @@ def test_the_ratio_of_a_set_of_stamps_pools_their_source_free_pixels_and_leaves_
     assert stamps_noise_ratio(stamps, None, config)[0] < 0.9 * ratio
 
 
+def test_stamps_that_a_bright_galaxy_fills_give_the_noise_s_ratio_and_not_its_wings():
+    """32 stamps of one 17-mag exponential galaxy of re 1'' on [1/4, 1/2, 1/4] noise: within 3% of the noise's
+    own ratio (a mosaic's source mask, which takes the wings for noise, gave 0.72 against 0.50)."""
+    config = DetectionConfig()
+    noise = RMS * quarter_noise((32, 128, 128), np.random.default_rng(5)).astype(np.float32)
+    galaxy = render_stamp("sersic", {"mag": 17.0, "re": 1.0, "n": 1.0, "q": 0.7, "pa": 30.0, "dx": 0.0, "dy": 0.0},
+                          PipelineConfig(), rng=None).astype(np.float32)
+    assert stamps_noise_ratio(galaxy + noise, None, config)[0] == pytest.approx(
+        stamps_noise_ratio(noise, None, config)[0], rel=0.03)
+
+
 def test_a_configured_ratio_sets_the_threshold_and_the_noise_correlation_is_still_measured(tmp_path):
     """A blank 1024² mosaic of galsurvey's noise run with ``smoothed_noise_ratio: 1.0`` (the old per-pixel
     threshold): the detection uses 1.0; the noise-correlation check measures 0.41, the training noise's, and
