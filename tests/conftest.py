@@ -55,10 +55,12 @@ def mixed_stores(tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def measured(mixed_stores, tmp_path_factory):
-    """Shipped models and both fits on 3 bulge + disk, 3 single-Sérsic and 3 star stamps."""
+    """Shipped models and both fits on 3 bulge + disk, 3 single-Sérsic and 3 star stamps; the single Sérsics'
+    classical fits started from the CNN (``fit_init="cnn"``), the others' from the image's moments."""
     out = tmp_path_factory.mktemp("measured")
     tables = {}
     for name in ("bd_val", "sersic_val", "star_val"):
         tables[name] = out / f"{name}.parquet"
-        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=1, progress=False)
+        measure(mixed_stores / name, tables[name], baseline=True, first=3, workers=1, progress=False,
+                fit_init="cnn" if name == "sersic_val" else "moments")
     return tables

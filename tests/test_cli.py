@@ -1,5 +1,6 @@
 """The console script, run for real as a subprocess: help, version, one-line errors, exit 2."""
 
+import json
 import subprocess
 import sys
 
@@ -8,6 +9,8 @@ import pytest
 from astropy.io import fits
 
 from galsurvey import __version__
+from galsurvey.demo import DEMO_MARKER
+from galsurvey.pipeline.driver import RUN_FORMAT
 
 
 def galsurvey(*args, cwd=None):
@@ -85,15 +88,21 @@ def test_simulate_stamps_and_demo_end_to_end(tmp_path):
                        "--quiet", "--depth", "deep")
     assert result.returncode == 0, result.stderr
     assert "wrote 3 sersic stamps" in result.stdout
+    # An earlier demo's directory (its marker, a mosaic and a run of its own) is replaced.
+    earlier = tmp_path / "galsurvey-demo"
+    (earlier / "run").mkdir(parents=True)
+    (earlier / DEMO_MARKER).write_text("{}")
+    (earlier / "mosaic.fits").write_bytes(b"an earlier demo's mosaic")
+    (earlier / "run" / "run.json").write_text(json.dumps({"format": RUN_FORMAT}))
+    (earlier / "run" / "stale.txt").write_text("from the earlier run")
     demo = galsurvey("demo", "--size", "512", "--workers", "1", "--quiet", cwd=tmp_path)
     assert demo.returncode == 0, demo.stderr
-    assert (tmp_path / "galsurvey-demo" / "mosaic.fits").exists()
-    assert (tmp_path / "galsurvey-demo" / "mosaic_truth.parquet").exists()
-    assert (tmp_path / "galsurvey-demo" / "run" / "report.html").exists()
+    assert fits.getdata(earlier / "mosaic.fits").shape == (512, 512)
+    assert (earlier / "mosaic_truth.parquet").exists()
+    assert (earlier / "run" / "report.html").exists() and not (earlier / "run" / "stale.txt").exists()
     assert "catalog: galsurvey-demo/run/catalog.parquet" in demo.stdout and "against the truth" in demo.stdout
     assert "  CNN: mag " in demo.stdout and "  refined fit: mag " in demo.stdout  # the refinement is on by default
-    # A second demo replaces the first; a foreign directory of that name is refused.
-    assert galsurvey("demo", "--size", "256", "--workers", "1", "--quiet", cwd=tmp_path).returncode == 0
+    # A foreign directory of that name is refused.
     (tmp_path / "elsewhere").mkdir()
     _assert_one_line_error(galsurvey("demo", "-o", "elsewhere", "--quiet", cwd=tmp_path), "is not a galsurvey demo")
 

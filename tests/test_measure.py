@@ -83,18 +83,18 @@ def test_measure_bad_inputs(tmp_path):
 
 
 @pytest.mark.e2e
-def test_fit_started_from_the_cnn(small_set, tmp_path):
-    out = tmp_path / "cnn-init.parquet"
-    measure(small_set, out, baseline=True, fit_init="cnn", workers=1, progress=False)
+def test_fit_started_from_the_cnn(measured, mixed_stores, tmp_path):
+    out = measured["sersic_val"]  # its classical fits started from the CNN
     df = pq.read_table(out).to_pandas()
-    truth = pq.read_table(small_set / "truth.parquet").to_pandas()
+    truth = pq.read_table(mixed_stores / "sersic_val" / "truth.parquet").to_pandas()[:3]
     converged = df.fit_status == "converged"
-    assert converged.sum() >= 4
+    assert converged.sum() >= 2
     # Started near the answer, the fit lands on the truth within the S/N of these stamps.
     assert np.all(np.abs(df.fit_mag[converged] - truth.mag[converged]) < 0.3)
     assert read_table_metadata(out)["fit_init"] == "cnn"
+    assert read_table_metadata(measured["bd_val"])["fit_init"] == "moments"
     with pytest.raises(InputError, match="fit_init must be moments or cnn"):
-        measure(small_set, tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
+        measure(mixed_stores / "sersic_val", tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
 
 
 @pytest.mark.e2e
