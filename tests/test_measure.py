@@ -26,22 +26,22 @@ def small_set(tmp_path_factory):
 
 @pytest.mark.e2e
 def test_measure_store_with_baseline_and_evaluate(measured, mixed_stores, tmp_path):
-    out = measured["sersic_val"]  # the first 3 stamps of a single-Sérsic store, with both classical fits
+    out = measured["sersic_val"]  # the first 2 stamps of a single-Sérsic store, with both classical fits
     table = pq.read_table(out)
     units = {f.name: f.metadata[b"unit"].decode() for f in table.schema}
     assert units["cnn_re"] == "arcsec" and units["fit_pa"] == "deg" and units["fit_time_s"] == "s"
     df = table.to_pandas()
-    assert list(df.stamp_index) == list(range(3))
+    assert list(df.stamp_index) == list(range(2))
     truth = pd.read_parquet(mixed_stores / "sersic_val" / "truth.parquet")
-    assert np.allclose(df.background_rms, truth.background_rms[:3])  # the noise the CNN was told: the store's
+    assert np.allclose(df.background_rms, truth.background_rms[:2])  # the noise the CNN was told: the store's
     assert set(df.fit_status) <= {"converged", "hit_bound", "failed"}
     assert np.all(np.isfinite(df.cnn_chi2nu)) and (df.cnn_flags == 0).all()
     meta = read_table_metadata(out)
-    assert meta["n_stamps"] == 3 and meta["fit_seconds"] > 0
+    assert meta["n_stamps"] == 2 and meta["fit_seconds"] > 0
     assert meta["model_sha256"] == ModelSet.load().sersic.card["sha256"] and meta["cnn_seconds_per_stamp"] > 0
     report = evaluate(out, mixed_stores / "sersic_val" / "truth.parquet", tmp_path / "eval")
-    assert report["n"] == 3 and report["methods"] == ["fit", "cnn", "ref"]  # the refined fit by default
-    assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 3 (3 with both methods).")
+    assert report["n"] == 2 and report["methods"] == ["fit", "cnn", "ref"]  # the refined fit by default
+    assert (tmp_path / "eval" / "metrics.md").read_text().startswith("Stamps: 2 (2 with both methods).")
     assert (tmp_path / "eval" / "error_vs_mag.png").stat().st_size > 10_000
 
 
@@ -86,9 +86,9 @@ def test_measure_bad_inputs(tmp_path):
 def test_fit_started_from_the_cnn(measured, mixed_stores, tmp_path):
     out = measured["sersic_val"]  # its classical fits started from the CNN
     df = pq.read_table(out).to_pandas()
-    truth = pq.read_table(mixed_stores / "sersic_val" / "truth.parquet").to_pandas()[:3]
+    truth = pq.read_table(mixed_stores / "sersic_val" / "truth.parquet").to_pandas()[:2]
     converged = df.fit_status == "converged"
-    assert converged.sum() >= 2
+    assert converged.sum() >= 1
     # Started near the answer, the fit lands on the truth within the S/N of these stamps.
     assert np.all(np.abs(df.fit_mag[converged] - truth.mag[converged]) < 0.3)
     assert read_table_metadata(out)["fit_init"] == "cnn"

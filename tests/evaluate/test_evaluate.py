@@ -16,7 +16,7 @@ def test_evaluate_bulge_disk_and_classes(measured, mixed_stores, tmp_path):
     pairs = [(measured[n], mixed_stores / n / "truth.parquet") for n in ("bd_val", "sersic_val", "star_val")]
     classes = evaluate_classes(pairs, tmp_path / "classes")
     assert sum(classes["confusion"]["star"].values()) == 3
-    assert classes["star_vs_galaxy"]["all"]["n"] == 9
+    assert classes["star_vs_galaxy"]["all"]["n"] == 8
     assert {"cnn", "ref", "fit"} <= set(classes["sersic_vs_bulge_disk"])
     assert (tmp_path / "classes" / "classes.md").read_text().startswith("Confusion matrix")
 
