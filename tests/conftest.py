@@ -56,12 +56,12 @@ def mixed_stores(tmp_path_factory):
 @pytest.fixture(scope="session")
 def measured(mixed_stores, tmp_path_factory):
     """Shipped models and both fits on 3 bulge + disk, 2 single-Sérsic and 3 star stamps; the single Sérsics'
-    classical fits started from the CNN (``fit_init="cnn"``), the others' from the image's moments. (The third
-    single Sérsic's bulge + disk fit from the CNN takes 41 s, as long as the rest together.)"""
+    classical fits started from the CNN (``fit_init="cnn"``), the others' as by default, from the image's
+    moments. (The third single Sérsic's bulge + disk fit from the CNN takes 41 s, as long as the rest together.)"""
     out = tmp_path_factory.mktemp("measured")
     tables = {}
     for name, first in (("bd_val", 3), ("sersic_val", 2), ("star_val", 3)):
         tables[name] = out / f"{name}.parquet"
         measure(mixed_stores / name, tables[name], baseline=True, first=first, workers=1, progress=False,
-                fit_init="cnn" if name == "sersic_val" else "moments")
+                **({"fit_init": "cnn"} if name == "sersic_val" else {}))
     return tables

@@ -88,11 +88,11 @@ def test_fit_started_from_the_cnn(measured, mixed_stores, tmp_path):
     df = pq.read_table(out).to_pandas()
     truth = pq.read_table(mixed_stores / "sersic_val" / "truth.parquet").to_pandas()[:2]
     converged = df.fit_status == "converged"
-    assert converged.sum() >= 1
+    assert converged.all()
     # Started near the answer, the fit lands on the truth within the S/N of these stamps.
     assert np.all(np.abs(df.fit_mag[converged] - truth.mag[converged]) < 0.3)
     assert read_table_metadata(out)["fit_init"] == "cnn"
-    assert read_table_metadata(measured["bd_val"])["fit_init"] == "moments"
+    assert read_table_metadata(measured["bd_val"])["fit_init"] == "moments"  # the default
     with pytest.raises(InputError, match="fit_init must be moments or cnn"):
         measure(mixed_stores / "sersic_val", tmp_path / "x.parquet", baseline=True, fit_init="truth", progress=False)
 

@@ -334,9 +334,12 @@ def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: Detecti
         sources[groups == 0] = False
         margin = 2 * max(round(config.kernel_fwhm_px), 1)
         unusable |= ndimage.binary_dilation(sources, EIGHT_CONNECTED, iterations=margin)
-        if filled and sources.any():
-            distance, (iy, ix) = ndimage.distance_transform_edt(~sources, return_indices=True)
-            unusable |= distance <= WING_MARGIN * np.sqrt(areas / np.pi)[groups[iy, ix]]
+        if filled:  # each source whose own margin reaches beyond the common one, masked out to it
+            wings = WING_MARGIN * np.sqrt(areas / np.pi)
+            wide = (areas >= config.min_pixels) & (wings > margin)
+            wide[0] = False  # (the background)
+            for label in np.flatnonzero(wide):
+                unusable |= ndimage.distance_transform_edt(groups != label) <= wings[label]
     return ~unusable
 
 
