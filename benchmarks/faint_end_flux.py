@@ -6,8 +6,8 @@
 The CNN answers 26.4-26.8 mag for galaxies of 27.2-28 mag at the Wide rms and the refined fit finds no signal, so
 the domain flag cannot see them (0 of 71 flagged). This tries the flux of each galaxy's stamp along the CNN's own
 single-Sérsic answer drawn with the PSF (the linear amplitude of that template, which the data set alone and can
-put anywhere, negative included), its error from the stamp's own noise covariance (lags up to 4 px, measured
-on the residual, tapered as the refined fit does), and flags a galaxy where the flux plus its 1σ lies below the
+put anywhere, negative included), its error from the stamp's own noise covariance (measured on the residual as
+the refined fit measures it), and flags a galaxy where the flux plus its 1σ lies below the
 model card's ``faintest_flux_to_rms`` times the stamp's rms. It reports, per true-magnitude bin, the share
 flagged, of the galaxies truly outside the card's faint limit and of those inside (false flags). ``STORE`` is a
 stamp store with ``truth.parquet`` (e.g. ``benchmarks/galaxy_domain.py make``'s ``faint``), ``TABLE`` its
@@ -20,6 +20,7 @@ import argparse
 
 import numpy as np
 import pandas as pd
+import torch
 
 from galsurvey.conventions import mag_to_flux
 from galsurvey.io.stamp_inputs import read_stamp_input
@@ -27,28 +28,22 @@ from galsurvey.moments import weighted_centroids
 from galsurvey.nets.cards import ModelCards
 from galsurvey.nets.domain import TrainingDomain
 from galsurvey.nets.render import render_sersic
-
-LAGS = 4
+from galsurvey.refine.lm import _noise_autocovariance
 
 
 def template_flux(images, good, templates, rms):
     """The templates' linear amplitudes in the images (unit-flux templates: a flux, e-/s) and their 1σ errors
-    from each image's residual autocovariance at lags up to :data:`LAGS`."""
+    from each image's residual autocovariance, tapered at lags up to the refined fit's ``NOISE_LAGS``
+    (:func:`galsurvey.refine.lm._noise_autocovariance`, the estimator of its errors)."""
     images, templates = np.where(good, images, 0.0), np.where(good, templates, 0.0)
     power = (templates * templates).sum(axis=(1, 2))
     flux = (templates * images).sum(axis=(1, 2)) / power
     length = 2 * images.shape[-1]
-
-    def autocorrelation(a):
-        spectrum = np.fft.rfft2(a, s=(length, length))
-        return np.fft.irfft2(np.abs(spectrum) ** 2, s=(length, length))
-
     residual = np.where(good, images - flux[:, None, None] * templates, 0.0)
-    covariance = autocorrelation(residual) / np.clip(autocorrelation(good.astype(float)), 1, None)
-    lag = np.abs(np.fft.fftfreq(length, 1 / length))
-    taper = np.clip(1 - lag / (LAGS + 1), 0, None)
-    covariance *= (taper[:, None] * taper[None, :])[None]
-    variance = (covariance * autocorrelation(templates)).sum(axis=(1, 2)) / power**2
+    covariance = _noise_autocovariance(torch.from_numpy(residual), torch.from_numpy(good.astype(np.float64)),
+                                       length).numpy()
+    spectrum = np.fft.rfft2(templates, s=(length, length))
+    variance = (covariance * np.fft.irfft2(np.abs(spectrum) ** 2, s=(length, length))).sum(axis=(1, 2)) / power**2
     white = np.asarray(rms, float) ** 2 / power
     return flux, np.sqrt(variance), np.sqrt(variance / white)
 

@@ -288,11 +288,7 @@ def noise_differences(image: np.ndarray, convolved: np.ndarray, rms: np.ndarray,
     free = source_free_pixels(smoothed, usable, config, filled=filled)
     pixel = np.divide(image, rms, out=np.zeros(image.shape, np.float32), where=usable)
     lag = _noise_lag(config)
-
-    def differences(a):
-        return np.concatenate([d[valid] for d, valid in (second_differences(a, free, lag, axis) for axis in (1, 0))])
-
-    return differences(smoothed), differences(pixel), int(free.sum())
+    return _pooled_differences(smoothed, free, lag), _pooled_differences(pixel, free, lag), int(free.sum())
 
 
 def second_differences(a: np.ndarray, free: np.ndarray, lag: int, axis: int) -> tuple[np.ndarray, np.ndarray]:
@@ -306,6 +302,11 @@ def second_differences(a: np.ndarray, free: np.ndarray, lag: int, axis: int) -> 
 
     (a0, f0), (a1, f1), (a2, f2) = part(0), part(lag), part(2 * lag)
     return a0 - 2 * a1 + a2, f0 & f1 & f2
+
+
+def _pooled_differences(a: np.ndarray, free: np.ndarray, lag: int) -> np.ndarray:
+    """The :func:`second_differences` of ``a`` along both axes where all three pixels are ``free``, 1-D."""
+    return np.concatenate([d[valid] for d, valid in (second_differences(a, free, lag, axis) for axis in (1, 0))])
 
 
 def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: DetectionConfig, *,
@@ -330,15 +331,14 @@ def source_free_pixels(smoothed: np.ndarray, usable: np.ndarray, config: Detecti
     groups, n = ndimage.label(smoothed > SOURCE_MASK_SIGMA * first, structure=EIGHT_CONNECTED)
     if n:
         areas = np.bincount(groups.ravel(), minlength=n + 1)
-        sources = (areas >= config.min_pixels)[groups]
-        sources[groups == 0] = False
+        kept = areas >= config.min_pixels
+        kept[0] = False  # (the background)
+        sources = kept[groups]
         margin = 2 * max(round(config.kernel_fwhm_px), 1)
         unusable |= ndimage.binary_dilation(sources, EIGHT_CONNECTED, iterations=margin)
         if filled:  # each source whose own margin reaches beyond the common one, masked out to it
             wings = WING_MARGIN * np.sqrt(areas / np.pi)
-            wide = (areas >= config.min_pixels) & (wings > margin)
-            wide[0] = False  # (the background)
-            for label in np.flatnonzero(wide):
+            for label in np.flatnonzero(kept & (wings > margin)):
                 unusable |= ndimage.distance_transform_edt(groups != label) <= wings[label]
     return ~unusable
 
@@ -356,9 +356,7 @@ def _differenced_noise(smoothed: np.ndarray, free: np.ndarray, config: Detection
     """The noise of ``smoothed`` from the clipped deviation of its second differences at the noise lag (where
     all three pixels are ``free``), over sqrt(6): a galaxy's wings, which a plain deviation takes for noise,
     cancel in them."""
-    differences = [d[valid] for d, valid in (second_differences(smoothed, free, _noise_lag(config), axis)
-                                             for axis in (1, 0))]
-    return clipped_std(np.concatenate(differences)) / np.sqrt(6)
+    return clipped_std(_pooled_differences(smoothed, free, _noise_lag(config))) / np.sqrt(6)
 
 
 def _noise_lag(config: DetectionConfig) -> int:
