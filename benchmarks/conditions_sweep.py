@@ -4,10 +4,11 @@ noise level and PSF, on stamps and on pipeline cutouts, and the classifier's con
     python benchmarks/conditions_sweep.py simulate DATA [--n 500] [--kinds cutouts]  # test sets (stamps, cutouts)
     python benchmarks/conditions_sweep.py measure DATA NAME [MODEL_DIR [BD_MODEL_DIR]] [--refine [--refine-bd none]
         [--no-refine-prior]]
-    python benchmarks/conditions_sweep.py report DATA NAME[:ref] [NAME ...] -o docs/results/conditions
+    python benchmarks/conditions_sweep.py report DATA NAME[:ref] [NAME ...] [--reference NAME] -o docs/results/DIR
 
 Test sets (seeds 900+, never used in training; a set's seed is fixed by its name, and a cutout set simulated with a
-larger ``--n`` was checked to hold the smaller one's objects and more): single-Sérsic stamps at noise 0.5, 1, 2, 3
+larger ``--n`` was checked to hold the smaller one's objects and more; a stamp set of another ``--n`` shares only
+its first magnitudes): single-Sérsic stamps at noise 0.5, 1, 2, 3
 × CANDELS-Wide and PSF FWHM 0.16″, the default (0.183″ by galsurvey.psf_image.psf_fwhm_arcsec) and 0.22″ (12
 cells); bulge + disk stamps at the four noise levels (default PSF); cutout sets (stars, single Sérsic, bulge + disk
 of 18-23 mag and fainter neighbours in simulated fields, through the pipeline's detection) at the four noise levels
@@ -16,7 +17,13 @@ of 18-23 mag and fainter neighbours in simulated fields, through the pipeline's 
 with the refined fits too, the bulge + disk one on every galaxy whatever its class, ``--refine-bd all``, so that
 it is evaluated on all bulge + disks; ``--refine-bd`` and ``--no-refine-prior`` pass other refinements on);
 ``report`` writes ``conditions.json`` and ``conditions.md``, for
-``NAME:ref`` from the refined fits' ``ref_*`` columns of ``NAME``'s tables instead of the CNN's.
+``NAME:ref`` from the refined fits' ``ref_*`` columns of ``NAME``'s tables instead of the CNN's; σ68 at the Wide
+condition is compared with ``--reference``'s (default: the first other name's).
+
+A bias is given ± its standard error and a coverage with its binomial one, and each target says in how many bins
+(cells) it is missed by more than :data:`BEYOND_SIGMA` of them: the worst of 60 bins of ~90 galaxies is mostly the
+sample's scatter (with 500 stamps a set the CNN's worst-bin re and n biases read 3.1× and 3.9× the target; with
+3,000, 1.9× and 1.9×: docs/results.md, "The targets on 3,000 stamps a cell").
 """
 
 from __future__ import annotations
@@ -188,7 +195,7 @@ def _confusion(data: pd.DataFrame, column: str = "class") -> dict:
 _BD_NAMES = {"bd_mag", "bt", "disk_re", "bulge_re"}
 
 
-def report(data: Path, labels: list[str], out: Path) -> None:
+def report(data: Path, labels: list[str], out: Path, reference: str | None = None) -> None:
     result = {}
     for label in labels:
         result[label] = {}
@@ -219,7 +226,7 @@ def report(data: Path, labels: list[str], out: Path) -> None:
             result[label][name] = entry
     out.mkdir(parents=True, exist_ok=True)
     (out / "conditions.json").write_text(json.dumps(result, indent=1) + "\n")
-    (out / "conditions.md").write_text(markdown(result, labels))
+    (out / "conditions.md").write_text(markdown(result, labels, reference))
     print(f"wrote {out / 'conditions.json'} and {out / 'conditions.md'}")
 
 
@@ -238,14 +245,24 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     limits = {"mag": 0.02, "re": 0.02, "n": 0.02, "q": 0.01}
     if stamps:  # (a directory of cutout sets only has none)
         for p, limit in limits.items():
-            worst = max(abs(e["sersic"][p][b]["bias"]) for e in stamps.values() for b in _BINS)
-            rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)", f"{worst:.3f}",
-                         "met" if worst <= limit else f"missed ({worst / limit:.1f}×)"))
+            bins = [e["sersic"][p][b] for e in stamps.values() for b in _BINS]
+            worst = max(bins, key=lambda c: abs(c["bias"]))
+            beyond = _beyond([(abs(c["bias"]) - limit) / c.get("bias_err", np.nan) for c in bins])
+            rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)",
+                         f"{abs(worst['bias']):.3f}{_pm(worst.get('bias_err'))}; "
+                         f"{beyond} of {len(bins)} bins beyond it by > {BEYOND_SIGMA:g}σ",
+                         "met" if abs(worst["bias"]) <= limit else f"missed ({abs(worst['bias']) / limit:.1f}×)"))
         for p in limits:
-            cov = [e["sersic"][p]["all"]["coverage"] for e in stamps.values()]
+            cells = [e["sersic"][p]["all"] for e in stamps.values()]
+            cov = [c["coverage"] for c in cells]
             ok = 0.63 <= min(cov) and max(cov) <= 0.73
+            # (binomial errors of a coverage on target: 0.68 of the cell's objects)
+            beyond = _beyond([max(0.63 - c["coverage"], c["coverage"] - 0.73) / np.sqrt(0.68 * 0.32 / c["n"])
+                              for c in cells])
             rows.append((f"{p} ±1σ coverage 0.63–0.73 in every cell (stamps, 18–23)",
-                         f"{min(cov):.2f}–{max(cov):.2f}", "met" if ok else "missed"))
+                         f"{min(cov):.2f}–{max(cov):.2f}; "
+                         f"{beyond} of {len(cells)} cells outside by > {BEYOND_SIGMA:g}σ",
+                         "met" if ok else "missed"))
     wide = "sersic_noise1_psfdefault"
     if reference and wide in r and wide in result.get(reference, {}):
         ratio = max(r[wide]["sersic"][p][b]["dispersion"] / result[reference][wide]["sersic"][p][b]["dispersion"]
@@ -277,6 +294,22 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     return rows
 
 
+#: A bin or cell counts as beyond a target where it lies beyond it by more than this many of its standard errors:
+#: 3, not 2, because a target is checked in up to 60 bins, and at 2 one bin in 44 would be beyond it by chance.
+BEYOND_SIGMA = 3.0
+
+
+def _beyond(z) -> str:
+    """How many of the distances ``z`` beyond a target (in standard errors, negative inside) exceed
+    :data:`BEYOND_SIGMA`; ``"?"`` for results written before the errors were."""
+    z = np.asarray(z, dtype=float)
+    return "?" if np.isnan(z).all() else str(int(np.sum(z > BEYOND_SIGMA)))
+
+
+def _pm(err) -> str:
+    return "" if err is None or not np.isfinite(err) else f" ± {err:.3f}"
+
+
 def _recall(classes: dict, cls: str) -> str:
     """``share ± half-width (n)`` of the objects of true class ``cls`` called ``cls``: the half-width of the
     68% Wilson score interval (the binomial standard error for shares away from 0 and 1, nonzero at them)."""
@@ -287,12 +320,15 @@ def _recall(classes: dict, cls: str) -> str:
     return f"{share:.3f} ± {half:.3f} ({n})"
 
 
-def markdown(result: dict, labels: list[str]) -> str:
+def markdown(result: dict, labels: list[str], reference: str | None = None) -> str:
+    """The report; each model set's σ68 at the Wide condition is compared with ``reference``'s (default: the
+    first other label's)."""
     lines = []
     for label in labels:
-        reference = next((other for other in labels if other != label), None)
+        compared = next((other for other in labels if other != label), None) if reference is None else reference
+        compared = None if compared == label else compared
         lines += [f"### Targets: {label}", "", "| target | measured | verdict |", "|---|---|---|"]
-        lines += [f"| {t} | {m} | {v} |" for t, m, v in targets(result, label, reference)]
+        lines += [f"| {t} | {m} | {v} |" for t, m, v in targets(result, label, compared)]
         lines.append("")
     params = ("mag", "re", "n", "q")
     lines += ["### Single Sérsic, 18–23 mag: bias (re, n relative) and ±1σ coverage per condition", "",
@@ -310,6 +346,36 @@ def markdown(result: dict, labels: list[str]) -> str:
             lines.append(f"| {name} | {label} | " + " | ".join(f"{s[p]['all']['bias']:+.3f}" for p in params)
                          + " | " + " | ".join(f"{s[p]['all']['coverage']:.2f}" for p in params)
                          + f" | {worst:.3f} |")
+    lines += ["", "### Single Sérsic bias per magnitude bin, ± its standard error (re, n relative)", "",
+              "The standard error is √(π/2) σ68 / √N (galsurvey.evaluate.metrics.error_stats). Marked *: beyond "
+              f"the target (±0.02; ±0.01 in q) by more than {BEYOND_SIGMA:g} standard errors.", "",
+              "| set | model | param | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
+              "|---|---|---|" + "---|" * len(_BINS)]
+    for name, *_ in test_sets():
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "sersic" not in e or "bias_err" not in e["sersic"]["mag"]["all"]:
+                continue
+            for p in params:
+                limit = 0.01 if p == "q" else 0.02
+                cells = []
+                for b in _BINS:
+                    c = e["sersic"][p][b]
+                    mark = "*" if abs(c["bias"]) - limit > BEYOND_SIGMA * c["bias_err"] else ""
+                    cells.append(f"{c['bias']:+.3f} ± {c['bias_err']:.3f}{mark}")
+                lines.append(f"| {name} | {label} | {p} | " + " | ".join(cells) + " |")
+    lines += ["", "### Single Sérsic ±1σ coverage per magnitude bin (target 0.63–0.73 over 18–23)", "",
+              "With N objects a coverage near 0.68 is known to about ±0.47 / √N.", "",
+              "| set | model | param | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
+              "|---|---|---|" + "---|" * len(_BINS)]
+    for name, *_ in test_sets():
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "sersic" not in e:
+                continue
+            for p in params:
+                lines.append(f"| {name} | {label} | {p} | " + " | ".join(
+                    f"{_fmt(e['sersic'][p][b]['coverage'], 2)} ({e['sersic'][p][b]['n']})" for b in _BINS) + " |")
     lines += ["", "### σ68 per magnitude bin (single Sérsic), stamps vs cutouts", "",
               "| set | model | param | " + " | ".join(f"{lo:g}–{hi:g}" for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:],
                                                                                       strict=True)) + " |",
@@ -389,6 +455,8 @@ def main(argv=None):
     p.add_argument("data", type=Path)
     p.add_argument("labels", nargs="+")
     p.add_argument("-o", "--out", type=Path, required=True)
+    p.add_argument("--reference", help="the label whose σ68 at the Wide condition the others are compared with "
+                   "(default: for each label the first other one)")
     args = parser.parse_args(argv)
     if args.command == "simulate":
         simulate(args.data, args.n, args.kinds)
@@ -396,7 +464,7 @@ def main(argv=None):
         options = ("--refine-bd", args.refine_bd, *(["--no-refine-prior"] if args.no_refine_prior else []))
         measure(args.data, args.label, args.model_dir, args.bd_model_dir, args.refine, options)
     else:
-        report(args.data, args.labels, args.out)
+        report(args.data, args.labels, args.out, args.reference)
 
 
 if __name__ == "__main__":

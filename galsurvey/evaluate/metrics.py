@@ -5,9 +5,12 @@ Errors per kind of parameter (``ERRORS``): magnitude, axis ratio and B/T absolut
 true), radius and Sérsic index relative (pred / true − 1), position angle absolute and
 wrapped to [−90°, 90°). In each 1-mag bin of true (total) magnitude: bias = median error,
 dispersion = 68th percentile of |error − median|, outlier fraction = share of |error|
-above ``OUTLIER``. A single-Sérsic truth table is evaluated on ``mag, re, n, q, pa``
-(``SERSIC_EVALUATED``); a bulge + disk one on ``BULGE_DISK_EVALUATED`` (each component's
-parameters only where it holds at least ``COMPONENT_MIN_FRACTION`` of the light).
+above ``OUTLIER``, and the bias's standard error √(π/2) · dispersion / √N (that of the median
+of N normal errors, with the dispersion as their σ; :data:`MEDIAN_ERROR_FACTOR`), so that a
+bias can be told from the scatter of the sample that measured it. A single-Sérsic truth
+table is evaluated on ``mag, re, n, q, pa`` (``SERSIC_EVALUATED``); a bulge + disk one on
+``BULGE_DISK_EVALUATED`` (each component's parameters only where it holds at least
+``COMPONENT_MIN_FRACTION`` of the light).
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ import pandas as pd
 
 from ..conventions import SERSIC_PARAMETERS, wrap_pa_difference
 
-__all__ = ["BULGE_DISK_EVALUATED", "COMPONENT_MIN_FRACTION", "ERRORS", "MAG_BINS", "OUTLIER", "PA_Q_MAX",
-           "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "dispersion", "error_stats",
+__all__ = ["BULGE_DISK_EVALUATED", "COMPONENT_MIN_FRACTION", "ERRORS", "MAG_BINS", "MEDIAN_ERROR_FACTOR", "OUTLIER",
+           "PA_Q_MAX", "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "dispersion", "error_stats",
            "parameter_errors", "scaled_sigma"]
 
 PARAMETERS = SERSIC_PARAMETERS
@@ -33,6 +36,8 @@ PA_Q_MAX = 0.8
 MAG_BINS = (18.0, 19.0, 20.0, 21.0, 22.0, 23.0)
 #: A bulge (disk) parameter is evaluated only where the true B/T (1 - B/T) is at least this.
 COMPONENT_MIN_FRACTION = 0.2
+#: The standard error of the median of N normal errors is this × σ / √N (asymptotically; 1.2533).
+MEDIAN_ERROR_FACTOR = float(np.sqrt(np.pi / 2))
 
 
 @dataclass(frozen=True)
@@ -149,16 +154,19 @@ def error_stats(err: np.ndarray, kind: str) -> dict:
     Returns
     -------
     dict
-        ``n``, ``bias`` (median), ``dispersion`` (68th percentile of |err - median|), ``outliers`` (share of
-        |err| above ``OUTLIER[kind]``) and ``missing``; NaN statistics where no error is finite.
+        ``n``, ``bias`` (median), ``bias_err`` (its standard error, ``MEDIAN_ERROR_FACTOR`` × dispersion /
+        √n), ``dispersion`` (68th percentile of |err - median|), ``outliers`` (share of |err| above
+        ``OUTLIER[kind]``) and ``missing``; NaN statistics where no error is finite.
     """
     finite = np.isfinite(err)
     missing = int(np.count_nonzero(~finite))
     err = err[finite]
     if len(err) == 0:
-        return {"n": 0, "bias": np.nan, "dispersion": np.nan, "outliers": np.nan, "missing": missing}
-    med = float(np.median(err))
-    return {"n": int(len(err)), "bias": med, "dispersion": float(dispersion(err)),
+        return {"n": 0, "bias": np.nan, "bias_err": np.nan, "dispersion": np.nan, "outliers": np.nan,
+                "missing": missing}
+    spread = float(dispersion(err))
+    return {"n": int(len(err)), "bias": float(np.median(err)),
+            "bias_err": MEDIAN_ERROR_FACTOR * spread / np.sqrt(len(err)), "dispersion": spread,
             "outliers": float(np.mean(np.abs(err) > OUTLIER[kind])), "missing": missing}
 
 

@@ -136,7 +136,7 @@ def markdown_report(result: dict) -> str:
     compared = f" ({result['n_compared']} with both methods)" if "n_compared" in result else ""
     lines = [f"Stamps: {result['n']}{compared}. Errors: {', '.join(f'{k} {ERRORS[k]}' for k in kinds)}. "
              f"Outliers: |error| > " + ", ".join(f"{OUTLIER[k]:g} ({k})" for k in kinds)
-             + f". {subsets}. Bins of true (total) magnitude.", ""]
+             + f". {subsets}. Bins of true (total) magnitude. Bias: median error ± its standard error.", ""]
     header = "| parameter | mag bin | N | " + " | ".join(
         f"{m} bias | {m} dispersion | {m} outliers" for m in methods) + " |"
     lines += [header, "|" + "---|" * (3 + 3 * len(methods))]
@@ -148,7 +148,7 @@ def markdown_report(result: dict) -> str:
             for m in methods:
                 s = result["per_bin"][f"{m}_{p}_{key}"] if key else result["overall"][f"{m}_{p}"]
                 count = s["n"]
-                cells.append(f"{s['bias']:+.4f} | {s['dispersion']:.4f} | {s['outliers']:.3f}")
+                cells.append(f"{s['bias']:+.4f} ± {s['bias_err']:.4f} | {s['dispersion']:.4f} | {s['outliers']:.3f}")
             label = f"{lo:g}–{hi:g}" if hi is not None else "18–23"
             lines.append(f"| {p} | {label} | {count} | " + " | ".join(cells) + " |")
     lines += ["", "| parameter | " + " | ".join(f"{m} ±1σ | {m} ±2σ" for m in methods) + " |",

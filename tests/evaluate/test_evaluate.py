@@ -5,6 +5,7 @@ import pandas as pd
 import pytest
 
 from galsurvey.evaluate import evaluate, evaluate_classes, match_catalog, spurious_detections
+from galsurvey.evaluate.metrics import error_stats
 
 
 @pytest.mark.e2e
@@ -42,3 +43,15 @@ def test_spurious_detections_are_those_far_from_every_true_object_and_the_fragme
     assert s["near_bright_galaxy"] == pytest.approx(2 / 3) and s["median_bright_distance_px"] == pytest.approx(120.0)
     # The bright galaxy's reach is a quarter circle of 167 px: 6.1% of the field.
     assert s["near_bright_galaxy_by_chance"] == pytest.approx(np.pi * (1.0 / 0.06 * 10) ** 2 / 4 / 600**2, abs=0.01)
+
+
+def test_the_bias_error_is_the_scatter_of_the_median_over_samples_like_the_one_measured():
+    """2,000 samples of 150 normal errors (σ 0.1, offset 0.03): the stated error of each sample's bias (its
+    median) is the scatter of those medians, and 0.03 lies within 2 of them of ~95% of the biases."""
+    rng = np.random.default_rng(12)
+    samples = rng.normal(0.03, 0.1, (2000, 150))
+    stats = [error_stats(errors, "mag") for errors in samples]
+    bias, bias_err = np.array([s["bias"] for s in stats]), np.array([s["bias_err"] for s in stats])
+    assert np.median(bias_err) == pytest.approx(np.std(bias), rel=0.05)
+    assert np.mean(np.abs(bias - 0.03) <= 2 * bias_err) == pytest.approx(0.954, abs=0.015)
+    assert np.isnan(error_stats(np.array([np.nan]), "mag")["bias_err"])
