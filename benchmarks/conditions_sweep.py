@@ -161,6 +161,7 @@ def _cell(err, sigma, kind) -> dict:
     stats = error_stats(err, kind)
     ok = np.isfinite(err) & np.isfinite(sigma)
     stats["coverage"] = float(np.mean(np.abs(err[ok]) <= sigma[ok])) if ok.any() else float("nan")
+    stats["coverage_n"] = int(ok.sum())
     return stats
 
 
@@ -196,6 +197,8 @@ _BD_NAMES = {"bd_mag", "bt", "disk_re", "bulge_re"}
 
 
 def report(data: Path, labels: list[str], out: Path, reference: str | None = None) -> None:
+    if reference is not None and reference not in labels:
+        raise SystemExit(f"--reference {reference} is not one of the labels reported ({' '.join(labels)})")
     result = {}
     for label in labels:
         result[label] = {}
@@ -237,17 +240,37 @@ def _fmt(x, digits=3):
 _BINS = [f"{lo:g}-{hi:g}" for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True)]
 
 
+#: The issue's bias targets: |bias| within these in every cell and 1-mag bin (re and n relative).
+BIAS_LIMITS = {"mag": 0.02, "re": 0.02, "n": 0.02, "q": 0.01}
+#: A bin or cell counts as beyond a target where it lies beyond it by more than this many of its standard errors:
+#: 3, not 2, because a target is checked in up to 60 bins, and at 2 one bin in 44 would be beyond it by chance.
+BEYOND_SIGMA = 3.0
+
+
+def _bias_excess(c: dict, limit: float) -> float:
+    """How far a bin's bias lies beyond ±``limit``, in its standard errors (negative inside; NaN unknown)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float((abs(c["bias"]) - limit) / c.get("bias_err", np.nan))
+
+
+def _coverage_excess(c: dict) -> float:
+    """How far a cell's coverage lies outside 0.63-0.73, in the binomial standard errors of a coverage on target
+    (0.68 of the objects it was counted on; NaN where none)."""
+    n = c.get("coverage_n", c["n"])
+    return max(0.63 - c["coverage"], c["coverage"] - 0.73) / np.sqrt(0.68 * 0.32 / n) if n else np.nan
+
+
 def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, str, str]]:
     """(target, measured, verdict) rows: the issue's targets on this sweep, for model set ``label``."""
     r = result[label]
     stamps = {k: v for k, v in r.items() if k.startswith("sersic_")}
     rows = []
-    limits = {"mag": 0.02, "re": 0.02, "n": 0.02, "q": 0.01}
+    limits = BIAS_LIMITS
     if stamps:  # (a directory of cutout sets only has none)
         for p, limit in limits.items():
             bins = [e["sersic"][p][b] for e in stamps.values() for b in _BINS]
-            worst = max(bins, key=lambda c: abs(c["bias"]))
-            beyond = _beyond([(abs(c["bias"]) - limit) / c.get("bias_err", np.nan) for c in bins])
+            worst = max(bins, key=lambda c: abs(c["bias"]) if np.isfinite(c["bias"]) else -1.0)
+            beyond = _beyond([_bias_excess(c, limit) for c in bins])
             rows.append((f"{p} bias within ±{limit} in every cell and 1-mag bin 18–23 (stamps)",
                          f"{abs(worst['bias']):.3f}{_pm(worst.get('bias_err'))}; "
                          f"{beyond} of {len(bins)} bins beyond it by > {BEYOND_SIGMA:g}σ",
@@ -256,9 +279,7 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
             cells = [e["sersic"][p]["all"] for e in stamps.values()]
             cov = [c["coverage"] for c in cells]
             ok = 0.63 <= min(cov) and max(cov) <= 0.73
-            # (binomial errors of a coverage on target: 0.68 of the cell's objects)
-            beyond = _beyond([max(0.63 - c["coverage"], c["coverage"] - 0.73) / np.sqrt(0.68 * 0.32 / c["n"])
-                              for c in cells])
+            beyond = _beyond([_coverage_excess(c) for c in cells])
             rows.append((f"{p} ±1σ coverage 0.63–0.73 in every cell (stamps, 18–23)",
                          f"{min(cov):.2f}–{max(cov):.2f}; "
                          f"{beyond} of {len(cells)} cells outside by > {BEYOND_SIGMA:g}σ",
@@ -294,11 +315,6 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     return rows
 
 
-#: A bin or cell counts as beyond a target where it lies beyond it by more than this many of its standard errors:
-#: 3, not 2, because a target is checked in up to 60 bins, and at 2 one bin in 44 would be beyond it by chance.
-BEYOND_SIGMA = 3.0
-
-
 def _beyond(z) -> str:
     """How many of the distances ``z`` beyond a target (in standard errors, negative inside) exceed
     :data:`BEYOND_SIGMA`; ``"?"`` for results written before the errors were."""
@@ -325,8 +341,8 @@ def markdown(result: dict, labels: list[str], reference: str | None = None) -> s
     first other label's)."""
     lines = []
     for label in labels:
-        compared = next((other for other in labels if other != label), None) if reference is None else reference
-        compared = None if compared == label else compared
+        others = [other for other in labels if other != label]
+        compared = (reference if reference != label else None) if reference else (others[0] if others else None)
         lines += [f"### Targets: {label}", "", "| target | measured | verdict |", "|---|---|---|"]
         lines += [f"| {t} | {m} | {v} |" for t, m, v in targets(result, label, compared)]
         lines.append("")
@@ -357,12 +373,12 @@ def markdown(result: dict, labels: list[str], reference: str | None = None) -> s
             if not e or "sersic" not in e or "bias_err" not in e["sersic"]["mag"]["all"]:
                 continue
             for p in params:
-                limit = 0.01 if p == "q" else 0.02
                 cells = []
                 for b in _BINS:
                     c = e["sersic"][p][b]
-                    mark = "*" if abs(c["bias"]) - limit > BEYOND_SIGMA * c["bias_err"] else ""
-                    cells.append(f"{c['bias']:+.3f} ± {c['bias_err']:.3f}{mark}")
+                    mark = "*" if _bias_excess(c, BIAS_LIMITS[p]) > BEYOND_SIGMA else ""
+                    bias = f"{c['bias']:+.3f}" if np.isfinite(c["bias"]) else "—"
+                    cells.append(f"{bias}{_pm(c['bias_err'])}{mark}")
                 lines.append(f"| {name} | {label} | {p} | " + " | ".join(cells) + " |")
     lines += ["", "### Single Sérsic ±1σ coverage per magnitude bin (target 0.63–0.73 over 18–23)", "",
               "With N objects a coverage near 0.68 is known to about ±0.47 / √N.", "",

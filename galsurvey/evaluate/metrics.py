@@ -155,8 +155,8 @@ def error_stats(err: np.ndarray, kind: str) -> dict:
     -------
     dict
         ``n``, ``bias`` (median), ``bias_err`` (its standard error, ``MEDIAN_ERROR_FACTOR`` × dispersion /
-        √n), ``dispersion`` (68th percentile of |err - median|), ``outliers`` (share of |err| above
-        ``OUTLIER[kind]``) and ``missing``; NaN statistics where no error is finite.
+        √n; NaN for fewer than 2 errors), ``dispersion`` (68th percentile of |err - median|), ``outliers``
+        (share of |err| above ``OUTLIER[kind]``) and ``missing``; NaN statistics where no error is finite.
     """
     finite = np.isfinite(err)
     missing = int(np.count_nonzero(~finite))
@@ -166,7 +166,8 @@ def error_stats(err: np.ndarray, kind: str) -> dict:
                 "missing": missing}
     spread = float(dispersion(err))
     return {"n": int(len(err)), "bias": float(np.median(err)),
-            "bias_err": MEDIAN_ERROR_FACTOR * spread / np.sqrt(len(err)), "dispersion": spread,
+            "bias_err": float(MEDIAN_ERROR_FACTOR * spread / np.sqrt(len(err))) if len(err) > 1 else np.nan,
+            "dispersion": spread,
             "outliers": float(np.mean(np.abs(err) > OUTLIER[kind])), "missing": missing}
 
 

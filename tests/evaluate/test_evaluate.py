@@ -45,9 +45,9 @@ def test_spurious_detections_are_those_far_from_every_true_object_and_the_fragme
     assert s["near_bright_galaxy_by_chance"] == pytest.approx(np.pi * (1.0 / 0.06 * 10) ** 2 / 4 / 600**2, abs=0.01)
 
 
-def test_the_bias_error_is_the_scatter_of_the_median_over_samples_like_the_one_measured():
-    """2,000 samples of 150 normal errors (σ 0.1, offset 0.03): the stated error of each sample's bias (its
-    median) is the scatter of those medians, and 0.03 lies within 2 of them of ~95% of the biases."""
+def test_a_bias_s_stated_error_is_the_scatter_of_the_bias_from_sample_to_sample():
+    """2,000 samples of 150 normal errors (σ 0.1, true bias 0.03): the error each sample states for its bias (the
+    median) equals the scatter of the 2,000 biases, and ±2 stated errors hold the true bias in ~95% of samples."""
     rng = np.random.default_rng(12)
     samples = rng.normal(0.03, 0.1, (2000, 150))
     stats = [error_stats(errors, "mag") for errors in samples]
@@ -55,3 +55,4 @@ def test_the_bias_error_is_the_scatter_of_the_median_over_samples_like_the_one_m
     assert np.median(bias_err) == pytest.approx(np.std(bias), rel=0.05)
     assert np.mean(np.abs(bias - 0.03) <= 2 * bias_err) == pytest.approx(0.954, abs=0.015)
     assert np.isnan(error_stats(np.array([np.nan]), "mag")["bias_err"])
+    assert np.isnan(error_stats(np.array([0.1]), "mag")["bias_err"])  # one error says nothing of its scatter
