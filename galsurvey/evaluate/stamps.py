@@ -99,7 +99,7 @@ def evaluate(pred_path, truth_path, out_dir, *, make_plots: bool = True, model: 
             ok = use & np.isfinite(err) & np.isfinite(sigma)
             result["coverage"][key] = {
                 "1sigma": float(np.mean(np.abs(err[ok]) <= sigma[ok])),
-                "2sigma": float(np.mean(np.abs(err[ok]) <= 2 * sigma[ok]))}
+                "2sigma": float(np.mean(np.abs(err[ok]) <= 2 * sigma[ok])), "n": int(ok.sum())}
         for status in ("status", "bd_status"):
             if f"{method}_{status}" in data:
                 result[f"{method}_{status}"] = data[f"{method}_{status}"].value_counts().to_dict()
@@ -151,12 +151,15 @@ def markdown_report(result: dict) -> str:
                 cells.append(f"{s['bias']:+.4f} ± {s['bias_err']:.4f} | {s['dispersion']:.4f} | {s['outliers']:.3f}")
             label = f"{lo:g}–{hi:g}" if hi is not None else "18–23"
             lines.append(f"| {p} | {label} | {count} | " + " | ".join(cells) + " |")
-    lines += ["", "| parameter | " + " | ".join(f"{m} ±1σ | {m} ±2σ" for m in methods) + " |",
+    lines += ["", "Coverage: the share of truths within ±1σ and ±2σ of the estimate; ± the binomial error of a "
+              "coverage of 0.68 over the N stamps it is counted on.", "",
+              "| parameter | " + " | ".join(f"{m} ±1σ | {m} ±2σ" for m in methods) + " |",
               "|" + "---|" * (1 + 2 * len(methods))]
     for p in (q["name"] for q in params):
+        cover = [result["coverage"][f"{m}_{p}"] for m in methods]
         lines.append(f"| {p} | " + " | ".join(
-            f"{result['coverage'][f'{m}_{p}']['1sigma']:.3f} | {result['coverage'][f'{m}_{p}']['2sigma']:.3f}"
-            for m in methods) + " |")
+            f"{c['1sigma']:.3f} ± {np.sqrt(0.68 * 0.32 / max(c['n'], 1)):.3f} | {c['2sigma']:.3f}" for c in cover)
+            + " |")
     sp = result["seconds_per_galaxy"]
     lines += ["", "| | seconds per galaxy |", "|---|---|"]
     for m in methods:

@@ -14,6 +14,8 @@ def test_evaluate_bulge_disk_and_classes(measured, mixed_stores, tmp_path):
     assert report["model"] == "bulge-disk" and report["methods"] == ["fit", "cnn", "ref"]
     assert {"cnn_bt", "fit_bulge_re", "cnn_total_re", "ref_bt", "ref_total_re"} <= set(report["overall"])
     assert (tmp_path / "bd" / "bulge_disk_true_vs_predicted.png").stat().st_size > 10_000
+    assert 0 < report["coverage"]["cnn_bt"]["n"] <= report["n"]
+    assert " ± " in (tmp_path / "bd" / "metrics.md").read_text().split("Coverage:")[1]
     pairs = [(measured[n], mixed_stores / n / "truth.parquet") for n in ("bd_val", "sersic_val", "star_val")]
     classes = evaluate_classes(pairs, tmp_path / "classes")
     assert sum(classes["confusion"]["star"].values()) == 3
