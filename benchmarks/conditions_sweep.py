@@ -44,6 +44,7 @@ from galsurvey.evaluate.metrics import (
     COMPONENT_MIN_FRACTION,
     MAG_BINS,
     SERSIC_EVALUATED,
+    coverage_error,
     error_stats,
     parameter_errors,
     scaled_sigma,
@@ -255,9 +256,8 @@ def _bias_excess(c: dict, limit: float) -> float:
 
 def _coverage_excess(c: dict) -> float:
     """How far a cell's coverage lies outside 0.63-0.73, in the binomial standard errors of a coverage on target
-    (0.68 of the objects it was counted on; NaN where none)."""
-    n = c.get("coverage_n", c["n"])
-    return max(0.63 - c["coverage"], c["coverage"] - 0.73) / np.sqrt(0.68 * 0.32 / n) if n else np.nan
+    over the objects it was counted on (:func:`~galsurvey.evaluate.metrics.coverage_error`; NaN where none)."""
+    return max(0.63 - c["coverage"], c["coverage"] - 0.73) / coverage_error(c.get("coverage_n", c["n"]))
 
 
 def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, str, str]]:
@@ -265,9 +265,8 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     r = result[label]
     stamps = {k: v for k, v in r.items() if k.startswith("sersic_")}
     rows = []
-    limits = BIAS_LIMITS
     if stamps:  # (a directory of cutout sets only has none)
-        for p, limit in limits.items():
+        for p, limit in BIAS_LIMITS.items():
             bins = [e["sersic"][p][b] for e in stamps.values() for b in _BINS]
             worst = max(bins, key=lambda c: abs(c["bias"]) if np.isfinite(c["bias"]) else -1.0)
             beyond = _beyond([_bias_excess(c, limit) for c in bins])
@@ -275,7 +274,7 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
                          f"{abs(worst['bias']):.3f}{_pm(worst.get('bias_err'))}; "
                          f"{beyond} of {len(bins)} bins beyond it by > {BEYOND_SIGMA:g}σ",
                          "met" if abs(worst["bias"]) <= limit else f"missed ({abs(worst['bias']) / limit:.1f}×)"))
-        for p in limits:
+        for p in BIAS_LIMITS:
             cells = [e["sersic"][p]["all"] for e in stamps.values()]
             cov = [c["coverage"] for c in cells]
             ok = 0.63 <= min(cov) and max(cov) <= 0.73
@@ -287,13 +286,13 @@ def targets(result: dict, label: str, reference: str | None) -> list[tuple[str, 
     wide = "sersic_noise1_psfdefault"
     if reference and wide in r and wide in result.get(reference, {}):
         ratio = max(r[wide]["sersic"][p][b]["dispersion"] / result[reference][wide]["sersic"][p][b]["dispersion"]
-                    for p in limits for b in _BINS)
+                    for p in BIAS_LIMITS for b in _BINS)
         rows.append((f"σ68 at the Wide condition ≤ 1.1× {reference}'s, every bin (mag, re, n, q)", f"{ratio:.2f}×",
                      "met" if ratio <= 1.1 else "missed"))
     cut = "cutouts_noise1_psfdefault"
     if cut in r and wide in r:
         ratio = max(r[cut]["sersic"][p]["all"]["dispersion"] / r[wide]["sersic"][p]["all"]["dispersion"]
-                    for p in limits)
+                    for p in BIAS_LIMITS)
         n_cut = r[cut]["sersic"]["mag"]["all"]["n"]
         # The worst of four ratios of σ68 over a few hundred galaxies is biased high (benchmarks/cutout_gap.py
         # gives each ratio with its bootstrap interval).
@@ -336,6 +335,30 @@ def _recall(classes: dict, cls: str) -> str:
     return f"{share:.3f} ± {half:.3f} ({n})"
 
 
+def _bias_cell(c: dict, p: str) -> str:
+    """A bin's bias ± its error, marked * where beyond the target by more than :data:`BEYOND_SIGMA` of them."""
+    mark = "*" if _bias_excess(c, BIAS_LIMITS[p]) > BEYOND_SIGMA else ""
+    return (f"{c['bias']:+.3f}" if np.isfinite(c["bias"]) else "—") + _pm(c["bias_err"]) + mark
+
+
+def _bin_table(result: dict, labels: list[str], title: str, notes: list[str], cell, include=None) -> list[str]:
+    """A table of the single-Sérsic results, a row per set, model and parameter (mag, re, n, q) and a column per
+    magnitude bin: ``cell(bin's statistics, parameter)``, for the sets where ``include(name, the set's sersic
+    statistics)`` holds (default: all)."""
+    lines = ["", f"### {title}", "", *(line for note in notes for line in (note, "")),
+             "| set | model | param | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
+             "|---|---|---|" + "---|" * len(_BINS)]
+    for name, *_ in test_sets():
+        for label in labels:
+            e = result[label].get(name)
+            if not e or "sersic" not in e or (include and not include(name, e["sersic"])):
+                continue
+            for p in BIAS_LIMITS:
+                lines.append(f"| {name} | {label} | {p} | " + " | ".join(cell(e["sersic"][p][b], p) for b in _BINS)
+                             + " |")
+    return lines
+
+
 def markdown(result: dict, labels: list[str], reference: str | None = None) -> str:
     """The report; each model set's σ68 at the Wide condition is compared with ``reference``'s (default: the
     first other label's)."""
@@ -362,51 +385,16 @@ def markdown(result: dict, labels: list[str], reference: str | None = None) -> s
             lines.append(f"| {name} | {label} | " + " | ".join(f"{s[p]['all']['bias']:+.3f}" for p in params)
                          + " | " + " | ".join(f"{s[p]['all']['coverage']:.2f}" for p in params)
                          + f" | {worst:.3f} |")
-    lines += ["", "### Single Sérsic bias per magnitude bin, ± its standard error (re, n relative)", "",
-              "The standard error is √(π/2) σ68 / √N (galsurvey.evaluate.metrics.error_stats). Marked *: beyond "
-              f"the target (±0.02; ±0.01 in q) by more than {BEYOND_SIGMA:g} standard errors.", "",
-              "| set | model | param | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
-              "|---|---|---|" + "---|" * len(_BINS)]
-    for name, *_ in test_sets():
-        for label in labels:
-            e = result[label].get(name)
-            if not e or "sersic" not in e or "bias_err" not in e["sersic"]["mag"]["all"]:
-                continue
-            for p in params:
-                cells = []
-                for b in _BINS:
-                    c = e["sersic"][p][b]
-                    mark = "*" if _bias_excess(c, BIAS_LIMITS[p]) > BEYOND_SIGMA else ""
-                    bias = f"{c['bias']:+.3f}" if np.isfinite(c["bias"]) else "—"
-                    cells.append(f"{bias}{_pm(c['bias_err'])}{mark}")
-                lines.append(f"| {name} | {label} | {p} | " + " | ".join(cells) + " |")
-    lines += ["", "### Single Sérsic ±1σ coverage per magnitude bin (target 0.63–0.73 over 18–23)", "",
-              "With N objects a coverage near 0.68 is known to about ±0.47 / √N.", "",
-              "| set | model | param | " + " | ".join(b.replace("-", "–") for b in _BINS) + " |",
-              "|---|---|---|" + "---|" * len(_BINS)]
-    for name, *_ in test_sets():
-        for label in labels:
-            e = result[label].get(name)
-            if not e or "sersic" not in e:
-                continue
-            for p in params:
-                lines.append(f"| {name} | {label} | {p} | " + " | ".join(
-                    f"{_fmt(e['sersic'][p][b]['coverage'], 2)} ({e['sersic'][p][b]['n']})" for b in _BINS) + " |")
-    lines += ["", "### σ68 per magnitude bin (single Sérsic), stamps vs cutouts", "",
-              "| set | model | param | " + " | ".join(f"{lo:g}–{hi:g}" for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:],
-                                                                                      strict=True)) + " |",
-              "|---|---|---|" + "---|" * (len(MAG_BINS) - 1)]
-    for name, *_ in test_sets():
-        if "psfdefault" not in name and "cutouts_noise1_" not in name:
-            continue
-        for label in labels:
-            e = result[label].get(name)
-            if not e or "sersic" not in e:
-                continue
-            for p in params:
-                lines.append(f"| {name} | {label} | {p} | " + " | ".join(
-                    f"{e['sersic'][p][f'{lo:g}-{hi:g}']['dispersion']:.3f}"
-                    for lo, hi in zip(MAG_BINS[:-1], MAG_BINS[1:], strict=True)) + " |")
+    lines += _bin_table(result, labels, "Single Sérsic bias per magnitude bin, ± its standard error (re, n relative)",
+                        ["The standard error is √(π/2) σ68 / √N (galsurvey.evaluate.metrics.error_stats). Marked *: "
+                         f"beyond the target (±0.02; ±0.01 in q) by more than {BEYOND_SIGMA:g} standard errors."],
+                        _bias_cell, lambda name, s: "bias_err" in s["mag"]["all"])
+    lines += _bin_table(result, labels, "Single Sérsic ±1σ coverage per magnitude bin (target 0.63–0.73 over 18–23)",
+                        ["With N objects a coverage near 0.68 is known to about ±0.47 / √N."],
+                        lambda c, p: f"{_fmt(c['coverage'], 2)} ({c['n']})")
+    lines += _bin_table(result, labels, "σ68 per magnitude bin (single Sérsic), stamps vs cutouts", [],
+                        lambda c, p: f"{c['dispersion']:.3f}",
+                        lambda name, s: "psfdefault" in name or "cutouts_noise1_" in name)
     lines += ["", "### Bulge + disk: B/T σ68 at 18–21 mag, total-magnitude bias, ±1σ coverage (18–23)", "",
               "| set | model | B/T σ68 18–19 | 19–20 | 20–21 | B/T cov | mag bias (18–23) | mag cov | disk re cov "
               "| bulge re cov |", "|---|---|---|---|---|---|---|---|---|---|"]

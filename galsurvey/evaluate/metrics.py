@@ -24,8 +24,8 @@ import pandas as pd
 from ..conventions import SERSIC_PARAMETERS, wrap_pa_difference
 
 __all__ = ["BULGE_DISK_EVALUATED", "COMPONENT_MIN_FRACTION", "ERRORS", "MAG_BINS", "MEDIAN_ERROR_FACTOR", "OUTLIER",
-           "PA_Q_MAX", "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "dispersion", "error_stats",
-           "parameter_errors", "scaled_sigma"]
+           "PA_Q_MAX", "PARAMETERS", "SERSIC_EVALUATED", "Evaluated", "binned_stats", "coverage_error", "dispersion",
+           "error_stats", "parameter_errors", "scaled_sigma"]
 
 PARAMETERS = SERSIC_PARAMETERS
 ERRORS = {"mag": "Δmag", "re": "Δre/re", "n": "Δn/n", "q": "Δq", "pa": "ΔPA [deg]", "bt": "ΔB/T"}
@@ -38,6 +38,8 @@ MAG_BINS = (18.0, 19.0, 20.0, 21.0, 22.0, 23.0)
 COMPONENT_MIN_FRACTION = 0.2
 #: The standard error of the median of N normal errors is this × σ / √N (asymptotically; 1.2533).
 MEDIAN_ERROR_FACTOR = float(np.sqrt(np.pi / 2))
+#: The ±1σ coverage that calibrated errors give (the targets' 0.63-0.73 about it).
+TARGET_COVERAGE = 0.68
 
 
 @dataclass(frozen=True)
@@ -139,6 +141,12 @@ def dispersion(err: np.ndarray) -> np.ndarray:
     """The dispersion of errors: the 68th percentile of |error − median|, along the last axis (a float for 1-D
     ``err``; one per row for a stack of resampled sets)."""
     return np.percentile(np.abs(err - np.median(err, axis=-1, keepdims=True)), 68, axis=-1)
+
+
+def coverage_error(n: int) -> float:
+    """The binomial standard error of a ±1σ coverage counted on ``n`` objects, were it on target
+    (:data:`TARGET_COVERAGE`); NaN for none."""
+    return float(np.sqrt(TARGET_COVERAGE * (1 - TARGET_COVERAGE) / n)) if n else np.nan
 
 
 def error_stats(err: np.ndarray, kind: str) -> dict:

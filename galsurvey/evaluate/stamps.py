@@ -24,6 +24,7 @@ from .metrics import (
     PARAMETERS,
     SERSIC_EVALUATED,
     binned_stats,
+    coverage_error,
     parameter_errors,
     scaled_sigma,
 )
@@ -158,7 +159,7 @@ def markdown_report(result: dict) -> str:
     for p in (q["name"] for q in params):
         cover = [result["coverage"][f"{m}_{p}"] for m in methods]
         lines.append(f"| {p} | " + " | ".join(
-            f"{c['1sigma']:.3f} ± {np.sqrt(0.68 * 0.32 / max(c['n'], 1)):.3f} | {c['2sigma']:.3f}" for c in cover)
+            f"{c['1sigma']:.3f} ± {coverage_error(c['n']):.3f} | {c['2sigma']:.3f}" for c in cover)
             + " |")
     sp = result["seconds_per_galaxy"]
     lines += ["", "| | seconds per galaxy |", "|---|---|"]
