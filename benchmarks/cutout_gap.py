@@ -17,7 +17,8 @@ weighted to its cutouts' distribution of magnitude and re (:func:`matching_weigh
 larger ones); the first row is the sweep's unweighted ratio. ``--method ref`` judges the
 refined fits (``ref_*``; measure with ``--refine``) instead of the CNN, on the galaxies each set refined. The
 truth distributions of the two sets (magnitude, re, n) are printed beside, since a difference there would change
-σ68 without any cutout effect. Prints markdown. Not a test: CI never runs it.
+σ68 without any cutout effect. The bias (median error ± its standard error) on each set follows, per bin and
+for the cutouts with nothing masked near. Prints markdown. Not a test: CI never runs it.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import numpy as np
 import pandas as pd
 from common import cnn_mask_share
 
-from galsurvey.evaluate.metrics import MAG_BINS, dispersion, parameter_errors
+from galsurvey.evaluate.metrics import MAG_BINS, dispersion, error_stats, parameter_errors
 from galsurvey.io.cutouts import SHARE_GROUPS, share_group
 
 PARAMETERS = ("mag", "re", "n", "q")
@@ -141,6 +142,17 @@ def main(argv=None) -> None:
         else:
             result[key][label] = cells
         print(f"| {label} ({len(c)}) | " + " | ".join(_cell(cells[p]) for p in PARAMETERS) + " |")
+    print("\nBias (median error ± its standard error; re and n relative) on cutouts and on stamps:\n")
+    print("| | " + " | ".join(f"{p} cutouts | {p} stamps" for p in PARAMETERS) + " |\n|---|"
+          + "---|" * 2 * len(PARAMETERS))
+    result["bias"] = {}
+    for label, (c, s) in {k: v for k, v in rows.items() if not k.startswith("cutouts with ")
+                          or k == "cutouts with nothing masked near"}.items():
+        stats = {p: [error_stats(d[f"err_{p}"].to_numpy(float), p) for d in (c, s)] for p in PARAMETERS}
+        result["bias"][label] = {p: {"cutouts": [v[0]["bias"], v[0]["bias_err"]],
+                                     "stamps": [v[1]["bias"], v[1]["bias_err"]]} for p, v in stats.items()}
+        print(f"| {label} | " + " | ".join(f"{v['bias']:+.3f} ± {v['bias_err']:.3f}"
+                                             for p in PARAMETERS for v in stats[p]) + " |")
     worst = max(PARAMETERS, key=lambda p: unweighted[p]["ratio"])
     print(f"\nWorst of the four (the sweep's verdict): {worst} {_cell(unweighted[worst])}; "
           f"{int(masked.sum())} of {len(cut)} cutouts have masked pixels near the galaxy.")

@@ -36,7 +36,7 @@ __all__ = ["BULGE_DISK_COLUMNS", "CATALOG_FLAGS", "CNN_FLAGS", "DELTA_BIC_BULGE_
 
 SCHEMA_NAME = "galsurvey-catalog"
 #: Bumped whenever a column is added, removed, renamed or changes type, unit or meaning.
-SCHEMA_VERSION = 7
+SCHEMA_VERSION = 8
 
 #: object_id = tile_id * 2**ID_SHIFT + rank of the source within its tile.
 ID_SHIFT = 20
@@ -205,6 +205,7 @@ _UCDS = {
     "ref_bd_status": "meta.code.status", "ref_bd_iterations": "meta.number",
     "ref_bd_sky": "phot.flux.sb;instr.skyLevel", "ref_bd_mask_share": "phys.angArea;arith.ratio",
     "ref_mag_re_corr": "stat.correlation", "ref_mask_share": "phys.angArea;arith.ratio",
+    "ref_flux_snr": "stat.snr", "ref_bd_flux_snr": "stat.snr",
     "ref_sky": "phot.flux.sb;instr.skyLevel", "ref_delta_bic": "stat.fit.goodness", "ref_class": "src.class",
 }
 #: UCD1+ of the model parameters, by the name after the method prefix (``cnn_``, ``fit_``).
@@ -255,6 +256,8 @@ def refine_columns() -> list[Column]:
             Column("ref_mask_share", "", f"{who}: share of the pixels within 3 ref_re + 5 px of the centre that are "
                    "masked (neighbours, bad pixels); the errors of masked cutouts are scaled by their group's "
                    "calibrated factor (docs/refine.md)"),
+            Column("ref_flux_snr", "", f"{who}: the flux over its error from the data alone (without the CNN's "
+                   "prior): the signal by which the errors are calibrated (docs/refine.md)"),
             Column("ref_status", "", f"{who}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter"),
             Column("ref_iterations", "", f"{who}: Levenberg-Marquardt iterations taken"),
@@ -263,6 +266,7 @@ def refine_columns() -> list[Column]:
             Column("ref_bd_sky", "electron/s", f"{bd}: the constant sky fitted beside the galaxy, per pixel"),
             Column("ref_bd_mask_share", "", f"{bd}: share of the pixels within 3 ref_total_re + 5 px of the centre "
                    "that are masked; the errors of masked cutouts are scaled by their group's calibrated factor"),
+            Column("ref_bd_flux_snr", "", f"{bd}: the flux over its error from the data alone"),
             Column("ref_bd_status", "", f"{bd}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter; by default only the galaxies the CNN classifies bulge_disk are fitted "
                    "(run.refine_bulge_disk)"),

@@ -92,10 +92,10 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
     -------
     dict of (N,) arrays
         :data:`~galsurvey.io.catalog.BULGE_DISK_COLUMNS` with ``*_err``, ``bulge_pa`` with ``bulge_pa_err``,
-        ``x, y``, ``chi2nu``, ``status`` (:data:`~galsurvey.io.catalog.REFINE_STATUSES`), ``iterations``,
-        ``sky, sky_err``, ``mask_share`` (within 3 ``total_re`` + 5 px), ``theta``, ``window``, ``grid`` (as
-        :func:`~galsurvey.refine.sersic.refine_sersic`'s); parameters NaN unless the status is ``converged`` or
-        ``max_iter``.
+        ``x, y``, ``chi2nu``, ``flux_snr``, ``status`` (:data:`~galsurvey.io.catalog.REFINE_STATUSES`),
+        ``iterations``, ``sky, sky_err``, ``mask_share`` (within 3 ``total_re`` + 5 px), ``theta``, ``window``,
+        ``grid`` (as :func:`~galsurvey.refine.sersic.refine_sersic`'s); parameters NaN unless the status is
+        ``converged`` or ``max_iter``.
     """
     settings = settings or RefineSettings()
     images = np.asarray(images, dtype=np.float32)
@@ -121,8 +121,8 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
                         psf=psf, sides=window, grids=length)
     out = _result(fitted, theta0, zero_point, pixel_scale_arcsec)
     out["mask_share"] = mask_share(~good, out["x"], out["y"], out["total_re"] / pixel_scale_arcsec)
-    if masks is not None and settings.cutout_calibration:
-        scale_errors(out, "bulge_disk")
+    scale_errors(out, "bulge_disk", signal=settings.signal_calibration, prior=settings.prior,
+                 share=masks is not None and settings.cutout_calibration)
     return out
 
 

@@ -1,12 +1,21 @@
-"""Measure the refined fit's error scale factors on validation cutout sets (``error_scale.json``).
+"""Measure the refined fit's error scale factors on validation sets (``error_scale.json``).
 
+    python -m galsurvey.refine.calibrate stamps data/ref_cal --seed 520 [--conditions 12 --n 1000 --n-bulge-disk 400]
     galsurvey simulate cutouts data/cut_cal510 --n 5000 --seed 510
     galsurvey simulate cutouts data/cut_cal511 --n 5000 --seed 511
-    python -m galsurvey.refine.calibrate data/cut_cal510 data/cut_cal511 [-o galsurvey/refine/error_scale.json]
+    python -m galsurvey.refine.calibrate measure --stamps data/ref_cal --cutouts data/cut_cal510 data/cut_cal511 \\
+        [-o galsurvey/refine/error_scale.json]
 
-The shipped factors were measured so with the survey model's seventh stage (2026-12-18). The sets' seeds
-must be ones the shipped model never trained on (501 and 503-507 are its training sets, 502 its validation
-set; the factors of the third stage came from seed 505, the start of the fourth stage's training set).
+``stamps`` simulates the validation stamps of the signal factors: single Sérsics and bulge + disks in each of
+``--conditions`` noise levels and PSFs drawn from the default config's ``conditions`` section (the survey
+model's training ranges; :func:`validation_conditions`). ``measure`` fits them (with the CNN's prior and
+without it) and the cutout sets (with it), and writes the table: the signal factors from the stamps, the
+mask-share factors from the cutouts with the signal factors applied first.
+
+The sets' seeds must be ones the shipped model never trained on and the test sets do not use (501 and
+503-507 are its training sets, 502 its validation set; the conditions sweep's test sets are 900 and up). The
+stamps of seed ``S`` take the seeds ``100 S + 2 k`` (single Sérsic) and ``100 S + 2 k + 1`` (bulge + disk) for
+condition ``k``.
 
 :mod:`galsurvey.refine.calibration` says what the factors are and applies them; this module measures
 them: the default models and the refinement (uncalibrated) on the sets' stamps, against their truth.
@@ -17,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -26,101 +36,245 @@ from ..infer import infer
 from ..io.stamp_inputs import read_stamp_input
 from ..io.stamps import open_stamps
 from ..nets.predict import ModelSet
-from .calibration import BULGE_DISK_PARAMETERS, PARAMETERS, SHARE_GROUPS, TABLE_PATH, share_group
+from .calibration import (
+    FAMILIES,
+    SHARE_GROUPS,
+    SIGNAL_GROUPS,
+    TABLE_PATH,
+    group_factors,
+    share_group,
+    signal_group,
+)
 from .lm import RefineSettings
 
-__all__ = ["calibrate"]
+__all__ = ["calibrate", "factors", "simulate_validation_stamps", "validation_conditions"]
+
+#: Each family's evaluated parameters (``ref_NAME`` columns), the truth's model it is evaluated on, and the
+#: infix of its fit's own columns (``ref_bd_status``).
+_FAMILY = {"sersic": (SERSIC_EVALUATED, "sersic", "ref_"),
+           "bulge_disk": (BULGE_DISK_EVALUATED, "bulge-disk", "ref_bd_")}
 
 
-def _pulls(columns: dict, truth, keep: np.ndarray, evaluated) -> dict[str, np.ndarray]:
-    """Per evaluated parameter |error| / σ of the galaxies ``keep``, in the sense of the evaluation
-    (:func:`~galsurvey.evaluate.metrics.parameter_errors` and :func:`~galsurvey.evaluate.metrics.scaled_sigma`:
-    radii and indices relative to the truth; NaN outside the rows it evaluates, such as the PA of a galaxy
-    rounder than q = 0.8 or a component with less than 20% of the light)."""
-    pulls = {}
-    for spec in evaluated:
-        pred = np.asarray(columns[f"ref_{spec.name}"], dtype=float)[keep]
-        sigma = np.asarray(columns[f"ref_{spec.name}_err"], dtype=float)[keep]
-        true = truth[spec.truth].to_numpy(float)[keep]
-        pull = np.abs(parameter_errors(pred, true, spec.kind)) / scaled_sigma(sigma, true, spec.kind)
-        pulls[spec.name] = np.where(spec.rows(truth[keep].reset_index(drop=True)), pull, np.nan)
-    return pulls
-
-
-def _factors(pulls: dict, groups: np.ndarray, min_count: int) -> tuple[dict, dict]:
-    """Per parameter the factor of each share group that makes 68% of the pulls < 1 (at least 1; a group with
-    fewer than ``min_count`` pulls takes the group before it), and the coverage before."""
-    scale, before = {}, {}
-    for p, z_all in pulls.items():
-        factors, cover = [], []
-        for g in range(len(SHARE_GROUPS)):
-            z = z_all[(groups == g) & np.isfinite(z_all)]
-            cover.append(round(float(np.mean(z < 1)), 3) if len(z) else None)
-            factors.append(max(1.0, float(np.percentile(z, 68.27))) if len(z) >= min_count
-                           else (factors[-1] if factors else 1.0))
-        scale[p], before[p] = [round(f, 3) for f in factors], cover
-    return scale, before
-
-
-def calibrate(sets, mag_range=(18.0, 23.0), min_count: int = 30) -> dict:
-    """The factors, measured on cutout sets: of the single-Sérsic fit on their single Sérsics, of the bulge + disk
-    fit on their bulge + disks, in ``mag_range``, where the refinement converged.
+def validation_conditions(seed: int, count: int, config=None) -> list:
+    """``count`` noise levels and PSFs drawn from ``config``'s (default: the built-in one's) ``conditions``
+    section as a cutout set of seed ``seed`` draws its fields' (:func:`galsurvey.sim.cutouts.draw_condition`).
 
     Parameters
     ----------
-    sets : list of path-like
-        Cutout sets (``galsurvey simulate cutouts``, with masks), not the test sets.
-    mag_range : (float, float)
-        True magnitudes used.
+    seed : int
+    count : int
+    config : PipelineConfig, optional
+
+    Returns
+    -------
+    list of FieldCondition
+    """
+    from ..config import PipelineConfig
+    from ..sim.cutouts import draw_condition
+
+    config = config or PipelineConfig()
+    return [draw_condition(seed, k, config) for k in range(count)]
+
+
+def simulate_validation_stamps(out: Path, seed: int, conditions: int = 12, n: int = 1000, n_bulge_disk: int = 400,
+                               workers: int | None = None) -> list[Path]:
+    """The validation stamps of the signal factors: in each of :func:`validation_conditions` a single-Sérsic set of
+    ``n`` stamps and a bulge + disk set of ``n_bulge_disk`` (``OUT/sersic_KK``, ``OUT/bulge-disk_KK``, each
+    with its ``condition.json``); sets already there are kept.
+
+    Returns
+    -------
+    list of Path
+        The sets.
+    """
+    from dataclasses import asdict
+
+    from ..config import PipelineConfig
+    from ..sim.cutouts import condition_config
+    from ..sim.stamps import simulate_stamps
+
+    base = PipelineConfig()
+    out.mkdir(parents=True, exist_ok=True)
+    sets = []
+    for k, condition in enumerate(validation_conditions(seed, conditions, base)):
+        for j, (model, count) in enumerate((("sersic", n), ("bulge-disk", n_bulge_disk))):
+            path = out / f"{model}_{k:02d}"
+            sets.append(path)
+            if path.exists() or count == 0:
+                continue
+            print(f"{path}: {count} stamps, {condition}", flush=True)
+            simulate_stamps(path, count, 100 * seed + 2 * k + j, model=model,
+                            config=condition_config(base, condition), workers=workers)
+            (path / "condition.json").write_text(json.dumps(asdict(condition)) + "\n")
+    return sets
+
+
+@dataclass
+class _Pulls:
+    """One family's |error| / σ per evaluated parameter (NaN where it does not evaluate), with each galaxy's
+    ``flux_snr`` and ``mask_share``, gathered set by set."""
+
+    pulls: dict[str, list] = field(default_factory=dict)
+    snr: list = field(default_factory=list)
+    share: list = field(default_factory=list)
+
+    def add(self, family: str, columns: dict, truth, mag_range) -> None:
+        evaluated, model, own = _FAMILY[family]
+        keep = ((truth["model"] == model).to_numpy() & truth["mag"].between(*mag_range).to_numpy()
+                & (np.asarray(columns[f"{own}status"]) == "converged"))
+        if not keep.any():  # (a set of the other family's stamps, whose truth has other columns)
+            return
+        rows = truth[keep].reset_index(drop=True)
+        for spec in evaluated:
+            pred = np.asarray(columns[f"ref_{spec.name}"], dtype=float)[keep]
+            sigma = np.asarray(columns[f"ref_{spec.name}_err"], dtype=float)[keep]
+            true = rows[spec.truth].to_numpy(float)
+            pull = np.abs(parameter_errors(pred, true, spec.kind)) / scaled_sigma(sigma, true, spec.kind)
+            self.pulls.setdefault(spec.name, []).append(np.where(spec.rows(rows), pull, np.nan))
+        self.snr.append(np.asarray(columns[f"{own}flux_snr"], dtype=float)[keep])
+        self.share.append(np.asarray(columns[f"{own}mask_share"], dtype=float)[keep])
+
+    def arrays(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+        if not self.snr:
+            return {}, np.zeros(0), np.zeros(0)
+        return ({p: np.concatenate(v) for p, v in self.pulls.items()}, np.concatenate(self.snr),
+                np.concatenate(self.share))
+
+
+def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min_count: int) -> dict:
+    """Per parameter the factor of each group that makes 68.27% of its pulls (|error| / σ) < 1, and the coverage
+    before (the share < 1).
+
+    Parameters
+    ----------
+    pulls : dict of (N,) float arrays
+        Per parameter (NaN: not evaluated).
+    groups : (N,) int array
+        Each galaxy's group, 0 .. ``n_groups`` - 1 (-1: none).
+    n_groups : int
     min_count : int
-        A group with fewer galaxies takes the factor of the group before it.
+        A group with fewer pulls takes the factor of the nearest group with enough (the lower of two as near;
+        1 if none has).
 
     Returns
     -------
     dict
-        ``scale`` (per parameter a list over :data:`SHARE_GROUPS`), ``count`` per group and ``coverage_before``,
-        and the same for the bulge + disk fit under ``bulge_disk``.
+        ``scale`` and ``coverage_before`` (per parameter a list over the groups) and ``count`` (galaxies per
+        group).
+    """
+    scale, before = {}, {}
+    for p, z_all in pulls.items():
+        measured, cover = {}, []
+        for g in range(n_groups):
+            z = z_all[(groups == g) & np.isfinite(z_all)]
+            cover.append(round(float(np.mean(z < 1)), 3) if len(z) else None)
+            if len(z) >= min_count:
+                measured[g] = float(np.percentile(z, 68.27))
+        near = [min(measured, key=lambda m: (abs(m - g), m)) if measured else None for g in range(n_groups)]
+        scale[p] = [round(measured[m], 3) if m is not None else 1.0 for m in near]
+        before[p] = cover
+    return {"scale": scale, "count": [int(np.sum(groups == g)) for g in range(n_groups)],
+            "coverage_before": before}
+
+
+def _fits(models, path: Path, prior: bool, bulge_disk: str):
+    """The uncalibrated refined fits of a set (the bulge + disk one on the galaxies ``bulge_disk`` names, none
+    where the set holds no bulge + disks) and its truth."""
+    truth = open_stamps(path).truth()
+    settings = RefineSettings(prior=prior, signal_calibration=False, cutout_calibration=False,
+                              bulge_disk=bulge_disk if (truth["model"] == "bulge-disk").any() else "none")
+    return infer(models, read_stamp_input(path), refine=settings).columns, truth
+
+
+def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal: int = 100,
+              min_count_share: int = 30, progress: bool = True) -> dict:
+    """The factors of both families: for the signal on ``stamp_sets`` (with the CNN's prior and without it), for
+    the mask share on ``cutout_sets`` (with the prior; their pulls divided by the signal factors first), on the
+    galaxies of ``mag_range`` whose refinement converged. The bulge + disk fit's are measured on every bulge + disk
+    of the stamps, and on the cutouts on those the CNN classifies ``bulge_disk`` (whose bulge + disk fits the
+    pipeline makes by default).
+
+    Parameters
+    ----------
+    stamp_sets : list of path-like
+        Validation stamps without masks (:func:`simulate_validation_stamps`), not the test sets.
+    cutout_sets : list of path-like
+        Validation cutouts (``galsurvey simulate cutouts``, with masks), not the test sets.
+    mag_range : (float, float)
+        True magnitudes used.
+    min_count_signal, min_count_share : int
+        A group with fewer galaxies takes the factor of the nearest group with enough (:func:`factors`).
+
+    Returns
+    -------
+    dict
+        Per family (:data:`FAMILIES`) ``{"signal": {"prior": F, "no_prior": F}, "share": F}``, each ``F`` a
+        :func:`factors` result.
     """
     models = ModelSet.load()
-    pulls, groups = {p: [] for p in PARAMETERS}, []
-    bd_pulls, bd_groups = {p: [] for p in BULGE_DISK_PARAMETERS}, []
-    for path in sets:
-        stamps = read_stamp_input(path)
-        if stamps.masks is None:
-            raise ValueError(f"{path} has no masks; simulate it again with galsurvey simulate cutouts")
-        truth = open_stamps(path).truth()
-        columns = infer(models, stamps, refine=RefineSettings(cutout_calibration=False, bulge_disk="all")).columns
-        in_range = truth["mag"].between(*mag_range).to_numpy()
-        keep = (truth["model"] == "sersic").to_numpy() & in_range & (np.asarray(columns["ref_status"]) == "converged")
-        for p, pull in _pulls(columns, truth, keep, SERSIC_EVALUATED).items():
-            pulls[p].append(pull)
-        groups.append(share_group(np.asarray(columns["ref_mask_share"], dtype=float)[keep]))
-        keep = (truth["model"] == "bulge-disk").to_numpy() & in_range \
-            & (np.asarray(columns["ref_bd_status"]) == "converged")
-        for p, pull in _pulls(columns, truth, keep, BULGE_DISK_EVALUATED).items():
-            bd_pulls[p].append(pull)
-        bd_groups.append(share_group(np.asarray(columns["ref_bd_mask_share"], dtype=float)[keep]))
+    pulls = {(family, prior, kind): _Pulls() for family in FAMILIES for prior in (True, False)
+             for kind in ("stamps", "cutouts")}
+    # The bulge + disk fit on every galaxy of the stamps, on the cutouts on those the CNN classifies bulge_disk
+    # (the pipeline's default, and a quarter of the cost).
+    for kind, sets, priors, bulge_disk in (("stamps", stamp_sets, (True, False), "all"),
+                                           ("cutouts", cutout_sets, (True,), "classified")):
+        for path in sets:
+            for prior in priors:
+                t0 = time.perf_counter()
+                columns, truth = _fits(models, Path(path), prior, bulge_disk)
+                for family in FAMILIES:
+                    pulls[family, prior, kind].add(family, columns, truth, mag_range)
+                if progress:
+                    print(f"calibrate: {path} fitted {'with' if prior else 'without'} the prior "
+                          f"({len(truth)} stamps, {time.perf_counter() - t0:.0f} s)", flush=True)
     out = {}
-    for key, family_pulls, group in (("sersic", pulls, groups), ("bulge_disk", bd_pulls, bd_groups)):
-        group = np.concatenate(group)
-        scale, before = _factors({p: np.concatenate(v) for p, v in family_pulls.items()}, group, min_count)
-        out[key] = {"scale": scale, "count": [int(np.sum(group == g)) for g in range(len(SHARE_GROUPS))],
-                    "coverage_before": before}
-    return {**out.pop("sersic"), **out}
+    n_signal = len(SIGNAL_GROUPS) + 1
+    for family in FAMILIES:
+        signal = {}
+        for prior in (True, False):
+            z, snr, _ = pulls[family, prior, "stamps"].arrays()
+            signal["prior" if prior else "no_prior"] = factors(z, signal_group(snr), n_signal, min_count_signal)
+        z, snr, share = pulls[family, True, "cutouts"].arrays()
+        group = signal_group(snr)
+        z = {p: v / group_factors(np.asarray(signal["prior"]["scale"][p]), group) for p, v in z.items()}
+        out[family] = {"signal": signal, "share": factors(z, share_group(share), len(SHARE_GROUPS), min_count_share)}
+    return out
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Measure the refined fit's error scale factors on cutout sets.")
-    parser.add_argument("sets", nargs="+", type=Path)
-    parser.add_argument("-o", "--output", type=Path, default=TABLE_PATH)
+    parser = argparse.ArgumentParser(description="The refined fit's error calibration: its validation stamps and "
+                                                 "its factors.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    stamps = commands.add_parser("stamps", help="simulate the validation stamps of the signal factors")
+    stamps.add_argument("out", type=Path)
+    stamps.add_argument("--seed", type=int, required=True)
+    stamps.add_argument("--conditions", type=int, default=12)
+    stamps.add_argument("--n", type=int, default=1000, help="single-Sérsic stamps per condition")
+    stamps.add_argument("--n-bulge-disk", type=int, default=400, help="bulge + disk stamps per condition")
+    stamps.add_argument("--workers", type=int)
+    measure = commands.add_parser("measure", help="measure the factors into the table")
+    measure.add_argument("--stamps", type=Path, nargs="+", required=True,
+                         help="validation stamp sets, or directories of them (as `stamps` makes)")
+    measure.add_argument("--cutouts", type=Path, nargs="+", required=True, help="validation cutout sets")
+    measure.add_argument("-o", "--output", type=Path, default=TABLE_PATH)
     args = parser.parse_args(argv)
+    if args.command == "stamps":
+        simulate_validation_stamps(args.out, args.seed, args.conditions, args.n, args.n_bulge_disk, args.workers)
+        return
     from .. import __version__
 
+    stamp_sets = [s for path in args.stamps for s in ([path] if (path / "truth.parquet").exists()
+                                                      else sorted(t.parent for t in path.glob("*/truth.parquet")))]
     table = {"galsurvey_version": __version__, "date": time.strftime("%Y-%m-%d"),
-             "command": "python -m galsurvey.refine.calibrate " + " ".join(map(str, args.sets)),
-             "sets": [str(s) for s in args.sets], "share_groups": list(SHARE_GROUPS), **calibrate(args.sets)}
+             "command": "python -m galsurvey.refine.calibrate measure --stamps "
+                        + " ".join(map(str, args.stamps)) + " --cutouts " + " ".join(map(str, args.cutouts)),
+             "stamps": [str(s) for s in stamp_sets], "cutouts": [str(s) for s in args.cutouts],
+             "signal_groups": list(SIGNAL_GROUPS), "share_groups": list(SHARE_GROUPS),
+             **calibrate(stamp_sets, args.cutouts)}
     args.output.write_text(json.dumps(table, indent=2) + "\n")
-    print(json.dumps(table["scale"]))
+    for family in FAMILIES:
+        print(family, json.dumps({part: table[family]["signal"]["prior"]["scale"] if part == "signal"
+                                  else table[family]["share"]["scale"] for part in ("signal", "share")}))
 
 
 if __name__ == "__main__":

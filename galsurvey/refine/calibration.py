@@ -1,23 +1,35 @@
-"""The refined fit's errors on pipeline cutouts: scale factors by the share of masked pixels near the galaxy.
+"""The refined fit's errors calibrated: scale factors by the fit's signal and by the share of masked pixels.
 
 The refinement's errors are statistical (the noise, and the χ² excess through the residuals'
-covariance). On isolated stamps they cover about 68% of the truths; on pipeline cutouts a galaxy
-next to a masked neighbour is also disturbed by the neighbour's light beyond its segment, which
-a fit of one galaxy does not model, and its errors cover far less. Like the CNN's calibration
-cells, the factors here are measured on validation cutouts (never on the test sets): per
-parameter and per group of ``mask_share`` (:data:`SHARE_GROUPS`), the factor that makes the
-±1σ interval hold 68% of the truths (at least 1: the errors are only ever widened).
-:func:`~galsurvey.refine.sersic.refine_sersic` applies them to stamps given with masks.
+covariance). Two things they do not know, each corrected by factors measured on validation data
+(never on the test sets), per parameter and per group, as the factor that makes the ±1σ
+interval hold 68% of the truths:
 
-The bulge + disk fit's errors are scaled the same way, by their own factors (the ``bulge_disk`` part of
-the table, per parameter of :data:`BULGE_DISK_PARAMETERS`) and the share masked within 3 ``total_re`` + 5 px.
+- **The signal** (``flux_snr``, the flux over its error from the data alone; groups
+  :data:`SIGNAL_GROUPS`), on every stamp. With the CNN's prior a faint galaxy's errors are too
+  narrow (the prior, the CNN's reading of the same pixels, is counted as independent
+  information), a bright one's too wide: uncalibrated, they cover 0.70-0.82 of the truths at
+  18-19 mag and 0.55-0.69 at 22-23 (docs/results.md, "The targets on 3,000 stamps a cell").
+  Measured on validation stamps whose noise and PSF are drawn over the survey's training
+  conditions (:func:`galsurvey.refine.calibrate.validation_conditions`), separately with the prior
+  and without it (``RefineSettings(prior=False)``).
+- **The neighbours** (``mask_share`` groups, :data:`SHARE_GROUPS`), on stamps given with masks
+  (pipeline cutouts): a galaxy next to a masked neighbour is also disturbed by the neighbour's
+  light beyond its segment, which a fit of one galaxy does not model. Measured on validation
+  cutouts on top of the signal factors, so the two multiply.
+
+A factor may be below 1 (the errors narrowed) as well as above. The bulge + disk fit's errors are
+scaled the same way, by their own factors (the ``bulge_disk`` part of the table, per parameter of
+:data:`BULGE_DISK_PARAMETERS`), its signal its own fit's ``flux_snr`` and its share that within
+3 ``total_re`` + 5 px. :func:`scale_errors` applies them to a fit's result.
 
 The shipped table (``error_scale.json`` beside this module) is measured by
 :mod:`galsurvey.refine.calibrate`::
 
+    python -m galsurvey.refine.calibrate stamps data/ref_cal --seed 520
     galsurvey simulate cutouts data/cut_cal510 --n 5000 --seed 510
     galsurvey simulate cutouts data/cut_cal511 --n 5000 --seed 511
-    python -m galsurvey.refine.calibrate data/cut_cal510 data/cut_cal511
+    python -m galsurvey.refine.calibrate measure --stamps data/ref_cal --cutouts data/cut_cal510 data/cut_cal511
 
 (with the survey model's seventh stage; see :mod:`galsurvey.refine.calibrate` for the seeds of a new one).
 """
@@ -33,33 +45,81 @@ import numpy as np
 from ..io.catalog import BULGE_DISK_COLUMNS
 from ..io.cutouts import SHARE_GROUPS, share_group
 
-__all__ = ["BULGE_DISK_PARAMETERS", "PARAMETERS", "SHARE_GROUPS", "TABLE_PATH", "error_scales", "scale_errors",
-           "share_group"]
+__all__ = ["BULGE_DISK_PARAMETERS", "FAMILIES", "PARAMETERS", "SHARE_GROUPS", "SIGNAL_GROUPS", "TABLE_PATH",
+           "error_scales", "group_factors", "scale_errors", "share_group", "signal_group"]
 
 #: The parameters whose errors are scaled: of the single-Sérsic fit, and of the bulge + disk fit.
 PARAMETERS = ("mag", "re", "n", "q", "pa")
 BULGE_DISK_PARAMETERS = BULGE_DISK_COLUMNS
+#: The fits calibrated, as the table names them.
+FAMILIES = ("sersic", "bulge_disk")
+#: Upper edges of the groups of a fit's ``flux_snr`` but the last, which has none: 8 groups.
+SIGNAL_GROUPS = (15.0, 30.0, 60.0, 120.0, 250.0, 500.0, 1000.0)
 #: The shipped factors.
 TABLE_PATH = Path(__file__).with_name("error_scale.json")
 
 
-@lru_cache(maxsize=2)
-def error_scales(family: str = "sersic") -> dict[str, np.ndarray]:
-    """The shipped factors of a family (``sersic`` or ``bulge_disk``): per parameter an array over
-    :data:`SHARE_GROUPS`."""
-    table = json.loads(TABLE_PATH.read_text())
-    if family == "bulge_disk":
-        return {p: np.asarray(table["bulge_disk"]["scale"][p], dtype=float) for p in BULGE_DISK_PARAMETERS}
-    return {p: np.asarray(table["scale"][p], dtype=float) for p in PARAMETERS}
+def signal_group(flux_snr, groups=SIGNAL_GROUPS) -> np.ndarray:
+    """Index of each ``flux_snr`` among the groups of upper edges ``groups`` (default :data:`SIGNAL_GROUPS`;
+    ``len(groups)`` is the last, unbounded group; NaN: -1).
+
+    Parameters
+    ----------
+    flux_snr : (N,) float array
+    groups : sequence of float
+        Increasing upper edges of all groups but the last.
+    """
+    snr = np.asarray(flux_snr, dtype=float)
+    return np.where(np.isfinite(snr), np.searchsorted(np.asarray(groups, dtype=float), snr, side="left"), -1)
 
 
-def scale_errors(result: dict, family: str = "sersic") -> None:
+def group_factors(factors: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """The factor of each stamp's group (``factors[group]``; 1 for a stamp in no group, -1)."""
+    return np.where(group >= 0, factors[np.clip(group, 0, None)], 1.0)
+
+
+@lru_cache(maxsize=1)
+def _table() -> dict:
+    return json.loads(TABLE_PATH.read_text())
+
+
+def error_scales(family: str = "sersic", part: str = "share", prior: bool = True) -> dict[str, np.ndarray]:
+    """The shipped factors of a family (of :data:`FAMILIES`): per parameter an array over the groups of
+    ``part``, ``share`` (:data:`SHARE_GROUPS`) or ``signal`` (:data:`SIGNAL_GROUPS`, the factors measured with
+    the CNN's prior or, ``prior=False``, without it)."""
+    entry = _table()[family][part]
+    if part == "signal":
+        entry = entry["prior" if prior else "no_prior"]
+    parameters = BULGE_DISK_PARAMETERS if family == "bulge_disk" else PARAMETERS
+    return {p: np.asarray(entry["scale"][p], dtype=float) for p in parameters}
+
+
+def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, prior: bool = True,
+                 share: bool = False) -> None:
     """Scale ``result``'s ``*_err`` (a :func:`~galsurvey.refine.sersic.refine_sersic` result, or with ``family``
-    ``bulge_disk`` a :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk` one) in place by the factor of each
-    stamp's ``mask_share`` group."""
-    group = share_group(result["mask_share"])
-    for p, factors in error_scales(family).items():
-        result[f"{p}_err"] = result[f"{p}_err"] * np.where(group >= 0, factors[np.clip(group, 0, None)], 1.0)
+    ``bulge_disk`` a :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk` one) in place.
+
+    Parameters
+    ----------
+    result : dict
+        With ``flux_snr`` and ``mask_share``.
+    family : {"sersic", "bulge_disk"}
+    signal : bool
+        By the factor of each stamp's ``flux_snr`` group, those measured with the CNN's prior or without it as
+        ``prior`` says.
+    prior : bool
+        Whether the fit used the CNN's prior.
+    share : bool
+        Also by the factor of each stamp's ``mask_share`` group (stamps given with masks: pipeline cutouts).
+    """
+    parts = []
+    if signal:
+        parts.append((error_scales(family, "signal", prior), signal_group(result["flux_snr"])))
+    if share:
+        parts.append((error_scales(family, "share"), share_group(result["mask_share"])))
+    for factors, group in parts:
+        for p, factor in factors.items():
+            result[f"{p}_err"] = result[f"{p}_err"] * group_factors(factor, group)
     for pa in ("pa_err", "disk_pa_err"):  # a PA is known modulo 180°
         if pa in result:
             result[pa] = np.minimum(result[pa], 90.0)

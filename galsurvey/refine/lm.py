@@ -86,10 +86,13 @@ class RefineSettings:
         of the wings otherwise reads as a fainter, smaller, lower-n galaxy (at the Wide depth the refined
         magnitudes' σ68 on pipeline cutouts, 18-23 mag, 0.036 without the sky, 0.018 with it; on clean stamps
         it costs up to 1.3× at 20-22 mag).
+    signal_calibration : bool
+        Scale the errors of every stamp by the calibration of :mod:`galsurvey.refine.calibration` for the fit's
+        signal (its ``flux_snr``), measured with or without the prior as ``prior`` says (False: the statistical
+        errors, which the calibration itself starts from); the bulge + disk fit's by its own factors.
     cutout_calibration : bool
-        Scale the errors of stamps given with masks (pipeline cutouts) by the cutout calibration of
-        :mod:`galsurvey.refine.calibration`, by the share of masked pixels near the galaxy (False: the
-        statistical errors, which the calibration itself starts from); the bulge + disk fit's by its own factors.
+        Also scale the errors of stamps given with masks (pipeline cutouts) by the share of masked pixels near
+        the galaxy (:mod:`galsurvey.refine.calibration`).
     batch_size : int
         Stamps fitted together on the 192-px grid of a full stamp (more on smaller grids, fewer on larger;
         memory: a few MB per stamp for a single Sérsic, about 3 times that for a bulge + disk).
@@ -103,6 +106,7 @@ class RefineSettings:
     max_iter: int = 20
     batch_size: int = 64
     sky: bool = True
+    signal_calibration: bool = True
     cutout_calibration: bool = True
     bulge_disk: str = "classified"
 
@@ -511,7 +515,8 @@ def window_chi2(family: Family, theta: np.ndarray, images: np.ndarray, good: np.
 
 
 def common_results(fitted: Fitted, theta0: np.ndarray, family: Family) -> tuple[dict, np.ndarray, np.ndarray]:
-    """What every family's result dict holds: ``status`` (:func:`usable_status`), ``iterations``, ``chi2nu``, the
+    """What every family's result dict holds: ``status`` (:func:`usable_status`), ``iterations``, ``chi2nu``,
+    ``flux_snr`` (the flux over its error from the data alone: the calibration's groups), the
     centre ``x, y``, ``sky, sky_err`` (NaN without the sky), and to draw the model again (:func:`window_chi2`)
     ``theta`` (N, P) with the ``window`` and ``grid`` it was fitted on; and for the family's own columns each
     parameter's marginal σ (N, P) and the (N,) factor, 1 or NaN, that nulls the values of stamps without
@@ -523,6 +528,7 @@ def common_results(fitted: Fitted, theta0: np.ndarray, family: Family) -> tuple[
     sky = theta.shape[1] > len(family.lower)
     nothing = np.full(len(theta), np.nan)
     out = {"status": status, "iterations": fitted.iterations, "chi2nu": fitted.chi2nu * usable,
+           "flux_snr": fitted.flux_snr * usable,
            "x": theta[:, 1] * usable, "y": theta[:, 2] * usable,
            "sky": theta[:, -1] * usable if sky else nothing, "sky_err": err[:, -1] * usable if sky else nothing,
            "theta": theta * usable[:, None], "window": fitted.sides, "grid": fitted.grids}

@@ -67,11 +67,13 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     Returns
     -------
     dict of (N,) arrays
-        ``mag, re, n, q, pa`` with ``*_err`` (marginal σ of the posterior, covariances included), ``x, y``,
-        ``chi2nu``, ``status`` (:data:`STATUSES`), ``iterations``, ``mag_re_corr`` (the correlation of the
-        magnitude and log-radius errors), ``sky, sky_err`` (e-/s per pixel; NaN without ``settings.sky``),
-        ``mask_share`` (:func:`mask_share`), and the engine's parameters ``theta`` (N, P) with the ``window`` and
-        ``grid`` they were fitted on (:func:`~galsurvey.refine.choice.delta_bic` draws the model again from them).
+        ``mag, re, n, q, pa`` with ``*_err`` (marginal σ of the posterior, covariances included, scaled by the
+        calibration as ``settings`` says: :func:`~galsurvey.refine.calibration.scale_errors`), ``x, y``,
+        ``chi2nu``, ``flux_snr`` (the flux over its error from the data alone), ``status`` (:data:`STATUSES`),
+        ``iterations``, ``mag_re_corr`` (the correlation of the magnitude and log-radius errors), ``sky,
+        sky_err`` (e-/s per pixel; NaN without ``settings.sky``), ``mask_share`` (:func:`mask_share`), and the
+        engine's parameters ``theta`` (N, P) with the ``window`` and ``grid`` they were fitted on
+        (:func:`~galsurvey.refine.choice.delta_bic` draws the model again from them).
     """
     settings = settings or RefineSettings()
     images = np.asarray(images, dtype=np.float32)
@@ -91,8 +93,8 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
                         psf=psf, sides=window, grids=length)
     out = _sersic_result(fitted, theta0, zero_point, pixel_scale_arcsec)
     out["mask_share"] = mask_share(~good, out["x"], out["y"], out["re"] / pixel_scale_arcsec)
-    if masks is not None and settings.cutout_calibration:
-        scale_errors(out)
+    scale_errors(out, signal=settings.signal_calibration, prior=settings.prior,
+                 share=masks is not None and settings.cutout_calibration)
     return out
 
 

@@ -1,10 +1,13 @@
 """The refined fit on GalSim stamps with real (correlated, Poisson) noise."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from galsurvey.refine import RefineSettings, refine_sersic
-from galsurvey.refine.calibration import SHARE_GROUPS, error_scales, share_group
+from galsurvey.refine.calibrate import factors
+from galsurvey.refine.calibration import SHARE_GROUPS, SIGNAL_GROUPS, error_scales, share_group, signal_group
 from galsurvey.refine.sersic import mask_share
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
@@ -160,22 +163,65 @@ def test_mask_share_counts_the_unusable_pixels_near_the_galaxy():
     np.testing.assert_array_equal(share_group([0.0, 0.01, 0.05, 0.1, 0.5, np.nan]), [0, 1, 1, 2, 3, -1])
 
 
-def test_masked_cutouts_get_the_calibrated_errors(noisy_galaxy, config, instrument, psf, rms):
-    """With a mask the errors are the statistical ones times the shipped factor of the stamp's mask-share group
-    (at least 1); without masks (clean stamps) they stay statistical."""
+def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(noisy_galaxy, config, instrument,
+                                                                                 psf, rms):
+    """Every stamp's errors are the statistical ones times the shipped factor of its flux_snr group (that measured
+    with the prior or that without it, as the fit); a stamp given with a mask's also times its mask-share group's."""
     mask = np.zeros((1, 128, 128), bool)
     mask[0, 60:68, 80:90] = True  # a neighbour's segment beside the galaxy
     start = _start(GALAXY, mag=0.03)
-    raw = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask,
-                  settings=RefineSettings(cutout_calibration=False))
-    calibrated = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask)
-    group = share_group(calibrated["mask_share"])[0]
-    assert 0 < calibrated["mask_share"][0] < 0.2 and group in (1, 2)
-    for p, factors in error_scales().items():
-        assert factors.shape == (len(SHARE_GROUPS),) and (factors >= 1).all()
-        assert calibrated[f"{p}_err"][0] == pytest.approx(factors[group] * raw[f"{p}_err"][0], rel=1e-9)
-        assert calibrated[p][0] == raw[p][0]
-    clean = _refine(noisy_galaxy, start, psf, rms, instrument, config)
-    unscaled = _refine(noisy_galaxy, start, psf, rms, instrument, config,
-                       settings=RefineSettings(cutout_calibration=False))
-    assert clean["mask_share"][0] == 0 and clean["mag_err"][0] == unscaled["mag_err"][0]
+    uncalibrated = RefineSettings(signal_calibration=False, cutout_calibration=False)
+    for prior in (True, False):
+        raw = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask,
+                      settings=dataclasses.replace(uncalibrated, prior=prior))
+        calibrated = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=mask,
+                             settings=RefineSettings(prior=prior))
+        clean = _refine(noisy_galaxy, start, psf, rms, instrument, config, settings=RefineSettings(prior=prior))
+        clean_raw = _refine(noisy_galaxy, start, psf, rms, instrument, config,
+                            settings=dataclasses.replace(uncalibrated, prior=prior))
+        share, signal = share_group(calibrated["mask_share"])[0], signal_group(calibrated["flux_snr"])[0]
+        assert 0 < calibrated["mask_share"][0] < 0.2 and share in (1, 2) and clean["mask_share"][0] == 0
+        assert raw["flux_snr"][0] > 100 and signal >= 0
+        signal_factors = error_scales("sersic", "signal", prior)
+        for p, share_factors in error_scales("sersic", "share").items():
+            assert share_factors.shape == (len(SHARE_GROUPS),)
+            assert signal_factors[p].shape == (len(SIGNAL_GROUPS) + 1,)
+            both = share_factors[share] * signal_factors[p][signal]
+            assert calibrated[f"{p}_err"][0] == pytest.approx(both * raw[f"{p}_err"][0], rel=1e-9)
+            assert clean[f"{p}_err"][0] == pytest.approx(signal_factors[p][signal] * clean_raw[f"{p}_err"][0],
+                                                          rel=1e-9)
+            assert calibrated[p][0] == raw[p][0]
+
+
+def test_signal_groups_and_their_factors():
+    """Groups by upper edges (NaN in none), and per group the factor that makes 68% of its pulls < 1: errors
+    twice too narrow in one group, twice too wide in another, right in a third; a group of too few galaxies takes
+    its nearest measured neighbour's."""
+    np.testing.assert_array_equal(signal_group([3.0, 15.0, 15.1, 999.0, 5000.0, np.nan]), [0, 0, 1, 6, 7, -1])
+    rng = np.random.default_rng(5)
+    groups = np.repeat([0, 1, 2, 3], [4000, 4000, 4000, 10])
+    z = np.abs(rng.normal(size=len(groups))) * np.array([2.0, 0.5, 1.0, 1.0])[groups]
+    z[:100] = np.nan  # not evaluated
+    table = factors({"mag": z}, groups, 5, min_count=50)
+    mag = np.array(table["scale"]["mag"])
+    np.testing.assert_allclose(mag[:3], [2.0, 0.5, 1.0], rtol=0.05)
+    assert mag[3] == mag[2] and mag[4] == mag[2]  # 10 galaxies, and none: their neighbour's
+    assert table["count"] == [4000, 4000, 4000, 10, 0]
+    assert table["coverage_before"]["mag"][0] == pytest.approx(0.38, abs=0.03)
+    assert table["coverage_before"]["mag"][4] is None
+
+
+def test_the_validation_stamps_conditions_span_the_training_ranges_reproducibly():
+    """The signal factors' validation stamps are observed in noise levels and PSFs drawn from the training
+    ranges (the default config's conditions section), the same for the same seed and others for another."""
+    from galsurvey.config import PipelineConfig
+    from galsurvey.refine.calibrate import validation_conditions
+
+    ranges = PipelineConfig().conditions
+    drawn = validation_conditions(520, 12)
+    noise, fwhm = (np.array([getattr(c, key) for c in drawn]) for key in ("noise_factor", "psf_fwhm_arcsec"))
+    assert ((noise >= ranges.noise_factor_range[0]) & (noise <= ranges.noise_factor_range[1])).all()
+    assert ((fwhm >= ranges.psf_fwhm_range_arcsec[0]) & (fwhm <= ranges.psf_fwhm_range_arcsec[1])).all()
+    assert len(np.unique(noise)) == 12 and noise.max() / noise.min() > 3
+    np.testing.assert_array_equal(noise, [c.noise_factor for c in validation_conditions(520, 12)])
+    assert not np.isin(noise, [c.noise_factor for c in validation_conditions(521, 12)]).any()
