@@ -359,6 +359,28 @@ def _bin_table(result: dict, labels: list[str], title: str, notes: list[str], ce
     return lines
 
 
+def _coverage_spread(result: dict, labels: list[str]) -> list[str]:
+    """Per model set and parameter, each magnitude bin's ±1σ coverage over the stamp cells: lowest–highest, and in
+    brackets the cells outside 0.63–0.73 by more than :data:`BEYOND_SIGMA` of its standard error. The target is
+    on 18–23 mag pooled; this shows whether the coverage runs with the signal."""
+    lines = ["", "### Single Sérsic ±1σ coverage per magnitude bin over the stamp cells", "",
+             f"Lowest–highest over the cells (in brackets: cells outside 0.63–0.73 by > {BEYOND_SIGMA:g}σ).", "",
+             "| model | param | " + " | ".join(b.replace("-", "–") for b in _BINS) + " | 18–23 |",
+             "|---|---|" + "---|" * (len(_BINS) + 1)]
+    for label in labels:
+        stamps = [e["sersic"] for k, e in result[label].items() if k.startswith("sersic_") and "sersic" in e]
+        if not stamps:
+            continue
+        for p in BIAS_LIMITS:
+            cells = []
+            for b in (*_BINS, "all"):
+                c = [s[p][b] for s in stamps]
+                cov = [x["coverage"] for x in c]
+                cells.append(f"{min(cov):.2f}–{max(cov):.2f} ({_beyond([_coverage_excess(x) for x in c])})")
+            lines.append(f"| {label} | {p} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def markdown(result: dict, labels: list[str], reference: str | None = None) -> str:
     """The report; each model set's σ68 at the Wide condition is compared with ``reference``'s (default: the
     first other label's)."""
@@ -392,6 +414,7 @@ def markdown(result: dict, labels: list[str], reference: str | None = None) -> s
     lines += _bin_table(result, labels, "Single Sérsic ±1σ coverage per magnitude bin (target 0.63–0.73 over 18–23)",
                         ["With N objects a coverage near 0.68 is known to about ±0.47 / √N."],
                         lambda c, p: f"{_fmt(c['coverage'], 2)} ({c['n']})")
+    lines += _coverage_spread(result, labels)
     lines += _bin_table(result, labels, "σ68 per magnitude bin (single Sérsic), stamps vs cutouts", [],
                         lambda c, p: f"{c['dispersion']:.3f}",
                         lambda name, s: "psfdefault" in name or "cutouts_noise1_" in name)
