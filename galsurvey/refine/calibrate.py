@@ -215,7 +215,7 @@ def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal:
     pulls = {(family, prior, kind): _Pulls() for family in FAMILIES for prior in (True, False)
              for kind in ("stamps", "cutouts")}
     # The bulge + disk fit on every galaxy of the stamps, on the cutouts on those the CNN classifies bulge_disk
-    # (the pipeline's default, and a quarter of the cost).
+    # (the pipeline's default, and a fraction of the cost).
     for kind, sets, priors, bulge_disk in (("stamps", stamp_sets, (True, False), "all"),
                                            ("cutouts", cutout_sets, (True,), "classified")):
         for path in sets:
@@ -265,6 +265,11 @@ def main(argv=None) -> None:
 
     stamp_sets = [s for path in args.stamps for s in ([path] if (path / "truth.parquet").exists()
                                                       else sorted(t.parent for t in path.glob("*/truth.parquet")))]
+    if not stamp_sets:
+        parser.error(f"no stamp sets in {', '.join(map(str, args.stamps))}; make them with "
+                     "python -m galsurvey.refine.calibrate stamps OUT --seed S")
+    if missing := [str(c) for c in args.cutouts if not (c / "truth.parquet").exists()]:
+        parser.error(f"not cutout sets: {', '.join(missing)}; make them with galsurvey simulate cutouts")
     table = {"galsurvey_version": __version__, "date": time.strftime("%Y-%m-%d"),
              "command": "python -m galsurvey.refine.calibrate measure --stamps "
                         + " ".join(map(str, args.stamps)) + " --cutouts " + " ".join(map(str, args.cutouts)),
