@@ -26,7 +26,8 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass, field
+from collections import defaultdict
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -87,8 +88,6 @@ def simulate_validation_stamps(out: Path, seed: int, conditions: int = 12, n: in
     list of Path
         The sets.
     """
-    from dataclasses import asdict
-
     from ..config import PipelineConfig
     from ..sim.cutouts import condition_config
     from ..sim.stamps import simulate_stamps
@@ -98,9 +97,11 @@ def simulate_validation_stamps(out: Path, seed: int, conditions: int = 12, n: in
     sets = []
     for k, condition in enumerate(validation_conditions(seed, conditions, base)):
         for j, (model, count) in enumerate((("sersic", n), ("bulge-disk", n_bulge_disk))):
+            if count == 0:
+                continue
             path = out / f"{model}_{k:02d}"
             sets.append(path)
-            if path.exists() or count == 0:
+            if path.exists():
                 continue
             print(f"{path}: {count} stamps, {condition}", flush=True)
             simulate_stamps(path, count, 100 * seed + 2 * k + j, model=model,
@@ -212,8 +213,7 @@ def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal:
         :func:`factors` result.
     """
     models = ModelSet.load()
-    pulls = {(family, prior, kind): _Pulls() for family in FAMILIES for prior in (True, False)
-             for kind in ("stamps", "cutouts")}
+    pulls = defaultdict(_Pulls)  # by (family, prior, "stamps" or "cutouts")
     # The bulge + disk fit on every galaxy of the stamps, on the cutouts on those the CNN classifies bulge_disk
     # (the pipeline's default, and a fraction of the cost).
     for kind, sets, priors, bulge_disk in (("stamps", stamp_sets, (True, False), "all"),
