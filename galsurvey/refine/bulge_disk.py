@@ -122,7 +122,7 @@ def refine_bulge_disk(images, start: dict, *, psf, background_rms, zero_point: f
     out = _result(fitted, theta0, zero_point, pixel_scale_arcsec)
     out["mask_share"] = mask_share(~good, out["x"], out["y"], out["total_re"] / pixel_scale_arcsec)
     scale_errors(out, "bulge_disk", signal=settings.signal_calibration, prior=settings.prior,
-                 share=masks is not None and settings.cutout_calibration)
+                 share=masks is not None and settings.cutout_calibration, background_rms=rms)
     return out
 
 

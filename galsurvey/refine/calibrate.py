@@ -9,8 +9,8 @@
 ``stamps`` simulates the validation stamps of the signal factors: single Sérsics and bulge + disks in each of
 ``--conditions`` noise levels and PSFs drawn from the default config's ``conditions`` section (the survey
 model's training ranges; :func:`validation_conditions`). ``measure`` fits them (with the CNN's prior and
-without it) and the cutout sets (with it), and writes the table: the signal factors from the stamps, the
-mask-share factors from the cutouts with the signal factors applied first.
+without it) and the cutout sets (with it), and writes the table: the signal factors and the noise slopes from
+the stamps (:func:`noise_slope`), the mask-share factors from the cutouts with those applied first.
 
 The sets' seeds must be ones the shipped model never trained on and the test sets do not use (501 and
 503-507 are its training sets, 502 its validation set; the conditions sweep's test sets are 900 and up). The
@@ -48,7 +48,13 @@ from .calibration import (
 )
 from .lm import RefineSettings
 
-__all__ = ["calibrate", "factors", "simulate_validation_stamps", "validation_conditions"]
+__all__ = ["NOISE_BINS", "calibrate", "factors", "noise_slope", "simulate_validation_stamps", "validation_conditions"]
+
+#: Upper edges of the bins of the noise ratio (rms / the reference rms) but the last, over which
+#: :func:`noise_slope` evens the coverage.
+NOISE_BINS = (0.6, 0.85, 1.2, 1.7, 2.4)
+#: The noise slopes tried.
+SLOPES = np.round(np.arange(-0.5, 0.501, 0.01), 2)
 
 #: Each family's evaluated parameters (``ref_NAME`` columns), the truth's model it is evaluated on, and the
 #: infix of its fit's own columns (``ref_bd_status``).
@@ -113,13 +119,14 @@ def simulate_validation_stamps(out: Path, seed: int, conditions: int = 12, n: in
 @dataclass
 class _Pulls:
     """One family's |error| / σ per evaluated parameter (NaN where it does not evaluate), with each galaxy's
-    ``flux_snr`` and ``mask_share``, gathered set by set."""
+    ``flux_snr``, ``mask_share`` and background rms, gathered set by set."""
 
     pulls: dict[str, list] = field(default_factory=dict)
     snr: list = field(default_factory=list)
     share: list = field(default_factory=list)
+    rms: list = field(default_factory=list)
 
-    def add(self, family: str, columns: dict, truth, mag_range) -> None:
+    def add(self, family: str, columns: dict, rms: np.ndarray, truth, mag_range) -> None:
         evaluated, model, own = _FAMILY[family]
         keep = ((truth["model"] == model).to_numpy() & truth["mag"].between(*mag_range).to_numpy()
                 & (np.asarray(columns[f"{own}status"]) == "converged"))
@@ -134,17 +141,19 @@ class _Pulls:
             self.pulls.setdefault(spec.name, []).append(np.where(spec.rows(rows), pull, np.nan))
         self.snr.append(np.asarray(columns[f"{own}flux_snr"], dtype=float)[keep])
         self.share.append(np.asarray(columns[f"{own}mask_share"], dtype=float)[keep])
+        self.rms.append(rms[keep])
 
-    def arrays(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    def arrays(self) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
         if not self.snr:
-            return {}, np.zeros(0), np.zeros(0)
+            return {}, np.zeros(0), np.zeros(0), np.zeros(0)
         return ({p: np.concatenate(v) for p, v in self.pulls.items()}, np.concatenate(self.snr),
-                np.concatenate(self.share))
+                np.concatenate(self.share), np.concatenate(self.rms))
 
 
-def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min_count: int) -> dict:
+def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min_count: int,
+            before: dict[str, np.ndarray] | None = None) -> dict:
     """Per parameter the factor of each group that makes 68.27% of its pulls (|error| / σ) < 1, and the coverage
-    before (the share < 1).
+    before (the share < 1 of ``before``'s pulls, default ``pulls``).
 
     Parameters
     ----------
@@ -156,6 +165,9 @@ def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min
     min_count : int
         A group with fewer pulls takes the factor of the nearest group with enough (the lower of two as near;
         1 if none has).
+    before : dict of (N,) float arrays, optional
+        The pulls whose coverage is reported as ``coverage_before`` (the uncalibrated ones, where ``pulls`` are
+        already divided by another factor).
 
     Returns
     -------
@@ -163,37 +175,96 @@ def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min
         ``scale`` and ``coverage_before`` (per parameter a list over the groups) and ``count`` (galaxies per
         group).
     """
-    scale, before = {}, {}
+    before = pulls if before is None else before
+    scale, coverage = {}, {}
     for p, z_all in pulls.items():
-        measured, cover = {}, []
+        measured = {}
         for g in range(n_groups):
             z = z_all[(groups == g) & np.isfinite(z_all)]
-            cover.append(round(float(np.mean(z < 1)), 3) if len(z) else None)
             if len(z) >= min_count:
                 measured[g] = float(np.percentile(z, 68.27))
         near = [min(measured, key=lambda m: (abs(m - g), m)) if measured else None for g in range(n_groups)]
         scale[p] = [round(measured[m], 3) if m is not None else 1.0 for m in near]
-        before[p] = cover
+        coverage[p] = _coverage(before[p], groups, n_groups)
     return {"scale": scale, "count": [int(np.sum(groups == g)) for g in range(n_groups)],
-            "coverage_before": before}
+            "coverage_before": coverage}
+
+
+def _coverage(pulls: np.ndarray, groups: np.ndarray, n_groups: int) -> list:
+    """The share of each group's finite pulls below 1 (None for a group without any)."""
+    cover = []
+    for g in range(n_groups):
+        z = pulls[(groups == g) & np.isfinite(pulls)]
+        cover.append(round(float(np.mean(z < 1)), 3) if len(z) else None)
+    return cover
+
+
+def noise_slope(pulls: np.ndarray, groups: np.ndarray, n_groups: int, log_ratio: np.ndarray, min_count: int,
+                slopes=SLOPES) -> tuple[float, dict]:
+    """The noise slope ``b`` of one parameter: with the errors scaled by ``ratio ** b`` and then by the signal
+    factors of those scaled pulls (:func:`factors`), the one of ``slopes`` that brings the coverage of every bin of
+    the noise ratio (:data:`NOISE_BINS`) nearest 68.27% (least squares weighted by the bins' counts); 0 unless two
+    bins hold ``min_count`` galaxies.
+
+    Parameters
+    ----------
+    pulls : (N,) float array
+        |error| / σ (NaN: not evaluated).
+    groups : (N,) int array
+        Each galaxy's signal group (:func:`~galsurvey.refine.calibration.signal_group`).
+    n_groups : int
+    log_ratio : (N,) float array
+        ln(background rms / the reference rms).
+    min_count : int
+        As :func:`factors`', and the fewest galaxies of a noise bin that counts towards the two.
+    slopes : sequence of float
+
+    Returns
+    -------
+    slope : float
+    summary : dict
+        ``count``, ``coverage_before`` (with the signal factors of the pulls unscaled by the noise) and
+        ``coverage_after`` per noise bin.
+    """
+    bins = np.where(np.isfinite(log_ratio), np.searchsorted(np.log(NOISE_BINS), log_ratio), -1)
+    n_bins = len(NOISE_BINS) + 1
+
+    def scaled(slope):
+        z = pulls / np.exp(slope * log_ratio)
+        signal = np.asarray(factors({"z": z}, groups, n_groups, min_count)["scale"]["z"])
+        return z / group_factors(signal, groups)
+
+    def cost(slope):
+        z = scaled(slope)
+        return sum(np.sum(m) * (np.mean(z[m] < 1) - 0.6827) ** 2
+                   for m in ((bins == b) & np.isfinite(z) for b in range(n_bins)) if m.any())
+
+    count = [int(np.sum((bins == b) & np.isfinite(pulls))) for b in range(n_bins)]
+    # Two bins of enough galaxies at least, or no slope.
+    best = float(min(slopes, key=lambda s: (cost(s), abs(s)))) if sum(c >= min_count for c in count) >= 2 else 0.0
+    return best, {"count": count,
+                  "coverage_before": _coverage(scaled(0.0), bins, n_bins),
+                  "coverage_after": _coverage(scaled(best), bins, n_bins)}
 
 
 def _fits(models, path: Path, prior: bool, bulge_disk: str):
     """The uncalibrated refined fits of a set (the bulge + disk one on the galaxies ``bulge_disk`` names, none
-    where the set holds no bulge + disks) and its truth."""
+    where the set holds no bulge + disks), its stamps' background rms and its truth."""
     truth = open_stamps(path).truth()
     settings = RefineSettings(prior=prior, signal_calibration=False, cutout_calibration=False,
                               bulge_disk=bulge_disk if (truth["model"] == "bulge-disk").any() else "none")
-    return infer(models, read_stamp_input(path), refine=settings).columns, truth
+    stamps = read_stamp_input(path)
+    rms = np.broadcast_to(np.asarray(stamps.background_rms, dtype=float), (len(truth),))
+    return infer(models, stamps, refine=settings).columns, rms, truth
 
 
-def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal: int = 100,
+def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23.0), min_count_signal: int = 100,
               min_count_share: int = 30, progress: bool = True) -> dict:
-    """The factors of both families: for the signal on ``stamp_sets`` (with the CNN's prior and without it), for
-    the mask share on ``cutout_sets`` (with the prior; their pulls divided by the signal factors first), on the
-    galaxies of ``mag_range`` whose refinement converged. The bulge + disk fit's are measured on every bulge + disk
-    of the stamps, and on the cutouts on those the CNN classifies ``bulge_disk`` (whose bulge + disk fits the
-    pipeline makes by default).
+    """The factors of both families: for the signal and the noise level on ``stamp_sets`` (with the CNN's prior
+    and without it), for the mask share on ``cutout_sets`` (with the prior; their pulls divided by the signal and
+    noise factors first), on the galaxies of ``mag_range`` whose refinement converged. The bulge + disk fit's are
+    measured on every bulge + disk of the stamps, and on the cutouts on those the CNN classifies ``bulge_disk``
+    (whose bulge + disk fits the pipeline makes by default).
 
     Parameters
     ----------
@@ -201,6 +272,9 @@ def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal:
         Validation stamps without masks (:func:`simulate_validation_stamps`), not the test sets.
     cutout_sets : list of path-like
         Validation cutouts (``galsurvey simulate cutouts``, with masks), not the test sets.
+    reference_rms : float
+        The background rms (e-/s per pixel) the noise ratios are taken over: the configuration's noise section's
+        (CANDELS-Wide).
     mag_range : (float, float)
         True magnitudes used.
     min_count_signal, min_count_share : int
@@ -209,8 +283,10 @@ def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal:
     Returns
     -------
     dict
-        Per family (:data:`FAMILIES`) ``{"signal": {"prior": F, "no_prior": F}, "share": F}``, each ``F`` a
-        :func:`factors` result.
+        ``noise_reference_rms``, ``noise_ratio_range`` (the stamps' lowest and highest ratio, to which a stamp's
+        is clipped), ``noise_bins``, and per family (:data:`FAMILIES`) ``{"signal": {"prior": F, "no_prior": F},
+        "noise": {"prior": N, "no_prior": N}, "share": F}``, each ``F`` a :func:`factors` result and each ``N``
+        per parameter its ``slope`` and :func:`noise_slope`'s summary.
     """
     models = ModelSet.load()
     pulls = defaultdict(_Pulls)  # by (family, prior, "stamps" or "cutouts")
@@ -221,23 +297,37 @@ def calibrate(stamp_sets, cutout_sets, mag_range=(18.0, 23.0), min_count_signal:
         for path in sets:
             for prior in priors:
                 t0 = time.perf_counter()
-                columns, truth = _fits(models, Path(path), prior, bulge_disk)
+                columns, rms, truth = _fits(models, Path(path), prior, bulge_disk)
                 for family in FAMILIES:
-                    pulls[family, prior, kind].add(family, columns, truth, mag_range)
+                    pulls[family, prior, kind].add(family, columns, rms, truth, mag_range)
                 if progress:
                     print(f"calibrate: {path} fitted {'with' if prior else 'without'} the prior "
                           f"({len(truth)} stamps, {time.perf_counter() - t0:.0f} s)", flush=True)
-    out = {}
+    ratios = np.concatenate([pulls[f, True, "stamps"].arrays()[3] for f in FAMILIES]) / reference_rms
+    out = {"noise_reference_rms": reference_rms, "noise_ratio_range": [round(float(np.min(ratios)), 3),
+                                                                       round(float(np.max(ratios)), 3)],
+           "noise_bins": list(NOISE_BINS)}
     n_signal = len(SIGNAL_GROUPS) + 1
+
+    def log_ratio(rms):
+        return np.log(np.clip(rms / reference_rms, *out["noise_ratio_range"]))
+
     for family in FAMILIES:
-        signal = {}
+        signal, noise = {}, {}
         for prior in (True, False):
-            z, snr, _ = pulls[family, prior, "stamps"].arrays()
-            signal["prior" if prior else "no_prior"] = factors(z, signal_group(snr), n_signal, min_count_signal)
-        z, snr, share = pulls[family, True, "cutouts"].arrays()
-        group = signal_group(snr)
-        z = {p: v / group_factors(np.asarray(signal["prior"]["scale"][p]), group) for p, v in z.items()}
-        out[family] = {"signal": signal, "share": factors(z, share_group(share), len(SHARE_GROUPS), min_count_share)}
+            key = "prior" if prior else "no_prior"
+            z, snr, _, rms = pulls[family, prior, "stamps"].arrays()
+            group, ln = signal_group(snr), log_ratio(rms)
+            fitted = {p: noise_slope(v, group, n_signal, ln, min_count_signal) for p, v in z.items()}
+            noise[key] = {p: {"slope": slope, **summary} for p, (slope, summary) in fitted.items()}
+            signal[key] = factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, group, n_signal,
+                                  min_count_signal, before=z)
+        z, snr, share, rms = pulls[family, True, "cutouts"].arrays()
+        group, ln = signal_group(snr), log_ratio(rms)
+        z = {p: v / (group_factors(np.asarray(signal["prior"]["scale"][p]), group)
+                     * np.exp(noise["prior"][p]["slope"] * ln)) for p, v in z.items()}
+        out[family] = {"signal": signal, "noise": noise,
+                       "share": factors(z, share_group(share), len(SHARE_GROUPS), min_count_share)}
     return out
 
 
@@ -275,11 +365,21 @@ def main(argv=None) -> None:
                         + " ".join(map(str, args.stamps)) + " --cutouts " + " ".join(map(str, args.cutouts)),
              "stamps": [str(s) for s in stamp_sets], "cutouts": [str(s) for s in args.cutouts],
              "signal_groups": list(SIGNAL_GROUPS), "share_groups": list(SHARE_GROUPS),
-             **calibrate(stamp_sets, args.cutouts)}
+             **calibrate(stamp_sets, args.cutouts, _reference_rms())}
     args.output.write_text(json.dumps(table, indent=2) + "\n")
     for family in FAMILIES:
-        print(family, json.dumps({part: table[family]["signal"]["prior"]["scale"] if part == "signal"
-                                  else table[family]["share"]["scale"] for part in ("signal", "share")}))
+        print(family, json.dumps({"signal": table[family]["signal"]["prior"]["scale"],
+                                  "noise": {p: v["slope"] for p, v in table[family]["noise"]["prior"].items()},
+                                  "share": table[family]["share"]["scale"]}))
+
+
+def _reference_rms() -> float:
+    """The default configuration's background rms per pixel (CANDELS-Wide), e-/s: the noise ratios' reference."""
+    from ..config import PipelineConfig
+    from ..sim.noise import background_rms
+
+    config = PipelineConfig()
+    return float(background_rms(config.noise, config.instrument))
 
 
 if __name__ == "__main__":

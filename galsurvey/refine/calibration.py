@@ -1,7 +1,8 @@
-"""The refined fit's errors calibrated: scale factors by the fit's signal and by the share of masked pixels.
+"""The refined fit's errors calibrated: scale factors by the fit's signal and noise level and by the share of
+masked pixels.
 
 The refinement's errors are statistical (the noise, and the χ² excess through the residuals'
-covariance). Two things they do not know, each corrected by factors measured on validation data
+covariance). Three things they do not know, each corrected by factors measured on validation data
 (never on the test sets), per parameter and per group, as the factor that makes the ±1σ
 interval hold 68% of the truths:
 
@@ -13,6 +14,14 @@ interval hold 68% of the truths:
   Measured on validation stamps whose noise and PSF are drawn over the survey's training
   conditions (:func:`galsurvey.refine.calibrate.validation_conditions`), separately with the prior
   and without it (``RefineSettings(prior=False)``).
+- **The noise level**, on top of the signal: at the same ``flux_snr`` a galaxy in deep data needs
+  wider errors than one in shallow data (on the test sweep at 0.5× the CANDELS-Wide rms the errors
+  cover 0.65-0.67 of the truths once scaled by the signal alone, at 3× 0.73-0.74; docs/results.md,
+  "The refined errors calibrated along the noise level"). The factor is a power of the
+  stamp's background rms over the table's ``noise_reference_rms`` (the CANDELS-Wide rms),
+  ``ratio ** slope``, the ratio clipped to the range the validation stamps cover; the slope per
+  parameter is the one that makes the coverage the same at every noise level
+  (:func:`galsurvey.refine.calibrate.noise_slope`).
 - **The neighbours** (``mask_share`` groups, :data:`SHARE_GROUPS`), on stamps given with masks
   (pipeline cutouts): a galaxy next to a masked neighbour is also disturbed by the neighbour's
   light beyond its segment, which a fit of one galaxy does not model. Measured on validation
@@ -46,7 +55,7 @@ from ..io.catalog import BULGE_DISK_COLUMNS
 from ..io.cutouts import SHARE_GROUPS, share_group
 
 __all__ = ["BULGE_DISK_PARAMETERS", "FAMILIES", "PARAMETERS", "SHARE_GROUPS", "SIGNAL_GROUPS", "TABLE_PATH",
-           "error_scales", "group_factors", "scale_errors", "share_group", "signal_group"]
+           "error_scales", "group_factors", "noise_factors", "scale_errors", "share_group", "signal_group"]
 
 #: The parameters whose errors are scaled: of the single-Sérsic fit, and of the bulge + disk fit.
 PARAMETERS = ("mag", "re", "n", "q", "pa")
@@ -83,6 +92,25 @@ def _table() -> dict:
     return json.loads(TABLE_PATH.read_text())
 
 
+def noise_factors(background_rms, family: str = "sersic", prior: bool = True) -> dict[str, np.ndarray]:
+    """The shipped noise-level factors of a family for stamps of background rms ``background_rms`` (e-/s per
+    pixel): per parameter ``ratio ** slope``, ``ratio`` the rms over the table's ``noise_reference_rms`` clipped
+    to its ``noise_ratio_range`` (1 for a NaN rms), the slopes those measured with the CNN's prior or, ``prior=False``,
+    without it.
+
+    Parameters
+    ----------
+    background_rms : float or (N,) float array
+    family : {"sersic", "bulge_disk"}
+    prior : bool
+    """
+    table = _table()
+    slopes = {p: entry["slope"] for p, entry in table[family]["noise"]["prior" if prior else "no_prior"].items()}
+    ratio = np.asarray(background_rms, dtype=float) / table["noise_reference_rms"]
+    log_ratio = np.where(np.isfinite(ratio), np.log(np.clip(ratio, *table["noise_ratio_range"])), 0.0)
+    return {p: np.exp(float(slope) * log_ratio) for p, slope in slopes.items()}
+
+
 def error_scales(family: str = "sersic", part: str = "share", prior: bool = True) -> dict[str, np.ndarray]:
     """The shipped factors of a family (of :data:`FAMILIES`): per parameter an array over the groups of
     ``part``, ``share`` (:data:`SHARE_GROUPS`) or ``signal`` (:data:`SIGNAL_GROUPS`, the factors measured with
@@ -95,7 +123,7 @@ def error_scales(family: str = "sersic", part: str = "share", prior: bool = True
 
 
 def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, prior: bool = True,
-                 share: bool = False) -> None:
+                 share: bool = False, background_rms=None) -> None:
     """Scale ``result``'s ``*_err`` (a :func:`~galsurvey.refine.sersic.refine_sersic` result, or with ``family``
     ``bulge_disk`` a :func:`~galsurvey.refine.bulge_disk.refine_bulge_disk` one) in place.
 
@@ -105,12 +133,14 @@ def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, p
         With ``flux_snr`` and ``mask_share``.
     family : {"sersic", "bulge_disk"}
     signal : bool
-        By the factor of each stamp's ``flux_snr`` group, those measured with the CNN's prior or without it as
-        ``prior`` says.
+        By the factor of each stamp's ``flux_snr`` group and, given ``background_rms``, its noise level's
+        (:func:`noise_factors`), those measured with the CNN's prior or without it as ``prior`` says.
     prior : bool
         Whether the fit used the CNN's prior.
     share : bool
         Also by the factor of each stamp's ``mask_share`` group (stamps given with masks: pipeline cutouts).
+    background_rms : float or (N,) float array, optional
+        The stamps' background rms, e-/s per pixel (None: no noise-level factor).
     """
     parts = []
     if signal:
@@ -120,6 +150,9 @@ def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, p
     for factors, group in parts:
         for p, factor in factors.items():
             result[f"{p}_err"] = result[f"{p}_err"] * group_factors(factor, group)
+    if signal and background_rms is not None:
+        for p, factor in noise_factors(background_rms, family, prior).items():
+            result[f"{p}_err"] = result[f"{p}_err"] * factor
     for pa in ("pa_err", "disk_pa_err"):  # a PA is known modulo 180°
         if pa in result:
             result[pa] = np.minimum(result[pa], 90.0)

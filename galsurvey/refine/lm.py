@@ -88,8 +88,9 @@ class RefineSettings:
         it costs up to 1.3× at 20-22 mag).
     signal_calibration : bool
         Scale the errors of every stamp by the calibration of :mod:`galsurvey.refine.calibration` for the fit's
-        signal (its ``flux_snr``), measured with or without the prior as ``prior`` says (False: the statistical
-        errors, which the calibration itself starts from); the bulge + disk fit's by its own factors.
+        signal (its ``flux_snr``) and noise level, measured with or without the prior as ``prior`` says (False:
+        the statistical errors, which the calibration itself starts from); the bulge + disk fit's by its own
+        factors.
     cutout_calibration : bool
         Also scale the errors of stamps given with masks (pipeline cutouts) by the share of masked pixels near
         the galaxy (:mod:`galsurvey.refine.calibration`).

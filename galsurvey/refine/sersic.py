@@ -94,7 +94,7 @@ def refine_sersic(images, start: dict, *, psf, background_rms, zero_point: float
     out = _sersic_result(fitted, theta0, zero_point, pixel_scale_arcsec)
     out["mask_share"] = mask_share(~good, out["x"], out["y"], out["re"] / pixel_scale_arcsec)
     scale_errors(out, signal=settings.signal_calibration, prior=settings.prior,
-                 share=masks is not None and settings.cutout_calibration)
+                 share=masks is not None and settings.cutout_calibration, background_rms=rms)
     return out
 
 

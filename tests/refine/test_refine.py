@@ -1,13 +1,22 @@
 """The refined fit on GalSim stamps with real (correlated, Poisson) noise."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
 
 from galsurvey.refine import RefineSettings, refine_sersic
-from galsurvey.refine.calibrate import factors
-from galsurvey.refine.calibration import SHARE_GROUPS, SIGNAL_GROUPS, error_scales, share_group, signal_group
+from galsurvey.refine.calibrate import NOISE_BINS, factors, noise_slope
+from galsurvey.refine.calibration import (
+    SHARE_GROUPS,
+    SIGNAL_GROUPS,
+    TABLE_PATH,
+    error_scales,
+    noise_factors,
+    share_group,
+    signal_group,
+)
 from galsurvey.refine.sersic import mask_share
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
@@ -165,8 +174,9 @@ def test_mask_share_counts_the_unusable_pixels_near_the_galaxy():
 
 def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(noisy_galaxy, config, instrument,
                                                                                  psf, rms):
-    """Every stamp's errors are the statistical ones times the shipped factor of its flux_snr group (that measured
-    with the prior or that without it, as the fit); a stamp given with a mask's also times its mask-share group's."""
+    """Every stamp's errors are the statistical ones times the shipped factors of its flux_snr group and of its
+    noise level (those measured with the prior or those without it, as the fit); a stamp given with a mask's also
+    times its mask-share group's."""
     mask = np.zeros((1, 128, 128), bool)
     mask[0, 60:68, 80:90] = True  # a neighbour's segment beside the galaxy
     start = _start(GALAXY, mag=0.03)
@@ -182,14 +192,14 @@ def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(
         share, signal = share_group(calibrated["mask_share"])[0], signal_group(calibrated["flux_snr"])[0]
         assert 0 < calibrated["mask_share"][0] < 0.2 and share in (1, 2) and clean["mask_share"][0] == 0
         assert raw["flux_snr"][0] > 100 and signal >= 0
-        signal_factors = error_scales("sersic", "signal", prior)
+        signal_factors, noise = error_scales("sersic", "signal", prior), noise_factors(rms, "sersic", prior)
         for p, share_factors in error_scales("sersic", "share").items():
             assert share_factors.shape == (len(SHARE_GROUPS),)
             assert signal_factors[p].shape == (len(SIGNAL_GROUPS) + 1,)
-            both = share_factors[share] * signal_factors[p][signal]
-            assert calibrated[f"{p}_err"][0] == pytest.approx(both * raw[f"{p}_err"][0], rel=1e-9)
-            assert clean[f"{p}_err"][0] == pytest.approx(signal_factors[p][signal] * clean_raw[f"{p}_err"][0],
-                                                          rel=1e-9)
+            alone = signal_factors[p][signal] * noise[p]
+            assert calibrated[f"{p}_err"][0] == pytest.approx(share_factors[share] * alone * raw[f"{p}_err"][0],
+                                                               rel=1e-9)
+            assert clean[f"{p}_err"][0] == pytest.approx(alone * clean_raw[f"{p}_err"][0], rel=1e-9)
             assert calibrated[p][0] == raw[p][0]
 
 
@@ -209,6 +219,29 @@ def test_signal_groups_and_their_factors():
     assert table["count"] == [4000, 4000, 4000, 10, 0]
     assert table["coverage_before"]["mag"][0] == pytest.approx(0.38, abs=0.03)
     assert table["coverage_before"]["mag"][4] is None
+
+
+def test_the_noise_slope_evens_the_coverage_over_the_noise_levels():
+    """Errors too narrow by (rms ratio)^-0.2 on top of a signal group's factor: the slope found is -0.2 and the
+    coverage after it is 68% in every noise bin; with one noise level only there is no slope. The shipped factors
+    are the ratio, clipped to the validation range, to the power of the slope (1 for an unknown rms)."""
+    rng = np.random.default_rng(8)
+    ratio = np.exp(rng.uniform(np.log(0.4), np.log(3.0), 20000))
+    groups = rng.integers(0, 3, len(ratio))
+    z = np.abs(rng.normal(size=len(ratio))) * np.array([1.5, 1.0, 0.8])[groups] * ratio**-0.2
+    slope, summary = noise_slope(z, groups, 3, np.log(ratio), min_count=100)
+    assert slope == pytest.approx(-0.2, abs=0.03)
+    assert len(summary["count"]) == len(NOISE_BINS) + 1 and sum(summary["count"]) == len(z)
+    assert np.ptp(summary["coverage_before"]) > 0.08
+    np.testing.assert_allclose(summary["coverage_after"], 0.683, atol=0.025)
+    assert noise_slope(z, groups, 3, np.zeros(len(z)), min_count=100)[0] == 0.0
+    table = json.loads(TABLE_PATH.read_text())
+    low, high = table["noise_ratio_range"]
+    wide = table["noise_reference_rms"]
+    slopes = {p: v["slope"] for p, v in table["sersic"]["noise"]["prior"].items()}
+    factor = noise_factors(wide * np.array([1.0, 2.0, high * 2, low / 2, np.nan]), "sersic")
+    for p, slope in slopes.items():
+        np.testing.assert_allclose(factor[p], [1.0, 2.0**slope, high**slope, low**slope, 1.0])
 
 
 def test_the_validation_stamps_conditions_span_the_training_ranges_reproducibly():
