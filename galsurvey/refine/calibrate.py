@@ -304,8 +304,8 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
                     print(f"calibrate: {path} fitted {'with' if prior else 'without'} the prior "
                           f"({len(truth)} stamps, {time.perf_counter() - t0:.0f} s)", flush=True)
     ratios = np.concatenate([pulls[f, True, "stamps"].arrays()[3] for f in FAMILIES]) / reference_rms
-    out = {"noise_reference_rms": reference_rms, "noise_ratio_range": [round(float(np.min(ratios)), 3),
-                                                                       round(float(np.max(ratios)), 3)],
+    out = {"noise_reference_rms": reference_rms, "noise_ratio_range": [round(float(np.nanmin(ratios)), 3),
+                                                                       round(float(np.nanmax(ratios)), 3)],
            "noise_bins": list(NOISE_BINS)}
     n_signal = len(SIGNAL_GROUPS) + 1
 
