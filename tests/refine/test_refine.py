@@ -201,6 +201,14 @@ def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(
                                                                rel=1e-9)
             assert clean[f"{p}_err"][0] == pytest.approx(alone * clean_raw[f"{p}_err"][0], rel=1e-9)
             assert calibrated[p][0] == raw[p][0]
+    # The same stamp declared at twice the noise: its errors also take that level's factor.
+    raw = _refine(noisy_galaxy, start, psf, 2 * rms, instrument, config, settings=uncalibrated)
+    calibrated = _refine(noisy_galaxy, start, psf, 2 * rms, instrument, config, settings=RefineSettings())
+    signal, noise = signal_group(calibrated["flux_snr"])[0], noise_factors(2 * rms, "sersic")
+    assert abs(noise["mag"] - 1) > 0.02 and np.all(noise_factors(rms, "sersic")["mag"] == pytest.approx(1.0))
+    for p, signal_factors in error_scales("sersic", "signal").items():
+        assert calibrated[f"{p}_err"][0] == pytest.approx(signal_factors[signal] * noise[p] * raw[f"{p}_err"][0],
+                                                           rel=1e-9)
 
 
 def test_signal_groups_and_their_factors():
