@@ -43,6 +43,7 @@ from .calibration import (
     SIGNAL_GROUPS,
     TABLE_PATH,
     group_factors,
+    noise_log_ratio,
     share_group,
     signal_group,
 )
@@ -226,7 +227,7 @@ def noise_slope(pulls: np.ndarray, groups: np.ndarray, n_groups: int, log_ratio:
         ``count``, ``coverage_before`` (with the signal factors of the pulls unscaled by the noise) and
         ``coverage_after`` per noise bin.
     """
-    bins = np.where(np.isfinite(log_ratio), np.searchsorted(np.log(NOISE_BINS), log_ratio), -1)
+    bins = signal_group(np.exp(log_ratio), NOISE_BINS)  # grouped by upper edges as the signal is
     n_bins = len(NOISE_BINS) + 1
 
     def scaled(slope):
@@ -309,21 +310,18 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
            "noise_bins": list(NOISE_BINS)}
     n_signal = len(SIGNAL_GROUPS) + 1
 
-    def log_ratio(rms):
-        return np.log(np.clip(rms / reference_rms, *out["noise_ratio_range"]))
-
     for family in FAMILIES:
         signal, noise = {}, {}
         for prior in (True, False):
             key = "prior" if prior else "no_prior"
             z, snr, _, rms = pulls[family, prior, "stamps"].arrays()
-            group, ln = signal_group(snr), log_ratio(rms)
+            group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, out["noise_ratio_range"])
             fitted = {p: noise_slope(v, group, n_signal, ln, min_count_signal) for p, v in z.items()}
             noise[key] = {p: {"slope": slope, **summary} for p, (slope, summary) in fitted.items()}
             signal[key] = factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, group, n_signal,
                                   min_count_signal, before=z)
         z, snr, share, rms = pulls[family, True, "cutouts"].arrays()
-        group, ln = signal_group(snr), log_ratio(rms)
+        group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, out["noise_ratio_range"])
         z = {p: v / (group_factors(np.asarray(signal["prior"]["scale"][p]), group)
                      * np.exp(noise["prior"][p]["slope"] * ln)) for p, v in z.items()}
         out[family] = {"signal": signal, "noise": noise,

@@ -55,7 +55,8 @@ from ..io.catalog import BULGE_DISK_COLUMNS
 from ..io.cutouts import SHARE_GROUPS, share_group
 
 __all__ = ["BULGE_DISK_PARAMETERS", "FAMILIES", "PARAMETERS", "SHARE_GROUPS", "SIGNAL_GROUPS", "TABLE_PATH",
-           "error_scales", "group_factors", "noise_factors", "scale_errors", "share_group", "signal_group"]
+           "error_scales", "group_factors", "noise_factors", "noise_log_ratio", "scale_errors", "share_group",
+           "signal_group"]
 
 #: The parameters whose errors are scaled: of the single-Sérsic fit, and of the bulge + disk fit.
 PARAMETERS = ("mag", "re", "n", "q", "pa")
@@ -106,9 +107,17 @@ def noise_factors(background_rms, family: str = "sersic", prior: bool = True) ->
     """
     table = _table()
     slopes = {p: entry["slope"] for p, entry in table[family]["noise"]["prior" if prior else "no_prior"].items()}
-    ratio = np.asarray(background_rms, dtype=float) / table["noise_reference_rms"]
-    log_ratio = np.where(np.isfinite(ratio), np.log(np.clip(ratio, *table["noise_ratio_range"])), 0.0)
+    log_ratio = np.nan_to_num(noise_log_ratio(background_rms, table["noise_reference_rms"],
+                                              table["noise_ratio_range"]), nan=0.0)
     return {p: np.exp(float(slope) * log_ratio) for p, slope in slopes.items()}
+
+
+def noise_log_ratio(background_rms, reference_rms: float, ratio_range) -> np.ndarray:
+    """ln of the noise ratio of the calibration: ``background_rms / reference_rms`` clipped to ``ratio_range``
+    (lowest, highest); NaN where the ratio is not finite."""
+    ratio = np.asarray(background_rms, dtype=float) / reference_rms
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isfinite(ratio), np.log(np.clip(ratio, *ratio_range)), np.nan)
 
 
 def error_scales(family: str = "sersic", part: str = "share", prior: bool = True) -> dict[str, np.ndarray]:
