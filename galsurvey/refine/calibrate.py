@@ -10,7 +10,8 @@
 ``--conditions`` noise levels and PSFs drawn from the default config's ``conditions`` section (the survey
 model's training ranges; :func:`validation_conditions`). ``measure`` fits them (with the CNN's prior and
 without it) and the cutout sets (with it), and writes the table: the signal factors and the noise slopes from
-the stamps (:func:`noise_slope`), the mask-share factors from the cutouts with those applied first.
+the stamps (:func:`noise_slope`), the cutouts' own noise slopes and their mask-share factors from the cutouts
+with those applied first.
 
 The sets' seeds must be ones the shipped model never trained on and the test sets do not use (501 and
 503-507 are its training sets, 502 its validation set; the conditions sweep's test sets are 900 and up). The
@@ -49,13 +50,20 @@ from .calibration import (
 )
 from .lm import RefineSettings
 
-__all__ = ["NOISE_BINS", "calibrate", "factors", "noise_slope", "simulate_validation_stamps", "validation_conditions"]
+__all__ = ["COVERAGE", "NOISE_BINS", "SLOPE_SIGNIFICANCE", "calibrate", "factors", "noise_slope",
+           "simulate_validation_stamps", "validation_conditions"]
 
 #: Upper edges of the bins of the noise ratio (rms / the reference rms) but the last, over which
 #: :func:`noise_slope` evens the coverage.
 NOISE_BINS = (0.6, 0.85, 1.2, 1.7, 2.4)
 #: The noise slopes tried.
 SLOPES = np.round(np.arange(-0.5, 0.501, 0.01), 2)
+#: The share of the truths a ±1σ interval holds.
+COVERAGE = 0.6827
+#: The least drop in the χ² of the noise bins' coverage (each bin's binomial variance) that a slope must bring to
+#: be kept: 4, two standard deviations for one fitted parameter. A smaller drop is what the counts' own scatter
+#: gives a flat coverage (a bulge + disk validation set of ~1,000 cutouts made slopes of ±0.14 from it).
+SLOPE_SIGNIFICANCE = 4.0
 
 #: Each family's evaluated parameters (``ref_NAME`` columns), the truth's model it is evaluated on, and the
 #: infix of its fit's own columns (``ref_bd_status``).
@@ -153,8 +161,8 @@ class _Pulls:
 
 def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min_count: int,
             before: dict[str, np.ndarray] | None = None) -> dict:
-    """Per parameter the factor of each group that makes 68.27% of its pulls (|error| / σ) < 1, and the coverage
-    before (the share < 1 of ``before``'s pulls, default ``pulls``).
+    """Per parameter the factor of each group that makes :data:`COVERAGE` of its pulls (|error| / σ) < 1, and the
+    coverage before (the share < 1 of ``before``'s pulls, default ``pulls``).
 
     Parameters
     ----------
@@ -183,7 +191,7 @@ def factors(pulls: dict[str, np.ndarray], groups: np.ndarray, n_groups: int, min
         for g in range(n_groups):
             z = z_all[(groups == g) & np.isfinite(z_all)]
             if len(z) >= min_count:
-                measured[g] = float(np.percentile(z, 68.27))
+                measured[g] = float(np.percentile(z, 100 * COVERAGE))
         near = [min(measured, key=lambda m: (abs(m - g), m)) if measured else None for g in range(n_groups)]
         scale[p] = [round(measured[m], 3) if m is not None else 1.0 for m in near]
         coverage[p] = _coverage(before[p], groups, n_groups)
@@ -201,30 +209,33 @@ def _coverage(pulls: np.ndarray, groups: np.ndarray, n_groups: int) -> list:
 
 
 def noise_slope(pulls: np.ndarray, groups: np.ndarray, n_groups: int, log_ratio: np.ndarray, min_count: int,
-                slopes=SLOPES) -> tuple[float, dict]:
-    """The noise slope ``b`` of one parameter: with the errors scaled by ``ratio ** b`` and then by the signal
+                slopes=SLOPES, significance: float = SLOPE_SIGNIFICANCE) -> tuple[float, dict]:
+    """The noise slope ``b`` of one parameter: with the errors scaled by ``ratio ** b`` and then by the group
     factors of those scaled pulls (:func:`factors`), the one of ``slopes`` that brings the coverage of every bin of
-    the noise ratio (:data:`NOISE_BINS`) nearest 68.27% (least squares weighted by the bins' counts); 0 unless two
-    bins hold ``min_count`` galaxies.
+    the noise ratio (:data:`NOISE_BINS`) nearest :data:`COVERAGE` (least squares weighted by the bins' counts); 0
+    unless two bins hold ``min_count`` galaxies and the slope lowers the bins' χ² by ``significance``.
 
     Parameters
     ----------
     pulls : (N,) float array
         |error| / σ (NaN: not evaluated).
     groups : (N,) int array
-        Each galaxy's signal group (:func:`~galsurvey.refine.calibration.signal_group`).
+        Each galaxy's group of the factors measured beside the slope: its signal group on stamps
+        (:func:`~galsurvey.refine.calibration.signal_group`), its share group on cutouts.
     n_groups : int
     log_ratio : (N,) float array
         ln(background rms / the reference rms).
     min_count : int
         As :func:`factors`', and the fewest galaxies of a noise bin that counts towards the two.
     slopes : sequence of float
+    significance : float
+        The least drop in the bins' χ² (:data:`SLOPE_SIGNIFICANCE`).
 
     Returns
     -------
     slope : float
     summary : dict
-        ``count``, ``coverage_before`` (with the signal factors of the pulls unscaled by the noise) and
+        ``count``, ``coverage_before`` (with the group factors of the pulls unscaled by the noise) and
         ``coverage_after`` per noise bin.
     """
     bins = signal_group(np.exp(log_ratio), NOISE_BINS)  # grouped by upper edges as the signal is
@@ -232,17 +243,21 @@ def noise_slope(pulls: np.ndarray, groups: np.ndarray, n_groups: int, log_ratio:
 
     def scaled(slope):
         z = pulls / np.exp(slope * log_ratio)
-        signal = np.asarray(factors({"z": z}, groups, n_groups, min_count)["scale"]["z"])
-        return z / group_factors(signal, groups)
+        beside = np.asarray(factors({"z": z}, groups, n_groups, min_count)["scale"]["z"])
+        return z / group_factors(beside, groups)
 
     def cost(slope):
         z = scaled(slope)
-        return sum(np.sum(m) * (np.mean(z[m] < 1) - 0.6827) ** 2
+        return sum(np.sum(m) * (np.mean(z[m] < 1) - COVERAGE) ** 2
                    for m in ((bins == b) & np.isfinite(z) for b in range(n_bins)) if m.any())
 
     count = [int(np.sum((bins == b) & np.isfinite(pulls))) for b in range(n_bins)]
-    # Two bins of enough galaxies at least, or no slope.
-    best = float(min(slopes, key=lambda s: (cost(s), abs(s)))) if sum(c >= min_count for c in count) >= 2 else 0.0
+    best = 0.0
+    if sum(c >= min_count for c in count) >= 2:  # two bins of enough galaxies at least, or no slope
+        best = float(min(slopes, key=lambda s: (cost(s), abs(s))))
+        # The cost over a bin's binomial variance (times its count) is its χ².
+        if (cost(0.0) - cost(best)) / (COVERAGE * (1 - COVERAGE)) < significance:
+            best = 0.0
     return best, {"count": count,
                   "coverage_before": _coverage(scaled(0.0), bins, n_bins),
                   "coverage_after": _coverage(scaled(best), bins, n_bins)}
@@ -262,10 +277,10 @@ def _fits(models, path: Path, prior: bool, bulge_disk: str):
 def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23.0), min_count_signal: int = 100,
               min_count_share: int = 30, progress: bool = True) -> dict:
     """The factors of both families: for the signal and the noise level on ``stamp_sets`` (with the CNN's prior
-    and without it), for the mask share on ``cutout_sets`` (with the prior; their pulls divided by the signal and
-    noise factors first), on the galaxies of ``mag_range`` whose refinement converged. The bulge + disk fit's are
-    measured on every bulge + disk of the stamps, and on the cutouts on those the CNN classifies ``bulge_disk``
-    (whose bulge + disk fits the pipeline makes by default).
+    and without it), for the mask share and the cutouts' further noise level on ``cutout_sets`` (with the prior;
+    their pulls divided by the signal and noise factors first), on the galaxies of ``mag_range`` whose refinement
+    converged. The bulge + disk fit's are measured on every bulge + disk of the stamps, and on the cutouts on those
+    the CNN classifies ``bulge_disk`` (whose bulge + disk fits the pipeline makes by default).
 
     Parameters
     ----------
@@ -286,8 +301,8 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
     dict
         ``noise_reference_rms``, ``noise_ratio_range`` (the stamps' lowest and highest ratio, to which a stamp's
         is clipped), ``noise_bins``, and per family (:data:`FAMILIES`) ``{"signal": {"prior": F, "no_prior": F},
-        "noise": {"prior": N, "no_prior": N}, "share": F}``, each ``F`` a :func:`factors` result and each ``N``
-        per parameter its ``slope`` and :func:`noise_slope`'s summary.
+        "noise": {"prior": N, "no_prior": N}, "share_noise": N, "share": F}``, each ``F`` a :func:`factors`
+        result and each ``N`` per parameter its ``slope`` and :func:`noise_slope`'s summary.
     """
     models = ModelSet.load()
     pulls = defaultdict(_Pulls)  # by (family, prior, "stamps" or "cutouts")
@@ -324,8 +339,13 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
         group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, out["noise_ratio_range"])
         z = {p: v / (group_factors(np.asarray(signal["prior"]["scale"][p]), group)
                      * np.exp(noise["prior"][p]["slope"] * ln)) for p, v in z.items()}
+        # The cutouts' own noise slope, found as the stamps' is, with the share groups in place of the signal's.
+        share = share_group(share)
+        fitted = {p: noise_slope(v, share, len(SHARE_GROUPS), ln, min_count_share) for p, v in z.items()}
         out[family] = {"signal": signal, "noise": noise,
-                       "share": factors(z, share_group(share), len(SHARE_GROUPS), min_count_share)}
+                       "share_noise": {p: {"slope": slope, **summary} for p, (slope, summary) in fitted.items()},
+                       "share": factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, share,
+                                        len(SHARE_GROUPS), min_count_share, before=z)}
     return out
 
 
@@ -368,6 +388,7 @@ def main(argv=None) -> None:
     for family in FAMILIES:
         print(family, json.dumps({"signal": table[family]["signal"]["prior"]["scale"],
                                   "noise": {p: v["slope"] for p, v in table[family]["noise"]["prior"].items()},
+                                  "share_noise": {p: v["slope"] for p, v in table[family]["share_noise"].items()},
                                   "share": table[family]["share"]["scale"]}))
 
 

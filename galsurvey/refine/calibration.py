@@ -1,5 +1,5 @@
-"""The refined fit's errors calibrated: scale factors by the fit's signal and noise level and by the share of
-masked pixels.
+"""The refined fit's errors calibrated: scale factors by the fit's signal and noise level and, on cutouts, by
+the share of masked pixels and the noise level again.
 
 The refinement's errors are statistical (the noise, and the χ² excess through the residuals'
 covariance). Three things they do not know, each corrected by factors measured on validation data
@@ -22,10 +22,17 @@ interval hold 68% of the truths:
   ``ratio ** slope``, the ratio clipped to the range the validation stamps cover; the slope per
   parameter is the one that makes the coverage the same at every noise level
   (:func:`galsurvey.refine.calibrate.noise_slope`).
-- **The neighbours** (``mask_share`` groups, :data:`SHARE_GROUPS`), on stamps given with masks
+- **The cutout** (``mask_share`` groups, :data:`SHARE_GROUPS`), on stamps given with masks
   (pipeline cutouts): a galaxy next to a masked neighbour is also disturbed by the neighbour's
-  light beyond its segment, which a fit of one galaxy does not model. Measured on validation
-  cutouts on top of the signal factors, so the two multiply.
+  light beyond its segment, which a fit of one galaxy does not model, and every cutout by its
+  local background and unmasked faint neighbours. Measured on validation cutouts on top of the
+  signal and noise-level factors, so they multiply. These errors add to the noise's at every
+  depth, so they weigh more in deep data than in shallow: the cutouts' factors may have a noise
+  slope of their own (``share_noise``, measured as the stamps' is, on the cutouts' share groups;
+  docs/results.md, "The cutouts' errors along the noise level").
+
+A slope is kept only where it evens the coverage over the noise levels by more than the counts'
+scatter would (:data:`galsurvey.refine.calibrate.SLOPE_SIGNIFICANCE`); the others are 0.
 
 A factor may be below 1 (the errors narrowed) as well as above. The bulge + disk fit's errors are
 scaled the same way, by their own factors (the ``bulge_disk`` part of the table, per parameter of
@@ -93,20 +100,26 @@ def _table() -> dict:
     return json.loads(TABLE_PATH.read_text())
 
 
-def noise_factors(background_rms, family: str = "sersic", prior: bool = True) -> dict[str, np.ndarray]:
+def noise_factors(background_rms, family: str = "sersic", prior: bool = True,
+                  part: str = "signal") -> dict[str, np.ndarray]:
     """The shipped noise-level factors of a family for stamps of background rms ``background_rms`` (e-/s per
     pixel): per parameter ``ratio ** slope``, ``ratio`` the rms over the table's ``noise_reference_rms`` clipped
-    to its ``noise_ratio_range`` (1 for a NaN rms), the slopes those measured with the CNN's prior or, ``prior=False``,
-    without it.
+    to its ``noise_ratio_range`` (1 for a NaN rms).
 
     Parameters
     ----------
     background_rms : float or (N,) float array
     family : {"sersic", "bulge_disk"}
     prior : bool
+        With ``part="signal"``, the slopes measured with the CNN's prior or, False, without it.
+    part : {"signal", "share"}
+        The slopes of every stamp's errors (measured on stamps, beside the signal factors), or the further ones
+        of a cutout's (measured on cutouts, beside the share factors, with the prior).
     """
     table = _table()
-    slopes = {p: entry["slope"] for p, entry in table[family]["noise"]["prior" if prior else "no_prior"].items()}
+    entries = table[family]["noise"]["prior" if prior else "no_prior"] if part == "signal" \
+        else table[family]["share_noise"]
+    slopes = {p: entry["slope"] for p, entry in entries.items()}
     log_ratio = np.nan_to_num(noise_log_ratio(background_rms, table["noise_reference_rms"],
                                               table["noise_ratio_range"]), nan=0.0)
     return {p: np.exp(float(slope) * log_ratio) for p, slope in slopes.items()}
@@ -147,7 +160,8 @@ def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, p
     prior : bool
         Whether the fit used the CNN's prior.
     share : bool
-        Also by the factor of each stamp's ``mask_share`` group (stamps given with masks: pipeline cutouts).
+        Also by the factor of each stamp's ``mask_share`` group and, given ``background_rms``, the cutouts'
+        noise-level factor (``noise_factors(..., part="share")``): stamps given with masks, pipeline cutouts.
     background_rms : float or (N,) float array, optional
         The stamps' background rms, e-/s per pixel (None: no noise-level factor).
     """
@@ -159,9 +173,10 @@ def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, p
     for factors, group in parts:
         for p, factor in factors.items():
             result[f"{p}_err"] = result[f"{p}_err"] * group_factors(factor, group)
-    if signal and background_rms is not None:
-        for p, factor in noise_factors(background_rms, family, prior).items():
-            result[f"{p}_err"] = result[f"{p}_err"] * factor
+    if background_rms is not None:
+        for part in [part for part, on in (("signal", signal), ("share", share)) if on]:
+            for p, factor in noise_factors(background_rms, family, prior, part).items():
+                result[f"{p}_err"] = result[f"{p}_err"] * factor
     for pa in ("pa_err", "disk_pa_err"):  # a PA is known modulo 180°
         if pa in result:
             result[pa] = np.minimum(result[pa], 90.0)

@@ -9,6 +9,7 @@ import pytest
 from galsurvey.refine import RefineSettings, refine_sersic
 from galsurvey.refine.calibrate import NOISE_BINS, factors, noise_slope
 from galsurvey.refine.calibration import (
+    PARAMETERS,
     SHARE_GROUPS,
     SIGNAL_GROUPS,
     TABLE_PATH,
@@ -176,7 +177,7 @@ def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(
                                                                                  psf, rms):
     """Every stamp's errors are the statistical ones times the shipped factors of its flux_snr group and of its
     noise level (those measured with the prior or those without it, as the fit); a stamp given with a mask's also
-    times its mask-share group's."""
+    times its mask-share group's and the cutouts' factor of its noise level."""
     mask = np.zeros((1, 128, 128), bool)
     mask[0, 60:68, 80:90] = True  # a neighbour's segment beside the galaxy
     start = _start(GALAXY, mag=0.03)
@@ -193,22 +194,31 @@ def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(
         assert 0 < calibrated["mask_share"][0] < 0.2 and share in (1, 2) and clean["mask_share"][0] == 0
         assert raw["flux_snr"][0] > 100 and signal >= 0
         signal_factors, noise = error_scales("sersic", "signal", prior), noise_factors(rms, "sersic", prior)
+        cutout = noise_factors(rms, "sersic", part="share")
         for p, share_factors in error_scales("sersic", "share").items():
             assert share_factors.shape == (len(SHARE_GROUPS),)
             assert signal_factors[p].shape == (len(SIGNAL_GROUPS) + 1,)
             alone = signal_factors[p][signal] * noise[p]
-            assert calibrated[f"{p}_err"][0] == pytest.approx(share_factors[share] * alone * raw[f"{p}_err"][0],
-                                                               rel=1e-9)
+            assert calibrated[f"{p}_err"][0] == pytest.approx(
+                share_factors[share] * cutout[p] * alone * raw[f"{p}_err"][0], rel=1e-9)
             assert clean[f"{p}_err"][0] == pytest.approx(alone * clean_raw[f"{p}_err"][0], rel=1e-9)
             assert calibrated[p][0] == raw[p][0]
-    # The same stamp declared at twice the noise: its errors also take that level's factor.
-    raw = _refine(noisy_galaxy, start, psf, 2 * rms, instrument, config, settings=uncalibrated)
-    calibrated = _refine(noisy_galaxy, start, psf, 2 * rms, instrument, config, settings=RefineSettings())
-    signal, noise = signal_group(calibrated["flux_snr"])[0], noise_factors(2 * rms, "sersic")
-    assert abs(noise["mag"] - 1) > 0.02 and np.all(noise_factors(rms, "sersic")["mag"] == pytest.approx(1.0))
-    for p, signal_factors in error_scales("sersic", "signal").items():
-        assert calibrated[f"{p}_err"][0] == pytest.approx(signal_factors[signal] * noise[p] * raw[f"{p}_err"][0],
-                                                           rel=1e-9)
+    # The same stamp declared at twice the noise, alone and as a cutout: its errors also take that level's factors
+    # (at the fixture's rms, the reference, every one is 1).
+    noise, cutout = noise_factors(2 * rms, "sersic"), noise_factors(2 * rms, "sersic", part="share")
+    assert abs(noise["mag"] - 1) > 0.02 and max(abs(cutout[p] - 1) for p in ("re", "n")) > 0.02
+    assert all(np.all(noise_factors(rms, "sersic", part=part)[p] == pytest.approx(1.0))
+               for part in ("signal", "share") for p in PARAMETERS)
+    for masks in (None, mask):
+        raw = _refine(noisy_galaxy, start, psf, 2 * rms, instrument, config, masks=masks, settings=uncalibrated)
+        calibrated = _refine(noisy_galaxy, start, psf, 2 * rms, instrument, config, masks=masks,
+                             settings=RefineSettings())
+        signal, share = signal_group(calibrated["flux_snr"])[0], share_group(calibrated["mask_share"])[0]
+        for p, signal_factors in error_scales("sersic", "signal").items():
+            factor = signal_factors[signal] * noise[p]
+            if masks is not None:
+                factor *= error_scales("sersic", "share")[p][share] * cutout[p]
+            assert calibrated[f"{p}_err"][0] == pytest.approx(factor * raw[f"{p}_err"][0], rel=1e-9)
 
 
 def test_signal_groups_and_their_factors():
@@ -231,8 +241,9 @@ def test_signal_groups_and_their_factors():
 
 def test_the_noise_slope_evens_the_coverage_over_the_noise_levels():
     """Errors too narrow by (rms ratio)^-0.2 on top of a signal group's factor: the slope found is -0.2 and the
-    coverage after it is 68% in every noise bin; with one noise level only there is no slope. The shipped factors
-    are the ratio, clipped to the validation range, to the power of the slope (1 for an unknown rms)."""
+    coverage after it is 68% in every noise bin; with one noise level only, or right errors, there is no slope. The
+    shipped factors are the ratio, clipped to the validation range, to the power of the slope (1 for an unknown rms),
+    the stamps' and the cutouts'."""
     rng = np.random.default_rng(8)
     ratio = np.exp(rng.uniform(np.log(0.4), np.log(3.0), 20000))
     groups = rng.integers(0, 3, len(ratio))
@@ -243,13 +254,18 @@ def test_the_noise_slope_evens_the_coverage_over_the_noise_levels():
     assert np.ptp(summary["coverage_before"]) > 0.08
     np.testing.assert_allclose(summary["coverage_after"], 0.683, atol=0.025)
     assert noise_slope(z, groups, 3, np.zeros(len(z)), min_count=100)[0] == 0.0
+    # Right errors on 1,000 galaxies: the slope that fits the counts' scatter best is not kept.
+    flat = np.abs(rng.normal(size=1000)) * np.array([1.5, 1.0, 0.8])[groups[:1000]]
+    assert noise_slope(flat, groups[:1000], 3, np.log(ratio[:1000]), min_count=30, significance=0.0)[0] != 0.0
+    assert noise_slope(flat, groups[:1000], 3, np.log(ratio[:1000]), min_count=30)[0] == 0.0
     table = json.loads(TABLE_PATH.read_text())
     low, high = table["noise_ratio_range"]
     wide = table["noise_reference_rms"]
-    slopes = {p: v["slope"] for p, v in table["sersic"]["noise"]["prior"].items()}
-    factor = noise_factors(wide * np.array([1.0, 2.0, high * 2, low / 2, np.nan]), "sersic")
-    for p, slope in slopes.items():
-        np.testing.assert_allclose(factor[p], [1.0, 2.0**slope, high**slope, low**slope, 1.0])
+    for part, entries in (("signal", table["sersic"]["noise"]["prior"]), ("share", table["sersic"]["share_noise"])):
+        factor = noise_factors(wide * np.array([1.0, 2.0, high * 2, low / 2, np.nan]), "sersic", part=part)
+        for p, entry in entries.items():
+            slope = entry["slope"]
+            np.testing.assert_allclose(factor[p], [1.0, 2.0**slope, high**slope, low**slope, 1.0])
 
 
 def test_the_validation_stamps_conditions_span_the_training_ranges_reproducibly():
