@@ -340,11 +340,11 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
         z = {p: v / (group_factors(np.asarray(signal["prior"]["scale"][p]), group)
                      * np.exp(noise["prior"][p]["slope"] * ln)) for p, v in z.items()}
         # The cutouts' own noise slope, found as the stamps' is, with the share groups in place of the signal's.
-        share = share_group(share)
-        fitted = {p: noise_slope(v, share, len(SHARE_GROUPS), ln, min_count_share) for p, v in z.items()}
+        by_share = share_group(share)
+        fitted = {p: noise_slope(v, by_share, len(SHARE_GROUPS), ln, min_count_share) for p, v in z.items()}
         out[family] = {"signal": signal, "noise": noise,
                        "share_noise": {p: {"slope": slope, **summary} for p, (slope, summary) in fitted.items()},
-                       "share": factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, share,
+                       "share": factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, by_share,
                                         len(SHARE_GROUPS), min_count_share, before=z)}
     return out
 
