@@ -158,7 +158,7 @@ def _results(values: list, errors, zero_point: float, scale: float) -> dict:
 def _run_imfit(clean, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
     result = failed_bulge_disk(chi2nu=np.inf)
     try:
-        fit, fitter = run_imfit(_model(start, settings, zero_point, scale), clean, sigma, bad, psf, settings.ftol)
+        fit, fitter = run_imfit(_model(start, settings, zero_point, scale), clean, sigma, bad, psf, settings)
     except Exception as exc:  # noqa: BLE001 - a failed fit is a result, not a crash
         result["error"] = f"{type(exc).__name__}: {exc}"
         return result

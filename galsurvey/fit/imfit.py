@@ -16,7 +16,12 @@ from ..conventions import STAMP_CENTER, flux_to_mag, imfit_to_sersic
 from ..moments import image_moments
 
 __all__ = ["FIT_STATUSES", "FitData", "ImfitSettings", "best_fit", "failed_result", "finish_fit", "fit_summary",
-           "moment_guess", "run_imfit", "sersic_errors"]
+           "fft_friendly_psf", "moment_guess", "run_imfit", "sersic_errors"]
+
+#: The largest prime factor of an FFT size that Imfit's FFTW transforms at full speed: measured on region sides
+#: of 48-128 px with the F160W PSF (benchmarks/bench_imfit_fft.py, docs/benchmarks.md), sizes with a factor of
+#: 59 or more took 1.6-3.9 times as long as the padded size, of 37-41 1.4-1.7 times, of 43-53 up to 1.2 times.
+FFT_LARGEST_PRIME = 31
 
 #: ``timed_out`` comes from :class:`~galsurvey.fit.guarded.GuardedFitter` (a fit stopped at its time limit).
 FIT_STATUSES = ("converged", "hit_bound", "failed", "timed_out")
@@ -39,6 +44,9 @@ class ImfitSettings:
     restart_chi2nu: float = 1.5
     """A fit with a larger reduced chi² is retried from two other starts (single Sérsic: n = 4 and n = 1;
     bulge + disk: B/T = 0.8 and 0.15)."""
+    fft_max_pad: int = 8
+    """Most rings of zeros put around the PSF for a fast FFT size (:func:`fft_friendly_psf`); 0: the PSF as
+    given (the same fit, slower for some region sizes)."""
 
 
 def moment_guess(image: np.ndarray, *, psf: np.ndarray, background_rms: float, zero_point: float,
@@ -245,7 +253,41 @@ def _region_half_size(re_px: float, size: int, minimum: int) -> int:
     return int(np.clip(np.ceil(4.0 * re_px + 10.0), minimum // 2, size // 2))
 
 
-def run_imfit(model, image, sigma, bad, psf, ftol: float):
+def _largest_prime_factor(size: int) -> int:
+    factor, largest = 2, 1
+    while size > 1:
+        while size % factor == 0:
+            size, largest = size // factor, factor
+        factor += 1
+    return largest
+
+
+def fft_friendly_psf(psf: np.ndarray, region_px: int, max_pad: int = 8) -> np.ndarray:
+    """``psf`` with rings of zeros around it so that Imfit's FFTs of a ``region_px`` square are of a fast size.
+
+    Imfit computes the model on the region grown by the PSF's side on every side and pads that by the side less
+    one for the convolution: FFTs of ``region_px + 3 P - 1`` per axis. FFTW takes 1.6-3.9 times longer for a size
+    with a large prime factor (226 = 2 x 113 for a region of 104 px and a PSF of 41 px) than for one whose
+    factors are at most :data:`FFT_LARGEST_PRIME`. Zeros around the PSF do not change the convolution (the
+    same chi² to 1e-15) and each ring adds 6 to the size, so the fewest rings (up to ``max_pad``) that make the
+    size fast are added; none where it already is or no ring up to ``max_pad`` makes it so.
+
+    Parameters
+    ----------
+    psf : (P, P) array
+    region_px : int
+        Side of the square fitted, pixels.
+    max_pad : int
+        Most rings of zeros added.
+    """
+    side = psf.shape[0]
+    for rings in range(max_pad + 1):
+        if _largest_prime_factor(region_px + 3 * (side + 2 * rings) - 1) <= FFT_LARGEST_PRIME:
+            return np.pad(psf, rings) if rings else psf
+    return psf
+
+
+def run_imfit(model, image, sigma, bad, psf, settings: ImfitSettings):
     """Imfit's Levenberg–Marquardt on one model description (one thread); returns (fit result, fitter).
 
     Parameters
@@ -259,16 +301,18 @@ def run_imfit(model, image, sigma, bad, psf, ftol: float):
     bad : (R, R) bool array
         True for pixels Imfit ignores.
     psf : (P, P) array
-        PSF without its pixel response (Imfit integrates over pixels itself).
-    ftol : float
-        Imfit's relative tolerance on chi² for convergence.
+        PSF without its pixel response (Imfit integrates over pixels itself); given zeros around it for a fast
+        FFT size (:func:`fft_friendly_psf`, up to ``settings.fft_max_pad`` rings).
+    settings : ImfitSettings
+        Its ``ftol`` (Imfit's relative tolerance on chi² for convergence) and ``fft_max_pad``.
     """
     import pyimfit
 
+    psf = fft_friendly_psf(psf, image.shape[0], settings.fft_max_pad)
     fitter = pyimfit.Imfit(model, psf=psf, maxThreads=1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        fit = fitter.fit(image, error=sigma, mask=bad.astype(np.int32), solver="LM", ftol=ftol)
+        fit = fitter.fit(image, error=sigma, mask=bad.astype(np.int32), solver="LM", ftol=settings.ftol)
     return fit, fitter
 
 

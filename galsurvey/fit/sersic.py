@@ -117,7 +117,7 @@ def failed_sersic(**extra) -> dict:
 def _run_imfit(image, sigma, bad, psf, start, settings, zero_point, scale) -> dict:
     result = failed_sersic(chi2nu=np.inf)
     try:
-        fit, fitter = run_imfit(_model(start, settings, zero_point, scale), image, sigma, bad, psf, settings.ftol)
+        fit, fitter = run_imfit(_model(start, settings, zero_point, scale), image, sigma, bad, psf, settings)
     except Exception as exc:  # noqa: BLE001 - a failed fit is a result, not a crash
         result["error"] = f"{type(exc).__name__}: {exc}"
         return result
