@@ -124,7 +124,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'CNN: 1-sigma uncertainty of cnn_mag'
+  description: 'CNN: 1-sigma uncertainty of cnn_mag; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_re
   dtype: float64
   unit: arcsec
@@ -134,7 +134,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'CNN: 1-sigma uncertainty of cnn_re'
+  description: 'CNN: 1-sigma uncertainty of cnn_re; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_n
   dtype: float64
   unit: ''
@@ -144,7 +144,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'CNN: 1-sigma uncertainty of cnn_n'
+  description: 'CNN: 1-sigma uncertainty of cnn_n; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_q
   dtype: float64
   unit: ''
@@ -154,7 +154,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'CNN: 1-sigma uncertainty of cnn_q'
+  description: 'CNN: 1-sigma uncertainty of cnn_q; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_pa
   dtype: float64
   unit: deg
@@ -164,7 +164,7 @@ columns:
   dtype: float64
   unit: deg
   ucd: stat.error;pos.posAng
-  description: 'CNN: 1-sigma uncertainty of cnn_pa'
+  description: 'CNN: 1-sigma uncertainty of cnn_pa; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_chi2nu
   dtype: float64
   unit: ''
@@ -179,7 +179,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bd_mag'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bd_mag; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_bt
   dtype: float64
   unit: ''
@@ -189,7 +189,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bt'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bt; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_bulge_mag
   dtype: float64
   unit: mag(AB)
@@ -199,7 +199,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_mag'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_mag; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_bulge_re
   dtype: float64
   unit: arcsec
@@ -209,7 +209,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_re'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_re; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_bulge_n
   dtype: float64
   unit: ''
@@ -219,7 +219,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_n'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_n; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_bulge_q
   dtype: float64
   unit: ''
@@ -229,7 +229,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_q'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_bulge_q; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_disk_mag
   dtype: float64
   unit: mag(AB)
@@ -239,7 +239,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_mag'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_mag; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_disk_re
   dtype: float64
   unit: arcsec
@@ -249,7 +249,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_re'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_re; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_disk_q
   dtype: float64
   unit: ''
@@ -259,7 +259,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_q'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_q; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_disk_pa
   dtype: float64
   unit: deg
@@ -269,7 +269,7 @@ columns:
   dtype: float64
   unit: deg
   ucd: stat.error;pos.posAng
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_pa'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_disk_pa; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: cnn_total_re
   dtype: float64
   unit: arcsec
@@ -279,7 +279,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_total_re'
+  description: 'bulge + disk CNN: 1-sigma uncertainty of cnn_total_re; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)'
 - name: class
   dtype: string
   unit: ''
@@ -314,7 +314,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_mag (null where not fitted)'
+  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_mag; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_re
   dtype: float64
   unit: arcsec
@@ -324,7 +324,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_re (null where not fitted)'
+  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_re; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_n
   dtype: float64
   unit: ''
@@ -334,7 +334,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_n (null where not fitted)'
+  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_n; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_q
   dtype: float64
   unit: ''
@@ -344,7 +344,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_q (null where not fitted)'
+  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_q; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_pa
   dtype: float64
   unit: deg
@@ -354,7 +354,7 @@ columns:
   dtype: float64
   unit: deg
   ucd: stat.error;pos.posAng
-  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_pa (null where not fitted)'
+  description: 'refined fit (CNN-started, batched): 1-sigma uncertainty of ref_pa; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_chi2nu
   dtype: float64
   unit: ''
@@ -399,7 +399,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bd_mag (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bd_mag; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_bt
   dtype: float64
   unit: ''
@@ -409,7 +409,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bt (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bt; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_bulge_mag
   dtype: float64
   unit: mag(AB)
@@ -419,7 +419,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_mag (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_mag; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_bulge_re
   dtype: float64
   unit: arcsec
@@ -429,7 +429,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_re (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_re; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_bulge_n
   dtype: float64
   unit: ''
@@ -439,7 +439,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_n (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_n; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_bulge_q
   dtype: float64
   unit: ''
@@ -449,7 +449,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_q (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_bulge_q; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_disk_mag
   dtype: float64
   unit: mag(AB)
@@ -459,7 +459,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_mag (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_mag; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_disk_re
   dtype: float64
   unit: arcsec
@@ -469,7 +469,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_re (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_re; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_disk_q
   dtype: float64
   unit: ''
@@ -479,7 +479,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_q (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_q; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_disk_pa
   dtype: float64
   unit: deg
@@ -489,7 +489,7 @@ columns:
   dtype: float64
   unit: deg
   ucd: stat.error;pos.posAng
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_pa (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_disk_pa; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_total_re
   dtype: float64
   unit: arcsec
@@ -499,7 +499,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_total_re (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): 1-sigma uncertainty of ref_total_re; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the mask share (docs/refine.md) (null where not fitted)'
 - name: ref_bd_chi2nu
   dtype: float64
   unit: ''
@@ -549,7 +549,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_mag (null where not fitted)'
+  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_mag; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_re
   dtype: float64
   unit: arcsec
@@ -559,7 +559,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_re (null where not fitted)'
+  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_re; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_n
   dtype: float64
   unit: ''
@@ -569,7 +569,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_n (null where not fitted)'
+  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_n; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_q
   dtype: float64
   unit: ''
@@ -579,7 +579,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_q (null where not fitted)'
+  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_q; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_pa
   dtype: float64
   unit: deg
@@ -589,7 +589,7 @@ columns:
   dtype: float64
   unit: deg
   ucd: stat.error;pos.posAng
-  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_pa (null where not fitted)'
+  description: 'classical Sérsic fit (pyimfit): 1-sigma uncertainty of fit_pa; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_chi2nu
   dtype: float64
   unit: ''
@@ -614,7 +614,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bd_mag (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bd_mag; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_bt
   dtype: float64
   unit: ''
@@ -624,7 +624,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bt (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bt; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_bulge_mag
   dtype: float64
   unit: mag(AB)
@@ -634,7 +634,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_mag (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_mag; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_bulge_re
   dtype: float64
   unit: arcsec
@@ -644,7 +644,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_re (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_re; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_bulge_n
   dtype: float64
   unit: ''
@@ -654,7 +654,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;src.morph.param
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_n (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_n; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_bulge_q
   dtype: float64
   unit: ''
@@ -664,7 +664,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_q (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_bulge_q; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_disk_mag
   dtype: float64
   unit: mag(AB)
@@ -674,7 +674,7 @@ columns:
   dtype: float64
   unit: mag
   ucd: stat.error;phot.mag
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_mag (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_mag; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_disk_re
   dtype: float64
   unit: arcsec
@@ -684,7 +684,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_re (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_re; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_disk_q
   dtype: float64
   unit: ''
@@ -694,7 +694,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: stat.error;phys.size.axisRatio
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_q (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_q; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_disk_pa
   dtype: float64
   unit: deg
@@ -704,7 +704,7 @@ columns:
   dtype: float64
   unit: deg
   ucd: stat.error;pos.posAng
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_pa (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_disk_pa; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_total_re
   dtype: float64
   unit: arcsec
@@ -714,7 +714,7 @@ columns:
   dtype: float64
   unit: arcsec
   ucd: stat.error;phys.angSize
-  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_total_re (null where not fitted)'
+  description: 'classical bulge + disk fit (pyimfit): 1-sigma uncertainty of fit_total_re; Imfit''s formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the truths in re, n, q and pa, 71% in mag: docs/results.md) (null where not fitted)'
 - name: fit_bd_chi2nu
   dtype: float64
   unit: ''

@@ -153,11 +153,26 @@ def _error_unit(unit: str) -> str:
     return "mag" if unit == "mag(AB)" else unit
 
 
+#: How each method's uncertainties are made, appended to the descriptions of its ``*_err`` columns.
+_ERRORS = {
+    "cnn": "; calibrated on validation stamps and cutouts per noise level and PSF, signal and masking (docs/cnn.md)",
+    "ref": "; calibrated on validation stamps and cutouts along the signal (the flux S/N), the noise level and the "
+           "mask share (docs/refine.md)",
+    "fit": "; Imfit's formal error, without covariances (on simulated single Sérsics its ±1σ held 18-45% of the "
+           "truths in re, n, q and pa, 71% in mag: docs/results.md)",
+}
+
+
+def _error_column(prefix: str, name: str, unit: str, who: str) -> Column:
+    return Column(f"{prefix}_{name}_err", _error_unit(unit),
+                  f"{who}: 1-sigma uncertainty of {prefix}_{name}{_ERRORS[prefix]}")
+
+
 def _method_columns(prefix: str, who: str) -> list[Column]:
     cols = []
     for p in _UNITS:
         cols.append(Column(f"{prefix}_{p}", _UNITS[p], f"{who}: {_WHAT[p]}"))
-        cols.append(Column(f"{prefix}_{p}_err", _error_unit(_UNITS[p]), f"{who}: 1-sigma uncertainty of {prefix}_{p}"))
+        cols.append(_error_column(prefix, p, _UNITS[p], who))
     cols.append(Column(f"{prefix}_chi2nu", "", f"{who}: reduced chi² of the PSF-convolved model against the stamp"))
     return cols
 
@@ -186,7 +201,7 @@ def _bulge_disk_columns(prefix: str, who: str) -> list[Column]:
     cols = []
     for name, unit, what in _BULGE_DISK:
         cols.append(Column(f"{prefix}_{name}", unit, f"{who}: {what}"))
-        cols.append(Column(f"{prefix}_{name}_err", _error_unit(unit), f"{who}: 1-sigma uncertainty of {prefix}_{name}"))
+        cols.append(_error_column(prefix, name, unit, who))
     return cols
 
 
