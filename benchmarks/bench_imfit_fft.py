@@ -7,8 +7,9 @@ around it that make the FFT size fast (``galsurvey.fit.imfit.fft_friendly_psf``)
    response removed, as the fits use it) and its chi² against a noise image, timed as the median of
    ``--repeat`` alternating rounds of each PSF; the chi²'s relative difference between the two.
 2. Whole fits: the first ``--n`` stamps of ``STAMPS`` fitted from their moments (``fit_sersic`` or
-   ``fit_bulge_disk``, one core), each with ``fft_max_pad`` 0 (the PSF as given) and the default, in
-   alternation; the total times and how many fits' parameters differ by more than 1e-6 (relative).
+   ``fit_bulge_disk``, one core, the store's exposure time), each with ``fft_max_pad`` 0 (the PSF as given) and
+   the default, in alternation; the total times and how many fits' parameters differ by more than 1e-6
+   (relative).
 
 Prints a table and writes the numbers, with the machine, to ``OUT.json``.
 """
@@ -87,12 +88,14 @@ def fits(stamps, n: int, model: str) -> dict:
     times, differ, regions = {"given": 0.0, "padded": 0.0}, 0, []
     for i in range(min(n, len(stamps.background_rms))):
         image = np.asarray(stamps.images[i])
+        exposure = stamps.exposure_times(slice(i, i + 1))
+        exposure = None if exposure is None else float(np.ravel(exposure)[0])
         results = {}
         for name, s in (("given", given), ("padded", settings)):
             t0 = time.perf_counter()
             results[name] = fit(image, psf=stamps.psf, background_rms=float(stamps.background_rms[i]),
                                 zero_point=stamps.zero_point, pixel_scale_arcsec=stamps.pixel_scale_arcsec,
-                                settings=s)
+                                exposure_time_s=exposure, settings=s)
             times[name] += time.perf_counter() - t0
         a, b = results["given"], results["padded"]
         regions.append(a["region_px"])
