@@ -20,7 +20,7 @@ __all__ = ["FIT_STATUSES", "FitData", "ImfitSettings", "best_fit", "failed_resul
 
 #: The largest prime factor of an FFT size that Imfit's FFTW transforms at full speed: measured on region sides
 #: of 48-128 px with the F160W PSF (benchmarks/bench_imfit_fft.py, docs/benchmarks.md), sizes with a factor of
-#: 59 or more took 1.6-3.9 times as long as the padded size, of 37-41 1.4-1.7 times, of 43-53 up to 1.2 times.
+#: 59 or more took 1.6-4.4 times as long as the padded size, of 37-41 1.4-1.7 times, of 43-53 up to 1.2 times.
 FFT_LARGEST_PRIME = 31
 
 #: ``timed_out`` comes from :class:`~galsurvey.fit.guarded.GuardedFitter` (a fit stopped at its time limit).
@@ -266,7 +266,7 @@ def fft_friendly_psf(psf: np.ndarray, region_px: int, max_pad: int = 8) -> np.nd
     """``psf`` with rings of zeros around it so that Imfit's FFTs of a ``region_px`` square are of a fast size.
 
     Imfit computes the model on the region grown by the PSF's side on every side and pads that by the side less
-    one for the convolution: FFTs of ``region_px + 3 P - 1`` per axis. FFTW takes 1.6-3.9 times longer for a size
+    one for the convolution: FFTs of ``region_px + 3 P - 1`` per axis. FFTW takes 1.6-4.4 times longer for a size
     with a large prime factor (226 = 2 x 113 for a region of 104 px and a PSF of 41 px) than for one whose
     factors are at most :data:`FFT_LARGEST_PRIME`. Zeros around the PSF do not change the convolution (the
     same chi² to 1e-15) and each ring adds 6 to the size, so the fewest rings (up to ``max_pad``) that make the
