@@ -167,14 +167,13 @@ def scale_errors(result: dict, family: str = "sersic", *, signal: bool = True, p
     """
     parts = []
     if signal:
-        parts.append((error_scales(family, "signal", prior), signal_group(result["flux_snr"])))
+        parts.append(("signal", signal_group(result["flux_snr"])))
     if share:
-        parts.append((error_scales(family, "share"), share_group(result["mask_share"])))
-    for factors, group in parts:
-        for p, factor in factors.items():
+        parts.append(("share", share_group(result["mask_share"])))
+    for part, group in parts:  # each part's group factors, then its noise-level factors
+        for p, factor in error_scales(family, part, prior).items():
             result[f"{p}_err"] = result[f"{p}_err"] * group_factors(factor, group)
-    if background_rms is not None:
-        for part in [part for part, on in (("signal", signal), ("share", share)) if on]:
+        if background_rms is not None:
             for p, factor in noise_factors(background_rms, family, prior, part).items():
                 result[f"{p}_err"] = result[f"{p}_err"] * factor
     for pa in ("pa_err", "disk_pa_err"):  # a PA is known modulo 180°
