@@ -64,16 +64,15 @@ def evaluations(psf: np.ndarray, repeat: int) -> list[dict]:
     rows = []
     for region in range(48, 129, 2):
         padded = fft_friendly_psf(psf, region)
-        times = {"given": [], "padded": []}
+        times, chi2 = {"given": [], "padded": []}, {}
         for _ in range(repeat):
             for name, p in (("given", psf), ("padded", padded)):
-                ms, chi2 = _evaluation_ms(region, p)
+                ms, chi2[name] = _evaluation_ms(region, p)
                 times[name].append(ms)
-                times[f"chi2_{name}"] = chi2
         rows.append({"region_px": region, "fft_size_given": region + 3 * psf.shape[0] - 1,
                      "fft_size_padded": region + 3 * padded.shape[0] - 1,
                      "ms_given": float(np.median(times["given"])), "ms_padded": float(np.median(times["padded"])),
-                     "chi2_rel_diff": abs(times["chi2_given"] - times["chi2_padded"]) / times["chi2_given"]})
+                     "chi2_rel_diff": abs(chi2["given"] - chi2["padded"]) / chi2["given"]})
         r = rows[-1]
         print(f"region {region:3d}: FFT {r['fft_size_given']} -> {r['fft_size_padded']}, "
               f"{r['ms_given']:.1f} -> {r['ms_padded']:.1f} ms per evaluation, chi2 diff {r['chi2_rel_diff']:.1e}",
