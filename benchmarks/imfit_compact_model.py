@@ -11,6 +11,10 @@ each as the reduced chi² its difference alone adds over the central 48 x 48 px 
   pixel response removed);
 - ``imfit_oversampled``: the same with Imfit's PSF oversampling (``pyimfit.MakePsfOversampler``) over the central
   41 x 41 px, the instrument's PSF drawn without pixel at 1/3 of a pixel;
+- ``imfit_oversampled_nosub_k3`` and ``_k5``: Imfit's oversampling at 3x and 5x with its pixel subsampling turned
+  off (``pyimfit.Imfit(..., subsampling=False)``). Imfit's Sérsic subsampling integrates over a box of one pixel
+  of the *data* wherever it is evaluated, the oversampled grid included, and the 3x3 (5x5) block average then
+  integrates over that pixel a second time; without subsampling the fine grid is point-sampled instead;
 - ``sampled_k1`` and ``sampled_k3``: GalSim's galaxy integrated over pixels of 1 and 1/3 of the pixel scale,
   convolved by FFT with the PSF drawn without pixel at that scale, then summed to pixels (numpy, no Imfit);
 
@@ -58,7 +62,7 @@ def _chi2nu(model: np.ndarray, exact: np.ndarray, rms: float) -> float:
     return float(np.mean(((model - exact)[WINDOW] / rms) ** 2))
 
 
-def _imfit_model(params: dict, psf: np.ndarray, rms: float, oversampling=None) -> np.ndarray:
+def _imfit_model(params: dict, psf: np.ndarray, rms: float, oversampling=None, subsampling=True) -> np.ndarray:
     import pyimfit
 
     model = pyimfit.SimpleModelDescription()
@@ -68,7 +72,7 @@ def _imfit_model(params: dict, psf: np.ndarray, rms: float, oversampling=None) -
     for key in ("PA", "ell", "n", "I_e", "r_e"):
         getattr(sersic, key).setValue(params[key])
     model.addFunction(sersic)
-    fitter = pyimfit.Imfit(model, psf=psf, maxThreads=1)
+    fitter = pyimfit.Imfit(model, psf=psf, maxThreads=1, subsampling=subsampling)
     extra = {} if oversampling is None else {"psf_oversampling_list": oversampling}
     fitter.loadData(np.zeros((STAMP_SIZE, STAMP_SIZE)), error=np.full((STAMP_SIZE, STAMP_SIZE), rms), **extra)
     fitter.computeFitStatistic(np.array([params[k] for k in ("X0", "Y0", "PA", "ell", "n", "I_e", "r_e")]))
@@ -95,9 +99,11 @@ def measure(mag: float) -> list[dict]:
     psf = build_psf(inst)
     effective = psf.image
     imfit_psf = remove_pixel_response(effective)
-    fine_psf = psf.profile.drawImage(nx=123, ny=123, scale=scale / 3, method="no_pixel").array
     lo, hi = int(STAMP_CENTER) + 1 - 20, int(STAMP_CENTER) + 1 + 20  # Imfit's 1-based inclusive corners
-    oversampling = [pyimfit.MakePsfOversampler(fine_psf / fine_psf.sum(), 3, (lo, hi, lo, hi))]
+    oversampling = {}
+    for k in (3, 5):
+        fine_psf = psf.profile.drawImage(nx=41 * k, ny=41 * k, scale=scale / k, method="no_pixel").array
+        oversampling[k] = [pyimfit.MakePsfOversampler(fine_psf / fine_psf.sum(), k, (lo, hi, lo, hi))]
     x, y = STAMP_CENTER + OFFSET[0], STAMP_CENTER + OFFSET[1]
     rows = []
     for re, n in GRID:
@@ -110,14 +116,18 @@ def measure(mag: float) -> list[dict]:
                          start={**truth, "x": x, "y": y})
         row = {"re": re, "n": n,
                "imfit": _chi2nu(_imfit_model(params, imfit_psf, rms), exact, rms),
-               "imfit_oversampled": _chi2nu(_imfit_model(params, imfit_psf, rms, oversampling), exact, rms),
+               "imfit_oversampled": _chi2nu(_imfit_model(params, imfit_psf, rms, oversampling[3]), exact, rms),
+               **{f"imfit_oversampled_nosub_k{k}": _chi2nu(_imfit_model(params, imfit_psf, rms, oversampling[k],
+                                                                        subsampling=False), exact, rms)
+                  for k in (3, 5)},
                "sampled_k1": _chi2nu(_sampled(galaxy, psf.profile, scale, 1), exact, rms),
                "sampled_k3": _chi2nu(_sampled(galaxy, psf.profile, scale, 3), exact, rms),
                "fit_chi2nu": float(fit["chi2nu"]), "fit_dmag": float(fit["mag"] - mag),
                "fit_dre": float(fit["re"] / re - 1), "fit_dn": float(fit["n"] / n - 1)}
         rows.append(row)
         print(f"re {re:4.2f}\" n {n:3.1f}: chi2nu added by Imfit {row['imfit']:7.2f}, with its oversampling "
-              f"{row['imfit_oversampled']:7.2f}; sampled at 1 px {row['sampled_k1']:7.2f}, at 1/3 px "
+              f"{row['imfit_oversampled']:7.2f}, without subsampling at 3x {row['imfit_oversampled_nosub_k3']:7.2f} "
+              f"and 5x {row['imfit_oversampled_nosub_k5']:7.2f}; sampled at 1 px {row['sampled_k1']:7.2f}, at 1/3 px "
               f"{row['sampled_k3']:6.3f}; fit from the truth: chi2nu {row['fit_chi2nu']:6.2f}, mag "
               f"{row['fit_dmag']:+.4f}, re {row['fit_dre']:+.1%}, n {row['fit_dn']:+.1%}", flush=True)
     return rows
