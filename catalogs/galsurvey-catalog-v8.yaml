@@ -374,7 +374,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: phys.angArea;arith.ratio
-  description: 'refined fit (CNN-started, batched): share of the pixels within 3 ref_re + 5 px of the centre that are masked (neighbours, bad pixels); the errors of masked cutouts are scaled by their group''s calibrated factor (docs/refine.md) (null where not fitted)'
+  description: 'refined fit (CNN-started, batched): share of the pixels within 3 ref_re + 5 px of the centre that the fit left out (masked neighbours with the margin about them, run.refine_neighbour_margin_px; bad pixels); the errors of masked cutouts are scaled by their group''s calibrated factor (docs/refine.md) (null where not fitted)'
 - name: ref_flux_snr
   dtype: float64
   unit: ''
@@ -514,7 +514,7 @@ columns:
   dtype: float64
   unit: ''
   ucd: phys.angArea;arith.ratio
-  description: 'refined bulge + disk fit (CNN-started, batched): share of the pixels within 3 ref_total_re + 5 px of the centre that are masked; the errors of masked cutouts are scaled by their group''s calibrated factor (null where not fitted)'
+  description: 'refined bulge + disk fit (CNN-started, batched): share of the pixels within 3 ref_total_re + 5 px of the centre that the fit left out (as ref_mask_share''s); the errors of masked cutouts are scaled by their group''s calibrated factor (null where not fitted)'
 - name: ref_bd_flux_snr
   dtype: float64
   unit: ''

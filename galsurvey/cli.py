@@ -14,7 +14,7 @@ from pathlib import Path
 import click
 
 from . import __version__
-from .config import BULGE_DISK_CHOICES, DEPTH_PRESETS, PipelineConfig, dump_config, load_config
+from .config import BULGE_DISK_CHOICES, DEPTH_PRESETS, NEIGHBOUR_MARGIN_PX, PipelineConfig, dump_config, load_config
 from .errors import GalSurveyError
 
 __all__ = ["cli", "main", "run_main"]
@@ -196,6 +196,9 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, wo
 @click.option("--refine-bd", "refine_bulge_disk", type=click.Choice(BULGE_DISK_CHOICES), default="classified",
               show_default=True, help="Which refined galaxies are also refined with a bulge + disk model: those the "
                                       "CNN classifies bulge_disk, all, or none.")
+@click.option("--neighbour-margin", "neighbour_margin_px", type=click.FloatRange(min=0), default=None,
+              help="Pixels about a pipeline cutout's masked neighbours that the refined fits also leave out "
+                   f"(default {NEIGHBOUR_MARGIN_PX:g}; 0: the masks as they are).")
 @click.option("--first", type=click.IntRange(min=1), default=None, help="Measure only the first N stamps.")
 @click.option("--fit-time-limit", "fit_time_limit_s", type=click.FloatRange(min=0, min_open=True), default=60.0,
               show_default=True, help="Stop a classical fit after this many seconds (status timed_out).")
@@ -215,9 +218,9 @@ def train_cmd(config_path, out_dir, resume, epochs, n_train, epochs_this_run, wo
 @_WORKERS
 @_OVERWRITE
 @_QUIET
-def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, refine_bulge_disk, first,
-                fit_time_limit_s, psf_path, pixel_scale_arcsec, zero_point, background_rms, model_dir, bd_model_dir,
-                config_path, force_domain, workers, overwrite, quiet):
+def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, refine_bulge_disk, neighbour_margin_px,
+                first, fit_time_limit_s, psf_path, pixel_scale_arcsec, zero_point, background_rms, model_dir,
+                bd_model_dir, config_path, force_domain, workers, overwrite, quiet):
     """Measure the stamps in STAMPS (a stamp store, a run's cutouts.zarr, a FITS cube or a 2-D FITS stamp)."""
     from .measure import measure
 
@@ -226,7 +229,8 @@ def measure_cmd(stamps, out_path, baseline, fit_init, refine, refine_prior, refi
                      model_dir=model_dir, bd_model_dir=bd_model_dir, fit_init=fit_init, first=first,
                      fit_time_limit_s=fit_time_limit_s,
                      force_domain=force_domain, workers=workers, overwrite=overwrite, progress=not quiet,
-                     refine=refine, refine_prior=refine_prior, refine_bulge_disk=refine_bulge_disk)
+                     refine=refine, refine_prior=refine_prior, refine_bulge_disk=refine_bulge_disk,
+                     neighbour_margin_px=neighbour_margin_px)
     line = (f"measured {result.n_stamps} stamps into {result.path}: CNN {result.cnn_seconds:.2f} s "
             f"({result.n_stamps / max(result.cnn_seconds, 1e-9):.0f} stamps/s)")
     if result.refine_seconds is not None:

@@ -32,6 +32,7 @@ from .nets.domain import DISAGREEMENT_LIMIT, DISAGREEMENT_MIN_GALAXIES, disagree
 from .nets.predict import Conditions
 from .nets.render import chi2nu, render_sersic
 from .refine import RefineSettings, delta_bic, refine_bulge_disk, refine_sersic, refined_class
+from .refine.lm import with_neighbour_margin
 
 __all__ = ["Inference", "infer", "null_refine_columns"]
 
@@ -85,12 +86,14 @@ def _render_predictions(images, pred: dict, stamps: StampInput, rows: slice, x, 
     return rendered
 
 
-def _refine(images, masks, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
+def _refine(images, masks, neighbours, pred: dict, stamps: StampInput, rows: slice, x, y, fit: np.ndarray,
             settings: RefineSettings) -> dict:
-    """The ``ref_*`` columns of a batch (its ``masks`` None or bool): the galaxies ``fit`` (a boolean mask)
-    refined with a single Sérsic and, as ``settings.bulge_disk`` says, with a bulge + disk, the two compared where
-    both ran (``ref_delta_bic``, ``ref_class``); the rest null."""
+    """The ``ref_*`` columns of a batch (its ``masks`` and ``neighbours`` None or bool, as
+    :meth:`StampInput.mask_rows` gives them): the galaxies ``fit`` (a boolean mask) refined with a single Sérsic
+    and, as ``settings.bulge_disk`` says, with a bulge + disk, the two compared on the same pixels where both ran
+    (``ref_delta_bic``, ``ref_class``); the rest null."""
     out = null_refine_columns(len(images))
+    masks = with_neighbour_margin(masks, neighbours, settings.neighbour_margin_px)
     bulge_disk = {"all": fit, "classified": fit & (pred["class"] == "bulge_disk"),
                   "none": np.zeros_like(fit)}[settings.bulge_disk]
     rms = np.asarray(stamps.background_rms[rows], dtype=float)
@@ -195,7 +198,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
     for i in range(0, n, batch_size):
         images = np.asarray(stamps.images[i:i + batch_size], dtype=np.float32)
         rows = slice(i, i + len(images))
-        masks = None if stamps.masks is None else np.asarray(stamps.masks[rows], dtype=bool)
+        masks, neighbours = stamps.mask_rows(rows)
         parts = [_predict_and_check(models, images[j:j + FORWARD_BATCH], stamps, conditions,
                                     slice(i + j, min(i + j + FORWARD_BATCH, rows.stop)),
                                     None if masks is None else masks[j:j + FORWARD_BATCH])
@@ -222,7 +225,7 @@ def infer(models, stamps: StampInput, *, batch_size: int = 1024, refine: RefineS
             fit = ~no_galaxy & np.isfinite(np.asarray(stamps.background_rms[rows], dtype=float))
             if refine_rows is not None:
                 fit &= refine_rows[rows]
-            for key, value in _refine(images, masks, pred, stamps, rows, x, y, fit, refine).items():
+            for key, value in _refine(images, masks, neighbours, pred, stamps, rows, x, y, fit, refine).items():
                 columns.setdefault(key, []).append(value)
             refine_seconds += time.perf_counter() - t1
     seconds = time.perf_counter() - t0 - refine_seconds
@@ -318,8 +321,9 @@ def _refine_rows(columns: dict, stamps: StampInput, rows: np.ndarray) -> dict:
     if len(rows) == 0:
         return null_refine_columns(0)
     images = np.stack([np.asarray(stamps.images[r], dtype=np.float32) for r in rows])
-    masks = None if stamps.masks is None else np.stack([np.asarray(stamps.masks[r], dtype=bool) for r in rows])
+    masks, neighbours = stamps.mask_rows(rows)
     pred = {key.removeprefix("cnn_"): columns[key][rows] for key in columns if key.startswith("cnn_")}
     pred["class"] = columns["class"][rows]
     x, y = weighted_centroids(images)
-    return _refine(images, masks, pred, stamps, rows, x, y, np.ones(len(rows), bool), RefineSettings(bulge_disk="none"))
+    return _refine(images, masks, neighbours, pred, stamps, rows, x, y, np.ones(len(rows), bool),
+                   RefineSettings(bulge_disk="none"))

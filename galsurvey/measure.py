@@ -97,7 +97,7 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
             fit_init: str = "moments", first: int | None = None, fit_time_limit_s: float | None = 60.0,
             force_domain: bool = False, workers: int | None = None, overwrite: bool = False,
             progress: bool = True, refine: bool = True, refine_prior: bool = True,
-            refine_bulge_disk: str = "classified") -> MeasureResult:
+            refine_bulge_disk: str = "classified", neighbour_margin_px: float | None = None) -> MeasureResult:
     """Measure every stamp of ``stamps_path`` (or its ``first`` ones) with both CNNs (and the classical fits)
     into the Parquet table ``out_path``.
 
@@ -141,6 +141,9 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
         Use the CNN's estimate and σ as the refinement's Gaussian prior (False: the start only).
     refine_bulge_disk : {"classified", "all", "none"}
         Which refined galaxies are also refined with a bulge + disk model (:attr:`RefineSettings.bulge_disk`).
+    neighbour_margin_px : float, optional
+        Pixels about the masked neighbours of pipeline cutouts that the refined fits also leave out
+        (:attr:`RefineSettings.neighbour_margin_px`; default: its default).
 
     Raises
     ------
@@ -158,7 +161,11 @@ def measure(stamps_path, out_path, *, baseline: bool = False, psf_path=None, pix
     if refine_bulge_disk not in BULGE_DISK_CHOICES:
         raise InputError(f"refine_bulge_disk must be one of {', '.join(BULGE_DISK_CHOICES)}, got "
                          f"{refine_bulge_disk!r}", arguments=("refine_bulge_disk",))
-    refine_settings = RefineSettings(prior=refine_prior, bulge_disk=refine_bulge_disk) if refine else None
+    if neighbour_margin_px is not None and not neighbour_margin_px >= 0:
+        raise InputError(f"neighbour_margin_px must be a distance >= 0 in pixels, got {neighbour_margin_px}",
+                         arguments=("neighbour_margin_px",))
+    margin = {} if neighbour_margin_px is None else {"neighbour_margin_px": float(neighbour_margin_px)}
+    refine_settings = RefineSettings(prior=refine_prior, bulge_disk=refine_bulge_disk, **margin) if refine else None
     with atomic_output(out_path, overwrite=overwrite) as tmp:  # claims the output before any work
         return _measure_into(tmp, Path(out_path), stamps_path, baseline=baseline, psf_path=psf_path,
                              pixel_scale_arcsec=pixel_scale_arcsec, zero_point=zero_point,

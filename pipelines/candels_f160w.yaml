@@ -95,6 +95,7 @@ run:
   refine: true
   refine_prior: true
   refine_bulge_disk: classified
+  refine_neighbour_margin_px: 8.0
   hats: true
 cluster:
   jobs: 2

@@ -19,13 +19,22 @@ Defaults are HST WFC3/IR F160W in CANDELS-Wide mosaics.
 from .instrument import DEPTH_PRESETS, PSF_MODELS, Instrument, NoiseModel
 from .loader import config_from_dict, dump_config, load_config, load_training_config, load_training_pipeline
 from .simulation import GALSIM_N_RANGE, BulgeDiskPriors, ConditionsConfig, MosaicConfig, SersicPriors, StarPriors
-from .survey import BASELINE_MODES, BULGE_DISK_CHOICES, ClusterConfig, DetectionConfig, PipelineConfig, RunConfig
+from .survey import (
+    BASELINE_MODES,
+    BULGE_DISK_CHOICES,
+    NEIGHBOUR_MARGIN_PX,
+    ClusterConfig,
+    DetectionConfig,
+    PipelineConfig,
+    RunConfig,
+)
 from .training import TrainingConfig
 
 __all__ = [
     "BASELINE_MODES",
     "BULGE_DISK_CHOICES",
     "DEPTH_PRESETS",
+    "NEIGHBOUR_MARGIN_PX",
     "PSF_MODELS",
     "GALSIM_N_RANGE",
     "BulgeDiskPriors",

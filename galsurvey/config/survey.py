@@ -85,6 +85,9 @@ class DetectionConfig:
 BASELINE_MODES = ("none", "sample", "all")
 #: Which refined galaxies are also refined with a bulge + disk model (``run.refine_bulge_disk``).
 BULGE_DISK_CHOICES = ("classified", "all", "none")
+#: Pixels about a pipeline cutout's masked neighbours that the refined fits also leave out
+#: (``run.refine_neighbour_margin_px``, ``galsurvey measure --neighbour-margin``; docs/refine.md).
+NEIGHBOUR_MARGIN_PX = 8.0
 
 
 @dataclass(frozen=True)
@@ -120,6 +123,9 @@ class RunConfig:
     refine_bulge_disk: str = "classified"
     """Which of the refined galaxies are also refined with a bulge + disk model (the ``ref_`` bulge + disk
     columns): ``classified`` (those the CNN classifies ``bulge_disk``), ``all`` or ``none``."""
+    refine_neighbour_margin_px: float = NEIGHBOUR_MARGIN_PX
+    """Pixels about each cutout's masked neighbours that the refined fits also leave out (a neighbour's light
+    reaches beyond its segment; 0: the masks as they are)."""
     hats: bool = True
     """Also write the catalog as HATS (``OUTDIR/catalog.hats``) when the optional ``galsurvey[hats]`` libraries
     are installed (without them, nothing happens)."""
@@ -147,6 +153,10 @@ class RunConfig:
         if self.refine_bulge_disk not in BULGE_DISK_CHOICES:
             raise ConfigError("run.refine_bulge_disk", self.refine_bulge_disk,
                               f"expected one of {', '.join(BULGE_DISK_CHOICES)}")
+        if not (isinstance(self.refine_neighbour_margin_px, int | float) and not isinstance(
+                self.refine_neighbour_margin_px, bool) and 0 <= self.refine_neighbour_margin_px <= 32):
+            raise ConfigError("run.refine_neighbour_margin_px", self.refine_neighbour_margin_px,
+                              "expected a distance of 0..32 pixels")
 
 
 @dataclass(frozen=True)

@@ -268,9 +268,10 @@ def refine_columns() -> list[Column]:
             Column("ref_sky", "electron/s", f"{who}: the constant sky fitted beside the galaxy, per pixel, left "
                    "after the background subtraction (negative: the box background took some of the galaxy's "
                    "light)"),
-            Column("ref_mask_share", "", f"{who}: share of the pixels within 3 ref_re + 5 px of the centre that are "
-                   "masked (neighbours, bad pixels); the errors of masked cutouts are scaled by their group's "
-                   "calibrated factor (docs/refine.md)"),
+            Column("ref_mask_share", "", f"{who}: share of the pixels within 3 ref_re + 5 px of the centre that the "
+                   "fit left out (masked neighbours with the margin about them, run.refine_neighbour_margin_px; "
+                   "bad pixels); the errors of masked cutouts are scaled by their group's calibrated factor "
+                   "(docs/refine.md)"),
             Column("ref_flux_snr", "", f"{who}: the flux over its error from the data alone (without the CNN's "
                    "prior): the signal by which the errors are calibrated (docs/refine.md)"),
             Column("ref_status", "", f"{who}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
@@ -280,7 +281,8 @@ def refine_columns() -> list[Column]:
             Column("ref_bd_chi2nu", "", f"{bd}: reduced chi² of the PSF-convolved model against the stamp"),
             Column("ref_bd_sky", "electron/s", f"{bd}: the constant sky fitted beside the galaxy, per pixel"),
             Column("ref_bd_mask_share", "", f"{bd}: share of the pixels within 3 ref_total_re + 5 px of the centre "
-                   "that are masked; the errors of masked cutouts are scaled by their group's calibrated factor"),
+                   "that the fit left out (as ref_mask_share's); the errors of masked cutouts are scaled by their "
+                   "group's calibrated factor"),
             Column("ref_bd_flux_snr", "", f"{bd}: the flux over its error from the data alone"),
             Column("ref_bd_status", "", f"{bd}: {', '.join(REFINE_STATUSES)}; the parameters are null unless "
                    "converged or max_iter; by default only the galaxies the CNN classifies bulge_disk are fitted "
@@ -490,7 +492,8 @@ def schema_markdown() -> str:
               "CANDELS-Wide cutouts (docs/results.md, \"Where the cutouts lose precision\") the CNN's σ68 in",
               "magnitude and re is 1.1 × that on clean stamps of the same magnitudes and sizes where nothing is",
               "masked near, 1.0–1.8 × at up to 20% masked and about 3 × beyond; the refined fits' grows more (to",
-              "about 4.6 × in magnitude). The errors (`cnn_*_err`, `ref_*_err`) are calibrated per such group, so",
+              "about 4.3 × in magnitude beyond 20%, with the 8-px margin they leave about each masked neighbour).",
+              "The errors (`cnn_*_err`, `ref_*_err`) are calibrated per such group, so",
               "they widen with it; select on `ref_mask_share` for the cleanest sample."]
     lines += ["", "`cnn_flags`:", "", "| bit | meaning |", "|---|---|"]
     lines += [f"| {bit} | {text} |" for bit, text in CNN_FLAGS.items()]

@@ -16,7 +16,7 @@ from astropy.wcs.utils import proj_plane_pixel_scales
 
 from ..config import Instrument
 from ..errors import InputError
-from .cutouts import fill_masked, is_cutout_store, open_cutouts
+from .cutouts import NEIGHBOUR, fill_masked, is_cutout_store, open_cutouts
 from .fits import read_psf_image
 from .stamps import open_stamps
 
@@ -49,6 +49,10 @@ class StampInput:
         cutout set's stay a lazy zarr array of mask bits.
     psf_index : (N,) int array, optional
         Each stamp's PSF along ``psf``'s first axis, with a (F, P, P) ``psf``.
+    neighbour_bit : int
+        With ``masks`` of mask bits, the bit of other sources' segments (pipeline cutouts:
+        :data:`~galsurvey.io.cutouts.NEIGHBOUR`), near which the refined fits leave out a margin more; 0: the
+        masks do not say.
     """
 
     images: object
@@ -60,6 +64,7 @@ class StampInput:
     source: str
     masks: np.ndarray | None = None
     psf_index: np.ndarray | None = None
+    neighbour_bit: int = 0
 
     def psf_groups(self, rows=slice(None)):
         """``(psf, positions)`` for each PSF among the stamps ``rows``: positions index into ``rows``.
@@ -85,6 +90,20 @@ class StampInput:
         """
         t = self.exposure_time_s
         return t if t is None or np.ndim(t) == 0 else np.asarray(t, dtype=float)[rows]
+
+    def mask_rows(self, rows) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """The masks of the stamps ``rows`` (True = left out) and, where the masks say, which of their pixels are
+        other sources' segments: two (M, S, S) bool arrays, or None where not known.
+
+        Parameters
+        ----------
+        rows : slice or int array
+        """
+        if self.masks is None:
+            return None, None
+        bits = (np.asarray(self.masks[rows]) if isinstance(rows, slice)
+                else np.stack([np.asarray(self.masks[r]) for r in rows]))
+        return bits != 0, (bits & self.neighbour_bit) != 0 if self.neighbour_bit else None
 
     def head(self, n: int) -> StampInput:
         """The first ``n`` stamps.
@@ -170,8 +189,8 @@ def _read_cutout_set(path: Path, stamps, psf, pixel_scale_arcsec, zero_point, ba
     return StampInput(stamps.images, pixel_scale_arcsec or stamps.pixel_scale_arcsec,
                       zero_point if zero_point is not None else stamps.zero_point, stamps.psf if own_psfs else psf,
                       rms, truth["exposure_time_s"].to_numpy(float), str(path),
-                      masks=stamps.masks,
-                      psf_index=truth["psf_index"].to_numpy(np.int64) if own_psfs else None)
+                      masks=stamps.masks, psf_index=truth["psf_index"].to_numpy(np.int64) if own_psfs else None,
+                      neighbour_bit=NEIGHBOUR)
 
 
 def _read_cutouts(path: Path, psf) -> StampInput:
@@ -181,7 +200,8 @@ def _read_cutouts(path: Path, psf) -> StampInput:
     attrs = store.attrs
     psf = psf if psf is not None else np.asarray(store.group["psf"][...])
     return StampInput(fill_masked(cutouts, ids), float(attrs["pixel_scale_arcsec"]), float(attrs["zero_point_ab"]),
-                      psf, cutouts.background_rms, attrs.get("exposure_time_s"), str(path), masks=cutouts.masks != 0)
+                      psf, cutouts.background_rms, attrs.get("exposure_time_s"), str(path), masks=cutouts.masks,
+                      neighbour_bit=NEIGHBOUR)
 
 
 #: Names of a FITS extension holding the stamps' noise maps (rms per pixel, e-/s), in the order looked for.

@@ -22,7 +22,7 @@ from ..fit.dispatch import baseline_sample, fit_columns
 from ..fit.guarded import shared_fitter
 from ..infer import infer, null_refine_columns
 from ..io.catalog import ID_SHIFT, CnnFlag, galaxy_rows, part_name, write_catalog_part
-from ..io.cutouts import fill_masked, write_cutouts
+from ..io.cutouts import NEIGHBOUR, fill_masked, write_cutouts
 from ..io.outputs import sha256_file
 from ..io.stamp_inputs import StampInput
 from ..nets.device import set_threads
@@ -156,11 +156,11 @@ def _cnn_columns(cutouts, object_ids, inputs: RunInputs, in_range: np.ndarray) -
     set_threads(_worker_threads())
     stamps = StampInput(fill_masked(cutouts, object_ids), inputs.pixel_scale_arcsec, inputs.zero_point,
                         inputs.psf, cutouts.background_rms, inputs.exposure_time_s, str(inputs.mosaic.path),
-                        masks=cutouts.masks != 0)
+                        masks=cutouts.masks, neighbour_bit=NEIGHBOUR)
     models = _models(inputs.model_dir, inputs.bd_model_dir)
     run_cfg = inputs.config.run
-    refine = RefineSettings(prior=run_cfg.refine_prior, bulge_disk=run_cfg.refine_bulge_disk) if run_cfg.refine \
-        else None
+    refine = RefineSettings(prior=run_cfg.refine_prior, bulge_disk=run_cfg.refine_bulge_disk,
+                            neighbour_margin_px=run_cfg.refine_neighbour_margin_px) if run_cfg.refine else None
     columns = infer(models, stamps, batch_size=run_cfg.batch_size, refine=refine, refine_rows=in_range).columns
     return columns if refine else {**columns, **null_refine_columns(len(object_ids))}
 

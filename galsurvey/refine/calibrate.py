@@ -5,6 +5,8 @@
     galsurvey simulate cutouts data/cut_cal511 --n 5000 --seed 511
     python -m galsurvey.refine.calibrate measure --stamps data/ref_cal --cutouts data/cut_cal510 data/cut_cal511 \\
         [-o galsurvey/refine/error_scale.json]
+    python -m galsurvey.refine.calibrate measure --stamps-from galsurvey/refine/error_scale.json \\
+        --cutouts data/cut_cal510 data/cut_cal511 [-o ...]     # the cutouts' factors only
 
 ``stamps`` simulates the validation stamps of the signal factors: single Sérsics and bulge + disks in each of
 ``--conditions`` noise levels and PSFs drawn from the default config's ``conditions`` section (the survey
@@ -275,7 +277,7 @@ def _fits(models, path: Path, prior: bool, bulge_disk: str):
 
 
 def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23.0), min_count_signal: int = 100,
-              min_count_share: int = 30, progress: bool = True) -> dict:
+              min_count_share: int = 30, progress: bool = True, stamp_table: dict | None = None) -> dict:
     """The factors of both families: for the signal and the noise level on ``stamp_sets`` (with the CNN's prior
     and without it), for the mask share and the cutouts' further noise level on ``cutout_sets`` (with the prior;
     their pulls divided by the signal and noise factors first), on the galaxies of ``mag_range`` whose refinement
@@ -285,7 +287,8 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
     Parameters
     ----------
     stamp_sets : list of path-like
-        Validation stamps without masks (:func:`simulate_validation_stamps`), not the test sets.
+        Validation stamps without masks (:func:`simulate_validation_stamps`), not the test sets; none with
+        ``stamp_table``.
     cutout_sets : list of path-like
         Validation cutouts (``galsurvey simulate cutouts``, with masks), not the test sets.
     reference_rms : float
@@ -295,6 +298,10 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
         True magnitudes used.
     min_count_signal, min_count_share : int
         A group with fewer galaxies takes the factor of the nearest group with enough (:func:`factors`).
+    stamp_table : dict, optional
+        A table made before (``error_scale.json``) whose stamps' factors (signal, noise, the noise ratios' range)
+        are kept, so that only the cutouts' are measured again: what changes with the processing of the
+        cutouts (their masks, ``RefineSettings.neighbour_margin_px``) does not reach the clean stamps.
 
     Returns
     -------
@@ -308,8 +315,10 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
     pulls = defaultdict(_Pulls)  # by (family, prior, "stamps" or "cutouts")
     # The bulge + disk fit on every galaxy of the stamps, on the cutouts on those the CNN classifies bulge_disk
     # (the pipeline's default, and a fraction of the cost).
-    for kind, sets, priors, bulge_disk in (("stamps", stamp_sets, (True, False), "all"),
-                                           ("cutouts", cutout_sets, (True,), "classified")):
+    measured = (("cutouts", cutout_sets, (True,), "classified"),)
+    if stamp_table is None:
+        measured = (("stamps", stamp_sets, (True, False), "all"), *measured)
+    for kind, sets, priors, bulge_disk in measured:
         for path in sets:
             for prior in priors:
                 t0 = time.perf_counter()
@@ -319,15 +328,21 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
                 if progress:
                     print(f"calibrate: {path} fitted {'with' if prior else 'without'} the prior "
                           f"({len(truth)} stamps, {time.perf_counter() - t0:.0f} s)", flush=True)
-    ratios = np.concatenate([pulls[f, True, "stamps"].arrays()[3] for f in FAMILIES]) / reference_rms
-    out = {"noise_reference_rms": reference_rms, "noise_ratio_range": [round(float(np.nanmin(ratios)), 3),
-                                                                       round(float(np.nanmax(ratios)), 3)],
-           "noise_bins": list(NOISE_BINS)}
+    if stamp_table is None:
+        ratios = np.concatenate([pulls[f, True, "stamps"].arrays()[3] for f in FAMILIES]) / reference_rms
+        ratio_range = [round(float(np.nanmin(ratios)), 3), round(float(np.nanmax(ratios)), 3)]
+    else:
+        if stamp_table["noise_reference_rms"] != reference_rms:
+            raise ValueError(f"the stamp table's noise reference ({stamp_table['noise_reference_rms']} e-/s) is not "
+                             f"this configuration's ({reference_rms} e-/s)")
+        ratio_range = stamp_table["noise_ratio_range"]
+    out = {"noise_reference_rms": reference_rms, "noise_ratio_range": ratio_range, "noise_bins": list(NOISE_BINS)}
     n_signal = len(SIGNAL_GROUPS) + 1
 
     for family in FAMILIES:
-        signal, noise = {}, {}
-        for prior in (True, False):
+        signal, noise = ({}, {}) if stamp_table is None else (stamp_table[family]["signal"],
+                                                               stamp_table[family]["noise"])
+        for prior in (True, False) if stamp_table is None else ():
             key = "prior" if prior else "no_prior"
             z, snr, _, rms = pulls[family, prior, "stamps"].arrays()
             group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, out["noise_ratio_range"])
@@ -361,8 +376,12 @@ def main(argv=None) -> None:
     stamps.add_argument("--n-bulge-disk", type=int, default=400, help="bulge + disk stamps per condition")
     stamps.add_argument("--workers", type=int)
     measure = commands.add_parser("measure", help="measure the factors into the table")
-    measure.add_argument("--stamps", type=Path, nargs="+", required=True,
-                         help="validation stamp sets, or directories of them (as `stamps` makes)")
+    from_stamps = measure.add_mutually_exclusive_group(required=True)
+    from_stamps.add_argument("--stamps", type=Path, nargs="+",
+                             help="validation stamp sets, or directories of them (as `stamps` makes)")
+    from_stamps.add_argument("--stamps-from", type=Path, metavar="TABLE",
+                             help="keep the stamps' factors of this table (error_scale.json) and measure the "
+                                  "cutouts' again")
     measure.add_argument("--cutouts", type=Path, nargs="+", required=True, help="validation cutout sets")
     measure.add_argument("-o", "--output", type=Path, default=TABLE_PATH)
     args = parser.parse_args(argv)
@@ -371,19 +390,28 @@ def main(argv=None) -> None:
         return
     from .. import __version__
 
-    stamp_sets = [s for path in args.stamps for s in ([path] if (path / "truth.parquet").exists()
-                                                      else sorted(t.parent for t in path.glob("*/truth.parquet")))]
+    kept = None
+    if args.stamps_from:
+        kept = json.loads(args.stamps_from.read_text())
+        stamp_sets, stamps_command = kept["stamps"], kept["command"].split(" --cutouts ")[0]
+    else:
+        stamp_sets = [s for path in args.stamps for s in ([path] if (path / "truth.parquet").exists()
+                                                          else sorted(t.parent for t in path.glob("*/truth.parquet")))]
+        stamps_command = "python -m galsurvey.refine.calibrate measure --stamps " + " ".join(map(str, args.stamps))
     if not stamp_sets:
-        parser.error(f"no stamp sets in {', '.join(map(str, args.stamps))}; make them with "
+        parser.error(f"no stamp sets in {', '.join(map(str, args.stamps or [args.stamps_from]))}; make them with "
                      "python -m galsurvey.refine.calibrate stamps OUT --seed S")
     if missing := [str(c) for c in args.cutouts if not (c / "truth.parquet").exists()]:
         parser.error(f"not cutout sets: {', '.join(missing)}; make them with galsurvey simulate cutouts")
     table = {"galsurvey_version": __version__, "date": time.strftime("%Y-%m-%d"),
-             "command": "python -m galsurvey.refine.calibrate measure --stamps "
-                        + " ".join(map(str, args.stamps)) + " --cutouts " + " ".join(map(str, args.cutouts)),
+             "command": stamps_command + " --cutouts " + " ".join(map(str, args.cutouts)),
+             **({"cutouts_command": f"python -m galsurvey.refine.calibrate measure --stamps-from {args.stamps_from} "
+                                    "--cutouts " + " ".join(map(str, args.cutouts)),
+                 "stamps_date": kept.get("stamps_date", kept["date"])} if kept else {}),
              "stamps": [str(s) for s in stamp_sets], "cutouts": [str(s) for s in args.cutouts],
              "signal_groups": list(SIGNAL_GROUPS), "share_groups": list(SHARE_GROUPS),
-             **calibrate(stamp_sets, args.cutouts, _reference_rms())}
+             "neighbour_margin_px": RefineSettings().neighbour_margin_px,  # the cutouts' fits were made with it
+             **calibrate(stamp_sets, args.cutouts, _reference_rms(), stamp_table=kept)}
     args.output.write_text(json.dumps(table, indent=2) + "\n")
     for family in FAMILIES:
         print(family, json.dumps({"signal": table[family]["signal"]["prior"]["scale"],

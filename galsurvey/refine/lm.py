@@ -14,7 +14,8 @@ the parameters, the covariance, χ²ν and the statuses; :mod:`~galsurvey.refine
   as the galaxy's wings require.
 - **Weights** ``1 / (rms² + model / t_exp)`` (the source Poisson term only with an exposure
   time; the weights follow the model from one iteration to the next), masked and non-finite
-  pixels left out.
+  pixels left out, and on pipeline cutouts the pixels near a neighbour's segment too
+  (:func:`with_neighbour_margin`).
 - **Sky** (optional, :attr:`RefineSettings.sky`): a constant after the family's parameters, drawn
   as a flat image, with a Gaussian prior about 0 of σ :data:`SKY_PRIOR_RMS` × the rms.
 - **Convergence**: where a full Gauss-Newton step would lower χ² by less than 0.01 (the Newton
@@ -38,14 +39,15 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy import ndimage
 from scipy.special import gamma, gammaincinv
 
-from ..config import BULGE_DISK_CHOICES
+from ..config import BULGE_DISK_CHOICES, NEIGHBOUR_MARGIN_PX
 from ..nets.render import N_RANGE, corner_images, fft_length, psf_spectrum
 
 __all__ = ["EDGE_SNR", "MAX_SHIFT_PX", "MIN_FLUX_SNR", "NOISE_LAGS", "Q_RANGE", "SKY_PRIOR_RMS", "UNMEASURED",
            "WINDOWS", "Family", "Fitted", "RefineSettings", "common_results", "fit_arguments", "fit_stamps",
-           "per_stamp_exposure", "usable_pixels", "usable_status", "window_chi2", "windows"]
+           "per_stamp_exposure", "usable_pixels", "usable_status", "window_chi2", "windows", "with_neighbour_margin"]
 
 #: A centre that moves further than this from its start (pixels, either axis) is ``diverged``.
 MAX_SHIFT_PX = 5.0
@@ -94,6 +96,10 @@ class RefineSettings:
     cutout_calibration : bool
         Also scale the errors of stamps given with masks (pipeline cutouts) by the share of masked pixels near
         the galaxy (:mod:`galsurvey.refine.calibration`).
+    neighbour_margin_px : float
+        On stamps whose masks say which pixels are other sources' segments (pipeline cutouts), also leave out
+        the pixels within this distance of them (:func:`with_neighbour_margin`): a neighbour's light reaches
+        beyond its segment, and the fit would read it as the galaxy's. 0: the masks as they are.
     batch_size : int
         Stamps fitted together on the 192-px grid of a full stamp (more on smaller grids, fewer on larger;
         memory: a few MB per stamp for a single Sérsic, about 3 times that for a bulge + disk).
@@ -110,10 +116,13 @@ class RefineSettings:
     signal_calibration: bool = True
     cutout_calibration: bool = True
     bulge_disk: str = "classified"
+    neighbour_margin_px: float = NEIGHBOUR_MARGIN_PX
 
     def __post_init__(self):
         if self.bulge_disk not in BULGE_DISK_CHOICES:
             raise ValueError(f"bulge_disk must be one of {BULGE_DISK_CHOICES}, not {self.bulge_disk!r}")
+        if not self.neighbour_margin_px >= 0:
+            raise ValueError(f"neighbour_margin_px must be >= 0, not {self.neighbour_margin_px!r}")
 
 
 @dataclass(frozen=True)
@@ -197,6 +206,32 @@ def windows(components, rms, size: int) -> tuple[np.ndarray, np.ndarray]:
         candidate = np.array([fft_length(int(np.ceil(factor * w))) for w in window])
         length = np.where((length == 0) | (2 * brightness(candidate - window / 2) < 0.02 * rms), candidate, length)
     return window, length
+
+
+def with_neighbour_margin(masks: np.ndarray | None, neighbours: np.ndarray | None, margin_px: float):
+    """``masks`` with the pixels within ``margin_px`` of a neighbour's segment added.
+
+    Parameters
+    ----------
+    masks : (N, S, S) bool array or None
+        True = pixel left out.
+    neighbours : (N, S, S) bool array or None
+        The pixels of other sources' segments (a part of ``masks``; None: not known, nothing added).
+    margin_px : float
+        The distance, pixels (Euclidean, centre to centre); 0 adds nothing.
+
+    Returns
+    -------
+    (N, S, S) bool array or None
+        A new array where pixels were added, else ``masks`` itself.
+    """
+    if masks is None or neighbours is None or margin_px <= 0 or not np.any(neighbours):
+        return masks
+    neighbours = np.asarray(neighbours, bool)
+    grown = masks.copy()
+    for k in np.flatnonzero(neighbours.any(axis=(1, 2))):  # one stamp at a time: nothing grows across the stack
+        grown[k] |= ndimage.distance_transform_edt(~neighbours[k]) <= margin_px
+    return grown
 
 
 def usable_pixels(images: np.ndarray, masks) -> np.ndarray:

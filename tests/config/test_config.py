@@ -34,6 +34,12 @@ def test_sersic_n_outside_galsim_range_is_refused(n_range):
         SersicPriors(n_range=n_range)
 
 
+@pytest.mark.parametrize("margin", [-1, 40, "4", True])
+def test_refine_neighbour_margin_is_checked(margin):
+    with pytest.raises(ConfigError, match=r"run\.refine_neighbour_margin_px.*0\.\.32 pixels"):
+        config_from_dict({"run": {"refine_neighbour_margin_px": margin}})
+
+
 def test_refine_bulge_disk_choice_is_checked():
     with pytest.raises(ConfigError, match=r"run\.refine_bulge_disk.*classified, all, none"):
         config_from_dict({"run": {"refine_bulge_disk": "yes"}})

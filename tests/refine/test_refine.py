@@ -18,6 +18,7 @@ from galsurvey.refine.calibration import (
     share_group,
     signal_group,
 )
+from galsurvey.refine.lm import with_neighbour_margin
 from galsurvey.refine.sersic import mask_share
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
@@ -102,6 +103,40 @@ def test_masked_pixels_are_left_out(noisy_galaxy, config, instrument, psf, rms):
     for p in ("mag", "re", "n", "q", "pa", "mag_err", "re_err"):
         assert masked[p][0] == pytest.approx(clean[p][0], rel=1e-6), p
     assert unmasked["status"][0] != "converged" or abs(unmasked["mag"][0] - clean["mag"][0]) > 0.1
+
+
+def test_the_neighbour_margin_is_a_disc_about_each_stamps_own_neighbours():
+    masks = np.zeros((2, 16, 16), bool)
+    neighbours = np.zeros_like(masks)
+    neighbours[0, 8, 8] = masks[0, 8, 8] = True
+    masks[1, 0, 0] = True  # a bad pixel, not a neighbour: it does not grow
+    grown = with_neighbour_margin(masks, neighbours, 2.0)
+    assert grown[0].sum() == 13  # the pixels within 2 px of (8, 8): 1 + 4 + 4 + 4
+    assert grown[0, 8, 10] and grown[0, 10, 8] and grown[0, 9, 9] and not grown[0, 10, 9]
+    np.testing.assert_array_equal(grown[1], masks[1])  # nothing grows from one stamp into the next
+    assert not masks[0, 8, 10]  # the masks given are left as they were
+    for margin, known in ((0.0, neighbours), (2.0, None)):
+        assert with_neighbour_margin(masks, known, margin) is masks
+
+
+def test_a_neighbours_light_beyond_its_segment_is_left_out_with_the_margin(noisy_galaxy, config, instrument, psf,
+                                                                            rms):
+    """A neighbour's segment masked, its wings beyond the segment in the data: the fit reads them as the galaxy's,
+    unless the margin leaves them out too."""
+    segment = np.zeros((1, 128, 128), bool)
+    segment[0, 80:90, 60:70] = True  # 16-26 px from the galaxy's centre
+    yy, xx = np.mgrid[:128, :128]
+    wings = 0.5 * np.exp(-np.hypot(yy - 84.5, xx - 64.5) / 3.0)  # a neighbour's light, ~20σ at its segment's edge
+    grown = with_neighbour_margin(segment, segment, 6.0)
+    lit = (noisy_galaxy + np.where(grown[0], wings, 0.0)).astype(np.float32)  # its light within the margin only
+    start = _start(GALAXY, mag=0.03)
+    clean = _refine(noisy_galaxy, start, psf, rms, instrument, config, masks=grown)
+    with_margin = _refine(lit, start, psf, rms, instrument, config, masks=grown)
+    segment_only = _refine(lit, start, psf, rms, instrument, config, masks=segment)
+    for p in ("mag", "re", "n", "q"):
+        assert with_margin[p][0] == pytest.approx(clean[p][0], rel=1e-6), p
+    for p in ("mag", "q"):  # brighter by 5σ, rounder by 7σ when they are read as the galaxy's
+        assert abs(segment_only[p][0] - clean[p][0]) > 3 * clean[f"{p}_err"][0], p
 
 
 def test_a_batch_gives_each_stamps_own_answer(config, instrument, psf, rms):
@@ -204,9 +239,10 @@ def test_the_errors_are_scaled_by_the_signal_and_on_cutouts_by_the_masked_share(
             assert clean[f"{p}_err"][0] == pytest.approx(alone * clean_raw[f"{p}_err"][0], rel=1e-9)
             assert calibrated[p][0] == raw[p][0]
     # The same stamp declared at twice the noise, alone and as a cutout: its errors also take that level's factors
-    # (at the fixture's rms, the reference, every one is 1).
+    # (at the fixture's rms, the reference, every one is 1). The stamps' slope of the magnitude makes them differ;
+    # the cutouts' own slopes, none for the single Sérsic since the neighbours' margin, are applied alike.
     noise, cutout = noise_factors(2 * rms, "sersic"), noise_factors(2 * rms, "sersic", part="share")
-    assert abs(noise["mag"] - 1) > 0.02 and max(abs(cutout[p] - 1) for p in ("re", "n")) > 0.02
+    assert abs(noise["mag"] - 1) > 0.02
     assert all(np.all(noise_factors(rms, "sersic", part=part)[p] == pytest.approx(1.0))
                for part in ("signal", "share") for p in PARAMETERS)
     for masks in (None, mask):

@@ -2,6 +2,7 @@
 matched to their truth; and the fixed conditions the test sets use."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -11,6 +12,8 @@ from galsurvey.io.cutouts import BAD, NEIGHBOUR, OUTSIDE
 from galsurvey.io.stamp_inputs import read_stamp_input
 from galsurvey.io.stamps import open_stamps
 from galsurvey.psf_image import psf_fwhm_arcsec
+from galsurvey.refine.calibrate import calibrate
+from galsurvey.refine.calibration import FAMILIES, TABLE_PATH
 from galsurvey.sim.cutouts import condition_config, draw_condition, fixed_condition, simulate_cutouts
 from galsurvey.sim.noise import background_rms
 from galsurvey.sim.psf import build_psf
@@ -66,11 +69,33 @@ def test_measure_reads_each_cutouts_mask_psf_and_exposure_time(cutout_set):
     np.testing.assert_array_equal(stamps.exposure_times(), truth.exposure_time_s)
     np.testing.assert_array_equal(stamps.exposure_times(slice(3, 5)), truth.exposure_time_s[3:5])
     np.testing.assert_array_equal(np.asarray(stamps.masks[:]), open_stamps(cutout_set).masks[:])
+    bits = np.asarray(open_stamps(cutout_set).masks[:])
+    masks, neighbours = stamps.mask_rows(slice(None))  # for the refined fits' margin about the neighbours
+    np.testing.assert_array_equal(masks, bits != 0)
+    np.testing.assert_array_equal(neighbours, (bits & NEIGHBOUR) != 0)
+    assert neighbours.any()
+    np.testing.assert_array_equal(stamps.mask_rows(np.array([7, 3]))[1], neighbours[[7, 3]])
     head = stamps.head(4)
     assert len(head.exposure_times()) == 4 and head.masks.shape == (4, 128, 128)
     for psf, k in stamps.psf_groups():
         field = truth.psf_index[k[0]]
         assert (truth.psf_index[k] == field).all() and np.array_equal(psf, stamps.psf[field])
+
+
+def test_the_refined_errors_cutout_factors_are_measured_again_with_the_stamps_kept(cutout_set):
+    """``python -m galsurvey.refine.calibrate measure --stamps-from TABLE``: what a change to the cutouts' fits (their
+    masks) alters is measured again; the clean stamps' factors stay the table's."""
+    table = json.loads(TABLE_PATH.read_text())
+    out = calibrate([], [cutout_set], table["noise_reference_rms"], min_count_share=3, progress=False,
+                    stamp_table=table)
+    assert out["noise_ratio_range"] == table["noise_ratio_range"]
+    for family in FAMILIES:
+        assert out[family]["signal"] == table[family]["signal"] and out[family]["noise"] == table[family]["noise"]
+    share = out["sersic"]["share"]
+    assert sum(share["count"]) > 0 and all(np.all(np.isfinite(v)) and np.all(np.asarray(v) > 0)
+                                           for v in share["scale"].values())
+    with pytest.raises(ValueError, match="noise reference"):
+        calibrate([], [cutout_set], 2 * table["noise_reference_rms"], progress=False, stamp_table=table)
 
 
 def test_fixed_conditions_scale_the_noise_and_set_the_psf(config):
