@@ -337,21 +337,13 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
                              f"this configuration's ({reference_rms} e-/s)")
         ratio_range = stamp_table["noise_ratio_range"]
     out = {"noise_reference_rms": reference_rms, "noise_ratio_range": ratio_range, "noise_bins": list(NOISE_BINS)}
-    n_signal = len(SIGNAL_GROUPS) + 1
-
     for family in FAMILIES:
-        signal, noise = ({}, {}) if stamp_table is None else (stamp_table[family]["signal"],
-                                                               stamp_table[family]["noise"])
-        for prior in (True, False) if stamp_table is None else ():
-            key = "prior" if prior else "no_prior"
-            z, snr, _, rms = pulls[family, prior, "stamps"].arrays()
-            group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, out["noise_ratio_range"])
-            fitted = {p: noise_slope(v, group, n_signal, ln, min_count_signal) for p, v in z.items()}
-            noise[key] = {p: {"slope": slope, **summary} for p, (slope, summary) in fitted.items()}
-            signal[key] = factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, group, n_signal,
-                                  min_count_signal, before=z)
+        if stamp_table is None:
+            signal, noise = _stamp_factors(pulls, family, reference_rms, ratio_range, min_count_signal)
+        else:
+            signal, noise = stamp_table[family]["signal"], stamp_table[family]["noise"]
         z, snr, share, rms = pulls[family, True, "cutouts"].arrays()
-        group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, out["noise_ratio_range"])
+        group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, ratio_range)
         z = {p: v / (group_factors(np.asarray(signal["prior"]["scale"][p]), group)
                      * np.exp(noise["prior"][p]["slope"] * ln)) for p, v in z.items()}
         # The cutouts' own noise slope, found as the stamps' is, with the share groups in place of the signal's.
@@ -362,6 +354,22 @@ def calibrate(stamp_sets, cutout_sets, reference_rms: float, mag_range=(18.0, 23
                        "share": factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, by_share,
                                         len(SHARE_GROUPS), min_count_share, before=z)}
     return out
+
+
+def _stamp_factors(pulls, family: str, reference_rms: float, ratio_range, min_count: int) -> tuple[dict, dict]:
+    """:func:`calibrate`'s ``signal`` and ``noise`` entries of a family, with the CNN's prior and without it: the
+    noise slopes measured on the stamps' pulls, then the signal factors on the pulls divided by them."""
+    n_signal = len(SIGNAL_GROUPS) + 1
+    signal, noise = {}, {}
+    for prior in (True, False):
+        key = "prior" if prior else "no_prior"
+        z, snr, _, rms = pulls[family, prior, "stamps"].arrays()
+        group, ln = signal_group(snr), noise_log_ratio(rms, reference_rms, ratio_range)
+        fitted = {p: noise_slope(v, group, n_signal, ln, min_count) for p, v in z.items()}
+        noise[key] = {p: {"slope": slope, **summary} for p, (slope, summary) in fitted.items()}
+        signal[key] = factors({p: v / np.exp(fitted[p][0] * ln) for p, v in z.items()}, group, n_signal, min_count,
+                              before=z)
+    return signal, noise
 
 
 def main(argv=None) -> None:
